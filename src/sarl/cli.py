@@ -1,0 +1,56 @@
+"""The ``sarl`` command: ``sarl train | eval | sweep | report | tsne``.
+
+Each subcommand lives in its own module exposing ``add_arguments(parser)`` and ``run(args) -> int``;
+modules are imported only when their subcommand runs, so ``sarl --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: subcommand -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "train": ("sarl.commands.train", "train an agent; writes a run directory"),
+    "eval": ("sarl.commands.evaluate", "evaluate a run's checkpoint on train or unseen backgrounds"),
+    "sweep": ("sarl.sweep", "run methods x tasks x seeds (local pool or Ray)"),
+    "report": ("sarl.report.cli", "tables, curves, decay and IQM from run directories"),
+    "tsne": ("sarl.report.tsne", "t-SNE of latents over swapped backgrounds, one panel per run"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every subcommand's arguments."""
+    parser = argparse.ArgumentParser(
+        prog="sarl", description="Distraction-robust RL from pixels: SAR and its baselines."
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (module, help_) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        mod = importlib.import_module(module)
+        mod.add_arguments(p)
+        p.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``sarl`` console script."""
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    mod = importlib.import_module(args._module)
+    try:
+        return int(mod.run(args) or 0)
+    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as e:
+        # Bad input: one clear line, no traceback (set SARL_DEBUG=1 for the traceback).
+        import os
+
+        if os.environ.get("SARL_DEBUG"):
+            raise
+        print(f"sarl {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,236 @@
+"""Configuration: frozen dataclasses with one docstring per field, and per-task presets.
+
+Every hyperparameter of the learner lives here with the paper's value as its default
+(paper Table 2, ../shared/SPEC.md §1). Per-task values (action repeat, ground alpha) are named
+presets, not knowledge in someone's head.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+# --------------------------------------------------------------------------------------------
+# Per-task presets (SPEC §4)
+# --------------------------------------------------------------------------------------------
+
+#: The paper's six DMC tasks (Table 1), in the paper's order.
+PAPER_TASKS: tuple[str, ...] = (
+    "ball_in_cup-catch",
+    "cartpole-swingup",
+    "cheetah-run",
+    "reacher-easy",
+    "hopper-stand",
+    "cartpole-swingup_sparse",
+)
+
+#: Action repeat per task (paper Table 2 + common practice for walker/finger).
+ACTION_REPEAT: dict[str, int] = {
+    "ball_in_cup-catch": 4,
+    "cartpole-swingup": 8,
+    "cheetah-run": 4,
+    "reacher-easy": 4,
+    "hopper-stand": 4,
+    "cartpole-swingup_sparse": 4,
+    "walker-walk": 2,
+    "finger-spin": 2,
+}
+
+#: Action repeat used for any dm_control task without a preset.
+DEFAULT_ACTION_REPEAT = 4
+
+#: Ground-plane alpha as in the Distracting Control Suite (1.0 = opaque floor).
+GROUND_ALPHA: dict[str, float] = {"walker": 1.0, "cheetah": 1.0, "reacher": 0.0}
+DEFAULT_GROUND_ALPHA = 0.3
+
+
+def action_repeat_for(task: str) -> int:
+    """Preset action repeat of ``task`` (``domain-task``), or :data:`DEFAULT_ACTION_REPEAT`."""
+    return ACTION_REPEAT.get(task, DEFAULT_ACTION_REPEAT)
+
+
+def ground_alpha_for(task: str) -> float:
+    """Preset ground-plane alpha of ``task``'s domain, or :data:`DEFAULT_GROUND_ALPHA`."""
+    return GROUND_ALPHA.get(task.split("-", 1)[0], DEFAULT_GROUND_ALPHA)
+
+
+# --------------------------------------------------------------------------------------------
+# Config dataclasses
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The environment: a dm_control task seen from pixels over a distracting background."""
+
+    task: str = "cartpole-swingup"
+    """``domain-task`` name of a dm_control suite task (e.g. ``cheetah-run``), or ``driving``."""
+    image_size: int = 84
+    """Height and width of each rendered frame, in pixels."""
+    frame_stack: int = 3
+    """Number of consecutive RGB frames stacked along channels (3 -> 9 channels)."""
+    action_repeat: int | None = None
+    """Physics steps per agent step; ``None`` takes the task's preset (:data:`ACTION_REPEAT`)."""
+    backgrounds: Literal["builtin", "davis", "folder", "none"] = "builtin"
+    """Video source behind the agent: generated built-ins, a DAVIS 2017 folder, any folder of
+    videos, or ``none`` (plain dm_control rendering)."""
+    video_dir: str | None = None
+    """DAVIS root (``davis``) or a folder of mp4s / frame folders (``folder``). For ``davis`` the
+    environment variable ``SARL_DAVIS_DIR`` is used when this is unset."""
+    num_train_videos: int = 2
+    """How many videos the agent trains on (alternated episode by episode)."""
+    ground_alpha: float | None = None
+    """Opacity of the floor over the background; ``None`` takes the domain's preset."""
+    dynamic: bool = True
+    """Play the background video on during an episode (False: one still frame per episode)."""
+    camera_distraction: float = 0.0
+    """Scale of the Distracting Control Suite's camera distraction (0 = off, 1 = its max)."""
+    color_distraction: float = 0.0
+    """Scale of the Distracting Control Suite's colour distraction (0 = off, 1 = its max)."""
+
+    @property
+    def resolved_action_repeat(self) -> int:
+        """The action repeat actually used (explicit value or the task's preset)."""
+        return self.action_repeat if self.action_repeat is not None else action_repeat_for(self.task)
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """SAC from pixels with DrQ augmentation (SPEC §1, paper Table 2)."""
+
+    feature_dim: int = 50
+    """Encoder output size (Linear -> LayerNorm -> tanh)."""
+    num_filters: int = 32
+    """Filters in each of the encoder's 4 conv layers (3x3, strides 2,1,1,1)."""
+    hidden_dim: int = 1024
+    """Width of the actor's and each critic head's two hidden layers."""
+    lr: float = 5e-4
+    """Adam learning rate of encoder, actor and critic."""
+    alpha_lr: float = 5e-4
+    """Adam learning rate of the temperature."""
+    alpha_beta1: float = 0.5
+    """Adam beta1 of the temperature optimizer."""
+    init_temperature: float = 0.1
+    """Initial SAC temperature alpha."""
+    discount: float = 0.99
+    """Discount gamma."""
+    critic_tau: float = 0.01
+    """EMA rate of the target critic heads."""
+    encoder_tau: float = 0.05
+    """EMA rate of the target encoder."""
+    actor_update_freq: int = 2
+    """Update actor and temperature every this many updates."""
+    critic_target_update_freq: int = 2
+    """Update the EMA targets every this many updates."""
+    log_std_min: float = -5.0
+    """Lower bound of the actor's log standard deviation (tanh-squashed into [min, max])."""
+    log_std_max: float = 2.0
+    """Upper bound of the actor's log standard deviation."""
+    batch_size: int = 256
+    """Transitions per update."""
+    aug_pad: int = 4
+    """Random-shift padding (replicate-pad then random crop back to size)."""
+    aug_k: int = 2
+    """DrQ K: augmentations of the next observation averaged in the critic target."""
+    aug_m: int = 2
+    """DrQ M: augmentations of the observation averaged in the critic loss."""
+    updates_per_step: int = 1
+    """Gradient updates per agent step after the seed steps (the authors' SAR code: 2)."""
+    precision: Literal["fp32", "bf16"] = "fp32"
+    """``fp32`` is exact; ``bf16`` runs forward/backward under bf16 autocast (CPUs with AMX, GPUs)."""
+    channels_last: bool = False
+    """Use the channels_last memory format for the encoder (faster convolutions on CPU)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run: environment, agent, method, budget, logging."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """The environment."""
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    """The learner."""
+    method: str = "sar"
+    """Representation objective: ``sar``, ``drq`` (none), ``curl``, ``cresp`` or ``dbc``."""
+    method_options: dict[str, Any] = field(default_factory=dict)
+    """Overrides of the method's own config fields (e.g. ``{"variant": "reference"}``)."""
+    seed: int = 1
+    """Seed of environment, networks, replay sampling and backgrounds."""
+    frames: int = 500_000
+    """Environment frames to train for (agent steps x action repeat)."""
+    seed_frames: int | None = None
+    """Frames of uniformly random actions before updates start; ``None`` = 1000 agent steps."""
+    seed_steps: int = 1000
+    """Agent steps of random actions before updates start (used when ``seed_frames`` is None)."""
+    eval_every_frames: int = 10_000
+    """Evaluate every this many frames (and once at the end)."""
+    eval_episodes: int = 10
+    """Episodes per evaluation, on the training and on the unseen backgrounds each."""
+    replay_capacity: int = 100_000
+    """Replay capacity in transitions."""
+    save_video: bool = True
+    """Save the first episode of each evaluation (per background set) as mp4."""
+    checkpoint_every_frames: int = 50_000
+    """Write a resumable checkpoint (with the replay buffer) every this many frames."""
+    device: str = "auto"
+    """``auto`` (CUDA when present, else CPU), ``cpu``, ``cuda`` or ``cuda:N``."""
+    num_threads: int | None = None
+    """Torch intra-op threads on CPU; ``None`` leaves torch's default."""
+    tensorboard: bool = False
+    """Also log to TensorBoard (needs the ``tensorboard`` extra)."""
+    progress: bool = True
+    """Show a progress bar (frames/s, ETA, last eval returns)."""
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """A JSON-ready dict of a config dataclass (nested dataclasses become dicts)."""
+    return dataclasses.asdict(cfg)
+
+
+def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
+    """Inverse of :func:`to_dict` for :class:`TrainConfig`; unknown keys raise ``ValueError``."""
+    d = dict(d)
+    env = _build(EnvConfig, d.pop("env", {}), "env")
+    agent = _build(AgentConfig, d.pop("agent", {}), "agent")
+    return _build(TrainConfig, {**d, "env": env, "agent": agent}, "train")
+
+
+def _build(cls: type, values: dict[str, Any], where: str) -> Any:
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ValueError(
+            f"unknown {where} config field(s) {unknown}; valid fields: {sorted(names)}"
+        )
+    return cls(**values)
+
+
+def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
+    """Apply ``section.field=value`` overrides (values parsed as JSON, else kept as strings).
+
+    Examples: ``agent.batch_size=128``, ``env.backgrounds=davis``, ``frames=40000``,
+    ``method_options.variant=reference``.
+    """
+    d = to_dict(cfg)
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"override {item!r} is not of the form key=value (e.g. agent.lr=1e-3)")
+        key, raw = item.split("=", 1)
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        parts = key.split(".")
+        node = d
+        for p in parts[:-1]:
+            if p not in node or not isinstance(node[p], dict):
+                raise ValueError(f"override {item!r}: {p!r} is not a config section")
+            node = node[p]
+        if parts[0] != "method_options" and parts[-1] not in node:
+            raise ValueError(
+                f"override {item!r}: unknown field {parts[-1]!r}; valid: {sorted(node)}"
+            )
+        node[parts[-1]] = value
+    return train_config_from_dict(d)

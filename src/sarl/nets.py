@@ -1,0 +1,142 @@
+"""Networks of the learner (SPEC §1): pixel encoder, squashed-Gaussian actor, twin-Q critic.
+
+Device-agnostic: nothing here calls ``.cuda()``; move modules with ``.to(device)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def weight_init(m: nn.Module) -> None:
+    """Orthogonal init for Linear/Conv (DrQ / SAC-AE convention), zero biases."""
+    if isinstance(m, nn.Linear):
+        nn.init.orthogonal_(m.weight.data)
+        if m.bias is not None:
+            m.bias.data.fill_(0.0)
+    elif isinstance(m, nn.Conv2d):
+        gain = nn.init.calculate_gain("relu")
+        nn.init.orthogonal_(m.weight.data, gain)
+        if m.bias is not None:
+            m.bias.data.fill_(0.0)
+
+
+def conv_output_hw(size: tuple[int, int]) -> tuple[int, int]:
+    """Spatial size after the encoder's convs (3x3, strides 2,1,1,1, no padding)."""
+    h, w = size
+    h, w = (h - 3) // 2 + 1, (w - 3) // 2 + 1
+    for _ in range(3):
+        h, w = h - 2, w - 2
+    return h, w
+
+
+class Encoder(nn.Module):
+    """phi: 4 conv 3x3 (32 filters, strides 2,1,1,1, ReLU) -> Linear -> LayerNorm -> tanh.
+
+    ``forward(obs)``: ``obs`` ``(N, C, H, W)`` uint8 (or float in [0, 255]) -> ``(N, feature_dim)``.
+    Works for any H, W (84x84 DMC, 84x420 driving).
+    """
+
+    def __init__(self, obs_shape: tuple[int, int, int], feature_dim: int = 50, num_filters: int = 32):
+        super().__init__()
+        c, h, w = obs_shape
+        self.obs_shape = obs_shape
+        self.feature_dim = feature_dim
+        self.convs = nn.Sequential(
+            nn.Conv2d(c, num_filters, 3, stride=2), nn.ReLU(),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
+        )
+        oh, ow = conv_output_hw((h, w))
+        self.repr_dim = num_filters * oh * ow
+        self.fc = nn.Linear(self.repr_dim, feature_dim)
+        self.ln = nn.LayerNorm(feature_dim)
+        self.apply(weight_init)
+
+    def conv_features(self, obs: torch.Tensor) -> torch.Tensor:
+        """``(N, C, H, W)`` -> flattened conv output ``(N, repr_dim)``."""
+        x = obs.float() / 255.0
+        # channels_last is kept by reshape-free ops; flatten in NCHW order for the Linear.
+        return self.convs(x).flatten(1)
+
+    def head(self, conv: torch.Tensor) -> torch.Tensor:
+        """``(N, repr_dim)`` -> ``(N, feature_dim)``: Linear, LayerNorm, tanh."""
+        return torch.tanh(self.ln(self.fc(conv)))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.head(self.conv_features(obs))
+
+
+def mlp(in_dim: int, hidden: int, out_dim: int, depth: int = 2) -> nn.Sequential:
+    """``depth`` hidden ReLU layers of width ``hidden``, then a linear output."""
+    layers: list[nn.Module] = []
+    d = in_dim
+    for _ in range(depth):
+        layers += [nn.Linear(d, hidden), nn.ReLU(inplace=True)]
+        d = hidden
+    layers.append(nn.Linear(d, out_dim))
+    return nn.Sequential(*layers)
+
+
+class Actor(nn.Module):
+    """Tanh-squashed Gaussian policy on encoder features.
+
+    ``trunk``: MLP feature_dim -> 1024 -> 1024 -> 2|A|. ``forward(h) -> (mu, log_std)`` with
+    ``log_std`` squashed into ``[log_std_min, log_std_max]`` by tanh (SAC-AE / DrQ convention).
+    """
+
+    def __init__(self, feature_dim: int, action_dim: int, hidden_dim: int = 1024,
+                 log_std_min: float = -5.0, log_std_max: float = 2.0):
+        super().__init__()
+        self.action_dim = action_dim
+        self.log_std_min = log_std_min
+        self.log_std_max = log_std_max
+        self.trunk = mlp(feature_dim, hidden_dim, 2 * action_dim)
+        self.apply(weight_init)
+
+    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mu, log_std = self.trunk(h).chunk(2, dim=-1)
+        log_std = torch.tanh(log_std)
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (log_std + 1)
+        return mu, log_std
+
+    def sample(self, h: torch.Tensor, deterministic: bool = False
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Returns ``(action, log_prob, mean_action)``: ``(N, A)``, ``(N, 1)``, ``(N, A)``.
+
+        ``action = tanh(mu + std * eps)``; ``log_prob`` includes the tanh change of variables.
+        With ``deterministic`` the action is ``tanh(mu)`` and ``log_prob`` is that of ``mu``.
+        """
+        mu, log_std = self(h)
+        std = log_std.exp()
+        noise = torch.zeros_like(mu) if deterministic else torch.randn_like(mu)
+        pre = mu + noise * std
+        log_prob = (-0.5 * noise.pow(2) - log_std).sum(-1, keepdim=True)
+        log_prob = log_prob - 0.5 * math.log(2 * math.pi) * self.action_dim
+        action = torch.tanh(pre)
+        # log(1 - tanh(x)^2) computed stably: 2 * (log 2 - x - softplus(-2x)).
+        log_prob = log_prob - (2 * (math.log(2) - pre - F.softplus(-2 * pre))).sum(-1, keepdim=True)
+        return action, log_prob, torch.tanh(mu)
+
+
+class Critic(nn.Module):
+    """Two Q heads, each MLP (feature_dim + |A|) -> 1024 -> 1024 -> 1.
+
+    ``forward(h, a) -> (q1, q2)``, each ``(N, 1)``. The encoder is NOT part of the critic: the
+    agent owns one encoder shared by actor and critic.
+    """
+
+    def __init__(self, feature_dim: int, action_dim: int, hidden_dim: int = 1024):
+        super().__init__()
+        self.q1 = mlp(feature_dim + action_dim, hidden_dim, 1)
+        self.q2 = mlp(feature_dim + action_dim, hidden_dim, 1)
+        self.apply(weight_init)
+
+    def forward(self, h: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = torch.cat([h, a], dim=-1)
+        return self.q1(x), self.q2(x)

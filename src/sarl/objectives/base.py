@@ -1,0 +1,154 @@
+"""The objective protocol: what a representation method adds to the one SAC learner.
+
+An objective is a ``torch.nn.Module`` that owns its heads (and, if it wants, its own optimizer
+over them), declares what it needs from the replay buffer, and returns ``(loss, metrics)`` given
+a :class:`~sarl.replay.Batch` and an :class:`UpdateContext`. The agent adds the loss to the
+critic loss so the encoder gets one backward pass, then steps the critic optimizer (encoder +
+critic) and each objective's own optimizer.
+
+Adding a method = adding one file with a subclass of :class:`Objective` decorated with
+:func:`register`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import torch
+from torch import nn
+
+from sarl.replay import Batch
+
+
+@dataclass
+class UpdateContext:
+    """What the agent hands each objective during one update.
+
+    Attributes:
+        encoder: the online encoder phi (trainable). ``encoder(obs)``: ``(N, C, H, W)`` uint8 or
+            float -> ``(N, feature_dim)`` float.
+        target_encoder: the EMA encoder (no grad; CURL's key encoder, DBC/targets).
+        actor: the current policy. ``actor(h) -> (mu, log_std)``; see :class:`sarl.nets.Actor`.
+        critic: the online critic heads.
+        augment: ``augment(obs) -> obs`` random shift on ``(N, C, H, W)`` uint8.
+        features: ``(B, feature_dim)`` = ``encoder(augment(batch.obs))``, the SAME pass that feeds
+            the critic loss (with grad). Reuse it rather than encoding ``batch.obs`` again.
+        obs_aug: ``(B, C, H, W)`` uint8, the augmented observations that produced ``features``.
+        step: the agent's update counter.
+        discount: gamma.
+    """
+
+    encoder: nn.Module
+    target_encoder: nn.Module
+    actor: nn.Module
+    critic: nn.Module
+    augment: Callable[[torch.Tensor], torch.Tensor]
+    features: torch.Tensor
+    obs_aug: torch.Tensor
+    step: int
+    discount: float
+
+
+class Objective(nn.Module):
+    """Base class of a representation objective.
+
+    Class attributes a subclass sets:
+        name: registry key (``sar``, ``curl``...).
+        Config: a frozen dataclass of the method's hyperparameters (docstring per field).
+
+    Instance attributes the agent reads:
+        seq_len: T, the length of the windows it needs from the buffer (1 = transitions only).
+            When > 1, ``batch.seq_*`` fields are filled, windows lying wholly inside one episode.
+        weight: multiplier of the returned loss in the encoder's total loss.
+    """
+
+    name: ClassVar[str] = ""
+    Config: ClassVar[type] = type(None)
+
+    def __init__(self, cfg: Any, obs_shape: tuple[int, ...], action_dim: int, feature_dim: int):
+        super().__init__()
+        self.cfg = cfg
+        self.obs_shape = obs_shape
+        self.action_dim = action_dim
+        self.feature_dim = feature_dim
+        self.seq_len: int = 1
+        self.weight: float = 1.0
+
+    def bind(self, agent_modules: dict[str, nn.Module]) -> None:
+        """Called once by the agent after construction with its modules (``encoder``,
+        ``target_encoder``, ``actor``, ``critic``, ``critic_target``). Override to keep
+        references (e.g. SAR's ``reference`` variant trains the actor trunk)."""
+
+    def make_optimizer(self, lr: float) -> torch.optim.Optimizer | None:
+        """The optimizer over this objective's own parameters (``None`` if it has none)."""
+        params = [p for p in self.parameters() if p.requires_grad]
+        return torch.optim.Adam(params, lr=lr) if params else None
+
+    def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, float]]:
+        """Return the scalar loss (graph reaching ``ctx.features`` / encoder and own heads) and a
+        metrics dict whose keys are relative (``mse`` -> logged as ``aux/<name>/mse``)."""
+        raise NotImplementedError
+
+    def after_update(self, ctx: UpdateContext) -> None:
+        """Hook after optimizer steps (e.g. momentum updates). Default: nothing."""
+
+
+_REGISTRY: dict[str, type[Objective]] = {}
+
+
+def register(cls: type[Objective]) -> type[Objective]:
+    """Class decorator adding an objective to the registry under ``cls.name``."""
+    if not cls.name:
+        raise ValueError(f"{cls.__name__} has no name")
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def available_methods() -> list[str]:
+    """All method names: ``drq`` (no objective) plus the registered objectives."""
+    _import_builtin()
+    return ["drq", *sorted(_REGISTRY)]
+
+
+def make_objective(
+    method: str,
+    options: dict[str, Any],
+    obs_shape: tuple[int, ...],
+    action_dim: int,
+    feature_dim: int,
+) -> Objective | None:
+    """Build the objective of ``method`` with ``options`` overriding its Config defaults.
+
+    Returns ``None`` for ``drq``. Raises ``ValueError`` naming the valid methods / fields.
+    """
+    _import_builtin()
+    if method == "drq":
+        if options:
+            raise ValueError(f"method 'drq' takes no method options, got {sorted(options)}")
+        return None
+    if method not in _REGISTRY:
+        raise ValueError(f"unknown method {method!r}; valid methods: {available_methods()}")
+    cls = _REGISTRY[method]
+    names = {f.name for f in dataclasses.fields(cls.Config)}
+    unknown = sorted(set(options) - names)
+    if unknown:
+        raise ValueError(
+            f"unknown option(s) {unknown} for method {method!r}; valid: {sorted(names)}"
+        )
+    cfg = cls.Config(**options)
+    return cls(cfg, obs_shape, action_dim, feature_dim)
+
+
+def _import_builtin() -> None:
+    # Importing the modules registers them; kept lazy so base.py has no import cycle.
+    import importlib
+
+    for mod in ("sar", "cresp", "curl", "dbc"):
+        try:
+            importlib.import_module(f"sarl.objectives.{mod}")
+        except ModuleNotFoundError as e:  # a method file not written yet
+            if e.name != f"sarl.objectives.{mod}":
+                raise
