@@ -82,6 +82,11 @@ class Objective(nn.Module):
         ``target_encoder``, ``actor``, ``critic``, ``critic_target``). Override to keep
         references (e.g. SAR's ``reference`` variant trains the actor trunk)."""
 
+    def agent_overrides(self) -> dict[str, Any]:
+        """AgentConfig fields this method's variant requires (e.g. SAR ``reference`` uses
+        ``{"updates_per_step": 2}``). The trainer applies them unless the user set the field."""
+        return {}
+
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer | None:
         """The optimizer over this objective's own parameters (``None`` if it has none)."""
         params = [p for p in self.parameters() if p.requires_grad]
