@@ -160,10 +160,8 @@ class TrainConfig:
     """Seed of environment, networks, replay sampling and backgrounds."""
     frames: int = 500_000
     """Environment frames to train for (agent steps x action repeat)."""
-    seed_frames: int | None = None
-    """Frames of uniformly random actions before updates start; ``None`` = 1000 agent steps."""
     seed_steps: int = 1000
-    """Agent steps of random actions before updates start (used when ``seed_frames`` is None)."""
+    """Agent steps of uniformly random actions before updates start (driving preset: 100)."""
     eval_every_frames: int = 10_000
     """Evaluate every this many frames (and once at the end)."""
     eval_episodes: int = 10

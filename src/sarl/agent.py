@@ -1,0 +1,292 @@
+"""The one learner: SAC from pixels with DrQ augmentation, plus an optional objective.
+
+Per update (SPEC §1, ../shared/ARCHITECTURE.md "Data flow"):
+
+1. ``obs_m = aug(obs)`` for m < M, ``next_k = aug(next_obs)`` for k < K (random shift on uint8).
+2. Critic target (no grad), averaged over the K augmentations (DrQ eq. 3):
+   ``y = r + gamma * not_done * mean_k[min_i Qtarg_i(h'_k, a'_k) - alpha * log pi(a'_k | h'_k)]``
+   with ``h'_k = target_encoder(next_k)`` for the target heads and ``a'_k ~ pi(. | encoder(next_k))``.
+3. Critic loss, averaged over the M augmentations: ``mean_m sum_i (Q_i(encoder(obs_m), a) - y)^2``.
+4. Objective loss on the SAME features ``encoder(obs_0)``; ``total = critic + weight * aux``;
+   one backward; step the critic optimizer (encoder + Q heads) and the objective's optimizer.
+5. Every ``actor_update_freq`` updates: actor and temperature on the DETACHED ``encoder(obs_0)``
+   (the actor loss reaches neither encoder nor critic: its gradient is taken w.r.t. the actor's
+   parameters only).
+6. Every ``critic_target_update_freq`` updates: EMA of Q heads (tau 0.01) and encoder (tau 0.05).
+
+Precision: ``fp32`` is exact; ``bf16`` runs the forward passes under bf16 autocast (losses and
+optimizer state stay fp32). ``channels_last`` changes only the memory layout.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Iterator
+from contextlib import nullcontext
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from sarl.augment import random_shift
+from sarl.config import AgentConfig
+from sarl.nets import Actor, Critic, Encoder
+from sarl.objectives.base import Objective, UpdateContext
+from sarl.replay import Batch
+
+
+class NonFiniteLossError(RuntimeError):
+    """A loss became NaN or infinite; the update was not applied."""
+
+
+def resolve_device(device: str) -> torch.device:
+    """``auto`` -> CUDA when available else CPU; otherwise ``torch.device(device)`` (validated)."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        d = torch.device(device)
+    except RuntimeError as e:
+        raise ValueError(f"unknown device {device!r}; use auto, cpu, cuda or cuda:N") from e
+    if d.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r} asked for but CUDA is not available here; use cpu or auto")
+    return d
+
+
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """``target <- (1 - tau) * target + tau * source`` for every parameter (buffers copied)."""
+    with torch.no_grad():
+        tp = list(target.parameters())
+        sp = list(source.parameters())
+        torch._foreach_lerp_(tp, sp, tau)
+        for tb, sb in zip(target.buffers(), source.buffers(), strict=True):
+            tb.copy_(sb)
+
+
+class SACAgent(nn.Module):
+    """SAC + DrQ learner holding an encoder shared by actor and critic and at most one objective.
+
+    Args:
+        obs_shape: ``(C, H, W)`` of stacked uint8 observations.
+        action_dim: size of the action vector (actions in [-1, 1]).
+        cfg: the learner's hyperparameters.
+        objective: a representation objective (``None`` = DrQ).
+        device: where the networks live.
+    """
+
+    def __init__(self, obs_shape: tuple[int, int, int], action_dim: int, cfg: AgentConfig,
+                 objective: Objective | None = None, device: torch.device | str = "cpu"):
+        super().__init__()
+        self.cfg = cfg
+        self.obs_shape = tuple(obs_shape)
+        self.action_dim = action_dim
+        self.device = torch.device(device)
+        self.encoder = Encoder(self.obs_shape, cfg.feature_dim, cfg.num_filters)
+        self.actor = Actor(cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.log_std_min, cfg.log_std_max)
+        self.critic = Critic(cfg.feature_dim, action_dim, cfg.hidden_dim)
+        self.target_encoder = copy.deepcopy(self.encoder)
+        self.critic_target = copy.deepcopy(self.critic)
+        for p in [*self.target_encoder.parameters(), *self.critic_target.parameters()]:
+            p.requires_grad_(False)
+        self.log_alpha = nn.Parameter(torch.tensor(math.log(cfg.init_temperature)))
+        self.target_entropy = -float(action_dim)
+        self.objective = objective
+        self.to(self.device)
+        if cfg.channels_last:
+            for enc in (self.encoder, self.target_encoder):
+                enc.to(memory_format=torch.channels_last)
+        if objective is not None:
+            objective.bind({
+                "encoder": self.encoder, "target_encoder": self.target_encoder, "actor": self.actor,
+                "critic": self.critic, "critic_target": self.critic_target,
+            })
+        self.critic_opt = torch.optim.Adam([*self.encoder.parameters(), *self.critic.parameters()], lr=cfg.lr)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr, betas=(cfg.alpha_beta1, 0.999))
+        self.objective_opt = objective.make_optimizer(cfg.lr) if objective is not None else None
+        self.num_updates = 0
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def alpha(self) -> torch.Tensor:
+        """Current temperature ``exp(log_alpha)``."""
+        return self.log_alpha.exp()
+
+    @property
+    def seq_len(self) -> int:
+        """Window length the objective needs from the buffer (1 without objective)."""
+        return self.objective.seq_len if self.objective is not None else 1
+
+    def _autocast(self):
+        if self.cfg.precision == "bf16":
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return nullcontext()
+
+    def _prep(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.cfg.channels_last:
+            obs = obs.contiguous(memory_format=torch.channels_last)
+        return obs
+
+    def augment(self, obs: torch.Tensor) -> torch.Tensor:
+        """Random shift of ``(N, C, H, W)`` uint8 by up to ``aug_pad`` pixels."""
+        return random_shift(obs, self.cfg.aug_pad)
+
+    def encode(self, obs: torch.Tensor, target: bool = False) -> torch.Tensor:
+        """``(N, C, H, W)`` uint8 -> ``(N, feature_dim)`` float32 with the online/target encoder."""
+        enc = self.target_encoder if target else self.encoder
+        with self._autocast():
+            h = enc(self._prep(obs))
+        return h.float()
+
+    # ------------------------------------------------------------------ acting
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """Action for one observation ``(C, H, W)`` uint8 -> ``(A,)`` float32 in [-1, 1]."""
+        o = torch.as_tensor(obs, device=self.device).unsqueeze(0)
+        with self._autocast():
+            action, _, mean = self.actor.sample(self.encoder(self._prep(o)).float(), deterministic)
+        return (mean if deterministic else action)[0].float().cpu().numpy()
+
+    # ------------------------------------------------------------------ updating
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One gradient update on ``batch`` (on this agent's device). Returns namespaced metrics.
+
+        Raises:
+            NonFiniteLossError: a loss is NaN/inf (nothing was stepped).
+        """
+        cfg = self.cfg
+        metrics: dict[str, float] = {}
+        obs_aug = [self.augment(batch.obs) for _ in range(cfg.aug_m)]
+
+        # --- critic target, averaged over K augmentations of the next observation (DrQ)
+        nxt = torch.cat([self.augment(batch.next_obs) for _ in range(cfg.aug_k)])
+        target_q = self.target_q(batch.reward, batch.not_done, nxt)
+
+        # --- critic loss over M augmentations; one encoder pass for all of them
+        with self._autocast():
+            h_all = self.encoder(self._prep(torch.cat(obs_aug))).float()
+            q1, q2 = self.critic(h_all, batch.action.repeat(cfg.aug_m, 1))
+        q1, q2 = q1.float().view(cfg.aug_m, -1), q2.float().view(cfg.aug_m, -1)
+        critic_loss = (F.mse_loss(q1, target_q.expand_as(q1)) + F.mse_loss(q2, target_q.expand_as(q2)))
+        features = h_all[: batch.obs.shape[0]]
+        total = critic_loss
+        metrics["train/critic_loss"] = critic_loss
+        metrics["train/q"] = q1.mean()
+
+        aux_loss = None
+        if self.objective is not None:
+            ctx = UpdateContext(
+                encoder=self.encoder, target_encoder=self.target_encoder, actor=self.actor,
+                critic=self.critic, augment=self.augment, features=features, obs_aug=obs_aug[0],
+                step=self.num_updates, discount=cfg.discount,
+            )
+            with self._autocast():
+                aux_loss, aux_metrics = self.objective.loss(batch, ctx)
+            aux_loss = aux_loss.float()
+            total = total + self.objective.weight * aux_loss
+            name = self.objective.name
+            metrics[f"aux/{name}/loss"] = aux_loss
+            for k, v in aux_metrics.items():
+                metrics[f"aux/{name}/{k}"] = v
+
+        loss_keys = ["train/critic_loss"]
+        if aux_loss is not None:
+            loss_keys.append(f"aux/{self.objective.name}/loss")
+        _check_finite(metrics, tuple(loss_keys))
+        self.critic_opt.zero_grad(set_to_none=True)
+        if self.objective_opt is not None:
+            self.objective_opt.zero_grad(set_to_none=True)
+        total.backward()
+        self.critic_opt.step()
+        if self.objective_opt is not None:
+            self.objective_opt.step()
+        if self.objective is not None:
+            self.objective.after_update(ctx)
+
+        # --- actor and temperature on detached features
+        if self.num_updates % cfg.actor_update_freq == 0:
+            metrics.update(self._update_actor(features.detach()))
+
+        if self.num_updates % cfg.critic_target_update_freq == 0:
+            soft_update(self.critic_target, self.critic, cfg.critic_tau)
+            soft_update(self.target_encoder, self.encoder, cfg.encoder_tau)
+        self.num_updates += 1
+        return {k: float(v.detach()) if torch.is_tensor(v) else float(v) for k, v in metrics.items()}
+
+    @torch.no_grad()
+    def target_q(self, reward: torch.Tensor, not_done: torch.Tensor, next_aug: torch.Tensor) -> torch.Tensor:
+        """DrQ target ``(B,)`` from K augmentations of the next observation stacked as ``(K*B, C, H, W)``:
+        ``r + gamma * not_done * mean_k[min_i Qtarg_i(h'_k, a'_k) - alpha * log pi(a'_k | .)]``."""
+        k = next_aug.shape[0] // reward.shape[0]
+        with self._autocast():
+            h_next = self.encoder(self._prep(next_aug)).float()
+            h_next_t = self.target_encoder(self._prep(next_aug)).float()
+            a_next, logp_next, _ = self.actor.sample(h_next)
+            tq1, tq2 = self.critic_target(h_next_t, a_next.float())
+        tv = torch.min(tq1, tq2).float() - self.alpha.detach() * logp_next.float()
+        tv = tv.view(k, -1).mean(0)
+        return reward + self.cfg.discount * not_done * tv
+
+    def _update_actor(self, h: torch.Tensor) -> dict[str, torch.Tensor]:
+        with self._autocast():
+            action, logp, _ = self.actor.sample(h)
+            q1, q2 = self.critic(h, action.float())
+        logp = logp.float()
+        q = torch.min(q1, q2).float()
+        actor_loss = (self.alpha.detach() * logp - q).mean()
+        alpha_loss = (self.alpha * (-logp - self.target_entropy).detach()).mean()
+        _check_finite({"train/actor_loss": actor_loss, "train/alpha_loss": alpha_loss},
+                      ("train/actor_loss", "train/alpha_loss"))
+        # Gradient w.r.t. the actor's parameters ONLY: encoder and critic get nothing from this loss.
+        actor_params = [p for p in self.actor.parameters() if p.requires_grad]
+        grads = torch.autograd.grad(actor_loss, actor_params)
+        for p, g in zip(actor_params, grads, strict=True):
+            p.grad = g
+        self.actor_opt.step()
+        self.actor_opt.zero_grad(set_to_none=True)
+        self.alpha_opt.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.alpha_opt.step()
+        return {"train/actor_loss": actor_loss.detach(), "train/alpha_loss": alpha_loss.detach(),
+                "train/alpha": self.alpha.detach(), "train/entropy": -logp.mean().detach()}
+
+    # ------------------------------------------------------------------ state
+    def optimizers(self) -> Iterator[tuple[str, torch.optim.Optimizer]]:
+        """``(name, optimizer)`` pairs, in a fixed order (for checkpoints)."""
+        yield "critic_opt", self.critic_opt
+        yield "actor_opt", self.actor_opt
+        yield "alpha_opt", self.alpha_opt
+        if self.objective_opt is not None:
+            yield "objective_opt", self.objective_opt
+
+    def full_state_dict(self) -> dict[str, Any]:
+        """Modules, optimizers and the update counter (tensors and plain Python only)."""
+        return {
+            "model": self.state_dict(),
+            "optimizers": {name: opt.state_dict() for name, opt in self.optimizers()},
+            "num_updates": self.num_updates,
+        }
+
+    def load_full_state_dict(self, state: dict[str, Any]) -> None:
+        """Inverse of :meth:`full_state_dict`."""
+        self.load_state_dict(state["model"])
+        opts = dict(self.optimizers())
+        missing = set(opts) ^ set(state["optimizers"])
+        if missing:
+            raise ValueError(f"checkpoint optimizers {sorted(state['optimizers'])} do not match "
+                             f"this agent's {sorted(opts)} (different method?)")
+        for name, opt in opts.items():
+            opt.load_state_dict(state["optimizers"][name])
+        self.num_updates = int(state["num_updates"])
+
+
+def _check_finite(metrics: dict[str, Any], keys: tuple[str, ...]) -> None:
+    bad = [k for k in keys if not torch.isfinite(torch.as_tensor(metrics[k])).all()]
+    if bad:
+        vals = {k: float(metrics[k]) for k in bad}
+        raise NonFiniteLossError(
+            f"non-finite loss {vals}; the update was not applied. Try a lower learning rate "
+            f"(agent.lr), fp32 precision, or check the rewards/observations."
+        )

@@ -1,0 +1,84 @@
+"""Small loggers: append-only CSV that grows its header, optional TensorBoard."""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+
+class CSVLog:
+    """Appends one row per :meth:`write`; when a row brings new columns the file is rewritten once
+    (atomically) with the wider header, earlier rows leaving those cells empty."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.fields: list[str] = []
+        if self.path.exists() and self.path.stat().st_size > 0:
+            with self.path.open(newline="") as f:
+                self.fields = next(csv.reader(f), [])
+
+    def rows(self) -> list[dict[str, str]]:
+        """All rows as dicts of strings."""
+        if not self.path.exists():
+            return []
+        with self.path.open(newline="") as f:
+            return list(csv.DictReader(f))
+
+    def write(self, row: dict[str, Any]) -> None:
+        """Append ``row`` (values formatted with ``repr`` for floats' full precision)."""
+        new = [k for k in row if k not in self.fields]
+        if new:
+            self._rewrite(self.rows(), self.fields + new)
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, self.fields).writerow({k: _fmt(v) for k, v in row.items()})
+            f.flush()
+
+    def truncate_after(self, step: int) -> int:
+        """Drop rows whose ``step`` column exceeds ``step`` (used on resume). Returns rows dropped."""
+        rows = self.rows()
+        keep = [r for r in rows if r.get("step", "") == "" or int(float(r["step"])) <= step]
+        if len(keep) != len(rows):
+            self._rewrite(keep, self.fields)
+        return len(rows) - len(keep)
+
+    def _rewrite(self, rows: Iterable[dict[str, Any]], fields: list[str]) -> None:
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            w = csv.DictWriter(f, fields)
+            w.writeheader()
+            for r in rows:
+                w.writerow(r)
+        os.replace(tmp, self.path)
+        self.fields = list(fields)
+
+
+def _fmt(v: Any) -> Any:
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, bool):
+        return int(v)
+    return v
+
+
+class TensorBoardLog:
+    """Scalars to TensorBoard under ``RUN_DIR/tb`` (needs the ``tensorboard`` extra)."""
+
+    def __init__(self, log_dir: str | os.PathLike):
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError as e:  # pragma: no cover - depends on the extra
+            raise RuntimeError("tensorboard logging needs the extra: pip install 'sarl[tensorboard]'") from e
+        self.writer = SummaryWriter(str(log_dir))
+
+    def write(self, row: dict[str, Any], frame: int) -> None:
+        """Log every numeric value of ``row`` at x = ``frame``."""
+        for k, v in row.items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and k not in ("frame", "step"):
+                self.writer.add_scalar(k, v, frame)
+
+    def close(self) -> None:
+        """Flush and close the event file."""
+        self.writer.close()

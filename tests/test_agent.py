@@ -1,0 +1,187 @@
+"""The learner: augmentation, DrQ target, gradient isolation, save/load, NaN handling."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from sarl.agent import NonFiniteLossError, SACAgent
+from sarl.augment import random_shift
+from sarl.checkpoint import load_checkpoint, save_checkpoint
+from sarl.config import AgentConfig
+from sarl.replay import Batch
+
+OBS = (9, 20, 20)
+A = 2
+SMALL = AgentConfig(hidden_dim=32, batch_size=8, num_filters=8)
+
+
+def make_batch(b: int = 8, seed: int = 0) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    return Batch(
+        obs=torch.randint(0, 256, (b, *OBS), dtype=torch.uint8, generator=g),
+        action=torch.rand(b, A, generator=g) * 2 - 1,
+        reward=torch.rand(b, generator=g),
+        not_done=torch.ones(b),
+        next_obs=torch.randint(0, 256, (b, *OBS), dtype=torch.uint8, generator=g),
+        index=torch.arange(b),
+    )
+
+
+def test_random_shift_equals_replicate_pad_and_crop():
+    x = torch.randint(0, 256, (5, 3, 7, 9), dtype=torch.uint8)
+    shifts = torch.tensor([[-4, 0], [4, 4], [0, -3], [2, -4], [0, 0]])
+    out = random_shift(x, 4, shifts=shifts)
+    padded = F.pad(x.float(), (4, 4, 4, 4), mode="replicate")
+    for n, (dy, dx) in enumerate(shifts.tolist()):
+        crop = padded[n, :, 4 + dy: 4 + dy + 7, 4 + dx: 4 + dx + 9]
+        assert torch.equal(out[n].float(), crop)
+    assert out.dtype == torch.uint8
+    # random offsets stay within the pad: every output row/col exists in the padded image.
+    r = random_shift(x, 2)
+    assert r.shape == x.shape
+
+
+def test_drq_target_averages_over_augmentations():
+    torch.manual_seed(0)
+    agent = SACAgent(OBS, A, AgentConfig(hidden_dim=32, num_filters=8, log_std_min=-30.0, log_std_max=-30.0))
+    with torch.no_grad():
+        agent.log_alpha.fill_(-200.0)  # alpha ~ 0 and std ~ 0: the target is deterministic
+    b = make_batch()
+    aug1 = random_shift(b.next_obs, 4, shifts=torch.full((8, 2), 3))
+    aug2 = random_shift(b.next_obs, 4, shifts=torch.full((8, 2), -3))
+
+    def v(obs):
+        with torch.no_grad():
+            h = agent.encoder(obs)
+            a = torch.tanh(agent.actor(h)[0])
+            q1, q2 = agent.critic_target(agent.target_encoder(obs), a)
+            return torch.min(q1, q2).squeeze(1)
+
+    y = agent.target_q(b.reward, b.not_done, torch.cat([aug1, aug2]))
+    expected = b.reward + 0.99 * (v(aug1) + v(aug2)) / 2
+    torch.testing.assert_close(y, expected, rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(y, b.reward + 0.99 * v(aug1))  # the second view matters
+    # not_done = 0 leaves the reward only
+    y0 = agent.target_q(b.reward, torch.zeros(8), torch.cat([aug1, aug2]))
+    torch.testing.assert_close(y0, b.reward)
+
+
+def _params(m):
+    return [p.detach().clone() for p in m.parameters()]
+
+
+def _changed(before, m):
+    return [not torch.equal(a, p) for a, p in zip(before, m.parameters(), strict=True)]
+
+
+def test_actor_loss_reaches_neither_encoder_nor_critic():
+    torch.manual_seed(1)
+    agent = SACAgent(OBS, A, SMALL)
+    h = agent.encode(make_batch().obs).detach().requires_grad_(False)
+    enc, cri, act = _params(agent.encoder), _params(agent.critic), _params(agent.actor)
+    agent.zero_grad(set_to_none=True)
+    agent._update_actor(h)
+    assert all(p.grad is None for p in agent.encoder.parameters())
+    assert all(p.grad is None for p in agent.critic.parameters())
+    assert not any(_changed(enc, agent.encoder)) and not any(_changed(cri, agent.critic))
+    assert all(_changed(act, agent.actor))
+
+
+def test_critic_loss_reaches_encoder_and_critic_not_actor():
+    torch.manual_seed(2)
+    agent = SACAgent(OBS, A, SMALL)
+    agent.num_updates = 1  # an odd update: no actor step, no target EMA
+    enc, cri, act = _params(agent.encoder), _params(agent.critic), _params(agent.actor)
+    tenc = _params(agent.target_encoder)
+    m = agent.update(make_batch())
+    assert all(_changed(enc, agent.encoder)), "critic loss must train every encoder parameter"
+    assert all(_changed(cri, agent.critic))
+    assert not any(_changed(act, agent.actor))
+    assert not any(_changed(tenc, agent.target_encoder))
+    assert "train/actor_loss" not in m and m["train/critic_loss"] > 0
+    m = agent.update(make_batch(seed=1))  # even update: actor + EMA
+    assert "train/actor_loss" in m and math.isclose(m["train/alpha"], agent.alpha.item(), rel_tol=1e-6)
+    assert all(_changed(act, agent.actor)) and all(_changed(tenc, agent.target_encoder))
+
+
+def test_ema_rates():
+    torch.manual_seed(3)
+    agent = SACAgent(OBS, A, SMALL)
+    with torch.no_grad():
+        for p in agent.critic.parameters():
+            p.add_(1.0)
+        for p in agent.encoder.parameters():
+            p.add_(1.0)
+    tc, te = _params(agent.critic_target), _params(agent.target_encoder)
+    from sarl.agent import soft_update
+
+    soft_update(agent.critic_target, agent.critic, 0.01)
+    soft_update(agent.target_encoder, agent.encoder, 0.05)
+    for old, p, src in zip(tc, agent.critic_target.parameters(), agent.critic.parameters(), strict=True):
+        torch.testing.assert_close(p, 0.99 * old + 0.01 * src)
+    for old, p, src in zip(te, agent.target_encoder.parameters(), agent.encoder.parameters(), strict=True):
+        torch.testing.assert_close(p, 0.95 * old + 0.05 * src)
+
+
+def test_save_load_same_actions_and_same_next_update(tmp_path):
+    torch.manual_seed(4)
+    a = SACAgent(OBS, A, SMALL)
+    for i in range(3):
+        a.update(make_batch(seed=i))
+    save_checkpoint(tmp_path / "c.pt", {"agent": a.full_state_dict()})
+    torch.manual_seed(123)
+    b = SACAgent(OBS, A, SMALL)
+    b.load_full_state_dict(load_checkpoint(tmp_path / "c.pt")["agent"])
+    obs = make_batch(seed=9).obs[0].numpy()
+    assert (a.act(obs, deterministic=True) == b.act(obs, deterministic=True)).all()
+    batch = make_batch(seed=10)
+    torch.manual_seed(7)
+    ma = a.update(batch)
+    torch.manual_seed(7)
+    mb = b.update(batch)
+    assert ma == mb
+    for pa, pb in zip(a.parameters(), b.parameters(), strict=True):
+        assert torch.equal(pa, pb)
+    # optimizer state restored too (Adam step counts)
+    assert a.critic_opt.state_dict()["state"][0]["step"] == b.critic_opt.state_dict()["state"][0]["step"]
+
+
+def test_checkpoint_loads_with_weights_only_and_rejects_garbage(tmp_path):
+    a = SACAgent(OBS, A, SMALL)
+    save_checkpoint(tmp_path / "c.pt", {"agent": a.full_state_dict()})
+    torch.load(tmp_path / "c.pt", weights_only=True)
+    (tmp_path / "bad.pt").write_bytes(b"\x00garbage")
+    with pytest.raises(ValueError, match="corrupt"):
+        load_checkpoint(tmp_path / "bad.pt")
+    with pytest.raises(FileNotFoundError):
+        load_checkpoint(tmp_path / "none.pt")
+
+
+def test_nan_loss_raises_and_applies_nothing():
+    agent = SACAgent(OBS, A, SMALL)
+    b = make_batch()
+    b.reward[0] = float("nan")
+    before = _params(agent)
+    with pytest.raises(NonFiniteLossError, match="non-finite"):
+        agent.update(b)
+    assert not any(_changed(before, agent))
+    assert agent.num_updates == 0
+
+
+def test_bf16_fast_path_matches_fp32_losses():
+    torch.manual_seed(5)
+    exact = SACAgent(OBS, A, SMALL)
+    fast = SACAgent(OBS, A, AgentConfig(hidden_dim=32, batch_size=8, num_filters=8, precision="bf16",
+                                        channels_last=True))
+    fast.load_full_state_dict(exact.full_state_dict())
+    b = make_batch()
+    torch.manual_seed(8)
+    me = exact.update(b)
+    torch.manual_seed(8)
+    mf = fast.update(b)
+    for k in ("train/critic_loss", "train/actor_loss", "train/q"):
+        assert math.isclose(me[k], mf[k], rel_tol=0.05, abs_tol=0.02), (k, me[k], mf[k])
