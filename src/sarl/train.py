@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from sarl.agent import NonFiniteLossError, SACAgent, resolve_device
+from sarl.allocator import tune_allocator
 from sarl.checkpoint import (
     CHECKPOINT_NAME,
     REPLAY_NAME,
@@ -224,6 +225,7 @@ class _Trainer:
 
         self.cfg, self.run_dir = cfg, run_dir
         prepare_run_dir(run_dir, cfg, resume)
+        tune_allocator()
         if cfg.num_threads:
             torch.set_num_threads(cfg.num_threads)
         self.device = resolve_device(cfg.device)
