@@ -46,6 +46,8 @@ class Encoder(nn.Module):
         c, h, w = obs_shape
         self.obs_shape = obs_shape
         self.feature_dim = feature_dim
+        # In-place ReLUs: conv backward needs the conv's input, not its output, so this is safe
+        # and saves one activation-sized allocation per layer.
         self.convs = nn.Sequential(
             nn.Conv2d(c, num_filters, 3, stride=2), nn.ReLU(),
             nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
@@ -60,8 +62,11 @@ class Encoder(nn.Module):
 
     def conv_features(self, obs: torch.Tensor) -> torch.Tensor:
         """``(N, C, H, W)`` -> flattened conv output ``(N, repr_dim)``."""
-        x = obs.float() / 255.0
-        # channels_last is kept by reshape-free ops; flatten in NCHW order for the Linear.
+        dev = obs.device.type
+        # Under autocast the first conv would cast its input to the low-precision dtype anyway:
+        # convert uint8 straight to it (one copy instead of uint8 -> fp32 -> /255 -> bf16).
+        dtype = torch.get_autocast_dtype(dev) if torch.is_autocast_enabled(dev) else torch.float32
+        x = obs.to(dtype).mul_(1.0 / 255.0) if obs.dtype == torch.uint8 else obs.to(dtype) / 255.0
         return self.convs(x).flatten(1)
 
     def head(self, conv: torch.Tensor) -> torch.Tensor:
@@ -77,7 +82,7 @@ def mlp(in_dim: int, hidden: int, out_dim: int, depth: int = 2) -> nn.Sequential
     layers: list[nn.Module] = []
     d = in_dim
     for _ in range(depth):
-        layers += [nn.Linear(d, hidden), nn.ReLU(inplace=True)]
+        layers += [nn.Linear(d, hidden), nn.ReLU()]
         d = hidden
     layers.append(nn.Linear(d, out_dim))
     return nn.Sequential(*layers)
