@@ -1,0 +1,106 @@
+"""Every objective inside the real learner (sarl.agent.SACAgent) on a tiny replay buffer."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from sarl.agent import SACAgent
+from sarl.config import AgentConfig, TrainConfig
+from sarl.objectives.base import make_objective
+from sarl.replay import ReplayBuffer
+from sarl.train import build_agent
+
+OBS = (9, 16, 16)
+A = 2
+TINY = AgentConfig(hidden_dim=16, num_filters=4, feature_dim=8, batch_size=6)
+CASES = {
+    "sar-paper": ("sar", {"hidden_dim": 16, "num_theta": 8}),
+    "sar-reference": ("sar", {"variant": "reference", "hidden_dim": 16, "num_theta": 8}),
+    "cresp": ("cresp", {"hidden_dim": 16, "num_theta": 8}),
+    "curl": ("curl", {}),
+    "dbc": ("dbc", {"transition_width": 16, "reward_width": 16}),
+}
+
+
+def tiny_buffer(seed: int = 0) -> ReplayBuffer:
+    """Three episodes of 9, 4 and 12 transitions (the 4-transition one holds no 5-step window)."""
+    rng = np.random.default_rng(seed)
+    buf = ReplayBuffer(200, OBS, A, frame_stack=3, seed=seed)
+    for length in (9, 4, 12):
+        buf.add_first(rng.integers(0, 256, OBS, dtype=np.uint8))
+        for k in range(length):
+            buf.add(rng.uniform(-1, 1, A), float(rng.uniform()), rng.integers(0, 256, OBS, dtype=np.uint8),
+                    terminated=(k == length - 1))
+    return buf
+
+
+def _agent(method: str, options: dict) -> SACAgent:
+    torch.manual_seed(0)
+    obj = make_objective(method, options, OBS, A, TINY.feature_dim)
+    return SACAgent(OBS, A, TINY, obj)
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_one_update_with_each_method(case):
+    method, options = CASES[case]
+    agent = _agent(method, options)
+    buf = tiny_buffer()
+    t = agent.seq_len
+    batch = buf.sample_sequences(TINY.batch_size, t) if t > 1 else buf.sample(TINY.batch_size)
+    own = [p.detach().clone() for p in agent.objective.parameters() if p.requires_grad]
+    enc = [p.detach().clone() for p in agent.encoder.parameters()]
+    metrics = agent.update(batch)
+    keys = [k for k in metrics if k.startswith(f"aux/{method}/")]
+    assert f"aux/{method}/loss" in keys and len(keys) > 1
+    assert all(math.isfinite(v) for v in metrics.values())
+    assert all(not torch.equal(a, p) for a, p in zip(own, [p for p in agent.objective.parameters()
+                                                             if p.requires_grad], strict=True))
+    assert any(not torch.equal(a, p) for a, p in zip(enc, agent.encoder.parameters(), strict=True))
+    metrics = agent.update(batch)  # second update (no actor step): still finite
+    assert all(math.isfinite(v) for v in metrics.values())
+
+
+def test_reference_sar_steps_the_actor_trunk_through_the_aux_loss():
+    agent = _agent(*CASES["sar-reference"])
+    agent.num_updates = 1  # odd update: no actor step, so only the aux loss moves the actor
+    first = [p.detach().clone() for p in agent.actor.trunk[0].parameters()]
+    rest = [p.detach().clone() for p in agent.actor.trunk[1:].parameters()]
+    agent.update(tiny_buffer().sample_sequences(TINY.batch_size, 5))
+    assert all(not torch.equal(a, p) for a, p in zip(first, agent.actor.trunk[0].parameters(), strict=True))
+    assert all(torch.equal(a, p) for a, p in zip(rest, agent.actor.trunk[1:].parameters(), strict=True))
+
+
+def test_paper_sar_leaves_actor_alone_on_odd_updates():
+    agent = _agent(*CASES["sar-paper"])
+    agent.num_updates = 1
+    before = [p.detach().clone() for p in agent.actor.parameters()]
+    agent.update(tiny_buffer().sample_sequences(TINY.batch_size, 5))
+    assert all(torch.equal(a, p) for a, p in zip(before, agent.actor.parameters(), strict=True))
+
+
+def test_reference_override_reaches_the_agent_config_and_checkpoints_round_trip():
+    method, options = CASES["sar-reference"]
+    cfg = TrainConfig(agent=TINY, method=method, method_options=options)
+    agent = build_agent(cfg, OBS, A, torch.device("cpu"))
+    assert agent.cfg.updates_per_step == 2
+    agent.update(tiny_buffer().sample_sequences(TINY.batch_size, 5))
+    other = build_agent(cfg, OBS, A, torch.device("cpu"))
+    other.load_full_state_dict(agent.full_state_dict())
+    for a, b in zip(agent.state_dict().values(), other.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_every_method_runs_under_the_bf16_fast_path():
+    cfg = dataclasses.replace(TINY, precision="bf16", channels_last=True)
+    buf = tiny_buffer()
+    for method, options in CASES.values():
+        torch.manual_seed(0)
+        agent = SACAgent(OBS, A, cfg, make_objective(method, options, OBS, A, cfg.feature_dim))
+        t = agent.seq_len
+        metrics = agent.update(buf.sample_sequences(6, t) if t > 1 else buf.sample(6))
+        assert all(math.isfinite(v) for v in metrics.values()) and f"aux/{method}/loss" in metrics

@@ -1,0 +1,125 @@
+"""Shared helpers of the objective tests (tiny real networks and a real UpdateContext).
+
+Also checks the helpers themselves and the registry, so the module holds tests of its own.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+
+from sarl.augment import random_shift
+from sarl.nets import Actor, Critic, Encoder
+from sarl.objectives.base import Objective, UpdateContext, available_methods, make_objective
+from sarl.replay import Batch
+
+OBS = (9, 16, 16)
+A = 2
+FEAT = 8
+T = 5
+B = 4
+
+
+@dataclass
+class World:
+    """Real sarl networks on tiny shapes."""
+
+    encoder: Encoder
+    target_encoder: Encoder
+    actor: Actor
+    critic: Critic
+    critic_target: Critic
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        return {"encoder": self.encoder, "target_encoder": self.target_encoder, "actor": self.actor,
+                "critic": self.critic, "critic_target": self.critic_target}
+
+
+def make_world(seed: int = 0) -> World:
+    torch.manual_seed(seed)
+    enc = Encoder(OBS, FEAT, num_filters=4)
+    actor = Actor(FEAT, A, hidden_dim=16)
+    critic = Critic(FEAT, A, hidden_dim=16)
+    # A trainable copy: a test can then prove the key/target path gets no gradient.
+    tenc = copy.deepcopy(enc)
+    return World(enc, tenc, actor, critic, copy.deepcopy(critic))
+
+
+def make_batch(b: int = B, t: int = T, seed: int = 0, overlapping: bool = False) -> Batch:
+    """Windows of ``t`` steps; with ``overlapping`` window i starts at slot i (slots shared)."""
+    g = torch.Generator().manual_seed(seed)
+    n_slots = b + t if overlapping else b * t
+    frames = torch.randint(0, 256, (n_slots + 1, *OBS), dtype=torch.uint8, generator=g)
+    if overlapping:
+        idx = torch.arange(b)[:, None] + torch.arange(t)[None, :]
+    else:
+        idx = torch.arange(b * t).view(b, t)
+    seq_obs = frames[idx]
+    return Batch(
+        obs=seq_obs[:, 0].clone(),
+        action=torch.rand(b, A, generator=g) * 2 - 1,
+        reward=torch.rand(b, generator=g),
+        not_done=torch.ones(b),
+        next_obs=frames[idx[:, 0] + 1].clone(),
+        index=idx[:, 0].clone(),
+        seq_obs=seq_obs,
+        seq_next_obs=frames[idx + 1],
+        seq_action=torch.rand(b, t, A, generator=g) * 2 - 1,
+        seq_reward=torch.rand(b, t, generator=g),
+        seq_not_done=torch.ones(b, t),
+        seq_index=idx,
+        seq_mask=torch.ones(b, t, dtype=torch.bool),
+    )
+
+
+def shift(obs: torch.Tensor) -> torch.Tensor:
+    """A real random shift (DrQ) on uint8 frames."""
+    return random_shift(obs, 2)
+
+
+def make_ctx(world: World, batch: Batch, augment=shift, step: int = 0) -> UpdateContext:
+    obs_aug = augment(batch.obs)
+    return UpdateContext(
+        encoder=world.encoder, target_encoder=world.target_encoder, actor=world.actor,
+        critic=world.critic, augment=augment, features=world.encoder(obs_aug), obs_aug=obs_aug,
+        step=step, discount=0.99,
+    )
+
+
+def build(method: str, options: dict, world: World) -> Objective:
+    obj = make_objective(method, options, OBS, A, FEAT)
+    assert obj is not None
+    obj.bind(world.modules())
+    return obj
+
+
+def grads_none_or_zero(module: torch.nn.Module) -> bool:
+    return all(p.grad is None or not p.grad.any() for p in module.parameters())
+
+
+def grads_all_nonzero(params) -> bool:
+    params = list(params)
+    return bool(params) and all(p.grad is not None and p.grad.abs().sum() > 0 for p in params)
+
+
+# ------------------------------------------------------------------------------------------ tests
+def test_registry_lists_every_method():
+    assert available_methods() == ["drq", "cresp", "curl", "dbc", "sar"]
+    assert make_objective("drq", {}, OBS, A, FEAT) is None
+
+
+def test_unknown_option_names_the_valid_fields():
+    try:
+        make_objective("sar", {"num_thetas": 3}, OBS, A, FEAT)
+    except ValueError as e:
+        assert "num_thetas" in str(e) and "num_theta" in str(e)
+    else:  # pragma: no cover
+        raise AssertionError("unknown option accepted")
+
+
+def test_helper_batch_overlapping_windows_share_slots():
+    b = make_batch(overlapping=True)
+    assert torch.equal(b.seq_obs[0, 1], b.seq_obs[1, 0])
+    assert b.seq_index.unique().numel() == B + T - 1

@@ -1,0 +1,109 @@
+"""CRESP: CF of the discounted reward sequence from stored actions."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from sarl.objectives.cf import cf_target, discounted
+from sarl.objectives.cresp import CRESPConfig, cresp_loss
+from test_objectives_common import (
+    FEAT,
+    A,
+    T,
+    build,
+    grads_all_nonzero,
+    make_batch,
+    make_ctx,
+    make_world,
+)
+
+SMALL = {"hidden_dim": 16, "num_theta": 8}
+
+
+def _zero_output(obj) -> None:
+    with torch.no_grad():
+        obj.predictor.rest[-1].weight.zero_()
+        obj.predictor.rest[-1].bias.zero_()
+
+
+def test_cresp_loss_is_mse_only_on_the_toy():
+    pc = torch.tensor([[1.0, 0.0], [1.0, 1.0]])
+    tc = torch.tensor([[1.0, 0.0], [1.0, -1.0]])
+    loss, parts = cresp_loss(pc, torch.zeros(2, 2), tc, torch.tensor([[1.0, 0.0], [0.0, 1.0]]))
+    torch.testing.assert_close(loss, torch.tensor(1.5))  # 1 (cos) + 0.5 (sin), no cosine term
+    assert "cs" not in parts
+
+
+def test_reward_sequence_target_by_hand():
+    # r = (1, 1, 1, 1, 1), gamma_r = 0.9: r^s = (1, .9, .81, .729, .6561); theta = e_1 + e_3.
+    r = torch.ones(1, 5)
+    rs = discounted(r, 0.9)
+    c, s = cf_target(torch.tensor([[1.0, 0.0, 1.0, 0.0, 0.0]]), rs)
+    torch.testing.assert_close(c, torch.tensor([[math.cos(1.81)]]))
+    torch.testing.assert_close(s, torch.tensor([[math.sin(1.81)]]))
+
+
+def test_zero_predictor_loss_is_one_and_target_uses_rewards():
+    w = make_world()
+    obj = build("cresp", SMALL, w)
+    _zero_output(obj)
+    batch = make_batch()
+    loss, m = obj.loss(batch, make_ctx(w, batch))
+    assert loss.item() == pytest.approx(1.0, abs=1e-5)  # mean(cos^2 + sin^2) with G = 0
+    # With a live predictor the loss depends on the rewards (target) and the stored actions (input).
+    obj = build("cresp", SMALL, w)
+    ctx = make_ctx(w, batch)
+    torch.manual_seed(0)
+    l1, _ = obj.loss(batch, ctx)
+    batch.seq_reward.mul_(3.0)
+    torch.manual_seed(0)
+    l2, _ = obj.loss(batch, ctx)
+    batch.seq_action.uniform_(-1, 1)
+    torch.manual_seed(0)
+    l3, _ = obj.loss(batch, ctx)
+    assert l1.item() != pytest.approx(l2.item(), abs=1e-6)
+    assert l2.item() != pytest.approx(l3.item(), abs=1e-6)
+
+
+def test_stored_actions_not_the_policy():
+    w = make_world()
+    obj = build("cresp", SMALL, w)
+    batch = make_batch()
+    ctx = make_ctx(w, batch)
+    torch.manual_seed(0)
+    l1, _ = obj.loss(batch, ctx)
+    with torch.no_grad():
+        for p in w.actor.parameters():
+            p.add_(1.0)
+    torch.manual_seed(0)
+    l2, _ = obj.loss(batch, ctx)
+    assert l1.item() == pytest.approx(l2.item(), rel=1e-6)
+
+
+def test_gradients_reach_encoder_and_predictor_only():
+    w = make_world()
+    obj = build("cresp", SMALL, w)
+    batch = make_batch()
+    loss, _ = obj.loss(batch, make_ctx(w, batch))
+    loss.backward()
+    assert grads_all_nonzero(w.encoder.parameters())
+    assert grads_all_nonzero(obj.predictor.parameters())
+    for m in (w.actor, w.critic, w.target_encoder):
+        assert all(p.grad is None for p in m.parameters())
+    assert obj.predictor.state_dim == FEAT + T * A and obj.predictor.theta_dim == T
+
+
+def test_code_options_heads_and_infonce():
+    w = make_world()
+    obj = build("cresp", {**SMALL, "num_heads": 7, "top_k": 5, "cosine_loss": "infonce",
+                          "target_scale": math.pi / 2}, w)
+    batch = make_batch()
+    loss, m = obj.loss(batch, make_ctx(w, batch))
+    assert torch.isfinite(loss) and {"mse", "infonce", "infonce_acc"} <= set(m)
+    with pytest.raises(ValueError, match="top_k"):
+        CRESPConfig(num_heads=2, top_k=3)
+    with pytest.raises(ValueError, match="cosine_loss"):
+        CRESPConfig(cosine_loss="cosine")

@@ -1,0 +1,258 @@
+"""SAR: option resolution, current-policy targets, gradient isolation per variant."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from sarl.objectives.base import make_objective
+from sarl.objectives.sar import VARIANTS, SARConfig, recompute_actions, sar_loss
+from test_objectives_common import (
+    FEAT,
+    OBS,
+    A,
+    B,
+    T,
+    build,
+    grads_all_nonzero,
+    make_batch,
+    make_ctx,
+    make_world,
+)
+
+SMALL = {"hidden_dim": 16, "num_theta": 8}
+
+
+# ------------------------------------------------------------------------------ option resolution
+def test_variant_defaults_are_the_spec_table():
+    p = SARConfig().resolved()
+    assert (p.theta_mode, p.target_detach, p.target_scale, p.learn_mu) == ("per_coordinate", True, 1.0, False)
+    assert (p.num_heads, p.top_k, p.cosine_loss, p.aux_trains_actor_trunk) == (1, 1, "cosine", False)
+    assert (p.updates_per_step, p.projection_dim, p.seq_len, p.num_theta) == (1, None, 5, 256)
+    r = SARConfig(variant="reference").resolved()
+    assert (r.theta_mode, r.projection_dim, r.target_detach, r.learn_mu) == ("projected", 5, False, True)
+    assert r.target_scale == pytest.approx(math.pi / 2)
+    assert (r.num_heads, r.top_k, r.cosine_loss, r.temperature) == (7, 5, "infonce", 0.1)
+    assert (r.aux_trains_actor_trunk, r.updates_per_step) == (True, 2)
+    assert r.reward_discount == pytest.approx(0.792)
+    assert set(VARIANTS["paper"]) == set(VARIANTS["reference"])
+
+
+def test_explicit_options_override_the_variant():
+    o = SARConfig(variant="paper", cosine_loss="infonce", num_heads=3).resolved()
+    assert o.cosine_loss == "infonce" and o.theta_mode == "per_coordinate"
+    assert o.num_heads == 3 and o.top_k == 3  # own num_heads without top_k: all heads count
+    o = SARConfig(variant="reference", target_detach=True, aux_trains_actor_trunk=False, top_k=2).resolved()
+    assert o.target_detach and not o.aux_trains_actor_trunk and (o.num_heads, o.top_k) == (7, 2)
+    o = SARConfig(theta_mode="projected").resolved()
+    assert o.projection_dim == 5 and o.target_detach  # paper's detach kept, projection added
+    assert SARConfig(theta_mode="projected", projection_dim=3).resolved().projection_dim == 3
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"variant": "authors"}, "variant"),
+    ({"theta_mode": "flat"}, "theta_mode"),
+    ({"projection_dim": 4}, "projection_dim"),
+    ({"num_heads": 2, "top_k": 3}, "top_k"),
+    ({"cosine_loss": "l2"}, "cosine_loss"),
+    ({"reward_discount": 1.5}, "reward_discount"),
+])
+def test_bad_options_fail_at_construction(bad, match):
+    with pytest.raises(ValueError, match=match):
+        SARConfig(**bad)
+
+
+def test_agent_overrides_follow_the_options():
+    w = make_world()
+    assert build("sar", SMALL, w).agent_overrides() == {}
+    assert build("sar", {**SMALL, "variant": "reference"}, w).agent_overrides() == {"updates_per_step": 2}
+    assert build("sar", {**SMALL, "variant": "reference", "updates_per_step": 1}, w).agent_overrides() == {}
+
+
+# ------------------------------------------------------------------------------ target
+def _constant_policy(actor, value: torch.Tensor) -> None:
+    """Make the actor's mean action tanh(mu) = ``value`` whatever the state."""
+    last = actor.trunk[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias[:A] = torch.atanh(value)
+        last.bias[A:] = 0.0
+
+
+def test_recompute_actions_encodes_each_unique_slot_once():
+    w = make_world()
+    batch = make_batch(overlapping=True)
+    rows = []
+    hook = w.encoder.register_forward_hook(lambda m, i, o: rows.append(o.shape[0]))
+    got = recompute_actions(w.encoder, w.actor, batch.seq_obs, batch.seq_index, deterministic=True)
+    hook.remove()
+    assert rows == [B + T - 1]  # 8 unique slots, not B * T = 20
+    naive = recompute_actions(w.encoder, w.actor, batch.seq_obs, None, deterministic=True)
+    torch.testing.assert_close(got, naive)
+    assert got.shape == (B, T, A) and not got.requires_grad
+
+
+def test_sampled_actions_agree_on_shared_slots():
+    w = make_world()
+    batch = make_batch(overlapping=True)
+    a = recompute_actions(w.encoder, w.actor, batch.seq_obs, batch.seq_index, deterministic=False)
+    assert torch.equal(a[0, 1], a[1, 0])  # slot 1 appears in two windows: one action for it
+    assert (a.abs() < 1).all()
+
+
+def test_target_is_cf_of_the_current_policys_actions():
+    w = make_world()
+    obj = build("sar", {**SMALL, "action_mode": "mean", "num_theta": 16}, w)
+    batch = make_batch()
+    act = torch.tensor([0.5, -0.25])
+    _constant_policy(w.actor, act)
+    ctx = make_ctx(w, batch)
+    torch.manual_seed(3)
+    _, m = obj.loss(batch, ctx)
+    # By hand: every window's a^s is (0.5, -0.25) repeated T times, theta ~ N(0, 1) of T*|A| dims
+    # is the first draw after the seed (the mean action uses no randomness).
+    torch.manual_seed(3)
+    theta = torch.randn(16, T * A)
+    expected = torch.cos(theta @ act.repeat(T)).mean()
+    assert m["target_cos_mean"] == pytest.approx(float(expected), rel=1e-5)
+    # The stored actions play no part; the policy does.
+    batch.seq_action.uniform_(-1, 1)
+    torch.manual_seed(3)
+    _, m2 = obj.loss(batch, ctx)
+    assert m2["target_cos_mean"] == pytest.approx(m["target_cos_mean"], rel=1e-6)
+    _constant_policy(w.actor, torch.tensor([-0.9, 0.3]))
+    torch.manual_seed(3)
+    _, m3 = obj.loss(batch, ctx)
+    assert abs(m3["target_cos_mean"] - m["target_cos_mean"]) > 1e-3
+
+
+def test_changing_actor_weights_changes_the_target_and_the_loss():
+    w = make_world()
+    obj = build("sar", SMALL, w)
+    batch = make_batch()
+    ctx = make_ctx(w, batch)
+    torch.manual_seed(5)
+    l1, m1 = obj.loss(batch, ctx)
+    with torch.no_grad():
+        for p in w.actor.parameters():
+            p.add_(0.5 * torch.randn_like(p))
+    torch.manual_seed(5)
+    l2, m2 = obj.loss(batch, ctx)
+    assert m1["target_cos_mean"] != pytest.approx(m2["target_cos_mean"], abs=1e-4)
+    assert l1.item() != pytest.approx(l2.item(), abs=1e-5)
+
+
+def test_zero_predictor_gives_hand_computed_paper_loss():
+    # G == 0: MSE_cos + MSE_sin = mean(cos^2 + sin^2) = 1, and cos_sim(0, Y) = 0 -> L_CS = 1.
+    w = make_world()
+    obj = build("sar", SMALL, w)
+    with torch.no_grad():
+        obj.predictor.rest[-1].weight.zero_()
+        obj.predictor.rest[-1].bias.zero_()
+    batch = make_batch()
+    loss, m = obj.loss(batch, make_ctx(w, batch))
+    assert loss.item() == pytest.approx(2.0, abs=1e-5)
+    assert m["mse"] == pytest.approx(1.0, abs=1e-5) and m["cs"] == pytest.approx(1.0, abs=1e-5)
+    # Reference scale: MSE = (pi/2)^2 per head, 5 heads counted.
+    ref = build("sar", {**SMALL, "variant": "reference", "target_detach": True}, w)
+    with torch.no_grad():
+        ref.predictor.rest[-1].weight.zero_()
+        ref.predictor.rest[-1].bias.zero_()
+    _, mr = ref.loss(batch, make_ctx(w, batch))
+    assert mr["mse"] == pytest.approx(5 * (math.pi / 2) ** 2, rel=1e-5)
+
+
+def test_sar_loss_is_the_cf_loss_on_the_toy():
+    pc = torch.tensor([[1.0, 0.0], [1.0, 1.0]])
+    tc = torch.tensor([[1.0, 0.0], [1.0, -1.0]])
+    loss, _ = sar_loss(pc, torch.zeros(2, 2), tc, torch.tensor([[1.0, 0.0], [0.0, 1.0]]))
+    torch.testing.assert_close(loss, torch.tensor(2.0))  # 1 + 0.5 (MSE) + 0.5 (eq 12)
+
+
+def test_masked_steps_do_not_matter():
+    w = make_world()
+    obj = build("sar", SMALL, w)
+    batch = make_batch()
+    batch.seq_mask[:, 3:] = False
+    ctx = make_ctx(w, batch)
+    torch.manual_seed(1)
+    l1, _ = obj.loss(batch, ctx)
+    batch.seq_reward[:, 3:] = 100.0
+    batch.seq_obs[:, 3:] = 0
+    torch.manual_seed(1)
+    l2, _ = obj.loss(batch, ctx)
+    assert l1.item() == pytest.approx(l2.item(), rel=1e-6)
+
+
+# ------------------------------------------------------------------------------ gradients
+def _backward(obj, w, batch):
+    for m in (w.encoder, w.target_encoder, w.actor, w.critic, obj):
+        m.zero_grad(set_to_none=True)
+    loss, _ = obj.loss(batch, make_ctx(w, batch))
+    loss.backward()
+
+
+def test_paper_gradients_reach_encoder_and_own_heads_only():
+    w = make_world()
+    obj = build("sar", SMALL, w)
+    _backward(obj, w, make_batch())
+    assert grads_all_nonzero(w.encoder.parameters())
+    assert grads_all_nonzero(obj.predictor.parameters())
+    assert grads_all_nonzero([*obj.theta_embed.parameters(), *obj.reward_embed.parameters()])
+    assert obj.theta_mu.grad is None and not obj.theta_mu.requires_grad  # theta ~ N(0, 1), fixed
+    assert obj.action_proj is None
+    for m in (w.actor, w.critic, w.target_encoder):
+        assert all(p.grad is None for p in m.parameters())
+    opt_params = {id(p) for g in obj.make_optimizer(5e-4).param_groups for p in g["params"]}
+    assert opt_params.isdisjoint(id(p) for p in w.actor.parameters())
+
+
+def test_reference_gradients_reach_actor_trunk_projection_and_mu():
+    w = make_world()
+    obj = build("sar", {**SMALL, "variant": "reference"}, w)
+    assert obj.predictor.state_dim == w.actor.trunk[0].out_features + T  # reads the actor trunk
+    _backward(obj, w, make_batch())
+    assert grads_all_nonzero(w.encoder.parameters())
+    assert grads_all_nonzero(obj.predictor.parameters())
+    assert grads_all_nonzero(w.actor.trunk[0].parameters())
+    assert grads_all_nonzero(obj.action_proj.parameters())  # target not detached
+    assert obj.theta_mu.grad is not None and obj.theta_mu.grad.abs().sum() > 0  # mu learned
+    assert all(p.grad is None for p in w.actor.trunk[1:].parameters())
+    assert all(p.grad is None for p in w.critic.parameters())
+    assert all(p.grad is None for p in w.target_encoder.parameters())
+    opt_params = {id(p) for g in obj.make_optimizer(5e-4).param_groups for p in g["params"]}
+    assert {id(p) for p in w.actor.trunk[0].parameters()} <= opt_params
+    assert not any(k.startswith("_bound") or "actor" in k for k in obj.state_dict())
+
+
+def test_mixed_projection_with_detached_target_trains_no_projection():
+    w = make_world()
+    obj = build("sar", {**SMALL, "theta_mode": "projected"}, w)
+    _backward(obj, w, make_batch())
+    assert all(p.grad is None for p in obj.action_proj.parameters())
+    assert grads_all_nonzero(w.encoder.parameters())
+    assert all(p.grad is None for p in w.actor.parameters())
+
+
+def test_reference_heads_and_infonce_metrics():
+    w = make_world()
+    obj = build("sar", {**SMALL, "variant": "reference"}, w)
+    assert obj.predictor.rest[-1].out_features == 14  # 7 (cos, sin) pairs
+    batch = make_batch()
+    loss, m = obj.loss(batch, make_ctx(w, batch))
+    assert torch.isfinite(loss) and {"mse", "infonce", "infonce_acc", "theta_mu_norm"} <= set(m)
+    assert 0.0 <= m["infonce_acc"] <= 1.0
+
+
+def test_needs_windows_and_bind():
+    w = make_world()
+    obj = build("sar", SMALL, w)
+    batch = make_batch()
+    batch.seq_obs = None
+    with pytest.raises(ValueError, match="sample_sequences"):
+        obj.loss(batch, make_ctx(w, make_batch()))
+    unbound = make_objective("sar", {**SMALL, "variant": "reference"}, OBS, A, FEAT)
+    with pytest.raises(RuntimeError, match="bind"):
+        unbound.make_optimizer(1e-3)
