@@ -97,6 +97,7 @@ class SACAgent(nn.Module):
         if cfg.channels_last:
             for enc in (self.encoder, self.target_encoder):
                 enc.to(memory_format=torch.channels_last)
+                enc.channels_last = True
         if objective is not None:
             objective.bind({
                 "encoder": self.encoder, "target_encoder": self.target_encoder, "actor": self.actor,
@@ -124,11 +125,6 @@ class SACAgent(nn.Module):
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return nullcontext()
 
-    def _prep(self, obs: torch.Tensor) -> torch.Tensor:
-        if self.cfg.channels_last:
-            obs = obs.contiguous(memory_format=torch.channels_last)
-        return obs
-
     def augment(self, obs: torch.Tensor) -> torch.Tensor:
         """Random shift of ``(N, C, H, W)`` uint8 by up to ``aug_pad`` pixels."""
         return random_shift(obs, self.cfg.aug_pad)
@@ -137,7 +133,7 @@ class SACAgent(nn.Module):
         """``(N, C, H, W)`` uint8 -> ``(N, feature_dim)`` float32 with the online/target encoder."""
         enc = self.target_encoder if target else self.encoder
         with self._autocast():
-            h = enc(self._prep(obs))
+            h = enc(obs)
         return h.float()
 
     # ------------------------------------------------------------------ acting
@@ -146,7 +142,7 @@ class SACAgent(nn.Module):
         """Action for one observation ``(C, H, W)`` uint8 -> ``(A,)`` float32 in [-1, 1]."""
         o = torch.as_tensor(obs, device=self.device).unsqueeze(0)
         with self._autocast():
-            action, _, mean = self.actor.sample(self.encoder(self._prep(o)).float(), deterministic)
+            action, _, mean = self.actor.sample(self.encoder(o).float(), deterministic)
         return (mean if deterministic else action)[0].float().cpu().numpy()
 
     # ------------------------------------------------------------------ updating
@@ -166,7 +162,7 @@ class SACAgent(nn.Module):
 
         # --- critic loss over M augmentations; one encoder pass for all of them
         with self._autocast():
-            h_all = self.encoder(self._prep(torch.cat(obs_aug))).float()
+            h_all = self.encoder(torch.cat(obs_aug)).float()
             q1, q2 = self.critic(h_all, batch.action.repeat(cfg.aug_m, 1))
         q1, q2 = q1.float().view(cfg.aug_m, -1), q2.float().view(cfg.aug_m, -1)
         critic_loss = (F.mse_loss(q1, target_q.expand_as(q1)) + F.mse_loss(q2, target_q.expand_as(q2)))
@@ -221,8 +217,8 @@ class SACAgent(nn.Module):
         ``r + gamma * not_done * mean_k[min_i Qtarg_i(h'_k, a'_k) - alpha * log pi(a'_k | .)]``."""
         k = next_aug.shape[0] // reward.shape[0]
         with self._autocast():
-            h_next = self.encoder(self._prep(next_aug)).float()
-            h_next_t = self.target_encoder(self._prep(next_aug)).float()
+            h_next = self.encoder(next_aug).float()
+            h_next_t = self.target_encoder(next_aug).float()
             a_next, logp_next, _ = self.actor.sample(h_next)
             tq1, tq2 = self.critic_target(h_next_t, a_next.float())
         tv = torch.min(tq1, tq2).float() - self.alpha.detach() * logp_next.float()
@@ -285,7 +281,7 @@ class SACAgent(nn.Module):
 def _check_finite(metrics: dict[str, Any], keys: tuple[str, ...]) -> None:
     bad = [k for k in keys if not torch.isfinite(torch.as_tensor(metrics[k])).all()]
     if bad:
-        vals = {k: float(metrics[k]) for k in bad}
+        vals = {k: float(torch.as_tensor(metrics[k]).detach()) for k in bad}
         raise NonFiniteLossError(
             f"non-finite loss {vals}; the update was not applied. Try a lower learning rate "
             f"(agent.lr), fp32 precision, or check the rewards/observations."

@@ -46,6 +46,9 @@ class Encoder(nn.Module):
         c, h, w = obs_shape
         self.obs_shape = obs_shape
         self.feature_dim = feature_dim
+        #: Convert inputs to the channels_last layout (set by the agent's fast path); every caller
+        #: of the encoder (critic, objectives, acting) then gets the same fast convolutions.
+        self.channels_last = False
         # In-place ReLUs: conv backward needs the conv's input, not its output, so this is safe
         # and saves one activation-sized allocation per layer.
         self.convs = nn.Sequential(
@@ -66,6 +69,8 @@ class Encoder(nn.Module):
         # Under autocast the first conv would cast its input to the low-precision dtype anyway:
         # convert uint8 straight to it (one copy instead of uint8 -> fp32 -> /255 -> bf16).
         dtype = torch.get_autocast_dtype(dev) if torch.is_autocast_enabled(dev) else torch.float32
+        if self.channels_last:
+            obs = obs.contiguous(memory_format=torch.channels_last)
         x = obs.to(dtype).mul_(1.0 / 255.0) if obs.dtype == torch.uint8 else obs.to(dtype) / 255.0
         return self.convs(x).flatten(1)
 
