@@ -185,3 +185,27 @@ def test_bf16_fast_path_matches_fp32_losses():
     mf = fast.update(b)
     for k in ("train/critic_loss", "train/actor_loss", "train/q"):
         assert math.isclose(me[k], mf[k], rel_tol=0.05, abs_tol=0.02), (k, me[k], mf[k])
+
+
+def test_naive_separate_passes_compute_the_same_update():
+    # std ~ 0 and alpha ~ 0 make the update deterministic given the augmentations.
+    kw = dict(hidden_dim=32, batch_size=8, num_filters=8, log_std_min=-30.0, log_std_max=-30.0)
+    torch.manual_seed(6)
+    shared = SACAgent(OBS, A, AgentConfig(**kw))
+    naive = SACAgent(OBS, A, AgentConfig(**kw, share_encoder_passes=False))
+    naive.load_full_state_dict(shared.full_state_dict())
+    for ag in (shared, naive):
+        with torch.no_grad():
+            ag.log_alpha.fill_(-200.0)
+    b = make_batch()
+    torch.manual_seed(9)
+    ms = shared.update(b)
+    torch.manual_seed(9)
+    mn = naive.update(b)
+    for k in ("train/critic_loss", "train/q"):
+        assert math.isclose(ms[k], mn[k], rel_tol=1e-4, abs_tol=1e-5), (k, ms[k], mn[k])
+    for mod in ("encoder", "critic"):
+        for ps, pn in zip(getattr(shared, mod).parameters(), getattr(naive, mod).parameters(), strict=True):
+            torch.testing.assert_close(ps, pn, rtol=1e-4, atol=1e-5)
+    # The one intended difference: the naive path re-encodes obs for the actor AFTER the critic step
+    # (the authors' order); the shared path reuses the features of the critic's pass (DrQ-v2's).

@@ -129,8 +129,10 @@ class SACAgent(nn.Module):
         """Random shift of ``(N, C, H, W)`` uint8 by up to ``aug_pad`` pixels."""
         return random_shift(obs, self.cfg.aug_pad)
 
+    @torch.no_grad()
     def encode(self, obs: torch.Tensor, target: bool = False) -> torch.Tensor:
-        """``(N, C, H, W)`` uint8 -> ``(N, feature_dim)`` float32 with the online/target encoder."""
+        """``(N, C, H, W)`` uint8 -> ``(N, feature_dim)`` float32 with the online/target encoder
+        (no gradient: for acting, analysis and the naive path's actor features)."""
         enc = self.target_encoder if target else self.encoder
         with self._autocast():
             h = enc(obs)
@@ -161,12 +163,17 @@ class SACAgent(nn.Module):
         target_q = self.target_q(batch.reward, batch.not_done, nxt)
 
         # --- critic loss over M augmentations; one encoder pass for all of them
+        b = batch.obs.shape[0]
         with self._autocast():
-            h_all = self.encoder(torch.cat(obs_aug)).float()
+            if cfg.share_encoder_passes:
+                h_all = self.encoder(torch.cat(obs_aug)).float()
+                features = h_all[:b]
+            else:  # naive baseline: one pass per use, as the authors' code
+                h_all = torch.cat([self.encoder(o).float() for o in obs_aug])
+                features = self.encoder(obs_aug[0]).float() if self.objective is not None else h_all[:b]
             q1, q2 = self.critic(h_all, batch.action.repeat(cfg.aug_m, 1))
         q1, q2 = q1.float().view(cfg.aug_m, -1), q2.float().view(cfg.aug_m, -1)
         critic_loss = (F.mse_loss(q1, target_q.expand_as(q1)) + F.mse_loss(q2, target_q.expand_as(q2)))
-        features = h_all[: batch.obs.shape[0]]
         total = critic_loss
         metrics["train/critic_loss"] = critic_loss
         metrics["train/q"] = q1.mean()
@@ -203,7 +210,8 @@ class SACAgent(nn.Module):
 
         # --- actor and temperature on detached features
         if self.num_updates % cfg.actor_update_freq == 0:
-            metrics.update(self._update_actor(features.detach()))
+            h = features.detach() if cfg.share_encoder_passes else self.encode(obs_aug[0])
+            metrics.update(self._update_actor(h))
 
         if self.num_updates % cfg.critic_target_update_freq == 0:
             soft_update(self.critic_target, self.critic, cfg.critic_tau)
@@ -216,6 +224,9 @@ class SACAgent(nn.Module):
         """DrQ target ``(B,)`` from K augmentations of the next observation stacked as ``(K*B, C, H, W)``:
         ``r + gamma * not_done * mean_k[min_i Qtarg_i(h'_k, a'_k) - alpha * log pi(a'_k | .)]``."""
         k = next_aug.shape[0] // reward.shape[0]
+        if k > 1 and not self.cfg.share_encoder_passes:  # naive baseline: one call per augmentation
+            parts = [self.target_q(reward, not_done, x) for x in next_aug.chunk(k)]
+            return torch.stack(parts).mean(0)
         with self._autocast():
             h_next = self.encoder(next_aug).float()
             h_next_t = self.target_encoder(next_aug).float()

@@ -142,6 +142,10 @@ class AgentConfig:
     """``fp32`` is exact; ``bf16`` runs forward/backward under bf16 autocast (CPUs with AMX, GPUs)."""
     channels_last: bool = False
     """Use the channels_last memory format for the encoder (faster convolutions on CPU)."""
+    share_encoder_passes: bool = True
+    """Encode the M augmentations in one pass and reuse its features for the objective and the
+    actor (same values as separate passes). ``False`` is the naive path of the authors' code (one
+    pass per use), kept as the baseline of ``benchmarks/throughput.py``."""
 
 
 @dataclass(frozen=True)
