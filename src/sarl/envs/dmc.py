@@ -1,0 +1,375 @@
+"""DeepMind Control suite tasks from pixels, over distracting natural-video backgrounds.
+
+:class:`DMCEnv` implements :class:`sarl.envs.base.PixelEnv`. One agent step runs
+``action_repeat`` dm_control steps (rewards summed) and renders ONCE at the end (dm_control's
+``pixels.Wrapper`` would render on every physics step). The frame is composited over the current
+background video frame (:mod:`sarl.envs.distract`) and pushed onto a stack of
+``frame_stack`` frames, channels first.
+
+Seeds: one integer seed is split (``numpy.random.SeedSequence``) into independent streams for
+the task's physics randomness (initial states), the background schedule (which video, start
+frame) and the colour/camera distractions, so changing e.g. the background source never changes
+the physics of an episode.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any, Literal
+
+import numpy as np
+
+from sarl.config import EnvConfig, ground_alpha_for
+from sarl.envs.backgrounds import Video, load_videos, pingpong
+from sarl.envs.base import StepResult
+from sarl.envs.distract import CameraDistraction, ColorDistraction, Compositor
+from sarl.envs.rendering import DEBIAN_PACKAGES, ensure_gl_backend
+
+#: Physics (dm_control) steps per episode; the suite's tasks all last 1000 control steps.
+EPISODE_PHYSICS_STEPS = 1000
+
+
+def camera_id_for(domain: str) -> int:
+    """The rendered camera (DrQ convention): 2 for quadruped, else 0."""
+    return 2 if domain == "quadruped" else 0
+
+
+def split_task(task: str) -> tuple[str, str]:
+    """``domain-task`` -> ``(domain, task)``; raises ValueError listing valid tasks if unknown."""
+    valid = valid_dmc_tasks()
+    if task not in valid:
+        raise ValueError(f"unknown task {task!r}; valid tasks: {valid + ['driving']}")
+    domain, name = task.split("-", 1)
+    return domain, name
+
+
+def valid_dmc_tasks() -> list[str]:
+    """The 8 preset tasks first, then every other dm_control suite task, as ``domain-task``."""
+    from sarl.config import ACTION_REPEAT
+
+    ensure_gl_backend()
+    from dm_control import suite
+
+    presets = list(ACTION_REPEAT)
+    rest = [f"{d}-{t}" for d, t in suite.ALL_TASKS if f"{d}-{t}" not in ACTION_REPEAT]
+    return presets + rest
+
+
+class DMCEnv:
+    """A dm_control task seen from pixels, over a distracting background.
+
+    Args:
+        cfg: the environment config (task, image size, stack, repeat, backgrounds, ...).
+        split: ``train`` (the training videos, alternated per episode) or ``unseen`` (evaluation
+            videos, in a seeded rotation).
+        seed: seeds physics, background schedule and distractions (independent streams).
+        video_frames_per_step: background frames to advance per agent step (1 = the video plays
+            one frame per observation; ``action_repeat`` = one per physics step, as in the
+            Distracting Control Suite).
+
+    Attributes:
+        obs_shape: ``(3 * frame_stack, S, S)``.
+        action_dim: size of the action vector (actions are float32 in [-1, 1]).
+        action_repeat: physics steps per agent step.
+        task, domain, camera_id, split, ground_alpha: as resolved from ``cfg``.
+    """
+
+    def __init__(self, cfg: EnvConfig, split: Literal["train", "unseen"] = "train", seed: int = 0,
+                 *, video_frames_per_step: int = 1) -> None:
+        if split not in ("train", "unseen"):
+            raise ValueError(f"split {split!r} is not valid; valid: ['train', 'unseen']")
+        if cfg.image_size < 8:
+            raise ValueError(f"image_size must be >= 8, got {cfg.image_size}")
+        if cfg.frame_stack < 1:
+            raise ValueError(f"frame_stack must be >= 1, got {cfg.frame_stack}")
+        if cfg.resolved_action_repeat < 1:
+            raise ValueError(f"action_repeat must be >= 1, got {cfg.resolved_action_repeat}")
+        if video_frames_per_step < 0:
+            raise ValueError(f"video_frames_per_step must be >= 0, got {video_frames_per_step}")
+        if cfg.backgrounds not in ("builtin", "davis", "folder", "none"):
+            raise ValueError(
+                f"unknown backgrounds {cfg.backgrounds!r}; valid: ['builtin', 'davis', 'folder', 'none']")
+        self.cfg = cfg
+        self.task = cfg.task
+        self.domain, task_name = split_task(cfg.task)
+        self.split = split
+        self.seed = int(seed)
+        self.image_size = int(cfg.image_size)
+        self.frame_stack = int(cfg.frame_stack)
+        self.action_repeat = int(cfg.resolved_action_repeat)
+        alpha = cfg.ground_alpha if cfg.ground_alpha is not None else ground_alpha_for(cfg.task)
+        self.ground_alpha = float(alpha)
+        self.camera_id = camera_id_for(self.domain)
+        self.video_frames_per_step = int(video_frames_per_step)
+        self.obs_shape: tuple[int, int, int] = (3 * self.frame_stack, self.image_size, self.image_size)
+
+        # Videos first: a missing DAVIS folder should fail before the (slower) MuJoCo set-up.
+        self._videos: list[Video] = load_videos(
+            cfg.backgrounds, split, self.image_size, video_dir=cfg.video_dir,
+            num_train_videos=cfg.num_train_videos)
+
+        ensure_gl_backend()
+        import mujoco
+        from dm_control import suite
+        from dm_control.mujoco import engine
+
+        self._mujoco = mujoco
+        physics_seed, self._bg_seed, self._distract_seed = self._split_seed(self.seed)
+        self.physics_seed = physics_seed  # the task's ``random`` (a plain suite.load with it matches)
+        self._env = suite.load(self.domain, task_name, task_kwargs={"random": physics_seed})
+        self.physics = self._env.physics
+        spec = self._env.action_spec()
+        self.action_dim = int(spec.shape[0])
+        lo, hi = np.asarray(spec.minimum, np.float64), np.asarray(spec.maximum, np.float64)
+        # Most suite tasks already act in [-1, 1]; quadruped's bounds reach 1.1 and are mapped
+        # affinely. Unbounded (lqr, +-1e10) actions pass through unscaled.
+        unit = bool(np.all(lo == -1.0) and np.all(hi == 1.0))
+        self._action_identity = unit or not bool(np.all(np.abs(hi - lo) < 1e6))
+        self._action_lo, self._action_hi = lo, hi
+
+        size = self.image_size
+        offw, offh = self.physics.model.vis.global_.offwidth, self.physics.model.vis.global_.offheight
+        if size > min(offw, offh):
+            raise ValueError(f"image_size {size} exceeds the model's offscreen buffer {offw}x{offh}")
+        try:
+            # One persistent camera (dm_control's physics.render makes a new scene every call).
+            self._camera = engine.Camera(self.physics, height=size, width=size, camera_id=self.camera_id)
+        except Exception as exc:  # a GL failure: say what to install
+            raise RuntimeError(
+                f"could not create a MuJoCo rendering context ({type(exc).__name__}: {exc}). Install EGL "
+                f"({DEBIAN_PACKAGES['egl']}) or OSMesa ({DEBIAN_PACKAGES['osmesa']}) and/or set MUJOCO_GL"
+            ) from exc
+        self._compositor = Compositor(self.physics.model, self.ground_alpha)
+        self._color = ColorDistraction(self.physics.model, cfg.color_distraction)
+        self._camera_distraction = CameraDistraction(
+            self.physics.model, self.camera_id, cfg.camera_distraction)
+        self._backup_data = mujoco.MjData(self.physics.model.ptr)
+
+        self.render_count = 0  # colour renders (one per reset and one per agent step)
+        self._init_streams()
+        self._frames: deque[np.ndarray] = deque(maxlen=self.frame_stack)
+        self._closed = False
+
+    # ----------------------------------------------------------------------------------------
+    # Seeding
+    # ----------------------------------------------------------------------------------------
+
+    @staticmethod
+    def _split_seed(seed: int) -> tuple[int, np.random.SeedSequence, np.random.SeedSequence]:
+        ss = np.random.SeedSequence(int(seed) & 0xFFFFFFFFFFFFFFFF)
+        physics, bg, distract = ss.spawn(3)
+        return int(physics.generate_state(1)[0]), bg, distract
+
+    def _init_streams(self) -> None:
+        self._bg_rng = np.random.default_rng(self._bg_seed)
+        self._distract_rng = np.random.default_rng(self._distract_seed)
+        n = len(self._videos)
+        # Unseen split: a seeded rotation, so k evaluation episodes show k different videos.
+        self._order = self._bg_rng.permutation(n) if (self.split == "unseen" and n) else np.arange(n)
+        self._episode = -1
+        self._video_index = -1
+        self._timeline = 0
+        self._physics_steps = 0
+        self._needs_reset = True
+        self._last_info: dict[str, Any] = {}
+
+    def reseed(self, seed: int) -> None:
+        """Restart all random streams from ``seed`` (as if constructed with it); the next
+        :meth:`reset` begins episode 0. Used by the gymnasium adapter's ``reset(seed=...)``."""
+        self.seed = int(seed)
+        physics_seed, self._bg_seed, self._distract_seed = self._split_seed(self.seed)
+        self.physics_seed = physics_seed
+        self._env.task.random.seed(physics_seed)
+        self._init_streams()
+
+    # ----------------------------------------------------------------------------------------
+    # PixelEnv
+    # ----------------------------------------------------------------------------------------
+
+    def reset(self) -> np.ndarray:
+        """Start a new episode: pick its background video and start frame, draw distractions.
+
+        Returns:
+            ``(3 * frame_stack, S, S)`` uint8, the first frame repeated ``frame_stack`` times.
+        """
+        self._check_open()
+        self._episode += 1
+        n = len(self._videos)
+        if n:
+            # Training alternates episode by episode (episode i -> video i % n).
+            self._video_index = int(self._order[self._episode % n])
+            self._timeline = int(self._bg_rng.integers(self._videos[self._video_index].num_frames))
+        self._color.apply(self._distract_rng)
+        self._camera_distraction.apply(self._distract_rng)
+        self._env.reset()
+        self._physics_steps = 0
+        self._needs_reset = False
+        frame = self._render_frame()
+        self._frames.clear()
+        for _ in range(self.frame_stack):
+            self._frames.append(frame)
+        self._last_info = self._info()
+        return self._obs()
+
+    def step(self, action: np.ndarray) -> StepResult:
+        """Apply ``action`` for ``action_repeat`` physics steps, render once.
+
+        Args:
+            action: ``(action_dim,)`` float in [-1, 1] (clipped to it).
+
+        Returns:
+            :class:`StepResult`; ``truncated`` at 1000 physics steps, ``terminated`` only where the
+            task itself ends the episode (no suite task of the paper does).
+        """
+        self._check_open()
+        if self._needs_reset:
+            raise RuntimeError("step() called before reset() or after the episode ended; call reset()")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (self.action_dim,):
+            raise ValueError(f"action must have shape ({self.action_dim},), got {np.shape(action)}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a}")
+        a = np.clip(a, -1.0, 1.0)
+        if not self._action_identity:
+            a = self._action_lo + (a + 1.0) * 0.5 * (self._action_hi - self._action_lo)
+        reward = 0.0
+        ts = None
+        for _ in range(self.action_repeat):
+            ts = self._env.step(a)
+            reward += float(ts.reward or 0.0)
+            self._physics_steps += 1
+            if ts.last() or self._physics_steps >= EPISODE_PHYSICS_STEPS:
+                break
+        assert ts is not None
+        terminated = bool(ts.last() and ts.discount == 0.0)
+        truncated = not terminated and (ts.last() or self._physics_steps >= EPISODE_PHYSICS_STEPS)
+        self._needs_reset = terminated or truncated
+        if self.cfg.dynamic:  # static backgrounds keep the episode's start frame
+            self._timeline += self.video_frames_per_step
+        self._frames.append(self._render_frame())
+        self._last_info = self._info()
+        return StepResult(self._obs(), reward, terminated, truncated, dict(self._last_info))
+
+    def close(self) -> None:
+        """Free the rendering scene and the physics' GL contexts (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._color.restore()
+        self._camera_distraction.restore()
+        try:
+            self._camera.scene.free()
+        except Exception:  # freeing twice or during interpreter exit is harmless
+            pass
+        try:
+            self.physics.free()
+        except Exception:
+            pass
+
+    def __del__(self) -> None:  # pragma: no cover - best effort
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    # ----------------------------------------------------------------------------------------
+    # Rendering
+    # ----------------------------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("environment is closed")
+
+    def _obs(self) -> np.ndarray:
+        return np.concatenate(list(self._frames), axis=0)
+
+    def _info(self) -> dict[str, Any]:
+        if self._video_index < 0:
+            return {"background": "none", "video_frame": -1}
+        video = self._videos[self._video_index]
+        return {"background": video.name, "video_frame": pingpong(self._timeline, video.num_frames)}
+
+    def _render_frame(self, video_index: int | None = None, timeline: int | None = None) -> np.ndarray:
+        """Render the current physics state over a background: ``(3, S, S)`` uint8."""
+        self.render_count += 1
+        # Camera.render returns a view of its reusable buffer: copy before the second pass.
+        rgb = np.array(self._camera.render(), copy=True)
+        vi = self._video_index if video_index is None else video_index
+        if vi >= 0:
+            video = self._videos[vi]
+            t = self._timeline if timeline is None else timeline
+            bg = video.frame_at(t)
+            seg = self._camera.render(segmentation=True)
+            rgb = self._compositor.composite(rgb, seg, bg)
+        return np.ascontiguousarray(rgb.transpose(2, 0, 1))
+
+    # ----------------------------------------------------------------------------------------
+    # Analysis hooks (t-SNE / invariance analysis)
+    # ----------------------------------------------------------------------------------------
+
+    @property
+    def num_videos(self) -> int:
+        """Number of background videos of this env's split (0 for ``backgrounds='none'``)."""
+        return len(self._videos)
+
+    @property
+    def video_names(self) -> list[str]:
+        """Names of this split's background videos, by index."""
+        return [v.name for v in self._videos]
+
+    @property
+    def last_info(self) -> dict[str, Any]:
+        """The info of the last reset/step (background name, video frame)."""
+        return dict(self._last_info)
+
+    def physics_state(self) -> np.ndarray:
+        """A copy of ``physics.get_state()`` (qpos, qvel, act): ``(n,)`` float64."""
+        return np.array(self.physics.get_state(), copy=True)
+
+    def true_state(self) -> np.ndarray:
+        """Flat physical state for a linear probe: ``concat(qpos, qvel)``, ``(nq + nv,)`` float64."""
+        d = self.physics.data
+        return np.concatenate([np.asarray(d.qpos), np.asarray(d.qvel)]).astype(np.float64)
+
+    def render_stack(self, states: list[np.ndarray], video: int, start_frame: int) -> np.ndarray:
+        """Render physics states over background ``video`` as one stacked observation.
+
+        Frame ``k`` shows ``states[k]`` over timeline position ``start_frame + k`` (ping-pong looped;
+        ``k * video_frames_per_step`` in general, and ``start_frame`` throughout when
+        ``cfg.dynamic`` is False) of video index ``video`` of this split, exactly as an episode
+        would have shown them. The env's own simulation state is restored bit-exactly
+        afterwards, so a running episode continues as if nothing happened.
+
+        Args:
+            states: ``frame_stack`` arrays as returned by :meth:`physics_state`.
+            video: index into :attr:`video_names` (use -1 for no background).
+            start_frame: timeline position of the first frame.
+
+        Returns:
+            ``(3 * frame_stack, S, S)`` uint8.
+        """
+        self._check_open()
+        if len(states) != self.frame_stack:
+            raise ValueError(f"render_stack needs {self.frame_stack} states (frame_stack), got {len(states)}")
+        if not (video == -1 or 0 <= video < len(self._videos)):
+            raise ValueError(f"video index {video} out of range: this split has {len(self._videos)} videos "
+                             f"{self.video_names} (-1 = no background)")
+        size = self.physics.get_state().shape
+        for s in states:
+            if np.shape(s) != size:
+                raise ValueError(f"each state must have shape {size} (physics_state()), got {np.shape(s)}")
+        mj = self._mujoco
+        model, data = self.physics.model.ptr, self.physics.data.ptr
+        mj.mj_copyData(self._backup_data, model, data)
+        count = self.render_count
+        try:
+            frames = []
+            for k, s in enumerate(states):
+                self.physics.set_state(np.asarray(s, dtype=np.float64))
+                self.physics.forward()
+                t = int(start_frame) + (k * self.video_frames_per_step if self.cfg.dynamic else 0)
+                frames.append(self._render_frame(video_index=video, timeline=t))
+        finally:
+            mj.mj_copyData(data, model, self._backup_data)
+            self.render_count = count  # analysis renders are not agent-step renders
+        return np.concatenate(frames, axis=0)

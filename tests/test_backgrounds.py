@@ -1,0 +1,211 @@
+"""Background video sources: built-in, DAVIS layout, folders; splits, errors, compositing maths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from sarl.envs import backgrounds as B
+from sarl.envs.distract import Compositor
+
+SIZE = 32
+
+
+# --------------------------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------------------------
+
+
+def _write_jpgs(folder, n: int, seed: int) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        arr = rng.integers(0, 255, (24, 40, 3), dtype=np.uint8)  # landscape, like DAVIS 854x480
+        Image.fromarray(arr).save(folder / f"{i:05d}.jpg", quality=90)
+
+
+@pytest.fixture
+def davis_root(tmp_path):
+    """A tiny DAVIS-2017 layout: JPEGImages/480p/<video>/*.jpg for the train and eval names."""
+    jpeg = tmp_path / "DAVIS" / "JPEGImages" / "480p"
+    for i, name in enumerate(B.DAVIS_TRAIN_VIDEOS + B.DAVIS_EVAL_VIDEOS):
+        _write_jpgs(jpeg / name, 3, seed=i)
+    return tmp_path / "DAVIS"
+
+
+class _Model:
+    """The two fields Compositor reads, for a pure-numpy test of the blending maths."""
+
+    def __init__(self, geom_type):
+        self.geom_type = np.asarray(geom_type)
+        self.ngeom = len(geom_type)
+
+
+# --------------------------------------------------------------------------------------------
+# splits
+# --------------------------------------------------------------------------------------------
+
+
+def test_builtin_train_and_eval_sets_are_disjoint():
+    train = B.load_videos("builtin", "train", SIZE, num_train_videos=len(B.BUILTIN_TRAIN))
+    unseen = B.load_videos("builtin", "unseen", SIZE)
+    assert len(unseen) == 30 and len(B.load_videos("builtin", "train", SIZE)) == 2
+    assert not {v.name for v in train} & {v.name for v in unseen}
+    train_sources = {s for v in train for s in v.sources}
+    eval_sources = {s for v in unseen for s in v.sources}
+    assert train_sources and eval_sources
+    assert not train_sources & eval_sources, train_sources & eval_sources
+    # Every still named in a recipe exists on disk (shipped by an installed package).
+    for s in train_sources | eval_sources:
+        if s.startswith("still:"):
+            assert B.still_path(s.split(":", 1)[1]).is_file()
+
+
+def test_davis_lists_are_disjoint_and_complete():
+    assert len(B.DAVIS_EVAL_VIDEOS) == 30 == len(set(B.DAVIS_EVAL_VIDEOS))
+    assert not set(B.DAVIS_TRAIN_VIDEOS) & set(B.DAVIS_EVAL_VIDEOS)
+
+
+def test_builtin_videos_are_deterministic_and_distinct():
+    spec_a, spec_b = B.BUILTIN_EVAL[0], B.BUILTIN_EVAL[-1]
+    a1 = B.generate_builtin(spec_a, SIZE, 12)
+    a2 = B.generate_builtin(spec_a, SIZE, 12)
+    b = B.generate_builtin(spec_b, SIZE, 12)
+    assert a1.shape == (12, SIZE, SIZE, 3) and a1.dtype == np.uint8
+    np.testing.assert_array_equal(a1, a2)
+    assert np.abs(a1.astype(int) - b.astype(int)).mean() > 10
+    # It moves: consecutive frames differ, and the video is not constant.
+    assert all(np.any(a1[i] != a1[i + 1]) for i in range(11))
+    assert a1.std() > 10
+
+
+def test_pingpong_loops_back_and_forth():
+    assert [B.pingpong(t, 4) for t in range(9)] == [0, 1, 2, 3, 2, 1, 0, 1, 2]
+    assert B.pingpong(5, 1) == 0
+
+
+def test_bad_source_and_counts():
+    with pytest.raises(ValueError, match="builtin"):
+        B.load_videos("youtube", "train", SIZE)
+    with pytest.raises(ValueError, match="split"):
+        B.load_videos("builtin", "test", SIZE)
+    with pytest.raises(ValueError, match="built-in training"):
+        B.load_videos("builtin", "train", SIZE, num_train_videos=len(B.BUILTIN_TRAIN) + 1)
+    assert B.load_videos("none", "train", SIZE) == []
+
+
+# --------------------------------------------------------------------------------------------
+# DAVIS
+# --------------------------------------------------------------------------------------------
+
+
+def test_davis_loader_reads_train_and_eval(davis_root):
+    train = B.load_videos("davis", "train", SIZE, video_dir=str(davis_root))
+    unseen = B.load_videos("davis", "unseen", SIZE, video_dir=str(davis_root))
+    assert [v.name for v in train] == ["bear", "bmx-bumps"]
+    assert [v.name for v in unseen] == list(B.DAVIS_EVAL_VIDEOS)
+    frames = train[0].frames
+    assert frames.shape == (3, SIZE, SIZE, 3) and frames.dtype == np.uint8
+    # The frame is the centre square of the jpg, resized: compare with PIL directly.
+    with Image.open(davis_root / "JPEGImages" / "480p" / "bear" / "00000.jpg") as img:
+        square = img.convert("RGB").crop((8, 0, 32, 24))
+        ref = np.asarray(square.resize((SIZE, SIZE), Image.Resampling.BILINEAR))
+    assert np.abs(frames[0].astype(int) - ref.astype(int)).mean() < 3
+    one = B.load_videos("davis", "train", SIZE, video_dir=str(davis_root), num_train_videos=1)
+    assert [v.name for v in one] == ["bear"]
+
+
+def test_davis_env_var_and_more_train_videos(davis_root, monkeypatch):
+    monkeypatch.setenv(B.DAVIS_ENV_VAR, str(davis_root))
+    _write_jpgs(davis_root / "JPEGImages" / "480p" / "zebra", 2, seed=99)
+    _write_jpgs(davis_root / "JPEGImages" / "480p" / "camel-extra", 2, seed=98)
+    names = [v.name for v in B.load_videos("davis", "train", SIZE, num_train_videos=4)]
+    # Extra training videos: sorted folder order, never an evaluation video.
+    assert names == ["bear", "bmx-bumps", "camel-extra", "zebra"]
+    with pytest.raises(FileNotFoundError, match="num_train_videos=5"):
+        B.load_videos("davis", "train", SIZE, num_train_videos=5)
+
+
+def test_davis_errors(davis_root, tmp_path, monkeypatch):
+    monkeypatch.delenv(B.DAVIS_ENV_VAR, raising=False)
+    with pytest.raises(FileNotFoundError, match=B.DAVIS_ENV_VAR):
+        B.load_videos("davis", "train", SIZE)
+    missing = tmp_path / "nowhere"
+    with pytest.raises(FileNotFoundError, match=str(missing)):
+        B.load_videos("davis", "train", SIZE, video_dir=str(missing))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(FileNotFoundError, match="JPEGImages/480p"):
+        B.load_videos("davis", "unseen", SIZE, video_dir=str(empty))
+    jpeg = davis_root / "JPEGImages" / "480p"
+    for name in ("judo", "pigs"):
+        for f in (jpeg / name).iterdir():
+            f.unlink()
+        (jpeg / name).rmdir()
+    with pytest.raises(FileNotFoundError) as err:
+        B.load_videos("davis", "unseen", SIZE, video_dir=str(davis_root))
+    assert "'judo'" in str(err.value) and "'pigs'" in str(err.value) and "2 video(s)" in str(err.value)
+    # The training split does not need the evaluation videos.
+    assert len(B.load_videos("davis", "train", SIZE, video_dir=str(davis_root))) == 2
+    bad = jpeg / "bear" / "00001.jpg"
+    bad.write_bytes(b"this is not a jpeg")
+    video = B.load_videos("davis", "train", SIZE, video_dir=str(davis_root))[0]
+    B.clear_cache()
+    with pytest.raises(ValueError, match=str(bad)):
+        _ = video.frames
+
+
+# --------------------------------------------------------------------------------------------
+# folder
+# --------------------------------------------------------------------------------------------
+
+
+def test_folder_source_sorted_split_with_mp4(tmp_path):
+    import imageio_ffmpeg
+
+    root = tmp_path / "videos"
+    _write_jpgs(root / "a_frames", 2, seed=1)
+    _write_jpgs(root / "c_frames", 3, seed=2)
+    writer = imageio_ffmpeg.write_frames(str(root / "b_clip.mp4"), (32, 32), fps=10, macro_block_size=16)
+    writer.send(None)
+    for i in range(5):
+        writer.send(np.full((32, 32, 3), 40 * i, dtype=np.uint8))
+    writer.close()
+    (root / "notes.txt").write_text("ignored")
+    train = B.load_videos("folder", "train", SIZE, video_dir=str(root), num_train_videos=2)
+    unseen = B.load_videos("folder", "unseen", SIZE, video_dir=str(root), num_train_videos=2)
+    assert [v.name for v in train] == ["a_frames", "b_clip"]
+    assert [v.name for v in unseen] == ["c_frames"]
+    clip = train[1].frames
+    assert clip.shape == (5, SIZE, SIZE, 3)
+    assert abs(int(clip[3].mean()) - 120) <= 6  # decoded grey levels survive the codec
+    assert unseen[0].frames.shape == (3, SIZE, SIZE, 3)
+    with pytest.raises(ValueError, match="at least 4"):
+        B.load_videos("folder", "train", SIZE, video_dir=str(root), num_train_videos=3)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        B.load_videos("folder", "train", SIZE, video_dir=str(tmp_path / "missing"))
+
+
+# --------------------------------------------------------------------------------------------
+# compositing maths
+# --------------------------------------------------------------------------------------------
+
+
+def test_compositor_blends_sky_planes_and_keeps_agent():
+    # geoms: 0 plane (floor), 1 box (agent); objtype 5 = geom, 18 = tendon (agent too).
+    comp = Compositor(_Model([0, 6]), ground_alpha=0.25)
+    seg = np.array([[[-1, -1], [0, 5]], [[1, 5], [3, 18]]], dtype=np.int32)
+    rgb = np.full((2, 2, 3), 200, dtype=np.uint8)
+    bg = np.full((2, 2, 3), 40, dtype=np.uint8)
+    np.testing.assert_allclose(comp.weights(seg), [[0.0, 0.25], [1.0, 1.0]])
+    out = comp.composite(rgb, seg, bg)
+    assert out.dtype == np.uint8
+    assert (out[0, 0] == 40).all()  # sky -> background
+    assert (out[0, 1] == 80).all()  # floor: 0.25 * 200 + 0.75 * 40
+    assert (out[1] == 200).all()  # agent (geom and tendon) untouched
+    np.testing.assert_array_equal(comp.background_mask(seg), [[True, True], [False, False]])
+    opaque = Compositor(_Model([0, 6]), ground_alpha=1.0).composite(rgb, seg, bg)
+    assert (opaque[0, 1] == 200).all() and (opaque[0, 0] == 40).all()
+    with pytest.raises(ValueError, match="ground_alpha"):
+        Compositor(_Model([0]), ground_alpha=1.5)

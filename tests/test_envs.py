@@ -1,0 +1,365 @@
+"""Distracted DMC environments: compositing, stacking, action repeat, seeding, hooks, gym adapter.
+
+Real MuJoCo rendering throughout (EGL/OSMesa chosen by sarl.envs.rendering); small images and few
+steps keep this fast on a 2-core machine.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # the CI default; sarl.envs.rendering would probe the same
+
+import dataclasses  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from sarl.config import EnvConfig  # noqa: E402
+from sarl.envs import make_env, rendering  # noqa: E402
+from sarl.envs.dmc import DMCEnv  # noqa: E402
+
+SIZE = 64
+
+
+def _cfg(task: str = "cartpole-swingup", **kw) -> EnvConfig:
+    kw.setdefault("image_size", SIZE)
+    return EnvConfig(task=task, **kw)
+
+
+def _actions(env, n: int, seed: int = 0) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return [rng.uniform(-1, 1, env.action_dim).astype(np.float32) for _ in range(n)]
+
+
+def _segmentation(env: DMCEnv, state: np.ndarray) -> np.ndarray:
+    """Segmentation of ``state`` straight from dm_control (independent of the env's compositor)."""
+    saved = env.physics_state()
+    env.physics.set_state(state)
+    env.physics.forward()
+    seg = env.physics.render(SIZE, SIZE, camera_id=env.camera_id, segmentation=True)
+    plain = env.physics.render(SIZE, SIZE, camera_id=env.camera_id)
+    env.physics.set_state(saved)
+    env.physics.forward()
+    return seg, plain
+
+
+# --------------------------------------------------------------------------------------------
+# compositing: the agent's pixels never change
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("task", ["cartpole-swingup", "cheetah-run", "reacher-easy"])
+def test_background_changes_only_background_pixels(task):
+    env = make_env(_cfg(task), "train", seed=3)
+    try:
+        env.reset()
+        for a in _actions(env, 3):
+            env.step(a)
+        state = env.physics_state()
+        stack = [state] * env.frame_stack
+        a = env.render_stack(stack, video=0, start_frame=5)[-3:].transpose(1, 2, 0)
+        b = env.render_stack(stack, video=1, start_frame=5)[-3:].transpose(1, 2, 0)
+        seg, plain = _segmentation(env, state)
+        sky = seg[..., 0] == -1
+        plane = (seg[..., 1] == 5) & np.isin(seg[..., 0], np.flatnonzero(env.physics.model.geom_type == 0))
+        alpha = env.ground_alpha
+        background = sky | (plane if alpha < 1.0 else np.zeros_like(plane))
+        agent = ~(sky | plane)
+        assert agent.any() and background.any()
+        differs = np.any(a != b, axis=-1)
+        # Different backgrounds: pixels differ only where the background shows...
+        assert not differs[~background].any()
+        # ...and do differ there (two unrelated videos disagree almost everywhere).
+        assert differs[background].mean() > 0.8
+        # The agent's pixels are exactly dm_control's own rendering.
+        np.testing.assert_array_equal(a[agent], plain[agent])
+        np.testing.assert_array_equal(b[agent], plain[agent])
+        if alpha == 1.0:  # opaque floor (cheetah): floor pixels untouched as well
+            np.testing.assert_array_equal(a[plane], plain[plane])
+        # Sky pixels are the video frame itself.
+        video = env._videos[0].frame_at(5 + env.frame_stack - 1)
+        np.testing.assert_array_equal(a[sky], video[sky])
+    finally:
+        env.close()
+
+
+def test_ground_alpha_presets_and_override():
+    assert DMCEnv(_cfg("cheetah-run", backgrounds="none"), "train", 0).ground_alpha == 1.0
+    assert DMCEnv(_cfg("reacher-easy", backgrounds="none"), "train", 0).ground_alpha == 0.0
+    env = DMCEnv(_cfg("hopper-stand", backgrounds="none"), "train", 0)
+    assert env.ground_alpha == 0.3 and env.action_repeat == 4
+    assert DMCEnv(_cfg(ground_alpha=0.7, backgrounds="none"), "train", 0).ground_alpha == 0.7
+
+
+# --------------------------------------------------------------------------------------------
+# frame stack, action repeat, render count
+# --------------------------------------------------------------------------------------------
+
+
+def test_frame_stack_shifts_one_frame_per_step():
+    env = make_env(_cfg(frame_stack=3), "train", seed=0)
+    obs = env.reset()
+    assert obs.shape == env.obs_shape == (9, SIZE, SIZE) and obs.dtype == np.uint8
+    np.testing.assert_array_equal(obs[0:3], obs[3:6])
+    np.testing.assert_array_equal(obs[3:6], obs[6:9])
+    history = [obs[6:9]]
+    for a in _actions(env, 4):
+        new = env.step(a).obs
+        np.testing.assert_array_equal(new[0:6], obs[3:9])  # older frames shift down by one
+        assert np.any(new[6:9] != obs[6:9])  # and a fresh frame enters
+        history.append(new[6:9])
+        obs = new
+    np.testing.assert_array_equal(obs, np.concatenate(history[-3:]))
+
+
+def test_action_repeat_matches_plain_dm_control_and_renders_once(monkeypatch):
+    import mujoco
+    from dm_control import suite
+
+    cfg = _cfg("cartpole-swingup")
+    env = DMCEnv(cfg, "train", seed=11)
+    assert env.action_repeat == 8  # the paper's preset for cartpole-swingup
+    ref = suite.load("cartpole", "swingup", task_kwargs={"random": env.physics_seed})
+    env.reset()
+    ref.reset()
+    np.testing.assert_array_equal(env.physics_state(), ref.physics.get_state())
+    calls = {"n": 0}
+    real = mujoco.mjr_render
+
+    def counting(*args):
+        calls["n"] += 1
+        return real(*args)
+
+    monkeypatch.setattr(mujoco, "mjr_render", counting)
+    renders0 = env.render_count
+    dt = ref.control_timestep()
+    for k, a in enumerate(_actions(env, 4), start=1):
+        r = env.step(a)
+        expected = sum(float(ref.step(a).reward) for _ in range(8))
+        assert r.reward == pytest.approx(expected, rel=0, abs=1e-12)
+        assert env.physics.data.time == pytest.approx(ref.physics.data.time)
+        assert env.physics.data.time == pytest.approx(k * 8 * dt)
+        np.testing.assert_array_equal(env.physics_state(), ref.physics.get_state())
+    # One colour render per agent step; with a background, one segmentation pass besides.
+    assert env.render_count - renders0 == 4
+    assert calls["n"] == 4 * 2
+    plain = DMCEnv(dataclasses.replace(cfg, backgrounds="none"), "train", seed=11)
+    plain.reset()
+    calls["n"] = 0
+    for a in _actions(plain, 3):
+        plain.step(a)
+    assert calls["n"] == 3
+
+
+def test_episode_truncates_after_1000_physics_steps():
+    env = make_env(_cfg("cartpole-swingup", action_repeat=125, backgrounds="none"), "train", seed=0)
+    env.reset()
+    results = [env.step(np.zeros(env.action_dim, np.float32)) for _ in range(8)]
+    assert [r.truncated for r in results] == [False] * 7 + [True]
+    assert not any(r.terminated for r in results)
+    assert env.physics.data.time == pytest.approx(1000 * 0.01)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(env.action_dim, np.float32))
+    env.reset()
+    assert env.step(np.zeros(env.action_dim, np.float32)).truncated is False
+
+
+def test_action_validation():
+    env = make_env(_cfg(backgrounds="none"), "train", seed=0)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(1, np.float32))
+    env.reset()
+    with pytest.raises(ValueError, match=r"shape \(1,\)"):
+        env.step(np.zeros(3, np.float32))
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan], np.float32))
+
+
+# --------------------------------------------------------------------------------------------
+# seeding and background schedule
+# --------------------------------------------------------------------------------------------
+
+
+def _rollout(env, n: int = 4):
+    obs = [env.reset()]
+    infos = [env.last_info]
+    for a in _actions(env, n):
+        r = env.step(a)
+        obs.append(r.obs)
+        infos.append(r.info)
+    return np.stack(obs), infos
+
+
+def test_seeding_is_reproducible():
+    cfg = _cfg("walker-walk")
+    a_obs, a_info = _rollout(make_env(cfg, "train", seed=5))
+    b_obs, b_info = _rollout(make_env(cfg, "train", seed=5))
+    c_obs, c_info = _rollout(make_env(cfg, "train", seed=6))
+    np.testing.assert_array_equal(a_obs, b_obs)
+    assert a_info == b_info
+    assert np.any(a_obs != c_obs)
+    env = make_env(cfg, "train", seed=6)
+    env.reseed(5)  # the gym adapter's reset(seed=...)
+    r_obs, _ = _rollout(env)
+    np.testing.assert_array_equal(a_obs, r_obs)
+
+
+def test_background_schedule_and_info():
+    env = make_env(_cfg(backgrounds="builtin"), "train", seed=2)
+    names = []
+    for _ in range(4):
+        env.reset()
+        info0 = env.last_info
+        r = env.step(np.zeros(env.action_dim, np.float32))
+        names.append(r.info["background"])
+        assert r.info["background"] == info0["background"]
+        n = env._videos[0].num_frames
+        # The video plays on one frame per agent step (ping-pong at the ends).
+        from sarl.envs.backgrounds import pingpong
+
+        assert r.info["video_frame"] == pingpong(env._timeline, n)
+        assert r.info["video_frame"] != info0["video_frame"] or n == 1
+    assert names == [env.video_names[i % 2] for i in range(4)]  # alternate episode by episode
+    unseen = make_env(_cfg(), "unseen", seed=2)
+    assert unseen.num_videos == 30
+    shown = set()
+    for _ in range(5):
+        unseen.reset()
+        shown.add(unseen.last_info["background"])
+    assert len(shown) == 5 and not shown & set(env.video_names)  # rotation over unseen videos
+
+
+def test_static_background_keeps_its_frame():
+    env = make_env(_cfg(dynamic=False), "train", seed=0)
+    env.reset()
+    f0 = env.last_info["video_frame"]
+    frames = {env.step(a).info["video_frame"] for a in _actions(env, 3)}
+    assert frames == {f0}
+
+
+# --------------------------------------------------------------------------------------------
+# analysis hooks
+# --------------------------------------------------------------------------------------------
+
+
+def test_render_stack_does_not_disturb_episode_and_matches_rollout():
+    cfg = _cfg("cheetah-run")
+    a, b = make_env(cfg, "train", seed=4), make_env(cfg, "train", seed=4)
+    a.reset(), b.reset()
+    acts = _actions(a, 6)
+    states, obs = [], []
+    for act in acts[:3]:
+        ra, rb = a.step(act), b.step(act)
+        states.append(a.physics_state())
+        obs.append(ra.obs)
+        np.testing.assert_array_equal(ra.obs, rb.obs)
+    start = a._timeline - 2  # timeline position of the oldest frame in the current stack
+    again = a.render_stack(states, video=a._video_index, start_frame=start)
+    np.testing.assert_array_equal(again, obs[-1])  # re-rendering reproduces the observation
+    other = a.render_stack(states, video=1 - a._video_index, start_frame=0)
+    assert other.shape == a.obs_shape and np.any(other != again)
+    for act in acts[3:]:  # both envs continue bit-identically
+        ra, rb = a.step(act), b.step(act)
+        np.testing.assert_array_equal(ra.obs, rb.obs)
+        assert ra.reward == rb.reward
+        np.testing.assert_array_equal(a.physics_state(), b.physics_state())
+    assert a.true_state().shape == (a.physics.model.nq + a.physics.model.nv,)
+    np.testing.assert_array_equal(a.true_state()[: a.physics.model.nq], a.physics.data.qpos)
+    assert a.num_videos == 2 and len(a.video_names) == 2
+    with pytest.raises(ValueError, match="3 states"):
+        a.render_stack(states[:2], video=0, start_frame=0)
+    with pytest.raises(ValueError, match="out of range"):
+        a.render_stack(states, video=2, start_frame=0)
+
+
+# --------------------------------------------------------------------------------------------
+# colour and camera distractions
+# --------------------------------------------------------------------------------------------
+
+
+def test_color_and_camera_distractions_change_pixels_not_physics():
+    base_cfg = _cfg("walker-walk", backgrounds="none")
+    plain = make_env(base_cfg, "train", seed=1)
+    color = make_env(dataclasses.replace(base_cfg, color_distraction=0.5), "train", seed=1)
+    camera = make_env(dataclasses.replace(base_cfg, camera_distraction=1.0), "train", seed=1)
+    mat0 = plain.physics.model.mat_rgba.copy()
+    cam0 = plain.physics.model.cam_pos0[plain.camera_id].copy()
+    o_plain, o_color, o_cam = plain.reset(), color.reset(), camera.reset()
+    np.testing.assert_array_equal(plain.physics_state(), color.physics_state())
+    np.testing.assert_array_equal(plain.physics_state(), camera.physics_state())
+    assert np.any(o_plain != o_color) and np.any(o_plain != o_cam)
+    delta = np.abs(color.physics.model.mat_rgba[:, :3] - mat0[:, :3])
+    assert delta.max() > 0.05 and delta.max() <= 0.5 + 1e-6
+    moved = np.linalg.norm(camera.physics.model.cam_pos0[camera.camera_id] - cam0)
+    assert moved > 1e-3
+    first = color.physics.model.mat_rgba.copy()
+    color.reset()  # a new episode draws new colours from the originals (no drift)
+    assert np.any(color.physics.model.mat_rgba != first)
+    assert np.abs(color.physics.model.mat_rgba[:, :3] - mat0[:, :3]).max() <= 0.5 + 1e-6
+    model = color.physics.model
+    color.close()
+    np.testing.assert_array_equal(model.mat_rgba, mat0)  # original colours restored
+
+
+# --------------------------------------------------------------------------------------------
+# task names, rendering backend, gym adapter
+# --------------------------------------------------------------------------------------------
+
+
+def test_unknown_task_lists_valid_tasks():
+    with pytest.raises(ValueError) as err:
+        make_env(_cfg("cartpole-flip"), "train", seed=0)
+    msg = str(err.value)
+    assert "cartpole-flip" in msg
+    for name in ("cartpole-swingup", "finger-spin", "walker-walk", "humanoid-run", "quadruped-walk",
+                 "driving"):
+        assert name in msg
+    with pytest.raises(ValueError, match="split"):
+        make_env(_cfg(), "test", seed=0)  # type: ignore[arg-type]
+
+
+def test_any_suite_task_loads_with_default_repeat():
+    env = make_env(_cfg("pendulum-swingup", backgrounds="none"), "train", seed=0)
+    assert env.action_repeat == 4 and env.camera_id == 0
+    assert env.reset().shape == (9, SIZE, SIZE)
+    quad = DMCEnv(_cfg("quadruped-walk", backgrounds="none"), "train", seed=0)
+    assert quad.camera_id == 2
+
+
+def test_rendering_backend_selection(monkeypatch):
+    assert rendering.ensure_gl_backend() in ("egl", "osmesa")
+    ok, detail = rendering.probe_backend(os.environ["MUJOCO_GL"])
+    assert ok, detail
+    monkeypatch.setattr(rendering, "_selected", None)
+    monkeypatch.setenv("MUJOCO_GL", "directx")
+    with pytest.raises(ValueError, match="directx"):
+        rendering.ensure_gl_backend()
+    # No working backend at all: one error naming the Debian packages.
+    monkeypatch.setattr(rendering, "_selected", None)
+    monkeypatch.delenv("MUJOCO_GL")
+    monkeypatch.delitem(__import__("sys").modules, "dm_control._render", raising=False)
+    monkeypatch.setattr(rendering, "probe_backend", lambda backend: (False, f"{backend} missing"))
+    with pytest.raises(RuntimeError) as err:
+        rendering.ensure_gl_backend()
+    for pkg in ("libegl1", "libegl-mesa0", "libgl1-mesa-dri", "libopengl0", "libosmesa6"):
+        assert pkg in str(err.value)
+
+
+def test_gym_adapter_passes_env_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    from sarl.envs.gym import make_gym_env
+
+    env = make_gym_env(_cfg("cartpole-swingup", image_size=32, backgrounds="builtin"), "train", seed=0)
+    check_env(env, skip_render_check=False)
+    obs, info = env.reset(seed=3)
+    assert obs.shape == (9, 32, 32) and obs.dtype == np.uint8 and "background" in info
+    obs2, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs2) and isinstance(reward, float)
+    assert terminated is False and truncated is False
+    assert env.render().shape == (32, 32, 3)
+    np.testing.assert_array_equal(env.render(), obs2[-3:].transpose(1, 2, 0))
+    again, _ = env.reset(seed=3)
+    np.testing.assert_array_equal(again, obs)
+    env.close()
