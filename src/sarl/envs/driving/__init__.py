@@ -1,0 +1,113 @@
+"""The paper's driving experiment: five stitched roof cameras, the paper's reward and metrics.
+
+Two backends behind one :class:`~sarl.envs.base.PixelEnv` interface, chosen by the environment
+variable ``SARL_DRIVING_BACKEND``:
+
+* ``highway`` (default): :class:`~sarl.envs.driving.highway.HighwayDrivingEnv`, an embedded
+  STAND-IN on highway-env that needs no server. Its numbers are not CARLA's
+  (``info["backend"] == "highway-standin"``).
+* ``carla``: :class:`~sarl.envs.driving.carla_env.CarlaDrivingEnv`, the real task on a CARLA 0.9.16
+  server at ``CARLA_HOST:CARLA_PORT`` (default 127.0.0.1:2000).
+
+See docs/driving.md.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Literal
+
+from ...config import EnvConfig
+from ..base import PixelEnv
+from .common import (
+    DRIVING_ACTION_REPEAT,
+    DRIVING_BATCH_SIZE,
+    DRIVING_FRAMES,
+    DRIVING_HORIZON,
+    DRIVING_SEED_STEPS,
+    EPISODE_METRIC_KEYS,
+    EpisodeLimits,
+    carla_address,
+    check_split,
+    resolve_backend,
+)
+
+__all__ = [
+    "DRIVING_ACTION_REPEAT",
+    "DRIVING_BATCH_SIZE",
+    "DRIVING_FRAMES",
+    "DRIVING_HORIZON",
+    "DRIVING_SEED_STEPS",
+    "EPISODE_METRIC_KEYS",
+    "EpisodeLimits",
+    "make_driving_env",
+]
+
+
+def _distractions(cfg: EnvConfig) -> bool:
+    if cfg.backgrounds == "none":
+        return False
+    if cfg.backgrounds != "builtin":
+        raise ValueError(
+            f"env.backgrounds={cfg.backgrounds!r} does not apply to driving: its distractions are its own "
+            "scenery and weather. Use 'builtin' (train/unseen distraction sets) or 'none' (no distractions)."
+        )
+    return True
+
+
+def make_driving_env(cfg: EnvConfig, split: Literal["train", "unseen"], seed: int) -> PixelEnv:
+    """The driving environment for ``cfg`` (``cfg.task == "driving"``).
+
+    Args:
+        cfg: ``image_size`` is each camera's side S (observation ``(3 * frame_stack, S, 5S)``),
+            ``frame_stack`` the stacked frames, ``action_repeat`` (``None`` -> 4, the paper's),
+            ``backgrounds`` ``builtin`` (distractions on) or ``none``, ``dynamic`` (distractions change
+            during an episode), ``num_train_videos`` (stand-in: training sceneries, 1-3).
+        split: ``train`` or ``unseen`` distraction sets (disjoint).
+        seed: seeds traffic, weather sequences and scenery order.
+
+    The backend comes from ``SARL_DRIVING_BACKEND`` (``highway`` default, ``carla``); CARLA's address
+    from ``CARLA_HOST``/``CARLA_PORT`` and its connection timeout from ``SARL_CARLA_TIMEOUT`` (s, 10).
+    The horizon is ``SARL_DRIVING_HORIZON`` simulator steps if set (default 1000).
+    """
+    if cfg.task != "driving":
+        raise ValueError(f"make_driving_env needs env.task='driving', got {cfg.task!r}")
+    check_split(split)
+    if cfg.camera_distraction or cfg.color_distraction:
+        raise ValueError(
+            "env.camera_distraction / env.color_distraction are Distracting Control Suite options; "
+            "driving does not support them (set them to 0)"
+        )
+    if cfg.image_size < 8 or cfg.frame_stack < 1:
+        raise ValueError(
+            f"need image_size >= 8 and frame_stack >= 1, got {cfg.image_size}, {cfg.frame_stack}"
+        )
+    repeat = cfg.action_repeat if cfg.action_repeat is not None else DRIVING_ACTION_REPEAT
+    distractions = _distractions(cfg)
+    raw = os.environ.get("SARL_DRIVING_HORIZON", str(DRIVING_HORIZON))
+    try:
+        horizon = int(raw)
+    except ValueError:
+        raise ValueError(f"SARL_DRIVING_HORIZON must be an integer (simulator steps), got {raw!r}") from None
+    limits = EpisodeLimits(horizon=horizon)
+    common = {
+        "image_size": cfg.image_size,
+        "frame_stack": cfg.frame_stack,
+        "action_repeat": repeat,
+        "limits": limits,
+        "distractions": distractions,
+        "dynamic": cfg.dynamic,
+    }
+    if resolve_backend() == "carla":
+        from .carla_env import CarlaDrivingEnv
+
+        host, port = carla_address()
+        raw = os.environ.get("SARL_CARLA_TIMEOUT", "10")
+        try:
+            timeout = float(raw)
+        except ValueError:
+            raise ValueError(f"SARL_CARLA_TIMEOUT must be a number of seconds, got {raw!r}") from None
+        return CarlaDrivingEnv(split, seed, host=host, port=port, timeout_s=timeout, **common)
+    from .highway import HighwayDrivingEnv
+
+    return HighwayDrivingEnv(split, seed, num_train_sceneries=cfg.num_train_videos, **common)
