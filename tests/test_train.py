@@ -178,3 +178,16 @@ def test_eval_command_on_a_corrupt_checkpoint(tmp_path, capsys):
     (run / "checkpoints" / "latest.pt").write_bytes(b"truncated")
     assert cli_main(["eval", str(run)]) == 2
     assert "corrupt" in capsys.readouterr().err
+
+
+def test_overlapped_env_stepping_gives_the_same_run(tmp_path):
+    a, b = tmp_path / "off", tmp_path / "on"
+    for run, mode in ((a, "off"), (b, "on")):
+        train(tiny_cfg(frames=8 * 110, eval_every_frames=10**9, eval_episodes=0, overlap_env=mode), run)
+    ra, rb = (torch.load(r / "checkpoints" / "latest.pt", weights_only=True) for r in (a, b))
+    for k, v in ra["agent"]["model"].items():
+        assert torch.equal(v, rb["agent"]["model"][k]), k
+    from safetensors.numpy import load_file
+
+    fa, fb = (load_file(r / "checkpoints" / "replay.safetensors") for r in (a, b))
+    assert all((fa[k] == fb[k]).all() for k in fa)

@@ -169,7 +169,7 @@ class TrainConfig:
     eval_every_frames: int = 10_000
     """Evaluate every this many frames (and once at the end)."""
     eval_episodes: int = 10
-    """Episodes per evaluation, on the training and on the unseen backgrounds each."""
+    """Episodes per evaluation, on the training and on the unseen backgrounds each (0: none)."""
     replay_capacity: int = 100_000
     """Replay capacity in transitions."""
     save_video: bool = True
@@ -178,6 +178,9 @@ class TrainConfig:
     """Write a resumable checkpoint (with the replay buffer) every this many frames."""
     device: str = "auto"
     """``auto`` (CUDA when present, else CPU), ``cpu``, ``cuda`` or ``cuda:N``."""
+    overlap_env: Literal["auto", "on", "off"] = "auto"
+    """Step the training environment on its own thread while the update runs (same data order
+    as sequential). ``auto``: on with CUDA (the CPU's cores are busy with the update anyway)."""
     num_threads: int | None = None
     """Torch intra-op threads on CPU; ``None`` leaves torch's default."""
     tensorboard: bool = False

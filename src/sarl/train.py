@@ -181,6 +181,38 @@ def write_video(path: Path, frames: list[np.ndarray], scale: int = 4, fps: int =
     os.replace(tmp, path)
 
 
+class EnvThread:
+    """Runs every call of one environment on a dedicated thread (its GL context lives there), so
+    the training loop can step it while an update runs: ``step_async(a)`` returns a future.
+
+    Safe because the update samples the buffer before the new transition is added, exactly as in
+    the sequential order (act -> update -> step -> add).
+    """
+
+    def __init__(self, factory: Any):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sarl-env")
+        self.env = self._pool.submit(factory).result()
+        self.obs_shape, self.action_dim = self.env.obs_shape, self.env.action_dim
+        self.action_repeat = self.env.action_repeat
+
+    def reset(self) -> np.ndarray:
+        return self._pool.submit(self.env.reset).result()
+
+    def step_async(self, action: np.ndarray) -> Any:
+        return self._pool.submit(self.env.step, action)
+
+    def step(self, action: np.ndarray) -> Any:
+        return self.step_async(action).result()
+
+    def close(self) -> None:
+        try:
+            self._pool.submit(self.env.close).result()
+        finally:
+            self._pool.shutdown(wait=True)
+
+
 # ---------------------------------------------------------------------------------- building
 def build_agent(cfg: TrainConfig, obs_shape: tuple[int, int, int], action_dim: int,
                 device: torch.device) -> SACAgent:
@@ -230,7 +262,11 @@ class _Trainer:
             torch.set_num_threads(cfg.num_threads)
         self.device = resolve_device(cfg.device)
         _seed_everything(cfg.seed)
-        self.env = make_env(cfg.env, "train", seed=cfg.seed)
+        self.overlap = cfg.overlap_env == "on" or (cfg.overlap_env == "auto" and self.device.type == "cuda")
+        if self.overlap:
+            self.env = EnvThread(lambda: make_env(cfg.env, "train", seed=cfg.seed))
+        else:
+            self.env = make_env(cfg.env, "train", seed=cfg.seed)
         self.eval_envs = {"train": make_env(cfg.env, "train", seed=cfg.seed + 10_000),
                           "unseen": make_env(cfg.env, "unseen", seed=cfg.seed + 20_000)}
         self.action_repeat = self.env.action_repeat
@@ -355,11 +391,13 @@ class _Trainer:
                     ep_return, ep_len, ep_start = 0.0, 0, time.time()
                 if self.step < cfg.seed_steps:
                     action = self.action_rng.uniform(-1, 1, self.agent.action_dim).astype(np.float32)
+                    res = self.env.step(action)
                 else:
                     action = self.agent.act(obs)
+                    pending = self.env.step_async(action) if self.overlap else None
                     for _ in range(self.agent.cfg.updates_per_step):
                         metrics = self.agent.update(self.sample_batch())
-                res = self.env.step(action)
+                    res = pending.result() if pending is not None else self.env.step(action)
                 self.replay.add(action, res.reward, res.obs, res.terminated)
                 obs = res.obs
                 ep_return += res.reward
@@ -378,7 +416,7 @@ class _Trainer:
                         self.tb.write(row, frame)
                     self.episode += 1
                     obs = None
-                if frame >= self.next_eval or self.step == self.total_steps:
+                if cfg.eval_episodes and (frame >= self.next_eval or self.step == self.total_steps):
                     self.run_eval(bar)
                     while self.next_eval <= frame:
                         self.next_eval += cfg.eval_every_frames

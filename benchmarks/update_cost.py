@@ -1,0 +1,102 @@
+"""Cost of one learner update per method: ms per update at batch 256 and 128, fp32 and fast path.
+
+Prints one JSON line per (method, batch, precision) and a ratio to DrQ at the same batch and
+precision. The buffer is a real :class:`~sarl.replay.ReplayBuffer` filled with 125-step episodes
+of random 84x84 frames (what the update sees; the frames' content does not change the cost).
+
+    python benchmarks/update_cost.py                         # all methods, both batches, both paths
+    python benchmarks/update_cost.py --methods drq sar --batches 256 --precisions fast
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from sarl.allocator import minor_faults, tune_allocator
+from sarl.config import AgentConfig, TrainConfig, apply_overrides
+from sarl.replay import ReplayBuffer
+from sarl.train import build_agent
+
+OBS_SHAPE = (9, 84, 84)
+
+
+def filled_buffer(action_dim: int, transitions: int = 5000, episode: int = 125,
+                  seed: int = 0) -> ReplayBuffer:
+    """A buffer holding ``transitions`` random transitions in episodes of ``episode`` steps."""
+    rng = np.random.default_rng(seed)
+    buf = ReplayBuffer(transitions + transitions // episode + 1, OBS_SHAPE, action_dim, 3, seed=seed)
+    frames = rng.integers(0, 256, (64, *OBS_SHAPE), dtype=np.uint8)  # reused: cost is content-free
+    for i in range(transitions):
+        if i % episode == 0:
+            buf.add_first(frames[i % 64])
+        buf.add(rng.uniform(-1, 1, action_dim), float(rng.random()), frames[(i + 1) % 64], False)
+    return buf
+
+
+def time_updates(method: str, batch: int, fast: bool, action_dim: int, reps: int, warmup: int,
+                 sets: list[str], share: bool = True) -> dict:
+    """Median wall time of ``reps`` updates after ``warmup`` ones."""
+    cfg = TrainConfig(method=method, agent=AgentConfig(
+        batch_size=batch, precision="bf16" if fast else "fp32", channels_last=fast,
+        share_encoder_passes=share))
+    cfg = apply_overrides(cfg, [s.split(":", 1)[1] for s in sets if s.startswith(method + ":")])
+    torch.manual_seed(0)
+    agent = build_agent(cfg, OBS_SHAPE, action_dim, torch.device("cpu"))
+    buf = filled_buffer(action_dim)
+    t_len = agent.seq_len
+
+    def one() -> None:
+        b = buf.sample_sequences(batch, t_len) if t_len > 1 else buf.sample(batch)
+        agent.update(b)
+
+    for _ in range(warmup):
+        one()
+    times, f0 = [], minor_faults()
+    for _ in range(reps):
+        t = time.perf_counter()
+        one()
+        times.append(time.perf_counter() - t)
+    return {"ms_per_update": round(1000 * statistics.median(times), 1),
+            "minor_faults_per_update": int((minor_faults() - f0) / reps),
+            "updates_per_step": agent.cfg.updates_per_step}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--methods", nargs="+", default=["drq", "sar", "cresp", "curl", "dbc"])
+    p.add_argument("--batches", type=int, nargs="+", default=[256, 128])
+    p.add_argument("--precisions", nargs="+", default=["fp32", "fast"], choices=["fp32", "fast"])
+    p.add_argument("--action-dim", type=int, default=6, help="6 = cheetah-run / hopper; 1 = cartpole")
+    p.add_argument("--reps", type=int, default=5)
+    p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--set", dest="sets", action="append", default=[],
+                   help="METHOD:key=value override for one method, e.g. sar:method_options.variant=reference")
+    p.add_argument("--no-malloc-tuning", action="store_true", help="keep glibc's default allocator settings")
+    args = p.parse_args()
+    tuned = False if args.no_malloc_tuning else tune_allocator()
+    machine = {"machine": platform.node(), "threads": torch.get_num_threads(), "malloc_tuned": tuned}
+    drq: dict[tuple[int, str], float] = {}
+    methods = ["drq", *[m for m in args.methods if m != "drq"]] if "drq" in args.methods else args.methods
+    for method in methods:
+        for batch in args.batches:
+            for prec in args.precisions:
+                r = time_updates(method, batch, prec == "fast", args.action_dim, args.reps, args.warmup,
+                                 args.sets)
+                if method == "drq":
+                    drq[(batch, prec)] = r["ms_per_update"]
+                ratio = r["ms_per_update"] / drq[(batch, prec)] if (batch, prec) in drq else None
+                print(json.dumps({"bench": "update_cost", "method": method, "batch": batch,
+                                  "precision": prec, **r,
+                                  "ratio_to_drq": round(ratio, 2) if ratio else None, **machine}),
+                      flush=True)
+
+
+if __name__ == "__main__":
+    main()
