@@ -282,8 +282,11 @@ class ReplayBuffer:
     _ARRAYS = ("frames", "actions", "rewards", "not_done", "episode", "t", "has_next")
 
     def state_dict(self) -> dict[str, np.ndarray]:
-        """Arrays and counters as numpy arrays (what :meth:`save` writes)."""
-        d = {name: getattr(self, name) for name in self._ARRAYS}
+        """Arrays and counters as numpy arrays (what :meth:`save` writes). Only the slots holding
+        data are included (until the ring wraps, the first ``num_slots``), so a checkpoint of a
+        young run is small."""
+        n = self.num_slots
+        d = {name: getattr(self, name)[:n] for name in self._ARRAYS}
         d["counters"] = np.array(
             [self._cursor, self._last, self._episode_id, self._total_slots,
              self.num_transitions_added, self.capacity, self.frame_stack],
@@ -326,9 +329,14 @@ class ReplayBuffer:
                 f"{d['frames'].shape[1:]}; this buffer has {self.capacity}, {self.frame_stack}, "
                 f"{self.frame_shape}"
             )
+        n = int(d["frames"].shape[0])
         for name in self._ARRAYS:
             arr = d[name]
-            getattr(self, name)[...] = arr.astype(bool) if name == "has_next" else arr
+            if arr.shape[0] != n:
+                raise ValueError(f"replay buffer {path} is corrupt: {name} has {arr.shape[0]} rows, not {n}")
+            getattr(self, name)[:n] = arr.astype(bool) if name == "has_next" else arr
+        self.episode[n:] = -1  # slots past the saved ones hold nothing
+        self.has_next[n:] = False
         (self._cursor, self._last, self._episode_id, self._total_slots,
          self.num_transitions_added) = (int(x) for x in counters[:5])
         if "rng" in meta:
