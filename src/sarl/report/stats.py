@@ -1,0 +1,194 @@
+"""Statistics over seeds: mean/std, bootstrap CIs, IQM and stratified bootstrap (rliable-style).
+
+Every function takes plain arrays and a seed, so results are reproducible and testable by hand.
+Definitions (also in ``docs/analysis.md``):
+
+- ``std`` is the sample standard deviation, ``ddof=1`` (divide by n - 1); NaN for a single seed.
+- Bootstrap CIs are percentile intervals: resample seeds with replacement ``reps`` times, compute
+  the statistic each time, take the ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles.
+- IQM = ``scipy.stats.trim_mean(x, 0.25)`` of the flattened runs x tasks score matrix (the mean of
+  the middle 50%), as in rliable (Agarwal et al., 2021).
+- Stratified bootstrap: resample runs (seeds) with replacement *within each task*, recompute the
+  aggregate on the resampled matrix.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from scipy.stats import trim_mean
+
+#: Default number of bootstrap resamples (rliable uses 2,000 for interval estimates).
+DEFAULT_REPS = 2000
+
+#: Default confidence level of every interval.
+DEFAULT_LEVEL = 0.95
+
+#: Sample standard deviation: divide by n - 1.
+DDOF = 1
+
+
+def mean_std(values: Sequence[float] | np.ndarray, ddof: int = DDOF) -> tuple[float, float]:
+    """Mean and standard deviation of per-seed values (NaNs ignored).
+
+    Args:
+        values: ``(n,)`` scores, one per seed.
+        ddof: delta degrees of freedom of the std (1 = sample std, the default).
+
+    Returns:
+        ``(mean, std)``; ``mean`` is NaN with no finite value, ``std`` is NaN with fewer than
+        ``ddof + 1`` finite values.
+    """
+    x = np.asarray(values, dtype=np.float64).ravel()
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return float("nan"), float("nan")
+    mean = float(x.mean())
+    std = float(x.std(ddof=ddof)) if x.size > ddof else float("nan")
+    return mean, std
+
+
+def _quantiles(samples: np.ndarray, level: float) -> tuple[np.ndarray, np.ndarray]:
+    """Percentile interval over axis 0 of ``samples`` (NaNs ignored)."""
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"confidence level must be in (0, 1), got {level}")
+    lo_q, hi_q = 100.0 * (1.0 - level) / 2.0, 100.0 * (1.0 + level) / 2.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns give NaN, quietly
+        lo = np.nanpercentile(samples, lo_q, axis=0)
+        hi = np.nanpercentile(samples, hi_q, axis=0)
+    return lo, hi
+
+
+def bootstrap_mean_ci(
+    curves: np.ndarray,
+    reps: int = DEFAULT_REPS,
+    level: float = DEFAULT_LEVEL,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean over seeds and its percentile-bootstrap CI, per column (e.g. per eval frame).
+
+    Seeds (rows) are resampled with replacement; the mean over the resampled rows ignores NaN
+    (a seed without an evaluation at that frame), so columns may have different seed counts.
+
+    Args:
+        curves: ``(n_seeds, n_points)`` float, NaN where a seed has no value.
+        reps: bootstrap resamples.
+        level: confidence level.
+        seed: seed of the resampling.
+
+    Returns:
+        ``(mean, lo, hi)``, each ``(n_points,)``.
+    """
+    x = np.asarray(curves, dtype=np.float64)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2 or x.shape[0] == 0:
+        raise ValueError(f"curves must be (n_seeds, n_points) with n_seeds >= 1, got shape {x.shape}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns
+        mean = np.nanmean(x, axis=0)
+        rng = np.random.default_rng(seed)
+        idx = rng.integers(0, x.shape[0], size=(reps, x.shape[0]))
+        boot = np.nanmean(x[idx], axis=1)  # (reps, n_points)
+    lo, hi = _quantiles(boot, level)
+    return mean, lo, hi
+
+
+def iqm(scores: np.ndarray | Sequence[float]) -> float:
+    """Interquartile mean: ``trim_mean(x, 0.25)`` over ALL entries (runs x tasks flattened).
+
+    ``scipy.stats.trim_mean`` cuts ``int(0.25 * n)`` values from each end of the sorted scores.
+    """
+    x = np.asarray(scores, dtype=np.float64).ravel()
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return float("nan")
+    return float(trim_mean(x, 0.25))
+
+
+def stratified_bootstrap_ci(
+    per_task: Sequence[np.ndarray | Sequence[float]],
+    statistic: Callable[[np.ndarray], float] = iqm,
+    reps: int = DEFAULT_REPS,
+    level: float = DEFAULT_LEVEL,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """Aggregate ``statistic`` over tasks with a stratified-bootstrap percentile CI.
+
+    Each resample draws, independently for every task, as many runs as that task has, with
+    replacement, from that task's runs only (rliable's ``StratifiedBootstrap``); the statistic is
+    computed on the concatenation of all tasks' resampled scores. Tasks may have different numbers
+    of runs (then a task weighs in proportion to its run count, as in a runs x tasks matrix).
+
+    Args:
+        per_task: one ``(n_runs_task,)`` array of scores per task.
+        statistic: maps the flat ``(sum n_runs,)`` score vector to a float (default :func:`iqm`).
+        reps: bootstrap resamples.
+        level: confidence level.
+        seed: seed of the resampling.
+
+    Returns:
+        ``(point, lo, hi)``: the statistic on the data and the interval bounds.
+    """
+    tasks = [np.asarray(t, dtype=np.float64).ravel() for t in per_task]
+    tasks = [t[np.isfinite(t)] for t in tasks]
+    tasks = [t for t in tasks if t.size]
+    if not tasks:
+        return float("nan"), float("nan"), float("nan")
+    point = float(statistic(np.concatenate(tasks)))
+    rng = np.random.default_rng(seed)
+    draws = [t[rng.integers(0, t.size, size=(reps, t.size))] for t in tasks]  # each (reps, n_t)
+    boot_matrix = np.concatenate(draws, axis=1)  # (reps, sum n_t)
+    boot = np.array([statistic(row) for row in boot_matrix])
+    lo, hi = _quantiles(boot, level)
+    return point, float(lo), float(hi)
+
+
+def decay_ratio(train_score: float, unseen_score: float) -> float:
+    """Generalization decay ``rho = (train - unseen) / train`` (paper §5.4).
+
+    NaN when ``train_score`` is not positive (the ratio has no meaning there: a zero or negative
+    training score, e.g. a sparse task never solved).
+    """
+    if not np.isfinite(train_score) or not np.isfinite(unseen_score) or train_score <= 0:
+        return float("nan")
+    return float((train_score - unseen_score) / train_score)
+
+
+def decay_bootstrap_ci(
+    train: Sequence[float] | np.ndarray,
+    unseen: Sequence[float] | np.ndarray,
+    reps: int = DEFAULT_REPS,
+    level: float = DEFAULT_LEVEL,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """``rho`` of the seed means, with a paired percentile-bootstrap CI over seeds.
+
+    ``train[i]`` and ``unseen[i]`` are the same run (seed) scored on the two background sets; a
+    resample draws seeds, keeping each pair together, and computes
+    ``(mean(train*) - mean(unseen*)) / mean(train*)``.
+
+    Returns:
+        ``(rho, lo, hi)``; all NaN when the mean train score is not positive.
+    """
+    t = np.asarray(train, dtype=np.float64).ravel()
+    u = np.asarray(unseen, dtype=np.float64).ravel()
+    if t.shape != u.shape:
+        raise ValueError(f"train and unseen must pair up per seed, got {t.shape} and {u.shape}")
+    ok = np.isfinite(t) & np.isfinite(u)
+    t, u = t[ok], u[ok]
+    if t.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    rho = decay_ratio(float(t.mean()), float(u.mean()))
+    if not np.isfinite(rho):
+        return rho, float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, t.size, size=(reps, t.size))
+    mt, mu = t[idx].mean(axis=1), u[idx].mean(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        boot = np.where(mt > 0, (mt - mu) / mt, np.nan)
+    lo, hi = _quantiles(boot, level)
+    return rho, float(lo), float(hi)

@@ -1,0 +1,494 @@
+"""Read run directories (docs/run_directory.md) and compute the paper's tables from them.
+
+A run is a directory holding ``config.json`` and ``eval.csv``. Its evaluation at frame F on a
+background set (``train`` or ``unseen``) scores the mean ``return`` over that evaluation's
+episodes. Per run and background set:
+
+- best score = max over evaluations of that mean; final score = the one at the last frame.
+
+Per (task, method), over seeds: mean and sample std (ddof=1) of those per-seed scores.
+Generalization decay ``rho`` is computed on the seed MEANS (ratio of means, see :func:`decay_table`).
+The formulas are collected in ``docs/analysis.md``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from sarl.config import PAPER_TASKS
+from sarl.report import stats
+
+#: The background sets of eval.csv.
+BACKGROUNDS: tuple[str, ...] = ("unseen", "train")
+
+#: eval.csv columns of driving runs (paper Table 4), in the table's order.
+DRIVING_COLUMNS: tuple[str, ...] = (
+    "distance",
+    "reached_horizon",
+    "mean_abs_steer",
+    "mean_brake",
+    "crash_intensity",
+)
+
+#: Method order of the paper's tables; other methods follow alphabetically.
+METHOD_ORDER: tuple[str, ...] = ("curl", "dbc", "drq", "cresp", "sar")
+
+#: The name of a run's optional invariance file (written by ``sarl tsne``).
+INVARIANCE_FILE = "invariance.json"
+
+Which = Literal["best", "final"]
+
+
+# --------------------------------------------------------------------------------------------
+# Reading runs
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class EvalCurve:
+    """One run's evaluations on one background set.
+
+    Attributes:
+        frames: ``(n,)`` int, increasing evaluation frames.
+        scores: ``(n,)`` float, mean ``return`` over the episodes of each evaluation.
+        episodes: ``(n,)`` int, episodes in each evaluation.
+        metrics: column -> ``(n,)`` per-evaluation episode means of other numeric columns
+            (``length`` and, for driving runs, :data:`DRIVING_COLUMNS`).
+    """
+
+    frames: np.ndarray
+    scores: np.ndarray
+    episodes: np.ndarray
+    metrics: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def best_index(self) -> int:
+        """Index of the best evaluation (the first one on ties)."""
+        return int(np.argmax(self.scores))
+
+    @property
+    def best(self) -> float:
+        """Best score: max over evaluations of the mean return."""
+        return float(self.scores[self.best_index])
+
+    @property
+    def final(self) -> float:
+        """Final score: the mean return of the last evaluation."""
+        return float(self.scores[-1])
+
+    def score(self, which: Which) -> float:
+        """``best`` or ``final`` score."""
+        if which == "best":
+            return self.best
+        if which == "final":
+            return self.final
+        raise ValueError(f"score must be 'best' or 'final', got {which!r}")
+
+
+@dataclass
+class Run:
+    """What the report needs from one run directory."""
+
+    path: Path
+    task: str
+    method: str
+    seed: int
+    state: str
+    """``status.json`` state (``running``/``finished``/``failed``), ``unknown`` without one."""
+    frame: int
+    """Frame reached (status.json, else the last evaluation frame)."""
+    frames_budget: int
+    config: dict[str, Any]
+    evals: dict[str, EvalCurve]
+    """background set -> evaluations (only the sets present in eval.csv)."""
+    is_driving: bool
+    invariance: dict[str, Any] | None = None
+    """Contents of ``RUN_DIR/invariance.json`` when ``sarl tsne`` wrote one."""
+
+    @property
+    def key(self) -> tuple[str, str]:
+        """``(task, method)``."""
+        return self.task, self.method
+
+
+def find_run_dirs(root: str | os.PathLike) -> list[Path]:
+    """All directories under ``root`` (itself included) holding ``config.json`` and ``eval.csv``.
+
+    Hidden directories and those inside a run directory are not searched. Sorted by path.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"runs directory {str(root)!r} does not exist or is not a directory")
+    found: list[Path] = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        if "config.json" in filenames and "eval.csv" in filenames:
+            found.append(Path(dirpath))
+            dirnames[:] = []  # runs do not nest
+            continue
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+    return sorted(found)
+
+
+def _read_json(path: Path) -> Any:
+    with open(path, encoding="utf-8") as f:
+        return json.load(f)
+
+
+def _to_float(v: str | None) -> float:
+    if v is None or v == "":
+        return float("nan")
+    try:
+        return float(v)
+    except ValueError:
+        low = v.strip().lower()
+        if low in ("true", "false"):
+            return 1.0 if low == "true" else 0.0
+        return float("nan")
+
+
+def read_eval_csv(path: Path) -> dict[str, EvalCurve]:
+    """Parse ``eval.csv`` (one row per evaluation episode) into per-background :class:`EvalCurve`.
+
+    Rows missing ``frame``, ``background`` or ``return`` (e.g. a line cut by a crash) are skipped.
+    """
+    rows: dict[str, dict[int, list[dict[str, str]]]] = defaultdict(lambda: defaultdict(list))
+    with open(path, newline="", encoding="utf-8") as f:
+        reader = csv.DictReader(f)
+        fields = reader.fieldnames or []
+        missing = {"frame", "background", "return"} - set(fields)
+        if fields and missing:
+            raise ValueError(f"{path}: eval.csv lacks column(s) {sorted(missing)} (has {fields})")
+        for row in reader:
+            frame, bg, ret = row.get("frame"), row.get("background"), row.get("return")
+            if not frame or not bg or ret is None or not math.isfinite(_to_float(ret)):
+                continue
+            try:
+                rows[bg][int(float(frame))].append(row)
+            except ValueError:
+                continue
+    extra = [c for c in ("length", *DRIVING_COLUMNS) if c in fields]
+    curves: dict[str, EvalCurve] = {}
+    for bg, by_frame in rows.items():
+        frames = np.array(sorted(by_frame), dtype=np.int64)
+        scores = np.array([np.mean([_to_float(r["return"]) for r in by_frame[f]]) for f in frames])
+        episodes = np.array([len(by_frame[f]) for f in frames], dtype=np.int64)
+        metrics = {
+            c: np.array([np.nanmean([_to_float(r.get(c)) for r in by_frame[f]]) for f in frames])
+            for c in extra
+        }
+        curves[bg] = EvalCurve(frames=frames, scores=scores, episodes=episodes, metrics=metrics)
+    return curves
+
+
+def load_run(path: str | os.PathLike) -> Run:
+    """Read one run directory. Raises ``ValueError`` on a malformed config.json or eval.csv."""
+    path = Path(path)
+    try:
+        config = _read_json(path / "config.json")
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: cannot read config.json: {e}") from e
+    env = config.get("env") or {}
+    if "method" not in config or "task" not in env:
+        raise ValueError(f"{path}: config.json lacks 'method' or 'env.task'")
+    evals = read_eval_csv(path / "eval.csv")
+    state, frame = "unknown", -1
+    status_path = path / "status.json"
+    if status_path.exists():
+        try:
+            status = _read_json(status_path)
+            state = str(status.get("state", "unknown"))
+            frame = int(status.get("frame", -1))
+        except (OSError, json.JSONDecodeError, ValueError, TypeError):
+            state = "unreadable"
+    if frame < 0:
+        frame = max((int(c.frames[-1]) for c in evals.values()), default=0)
+    invariance = None
+    inv_path = path / INVARIANCE_FILE
+    if inv_path.exists():
+        try:
+            invariance = _read_json(inv_path)
+        except (OSError, json.JSONDecodeError):
+            invariance = None
+    is_driving = env.get("task") == "driving" and any(
+        all(c in curve.metrics for c in DRIVING_COLUMNS) for curve in evals.values()
+    )
+    return Run(
+        path=path,
+        task=str(env["task"]),
+        method=str(config["method"]),
+        seed=int(config.get("seed", 0)),
+        state=state,
+        frame=frame,
+        frames_budget=int(config.get("frames", 0)),
+        config=config,
+        evals=evals,
+        is_driving=is_driving,
+        invariance=invariance,
+    )
+
+
+def load_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
+    """Load every run under ``root``. Returns ``(runs, warnings)``; unreadable runs become warnings.
+
+    Raises:
+        FileNotFoundError: ``root`` is missing or holds no run directory.
+    """
+    dirs = find_run_dirs(root)
+    if not dirs:
+        raise FileNotFoundError(
+            f"no run directories under {str(root)!r} (a run directory holds config.json and eval.csv; "
+            "see docs/run_directory.md)"
+        )
+    runs: list[Run] = []
+    warnings: list[str] = []
+    for d in dirs:
+        try:
+            runs.append(load_run(d))
+        except (ValueError, OSError) as e:
+            warnings.append(f"skipped {d}: {e}")
+    seen: dict[tuple[str, str, int], Path] = {}
+    for r in runs:
+        k = (r.task, r.method, r.seed)
+        if k in seen:
+            warnings.append(f"{r.path} and {seen[k]} are both {r.task}/{r.method} seed {r.seed}; both count")
+        seen.setdefault(k, r.path)
+    return runs, warnings
+
+
+# --------------------------------------------------------------------------------------------
+# Ordering
+# --------------------------------------------------------------------------------------------
+
+
+def order_tasks(tasks: Iterable[str]) -> list[str]:
+    """Paper task order (:data:`sarl.config.PAPER_TASKS`), then the rest alphabetically."""
+    tasks = set(tasks)
+    return [t for t in PAPER_TASKS if t in tasks] + sorted(tasks - set(PAPER_TASKS))
+
+
+def order_methods(methods: Iterable[str]) -> list[str]:
+    """Paper method order (:data:`METHOD_ORDER`), then the rest alphabetically."""
+    methods = set(methods)
+    return [m for m in METHOD_ORDER if m in methods] + sorted(methods - set(METHOD_ORDER))
+
+
+def group_runs(runs: Sequence[Run]) -> dict[tuple[str, str], list[Run]]:
+    """``(task, method)`` -> runs sorted by seed."""
+    groups: dict[tuple[str, str], list[Run]] = defaultdict(list)
+    for r in runs:
+        groups[r.key].append(r)
+    return {k: sorted(v, key=lambda r: (r.seed, str(r.path))) for k, v in groups.items()}
+
+
+# --------------------------------------------------------------------------------------------
+# Tables
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Cell:
+    """Per-seed values of one table cell and their mean and sample std (ddof=1)."""
+
+    values: np.ndarray
+    seeds: list[int]
+
+    @property
+    def n(self) -> int:
+        """Number of seeds."""
+        return int(self.values.size)
+
+    @property
+    def mean(self) -> float:
+        """Mean over seeds."""
+        return stats.mean_std(self.values)[0]
+
+    @property
+    def std(self) -> float:
+        """Sample std over seeds (ddof=1; NaN for one seed)."""
+        return stats.mean_std(self.values)[1]
+
+
+def score_table(runs: Sequence[Run], background: str, which: Which = "best") -> dict[tuple[str, str], Cell]:
+    """``(task, method)`` -> per-seed ``which`` score on ``background`` (Table 1 with ``best``).
+
+    Runs without an evaluation on ``background`` are left out of the cell.
+    """
+    table: dict[tuple[str, str], Cell] = {}
+    for key, group in group_runs(runs).items():
+        vals = [(r.seed, r.evals[background].score(which)) for r in group if background in r.evals]
+        if vals:
+            table[key] = Cell(values=np.array([v for _, v in vals]), seeds=[s for s, _ in vals])
+    return table
+
+
+@dataclass
+class Decay:
+    """Generalization decay of one (task, method).
+
+    Attributes:
+        rho: ``(mean_train - mean_unseen) / mean_train`` over the paired seeds (NaN if mean_train <= 0).
+        lo, hi: paired percentile-bootstrap CI of ``rho`` over seeds.
+        train, unseen: the per-seed scores it was computed from (paired by index).
+        seeds: the seeds.
+    """
+
+    rho: float
+    lo: float
+    hi: float
+    train: np.ndarray
+    unseen: np.ndarray
+    seeds: list[int]
+
+
+def decay_table(
+    runs: Sequence[Run], which: Which = "best", reps: int = stats.DEFAULT_REPS, seed: int = 0
+) -> dict[tuple[str, str], Decay]:
+    """``(task, method)`` -> generalization decay ``rho`` on the ``which`` score.
+
+    Definition: with ``T_i``, ``U_i`` the ``which`` scores of seed i on the train and unseen
+    backgrounds, ``rho = (mean_i T_i - mean_i U_i) / mean_i T_i`` (ratio of the seed means, which
+    stays defined when one seed scores ~0 on the train backgrounds). Only runs evaluated on both
+    sets count.
+    """
+    table: dict[tuple[str, str], Decay] = {}
+    for key, group in group_runs(runs).items():
+        paired = [r for r in group if "train" in r.evals and "unseen" in r.evals]
+        if not paired:
+            continue
+        t = np.array([r.evals["train"].score(which) for r in paired])
+        u = np.array([r.evals["unseen"].score(which) for r in paired])
+        rho, lo, hi = stats.decay_bootstrap_ci(t, u, reps=reps, seed=seed)
+        table[key] = Decay(rho=rho, lo=lo, hi=hi, train=t, unseen=u, seeds=[r.seed for r in paired])
+    return table
+
+
+@dataclass
+class Aggregate:
+    """Aggregate score of one method over tasks: IQM (and mean) with stratified-bootstrap CIs."""
+
+    iqm: float
+    iqm_lo: float
+    iqm_hi: float
+    mean: float
+    mean_lo: float
+    mean_hi: float
+    tasks: list[str]
+    runs: int
+
+
+def aggregate_table(
+    runs: Sequence[Run],
+    background: str,
+    which: Which = "final",
+    tasks: Sequence[str] | None = None,
+    reps: int = stats.DEFAULT_REPS,
+    seed: int = 0,
+) -> dict[str, Aggregate]:
+    """method -> IQM and mean over ``tasks`` of the per-run ``which`` scores, stratified bootstrap.
+
+    ``tasks`` defaults to :func:`common_tasks` (tasks every method has, driving excluded).
+    Scores are raw returns (DMC returns lie in [0, 1000], so no normalisation is needed).
+    """
+    cells = score_table(runs, background, which)
+    if tasks is None:
+        tasks = common_tasks(runs)
+    out: dict[str, Aggregate] = {}
+    for method in order_methods({m for _, m in cells}):
+        per_task = [cells[(t, method)].values for t in tasks if (t, method) in cells]
+        if not per_task:
+            continue
+        i, ilo, ihi = stats.stratified_bootstrap_ci(per_task, stats.iqm, reps=reps, seed=seed)
+        m, mlo, mhi = stats.stratified_bootstrap_ci(per_task, np.mean, reps=reps, seed=seed)
+        used = [t for t in tasks if (t, method) in cells]
+        out[method] = Aggregate(i, ilo, ihi, m, mlo, mhi, used, int(sum(len(v) for v in per_task)))
+    return out
+
+
+def common_tasks(runs: Sequence[Run]) -> list[str]:
+    """Non-driving tasks on which every method present has at least one evaluated run."""
+    by_method: dict[str, set[str]] = defaultdict(set)
+    for r in runs:
+        if r.evals and r.task != "driving":
+            by_method[r.method].add(r.task)
+    if not by_method:
+        return []
+    return order_tasks(set.intersection(*by_method.values()))
+
+
+def learning_curves(
+    runs: Sequence[Run], task: str, method: str, background: str
+) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Per-seed eval curves of ``(task, method)`` on ``background`` on a common frame grid.
+
+    Returns:
+        ``(frames, matrix, seeds)``: ``frames`` ``(n_frames,)`` the union of evaluation frames,
+        ``matrix`` ``(n_seeds, n_frames)`` mean eval return, NaN where a seed has no evaluation.
+    """
+    group = [r for r in group_runs(runs).get((task, method), []) if background in r.evals]
+    if not group:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 0)), []
+    frames = np.unique(np.concatenate([r.evals[background].frames for r in group]))
+    matrix = np.full((len(group), frames.size), np.nan)
+    for i, r in enumerate(group):
+        c = r.evals[background]
+        matrix[i, np.searchsorted(frames, c.frames)] = c.scores
+    return frames, matrix, [r.seed for r in group]
+
+
+#: Driving table columns: (key, header, scale for display, unit suffix).
+DRIVING_TABLE: tuple[tuple[str, str, float, str], ...] = (
+    ("return", "Reward", 1.0, ""),
+    ("distance", "Distance (m)", 1.0, ""),
+    ("reached_horizon", "Reached horizon", 100.0, "%"),
+    ("mean_abs_steer", "Avg abs(steer)", 100.0, "%"),
+    ("mean_brake", "Avg brake", 100.0, "%"),
+    ("crash_intensity", "Crash intensity", 1.0, ""),
+)
+
+
+def driving_table(runs: Sequence[Run], background: str) -> dict[str, dict[str, Cell]]:
+    """method -> metric -> per-seed values at each seed's BEST evaluation on ``background``.
+
+    Per seed: the evaluation with the highest mean return (Table 1's best score) is chosen; the
+    reported reward is that mean return and every other metric is its episode mean at that same
+    evaluation (distance in m, share of episodes reaching the horizon, mean |steer|, mean brake,
+    crash intensity). Only driving runs count (config ``env.task == "driving"`` and eval.csv has
+    the :data:`DRIVING_COLUMNS`).
+    """
+    by_method: dict[str, list[Run]] = defaultdict(list)
+    for r in runs:
+        if r.is_driving and background in r.evals:
+            by_method[r.method].append(r)
+    out: dict[str, dict[str, Cell]] = {}
+    for method in order_methods(by_method):
+        group = sorted(by_method[method], key=lambda r: (r.seed, str(r.path)))
+        per: dict[str, list[float]] = defaultdict(list)
+        for r in group:
+            c = r.evals[background]
+            i = c.best_index
+            per["return"].append(float(c.scores[i]))
+            for col in DRIVING_COLUMNS:
+                per[col].append(float(c.metrics[col][i]))
+        seeds = [r.seed for r in group]
+        out[method] = {k: Cell(values=np.array(v), seeds=seeds) for k, v in per.items()}
+    return out
+
+
+def format_pm(mean: float, std: float, digits: int = 1, scale: float = 1.0, suffix: str = "") -> str:
+    """``"mean ± std"`` (``"mean ± –"`` when std is undefined, ``"–"`` when mean is)."""
+    if not math.isfinite(mean):
+        return "–"
+    m = f"{mean * scale:.{digits}f}{suffix}"
+    if not math.isfinite(std):
+        return f"{m} ± –"
+    return f"{m} ± {std * scale:.{digits}f}{suffix}"

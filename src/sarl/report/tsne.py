@@ -1,0 +1,360 @@
+"""``sarl tsne RUN_DIR [RUN_DIR ...]``: t-SNE of latents over swapped backgrounds (paper Fig. 6).
+
+For each run: play ``--episodes`` episodes with the run's deterministic policy on the UNSEEN
+backgrounds, keep (up to ``--max-states``) visited physical states, render every kept state over
+``--backgrounds`` different unseen videos (``env.render_stack``, the episode is not disturbed),
+encode all renderings with the run's encoder and embed them with t-SNE. One panel per run, side by
+side: points coloured by the reward of the state's step, grey segments link the renderings of the
+same state (short segments = background-invariant latents).
+
+By default (``--states shared``) the states are collected ONCE with the first run's policy and
+rendered once, and every run encodes the same images, so panels differ only by their encoder (the
+paper: "transitions come from the same batch of 4-episode interaction data"); all runs must then
+share their environment config. ``--states own`` lets every run collect with its own policy.
+
+Besides the PNG it writes ``<out>.json`` with each run's invariance score and linear-probe R^2
+(:mod:`sarl.report.invariance`) and, unless ``--no-run-files``, ``RUN_DIR/invariance.json`` which
+``sarl report`` picks up. Existing files are replaced only with ``--force``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sarl.report.invariance import encode_observations, invariance_score, linear_probe_r2
+from sarl.report.tables import INVARIANCE_FILE
+
+# --------------------------------------------------------------------------------------------
+# Numeric parts (arrays in, arrays out)
+# --------------------------------------------------------------------------------------------
+
+
+def tsne_embed(latents: np.ndarray, seed: int = 0, perplexity: float = 30.0) -> np.ndarray:
+    """2-D t-SNE embedding of ``latents (N, D)`` -> ``(N, 2)`` (sklearn, PCA init, seeded).
+
+    ``perplexity`` is lowered to ``(N - 1) / 3`` for small N (t-SNE needs perplexity < N).
+    """
+    from sklearn.manifold import TSNE
+
+    x = np.asarray(latents, dtype=np.float64)
+    if x.ndim != 2 or x.shape[0] < 3:
+        raise ValueError(f"t-SNE needs latents (N, D) with N >= 3, got shape {x.shape}")
+    perp = float(min(perplexity, max(1.0, (x.shape[0] - 1) / 3.0)))
+    tsne = TSNE(n_components=2, perplexity=perp, init="pca", random_state=seed, learning_rate="auto")
+    return tsne.fit_transform(x).astype(np.float64)
+
+
+def link_segments(points: np.ndarray, state_ids: np.ndarray) -> np.ndarray:
+    """Segments linking the renderings of each state: ``(M, 2, 2)`` (from, to) x (x, y).
+
+    For a state rendered k times, its first rendering (in row order) is linked to each of the
+    other k - 1, so ``M = sum_states (k - 1)``.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    ids = np.asarray(state_ids)
+    segs = []
+    for s in np.unique(ids):
+        rows = np.flatnonzero(ids == s)
+        for r in rows[1:]:
+            segs.append((p[rows[0]], p[r]))
+    return np.array(segs, dtype=np.float64).reshape(-1, 2, 2)
+
+
+@dataclass
+class Panel:
+    """One run's panel: ``points (N, 2)``, ``rewards (N,)``, ``state_ids (N,)`` and a title."""
+
+    title: str
+    points: np.ndarray
+    rewards: np.ndarray
+    state_ids: np.ndarray
+
+
+def tsne_png(panels: Sequence[Panel], suptitle: str = "") -> bytes:
+    """Side-by-side scatter panels (viridis by reward: purple low, yellow high) with link segments."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.figure import Figure
+
+    from sarl.report.plots import figure_png
+
+    fig = Figure(figsize=(5.2 * len(panels), 4.8))
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    for ax, p in zip(axes, panels, strict=True):
+        segs = link_segments(p.points, p.state_ids)
+        if len(segs):
+            ax.add_collection(LineCollection(segs, colors="0.35", linewidths=0.5, alpha=0.45, zorder=1))
+        sc = ax.scatter(
+            p.points[:, 0], p.points[:, 1], c=p.rewards, cmap="viridis", s=9, zorder=2, edgecolors="none"
+        )
+        fig.colorbar(sc, ax=ax, fraction=0.046, pad=0.02, label="reward")
+        ax.set_title(p.title, fontsize=10)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=10)
+    fig.tight_layout()
+    return figure_png(fig)
+
+
+# --------------------------------------------------------------------------------------------
+# Collecting and rendering states (needs an env and an agent)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class States:
+    """Visited states of some episodes.
+
+    Attributes:
+        stacks: per kept state, the ``frame_stack`` physics states of its observation (oldest first).
+        timeline: ``(N,)`` episode step of the OLDEST frame of each stack (background timeline start).
+        true_states: ``(N, K)`` ``env.true_state()`` at the state.
+        rewards: ``(N,)`` reward of the step taken from the state by the policy.
+        episodes: ``(N,)`` episode index.
+    """
+
+    stacks: list[list[np.ndarray]]
+    timeline: np.ndarray
+    true_states: np.ndarray
+    rewards: np.ndarray
+    episodes: np.ndarray
+
+
+def collect_states(
+    agent: Any, env: Any, episodes: int, frame_stack: int, max_states: int | None = None
+) -> States:
+    """Play ``episodes`` episodes with ``agent.act(obs, deterministic=True)``; keep evenly spaced states.
+
+    Each state's stack repeats the episode's first state at its start, as ``env.reset`` does.
+    """
+    stacks, timeline, true_states, rewards, eps = [], [], [], [], []
+    for ep in range(episodes):
+        obs = env.reset()
+        hist = [env.physics_state()]
+        t = 0
+        while True:
+            truth = env.true_state()
+            res = env.step(agent.act(obs, deterministic=True))
+            stacks.append([hist[max(0, t - k)] for k in range(frame_stack - 1, -1, -1)])
+            timeline.append(max(0, t - frame_stack + 1))
+            true_states.append(truth)
+            rewards.append(float(res.reward))
+            eps.append(ep)
+            hist.append(env.physics_state())
+            obs = res.obs
+            t += 1
+            if res.done:
+                break
+    idx = np.arange(len(stacks))
+    if max_states is not None and len(idx) > max_states:
+        idx = np.unique(np.linspace(0, len(stacks) - 1, max_states).round().astype(int))
+    return States(
+        stacks=[stacks[i] for i in idx],
+        timeline=np.asarray(timeline)[idx],
+        true_states=np.asarray(true_states, dtype=np.float64)[idx],
+        rewards=np.asarray(rewards, dtype=np.float64)[idx],
+        episodes=np.asarray(eps)[idx],
+    )
+
+
+def render_views(
+    env: Any, states: States, videos: Sequence[int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Render every state over every video: ``(obs (N*V, C, H, W) uint8, state_ids, video_ids)``.
+
+    Rows are state-major: state i over ``videos[0]``, ``videos[1]``, ...
+    """
+    obs, sid, vid = [], [], []
+    for i, (stack, t) in enumerate(zip(states.stacks, states.timeline, strict=True)):
+        for v in videos:
+            obs.append(env.render_stack(stack, int(v), int(t)))
+            sid.append(i)
+            vid.append(int(v))
+    return np.stack(obs), np.asarray(sid), np.asarray(vid)
+
+
+def analyse_latents(
+    latents: np.ndarray, state_ids: np.ndarray, true_states: np.ndarray, episodes: np.ndarray, seed: int = 0
+) -> dict[str, Any]:
+    """Invariance score and linear probe of one run's latents (rows as from :func:`render_views`).
+
+    ``true_states`` and ``episodes`` are per STATE (indexed by ``state_ids``).
+    """
+    inv = invariance_score(latents, state_ids)
+    probe = linear_probe_r2(latents, true_states[state_ids], state_ids, groups=episodes[state_ids], seed=seed)
+    return {
+        "invariance_score": inv["score"],
+        "same_state_distance": inv["same_state_distance"],
+        "different_state_distance": inv["different_state_distance"],
+        "probe_r2": probe["r2"],
+        "probe_split": probe["split"],
+        "probe_test_rows": probe["test_rows"],
+        "probe_alpha": probe["alpha"],
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``sarl tsne``."""
+    parser.add_argument(
+        "run_dirs", nargs="+", metavar="RUN_DIR", help="runs to compare (e.g. a SAR and a DrQ run)"
+    )
+    parser.add_argument(
+        "--episodes", type=int, default=4, help="episodes collected with the policy (default 4)"
+    )
+    parser.add_argument(
+        "--backgrounds",
+        type=int,
+        default=3,
+        help="unseen background videos each state is rendered over (default 3)",
+    )
+    parser.add_argument(
+        "--max-states",
+        type=int,
+        default=300,
+        help="states kept, evenly spaced over the episodes (default 300)",
+    )
+    parser.add_argument(
+        "--states",
+        choices=("shared", "own"),
+        default="shared",
+        help="shared: collect once with the first run's policy (default); own: per run",
+    )
+    parser.add_argument("--out", default="tsne.png", help="output PNG (default tsne.png); JSON beside it")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of env, video choice, t-SNE and probe split"
+    )
+    parser.add_argument("--perplexity", type=float, default=30.0, help="t-SNE perplexity (default 30)")
+    parser.add_argument("--device", default="cpu", help="device of the encoders (default cpu)")
+    parser.add_argument("--no-run-files", action="store_true", help=f"do not write RUN_DIR/{INVARIANCE_FILE}")
+    parser.add_argument("--force", action="store_true", help="replace existing output files")
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _pick_videos(env: Any, n: int, seed: int) -> list[int]:
+    nv = int(getattr(env, "num_videos", 0))
+    if nv < 2:
+        raise ValueError(
+            f"the unseen split has {nv} background video(s); the analysis needs at least 2 "
+            "(use backgrounds builtin/davis/folder, not none)"
+        )
+    if n < 2:
+        raise ValueError("--backgrounds must be >= 2 (renderings of a state over different backgrounds)")
+    rng = np.random.default_rng(seed)
+    return sorted(int(v) for v in rng.choice(nv, size=min(n, nv), replace=False))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``sarl tsne``."""
+    from sarl.config import to_dict
+    from sarl.envs import make_env
+    from sarl.train import load_agent
+
+    if args.episodes < 1 or args.max_states < 3:
+        raise ValueError("--episodes must be >= 1 and --max-states >= 3")
+    run_dirs = [Path(d) for d in args.run_dirs]
+    for d in run_dirs:
+        if not (d / "config.json").is_file():
+            raise FileNotFoundError(f"{d} is not a run directory (no config.json)")
+    out = Path(args.out)
+    out_json = out.with_suffix(".json")
+    targets = [out, out_json] + ([] if args.no_run_files else [d / INVARIANCE_FILE for d in run_dirs])
+    existing = [str(p) for p in targets if p.exists()]
+    if existing and not args.force:
+        raise FileExistsError(f"{', '.join(existing)} exist(s); pass --force to replace")
+
+    loaded = [(d, *load_agent(d, device=args.device)) for d in run_dirs]
+    if args.states == "shared":
+        envs = {json.dumps(to_dict(cfg.env), sort_keys=True) for _, _, cfg in loaded}
+        if len(envs) > 1:
+            raise ValueError(
+                "--states shared needs runs with the same env config (task, backgrounds, image "
+                "size...); these differ. Use --states own"
+            )
+
+    panels, results = [], []
+    shared: tuple[States, np.ndarray, np.ndarray, list[int], list[str], str] | None = None
+    for d, agent, cfg in loaded:
+        if shared is None or args.states == "own":
+            env = make_env(cfg.env, "unseen", seed=args.seed)
+            try:
+                videos = _pick_videos(env, args.backgrounds, args.seed)
+                states = collect_states(agent, env, args.episodes, cfg.env.frame_stack, args.max_states)
+                obs, sid, _ = render_views(env, states, videos)
+                names = list(getattr(env, "video_names", [str(v) for v in videos]))
+                shared = (states, obs, sid, videos, [names[v] for v in videos], str(d))
+            finally:
+                env.close()
+        states, obs, sid, videos, video_names, policy_run = shared
+        latents = encode_observations(agent.encoder, obs, device=args.device)
+        res = analyse_latents(latents, sid, states.true_states, states.episodes, seed=args.seed)
+        points = tsne_embed(latents, seed=args.seed, perplexity=args.perplexity)
+        title = (
+            f"{cfg.method} — {cfg.env.task} seed {cfg.seed}\n"
+            f"invariance {res['invariance_score']:.3f}, probe R² {res['probe_r2']:.3f}"
+        )
+        panels.append(Panel(title, points, states.rewards[sid], sid))
+        results.append(
+            {
+                "run_dir": str(d),
+                "task": cfg.env.task,
+                "method": cfg.method,
+                "seed": cfg.seed,
+                **res,
+                "num_states": len(states.stacks),
+                "num_backgrounds": len(videos),
+                "episodes": args.episodes,
+                "split": "unseen",
+                "videos": video_names,
+                "states_from": policy_run,
+                "tsne_png": str(out),
+                "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            }
+        )
+    png = tsne_png(
+        panels,
+        f"t-SNE of latents; each state rendered over {len(shared[3])} unseen backgrounds "
+        "(grey links join renderings of one state)",
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _write_atomic(out, png)
+    _write_atomic(out_json, (json.dumps({"runs": results}, indent=2, default=_json_default) + "\n").encode())
+    if not args.no_run_files:
+        for r in results:
+            _write_atomic(
+                Path(r["run_dir"]) / INVARIANCE_FILE,
+                (json.dumps(r, indent=2, default=_json_default) + "\n").encode(),
+            )
+    for r in results:
+        print(
+            f"{r['run_dir']}: invariance {r['invariance_score']:.3f}, probe R^2 {r['probe_r2']:.3f} "
+            f"({r['num_states']} states x {r['num_backgrounds']} backgrounds)"
+        )
+    print(f"wrote {out} and {out_json}")
+    return 0
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        v = o.item()
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -1,0 +1,686 @@
+"""``sarl sweep``: methods x tasks x seeds, one run directory each, on a local pool or Ray Tune.
+
+Each (method, task, seed) trains into ``<runs_dir>/<task>/<method>/seed<seed>``. Re-running the
+same sweep is safe and cheap:
+
+- a run whose status.json says ``finished`` (at least the asked frames) is skipped;
+- a run that exists but is not finished (``running`` after a kill, ``failed``) is resumed with
+  ``resume=True`` (from its checkpoint; without one, ``sarl.train`` starts it over in place);
+  a finished run asked for MORE frames is resumed too (``extend``);
+- a run whose stored config differs from the asked one (beyond the fields a resume may change) is
+  left alone and reported as ``conflict``; a non-empty directory without config.json as ``blocked``;
+- a run another process is training right now (its lock file ``.seed<seed>.lock`` beside the run
+  directory is held) is reported as ``busy``.
+
+Engines: ``local`` (default) runs a ``ProcessPoolExecutor`` with the spawn start method, sized to
+``os.cpu_count()``; ``ray`` runs the same runs as Ray Tune trials (Ray is an optional extra,
+imported only then). The training function is injectable (``run_sweep(train_fn=...)``); it must
+be a picklable top-level function with the signature of :func:`sarl.train.train`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import contextlib
+import json
+import multiprocessing
+import os
+import re
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from sarl.config import EnvConfig, TrainConfig, apply_overrides, to_dict, train_config_from_dict
+
+TrainFn = Callable[..., Any]
+"""``train_fn(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False) -> dict``."""
+
+#: Config fields that may differ between a stored run and the sweep's config (sarl.train resumes
+#: with them changed; see sarl.train.RESUMABLE_CHANGES).
+RESUMABLE_FIELDS: tuple[str, ...] = ("frames", "progress", "device", "num_threads", "tensorboard")
+
+#: Outcome states that count as success.
+OK_STATES = ("finished", "skipped")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the sweep: its config and where it lives."""
+
+    method: str
+    task: str
+    seed: int
+    run_dir: str
+    """Absolute path of the run directory."""
+    cfg: TrainConfig
+
+    @property
+    def lock_path(self) -> Path:
+        """Lock file beside the run directory (the run directory itself must not pre-exist)."""
+        d = Path(self.run_dir)
+        return d.parent / f".{d.name}.lock"
+
+    @property
+    def label(self) -> str:
+        """``task/method/seedN``."""
+        return f"{self.task}/{self.method}/seed{self.seed}"
+
+
+@dataclass
+class RunOutcome:
+    """What happened to one run.
+
+    Attributes:
+        action: what the sweep decided before running: ``new``, ``resume``, ``extend``, ``skip``,
+            ``conflict``, ``blocked``.
+        state: ``finished`` (trained to the end now), ``skipped`` (already finished), ``failed``,
+            ``running`` (train returned without finishing), ``conflict``, ``blocked``, ``busy``.
+        frame: frame in status.json afterwards (-1 when unknown).
+        attempts: calls of the training function.
+        seconds: wall time spent on this run.
+        message: error or explanation (empty when fine).
+    """
+
+    spec: RunSpec
+    action: str
+    state: str
+    frame: int = -1
+    attempts: int = 0
+    seconds: float = 0.0
+    message: str = ""
+    errors: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        """The run is finished (now or before)."""
+        return self.state in OK_STATES
+
+
+# --------------------------------------------------------------------------------------------
+# Planning
+# --------------------------------------------------------------------------------------------
+
+
+def run_dir_for(runs_dir: str | os.PathLike, task: str, method: str, seed: int) -> Path:
+    """``<runs_dir>/<task>/<method>/seed<seed>`` (absolute)."""
+    return (Path(runs_dir) / task / method / f"seed{seed}").absolute()
+
+
+def plan_runs(
+    methods: Sequence[str],
+    tasks: Sequence[str],
+    seeds: Sequence[int],
+    runs_dir: str | os.PathLike,
+    frames: int | None = None,
+    sets: Sequence[str] = (),
+    threads_per_run: int | None = None,
+) -> list[RunSpec]:
+    """The sweep's runs, task-major then method then seed.
+
+    Each config is ``TrainConfig(env=EnvConfig(task=task), method=method, seed=seed, frames=...)``
+    with ``sets`` applied (``apply_overrides``); a set written ``METHOD:key=value`` applies to that
+    method's runs only (e.g. ``sar:method_options.num_theta=128``). Unless ``sets`` say otherwise,
+    runs show no progress bar of their own (``progress=false``; the sweep shows one) and, when
+    ``threads_per_run`` is given, use that many torch threads (``num_threads``).
+
+    Raises:
+        ValueError: empty methods/tasks/seeds, duplicates, or a bad ``--set``.
+    """
+    for name, values in (("methods", methods), ("tasks", tasks), ("seeds", seeds)):
+        if not values:
+            raise ValueError(f"no {name} given")
+        if len(set(values)) != len(values):
+            raise ValueError(f"duplicate {name}: {list(values)}")
+    set_keys = {_split_set(s)[1].split("=", 1)[0] for s in sets}
+    defaults: list[str] = []
+    if "progress" not in set_keys:
+        defaults.append("progress=false")
+    if threads_per_run is not None and "num_threads" not in set_keys:
+        defaults.append(f"num_threads={int(threads_per_run)}")
+    specs = []
+    for task in tasks:
+        for method in methods:
+            for seed in seeds:
+                cfg = TrainConfig(env=EnvConfig(task=task), method=method, seed=int(seed))
+                if frames is not None:
+                    cfg = replace(cfg, frames=int(frames))
+                mine = [kv for m, kv in map(_split_set, sets) if m is None or m == method]
+                cfg = apply_overrides(cfg, [*defaults, *mine])
+                d = run_dir_for(runs_dir, task, method, int(seed))
+                specs.append(RunSpec(method=method, task=task, seed=int(seed), run_dir=str(d), cfg=cfg))
+    return specs
+
+
+def _split_set(item: str) -> tuple[str | None, str]:
+    """``"sar:method_options.num_theta=16"`` -> ``("sar", "method_options.num_theta=16")``."""
+    key = item.split("=", 1)[0]
+    if ":" in key:
+        method, rest = item.split(":", 1)
+        return method, rest
+    return None, item
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        with open(path, encoding="utf-8") as f:
+            d = json.load(f)
+        return d if isinstance(d, dict) else None
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += _diff(a.get(k), b.get(k), f"{prefix}{k}.")
+        return out
+    return [] if a == b else [f"{prefix[:-1]}: stored {a!r}, asked {b!r}"]
+
+
+def config_conflicts(run_dir: Path, cfg: TrainConfig) -> list[str]:
+    """Differences between ``run_dir/config.json`` and ``cfg`` beyond :data:`RESUMABLE_FIELDS`."""
+    stored = _read_json(run_dir / "config.json")
+    if stored is None:
+        return ["config.json is unreadable"]
+    try:
+        stored = to_dict(train_config_from_dict(stored))
+    except (TypeError, ValueError) as e:
+        return [f"config.json is not a TrainConfig: {e}"]
+    asked = to_dict(cfg)
+    for k in RESUMABLE_FIELDS:
+        stored.pop(k, None)
+        asked.pop(k, None)
+    return _diff(stored, asked)
+
+
+def decide(spec: RunSpec) -> tuple[str, str]:
+    """What to do with ``spec``'s run directory now: ``(action, message)``.
+
+    ``new`` (absent or empty), ``skip`` (finished with at least the asked frames), ``extend``
+    (finished with fewer frames), ``resume`` (exists, not finished), ``conflict`` (config differs),
+    ``blocked`` (non-empty without config.json).
+    """
+    d = Path(spec.run_dir)
+    if not d.exists() or (d.is_dir() and not any(d.iterdir())):
+        return "new", ""
+    if not (d / "config.json").is_file():
+        return "blocked", f"{d} exists but holds no config.json; move it away to run this"
+    diff = config_conflicts(d, spec.cfg)
+    if diff:
+        return "conflict", "stored config differs: " + "; ".join(diff)
+    status = _read_json(d / "status.json") or {}
+    state = status.get("state")
+    if state == "finished":
+        # train runs frames // action_repeat agent steps, so that is the frame it finishes at
+        ar = spec.cfg.env.resolved_action_repeat
+        target = (spec.cfg.frames // ar) * ar
+        if int(status.get("frame", 0)) >= target:
+            return "skip", ""
+        return "extend", f"finished at frame {status.get('frame')} < {target}"
+    has_ckpt = (d / "checkpoints" / "latest.pt").is_file()
+    return "resume", f"status {state or 'missing'}, " + (
+        "from checkpoint" if has_ckpt else "no checkpoint: restart"
+    )
+
+
+def _status(run_dir: Path) -> tuple[str, int, str]:
+    s = _read_json(run_dir / "status.json") or {}
+    return str(s.get("state", "unknown")), int(s.get("frame", -1)), str(s.get("message", ""))
+
+
+# --------------------------------------------------------------------------------------------
+# Executing one run (in a worker process or Ray trial)
+# --------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _run_lock(path: Path) -> Iterator[bool]:
+    """Hold an exclusive non-blocking ``flock`` on ``path``; yields False if another process has it."""
+    import fcntl
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def execute_run(
+    train_fn: TrainFn, spec: RunSpec, max_failures: int = 0, raise_errors: bool = False
+) -> RunOutcome:
+    """Train ``spec`` unless it is done, retrying up to ``max_failures`` times (resuming each time).
+
+    Args:
+        train_fn: the training function (:func:`sarl.train.train` or a stand-in).
+        spec: the run.
+        max_failures: retries after a failed call.
+        raise_errors: re-raise the training function's exception after the last attempt (Ray
+            counts trial failures this way) instead of returning a ``failed`` outcome.
+    """
+    t0 = time.time()
+    run_dir = Path(spec.run_dir)
+    with _run_lock(spec.lock_path) as got:
+        if not got:
+            return RunOutcome(spec, "busy", "busy", message=f"{spec.lock_path} is held by another process")
+        first_action, msg = decide(spec)
+        if first_action == "skip":
+            return RunOutcome(spec, "skip", "skipped", frame=_status(run_dir)[1])
+        if first_action in ("conflict", "blocked"):
+            return RunOutcome(spec, first_action, first_action, message=msg)
+        out = RunOutcome(spec, first_action, "failed", message=msg)
+        action = first_action
+        while True:
+            out.attempts += 1
+            try:
+                train_fn(spec.cfg, run_dir, resume=action in ("resume", "extend"))
+            except Exception as e:  # noqa: BLE001 - any failure of a run is recorded, the sweep goes on
+                out.errors.append(f"{type(e).__name__}: {e}")
+                action, why = decide(spec)
+                # not runnable: e.g. the failure left a directory without config.json
+                runnable = action in ("new", "resume", "extend")
+                if runnable and out.attempts <= max_failures:
+                    continue
+                out.state, out.frame = "failed", _status(run_dir)[1]
+                out.message = out.errors[-1] if runnable else f"{out.errors[-1]}; not retried: {action} {why}"
+                out.seconds = time.time() - t0
+                if raise_errors:
+                    raise
+                return out
+            state, frame, message = _status(run_dir)
+            out.state, out.frame = state, frame
+            out.message = message if state != "finished" else ""
+            out.seconds = time.time() - t0
+            return out
+
+
+# --------------------------------------------------------------------------------------------
+# Engines
+# --------------------------------------------------------------------------------------------
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(
+        total=total, unit="run", desc="sweep", disable=not enabled, file=sys.stderr, dynamic_ncols=True
+    )
+
+
+def _counts(outcomes: Sequence[RunOutcome]) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for o in outcomes:
+        counts[o.state] = counts.get(o.state, 0) + 1
+    return counts
+
+
+def _run_local(
+    specs: Sequence[RunSpec], train_fn: TrainFn, workers: int, max_failures: int, progress: bool
+) -> list[RunOutcome]:
+    ctx = multiprocessing.get_context("spawn")
+    outcomes: dict[int, RunOutcome] = {}
+    with (
+        _progress(len(specs), progress) as bar,
+        cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool,
+    ):
+        futures = {pool.submit(execute_run, train_fn, s, max_failures): i for i, s in enumerate(specs)}
+        for fut in cf.as_completed(futures):
+            i = futures[fut]
+            try:
+                outcomes[i] = fut.result()
+            except Exception as e:  # noqa: BLE001 - a worker died (e.g. killed by the OS) or pickling failed
+                outcomes[i] = RunOutcome(
+                    specs[i], "?", "failed", message=f"worker error: {type(e).__name__}: {e}"
+                )
+            bar.set_postfix(_counts(list(outcomes.values())), refresh=False)
+            bar.update(1)
+    return [outcomes[i] for i in range(len(specs))]
+
+
+def _ray_trainable(config: dict[str, Any], specs: Sequence[RunSpec], train_fn: TrainFn) -> None:
+    """Ray Tune function trainable: one run; raises on failure so Tune retries (and resumes) it."""
+    from ray import tune
+
+    out = execute_run(train_fn, specs[config["index"]], max_failures=0, raise_errors=True)
+    tune.report({"state": out.state, "frame": out.frame, "action": out.action, "message": out.message})
+
+
+def _import_ray():
+    try:
+        import ray
+        from ray import tune
+    except ImportError as e:
+        raise RuntimeError(
+            "--engine ray needs the ray extra: pip install 'sarl[ray]' (ray[tune]); "
+            f"or use the default --engine local ({e})"
+        ) from e
+    return ray, tune
+
+
+def _run_ray(
+    specs: Sequence[RunSpec],
+    train_fn: TrainFn,
+    runs_dir: Path,
+    workers: int | None,
+    max_failures: int,
+    progress: bool,
+    address: str | None,
+    cpus_per_trial: float,
+    gpus_per_trial: float,
+) -> list[RunOutcome]:
+    os.environ.setdefault("RAY_AUTH_MODE", "disabled")  # no auth token written under $HOME
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    os.environ.setdefault("RAY_CHDIR_TO_TRIAL_DIR", "0")  # relative paths in configs keep working
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # with verbose=0: no Tune status tables, our bar only
+    ray, tune = _import_ray()
+    started = False
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        bar = _progress(len(specs), progress)
+        done: dict[int, tuple[str, int]] = {}  # spec index -> (ok | error, failures Tune saw)
+
+        class _Bar(tune.Callback):
+            def _end(self, trial: Any, state: str) -> None:
+                i = int(trial.config["index"])
+                if i not in done:
+                    bar.update(1)
+                done[i] = (state, int(getattr(trial, "num_failures", 0)))
+                bar.set_postfix(
+                    {
+                        "ok": sum(v == "ok" for v, _ in done.values()),
+                        "error": sum(v == "error" for v, _ in done.values()),
+                    },
+                    refresh=False,
+                )
+
+            def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+                self._end(trial, "ok")
+
+            def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+                self._end(trial, "error")
+
+        trainable = tune.with_resources(
+            tune.with_parameters(_ray_trainable, specs=list(specs), train_fn=train_fn),
+            {"cpu": cpus_per_trial, "gpu": gpus_per_trial},
+        )
+        tuner = tune.Tuner(
+            trainable,
+            param_space={"index": tune.grid_search(list(range(len(specs))))},
+            tune_config=tune.TuneConfig(
+                max_concurrent_trials=workers,
+                trial_name_creator=lambda t: specs[t.config["index"]].label.replace("/", "_"),
+                trial_dirname_creator=lambda t: specs[t.config["index"]].label.replace("/", "_"),
+            ),
+            run_config=tune.RunConfig(
+                name=f"sweep-{time.strftime('%Y%m%d-%H%M%S')}",
+                storage_path=str((runs_dir / ".ray_tune").absolute()),
+                failure_config=tune.FailureConfig(max_failures=max_failures),
+                callbacks=[_Bar()],
+                verbose=0,
+            ),
+        )
+        results = tuner.fit()
+        bar.close()
+    finally:
+        if started:
+            ray.shutdown()
+    outcomes: list[RunOutcome] = []
+    by_index: dict[int, Any] = {}
+    for r in results:
+        if r.config is not None and "index" in r.config:
+            by_index[int(r.config["index"])] = r
+    for i, spec in enumerate(specs):
+        r = by_index.get(i)
+        metrics = (r.metrics or {}) if r is not None else {}
+        state, frame, message = _status(Path(spec.run_dir))
+        action = str(metrics.get("action", "?"))
+        if metrics.get("state") == "skipped":
+            state = "skipped"
+        elif metrics.get("state") in ("busy", "conflict", "blocked"):
+            state, message = str(metrics["state"]), str(metrics.get("message", ""))
+        elif r is None or r.error is not None:
+            state = "failed"
+            err = getattr(r.error, "cause", None) or r.error if r is not None else None  # unwrap RayTaskError
+            message = f"{type(err).__name__}: {err}" if err is not None else "no Tune result"
+        # Tune counts failures: a trial that completed ran failures + 1 times, a failed one failures times.
+        tune_state, failures = done.get(i, ("", 0))
+        attempts = (
+            0
+            if state in ("skipped", "busy", "conflict", "blocked")
+            else (failures if tune_state == "error" else failures + 1)
+        )
+        outcomes.append(
+            RunOutcome(
+                spec,
+                action,
+                state,
+                frame=frame,
+                attempts=attempts,
+                message=message,
+                seconds=float(metrics.get("time_total_s", 0.0)),
+            )
+        )
+    return outcomes
+
+
+def run_sweep(
+    methods: Sequence[str],
+    tasks: Sequence[str],
+    seeds: Sequence[int],
+    runs_dir: str | os.PathLike = "runs",
+    frames: int | None = None,
+    sets: Sequence[str] = (),
+    workers: int | None = None,
+    engine: str = "local",
+    ray_address: str | None = None,
+    cpus_per_trial: float = 1.0,
+    gpus_per_trial: float = 0.0,
+    max_failures: int = 0,
+    train_fn: TrainFn | None = None,
+    progress: bool = True,
+) -> list[RunOutcome]:
+    """Run every (method, task, seed) not yet finished; returns one outcome per run (plan order).
+
+    Args:
+        methods, tasks, seeds: the grid.
+        runs_dir: root of the run directories.
+        frames: frames per run (``None``: the TrainConfig default).
+        sets: ``key=value`` config overrides applied to every run.
+        workers: parallel runs (local: pool size, default ``os.cpu_count()``; ray: max concurrent
+            trials, default limited by resources only, and the CPUs of a local Ray instance).
+        engine: ``local`` or ``ray``.
+        ray_address: Ray cluster to join (``ray.init(address=...)``); default a local instance.
+        cpus_per_trial, gpus_per_trial: Ray resources of each trial.
+        max_failures: retries of a failing run (each retry resumes it).
+        train_fn: the training function (default :func:`sarl.train.train`).
+        progress: show a tqdm bar over runs.
+    """
+    if engine not in ("local", "ray"):
+        raise ValueError(f"--engine must be 'local' or 'ray', got {engine!r}")
+    if workers is not None and workers < 1:
+        raise ValueError("--workers must be >= 1")
+    if max_failures < 0:
+        raise ValueError("--max-failures must be >= 0")
+    if train_fn is None:
+        from sarl.train import train as train_fn
+    runs_dir = Path(runs_dir)
+    ncpu = os.cpu_count() or 1
+    n_runs = len(methods) * len(tasks) * len(seeds)
+    if engine == "local":
+        # Share the cores between concurrent runs (unless --set num_threads=... says otherwise).
+        pool = max(1, min(workers or ncpu, n_runs))
+        threads = max(1, ncpu // pool)
+    else:
+        threads = max(1, int(cpus_per_trial))
+    specs = plan_runs(methods, tasks, seeds, runs_dir, frames, sets, threads_per_run=threads)
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    # Settle finished / conflicting / blocked runs here: no worker or trial is started for them.
+    # (execute_run decides again under the run's lock, so a run finished meanwhile is still skipped.)
+    settled: dict[int, RunOutcome] = {}
+    todo: list[int] = []
+    first_action: dict[int, str] = {}
+    for i, spec in enumerate(specs):
+        action, msg = decide(spec)
+        first_action[i] = action
+        if action == "skip":
+            settled[i] = RunOutcome(spec, "skip", "skipped", frame=_status(Path(spec.run_dir))[1])
+        elif action in ("conflict", "blocked"):
+            settled[i] = RunOutcome(spec, action, action, message=msg)
+        else:
+            todo.append(i)
+    pending = [specs[i] for i in todo]
+    ran: list[RunOutcome] = []
+    if pending and engine == "local":
+        ran = _run_local(pending, train_fn, min(pool, len(pending)), max_failures, progress)
+    elif pending:
+        ran = _run_ray(
+            pending,
+            train_fn,
+            runs_dir,
+            workers,
+            max_failures,
+            progress,
+            ray_address,
+            cpus_per_trial,
+            gpus_per_trial,
+        )
+    for i, o in zip(todo, ran, strict=True):
+        if o.state not in ("skipped", "busy", "conflict", "blocked"):
+            o.action = first_action[i]  # a Ray retry starts as "resume"; report what the run needed first
+        settled[i] = o
+    return [settled[i] for i in range(len(specs))]
+
+
+def format_outcomes(outcomes: Sequence[RunOutcome]) -> str:
+    """A fixed-width table of run states plus a one-line summary."""
+    header = ("task", "method", "seed", "action", "state", "frame", "tries", "time", "message")
+    rows = [header] + [
+        (
+            o.spec.task,
+            o.spec.method,
+            str(o.spec.seed),
+            o.action,
+            o.state,
+            str(o.frame),
+            str(o.attempts),
+            f"{o.seconds:.0f}s",
+            (o.message[:80] + "…") if len(o.message) > 81 else o.message,
+        )
+        for o in outcomes
+    ]
+    widths = [max(len(r[j]) for r in rows) for j in range(len(header) - 1)]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r[:-1], widths, strict=True)) + "  " + r[-1] for r in rows]
+    counts = _counts(outcomes)
+    lines.append(f"{len(outcomes)} runs: " + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())))
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------------
+
+
+def _split(values: Sequence[str]) -> list[str]:
+    """Accept both ``--methods sar drq`` and ``--methods sar,drq``."""
+    return [v for item in values for v in item.split(",") if v]
+
+
+def parse_seeds(values: Sequence[str]) -> list[int]:
+    """Seeds from ``1 2 3``, ``1,2,3`` or ranges ``1-5`` (inclusive)."""
+    seeds: list[int] = []
+    for v in _split(values):
+        m = re.fullmatch(r"(\d+)(?:-(\d+))?", v.strip())
+        if m is None or (m.group(2) is not None and int(m.group(2)) < int(m.group(1))):
+            raise ValueError(f"bad seed {v!r}: use non-negative integers or inclusive ranges like 1-5")
+        lo = int(m.group(1))
+        seeds += list(range(lo, int(m.group(2) or lo) + 1))
+    return seeds
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``sarl sweep``."""
+    parser.add_argument("--methods", nargs="+", required=True, help="e.g. sar drq curl cresp dbc")
+    parser.add_argument("--tasks", nargs="+", required=True, help="e.g. cartpole-swingup cheetah-run")
+    parser.add_argument("--seeds", nargs="+", required=True, help="e.g. 1 2 3, or 1-5")
+    parser.add_argument("--frames", type=int, default=None, help="frames per run (default: TrainConfig's)")
+    parser.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override for every run, e.g. agent.batch_size=128; METHOD:key=value for one method's "
+        "runs only, e.g. sar:method_options.num_theta=128 (repeatable)",
+    )
+    parser.add_argument("--runs-dir", default="runs", help="root of the run directories (default: runs)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="parallel runs (local default: os.cpu_count(); ray: max concurrent trials)",
+    )
+    parser.add_argument(
+        "--engine",
+        choices=("local", "ray"),
+        default="local",
+        help="local process pool (default) or Ray Tune (needs the ray extra)",
+    )
+    parser.add_argument(
+        "--ray-address", default=None, help="Ray cluster address (default: start a local Ray)"
+    )
+    parser.add_argument("--cpus-per-trial", type=float, default=1.0, help="Ray CPUs per run (default 1)")
+    parser.add_argument("--gpus-per-trial", type=float, default=0.0, help="Ray GPUs per run (default 0)")
+    parser.add_argument(
+        "--max-failures", type=int, default=0, help="retries of a failing run, each resuming it"
+    )
+    parser.add_argument("--dry-run", action="store_true", help="print what each run would do and exit")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``sarl sweep``; exit status 1 when a run did not finish."""
+    methods, tasks, seeds = _split(args.methods), _split(args.tasks), parse_seeds(args.seeds)
+    if args.dry_run:
+        specs = plan_runs(methods, tasks, seeds, args.runs_dir, args.frames, args.sets)
+        outcomes = [RunOutcome(s, *_dry(s)) for s in specs]
+        print(format_outcomes(outcomes))
+        return 0
+    if args.engine == "local" and args.ray_address:
+        raise ValueError("--ray-address needs --engine ray")
+    outcomes = run_sweep(
+        methods,
+        tasks,
+        seeds,
+        runs_dir=args.runs_dir,
+        frames=args.frames,
+        sets=args.sets,
+        workers=args.workers,
+        engine=args.engine,
+        ray_address=args.ray_address,
+        cpus_per_trial=args.cpus_per_trial,
+        gpus_per_trial=args.gpus_per_trial,
+        max_failures=args.max_failures,
+        progress=not args.no_progress,
+    )
+    print(format_outcomes(outcomes))
+    return 0 if all(o.ok for o in outcomes) else 1
+
+
+def _dry(spec: RunSpec) -> tuple[str, str, int, int, float, str]:
+    action, msg = decide(spec)
+    return action, "planned", _status(Path(spec.run_dir))[1], 0, 0.0, msg

@@ -1,0 +1,211 @@
+"""Invariance score, linear probe and t-SNE helpers on hand-made encoders and hand-computed values.
+
+Synthetic observations: a white 4x4 square at the state's position drawn over one of several
+noise backgrounds (values <= 200, so never white, and never in the top-left corner). Two
+hand-made encoders: one reads only the square (ignores the background), one reads only the
+corner (only the background). The ``slow`` tests at the end run the real env and ``sarl tsne``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from sarl.report import invariance, tsne
+
+SIZE = 32
+
+
+class SquareEncoder(nn.Module):
+    """Centroid of the white pixels: ignores the background by construction."""
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        white = (obs == 255).all(dim=1).float()  # (N, H, W)
+        ys, xs = torch.meshgrid(
+            torch.arange(SIZE, dtype=torch.float32), torch.arange(SIZE, dtype=torch.float32), indexing="ij"
+        )
+        n = white.sum(dim=(1, 2))
+        return torch.stack([(white * xs).sum(dim=(1, 2)) / n, (white * ys).sum(dim=(1, 2)) / n], dim=1) / SIZE
+
+
+class CornerEncoder(nn.Module):
+    """Mean colour of the top-left 6x6 corner, where the square never is: reads only the background."""
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs[:, :, :6, :6].float().mean(dim=(2, 3)) / 255.0
+
+
+def synthetic(num_states: int = 40, num_backgrounds: int = 3, seed: int = 0):
+    """``(obs (N, 3, S, S) uint8, state_ids, bg_ids, positions (num_states, 2))``, state-major rows."""
+    rng = np.random.default_rng(seed)
+    backgrounds = rng.integers(0, 201, size=(num_backgrounds, 3, SIZE, SIZE), dtype=np.uint8)
+    positions = rng.integers(8, SIZE - 4, size=(num_states, 2))
+    obs, sid, bid = [], [], []
+    for i, (x, y) in enumerate(positions):
+        for b in range(num_backgrounds):
+            img = backgrounds[b].copy()
+            img[:, y : y + 4, x : x + 4] = 255
+            obs.append(img)
+            sid.append(i)
+            bid.append(b)
+    return np.stack(obs), np.array(sid), np.array(bid), positions.astype(np.float64)
+
+
+def test_invariance_score_hand_computed():
+    # state 0 at (0,0) and (1,0); state 1 at (0,3) and (1,3)
+    lat = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 3.0], [1.0, 3.0]])
+    r = invariance.invariance_score(lat, np.array([0, 0, 1, 1]))
+    assert r["same_state_distance"] == pytest.approx(1.0) and r["same_pairs"] == 2
+    diff = (3 + math.sqrt(10) + math.sqrt(10) + 3) / 4
+    assert r["different_state_distance"] == pytest.approx(diff) and r["different_pairs"] == 4
+    assert r["score"] == pytest.approx(1.0 / diff)
+    # chunked pair sums give the same numbers
+    same, d, _, _ = invariance._pair_means(lat, np.array([0, 0, 1, 1]), chunk=1)
+    assert (same, d) == pytest.approx((1.0, diff))
+    with pytest.raises(ValueError, match="state_ids"):
+        invariance.invariance_score(lat, np.array([0, 1]))
+
+
+def test_background_blind_encoder_scores_zero_and_probes_well():
+    obs, sid, _, pos = synthetic()
+    lat = invariance.encode_observations(SquareEncoder(), obs, batch_size=16)
+    assert lat.shape == (len(obs), 2)
+    r = invariance.invariance_score(lat, sid)
+    assert r["score"] == 0.0  # every rendering of a state has exactly the same latent
+    probe = invariance.linear_probe_r2(lat, pos[sid], sid, alpha=1e-6)
+    assert probe["r2"] == pytest.approx(1.0, abs=1e-6) and probe["split"] == "state"
+    assert probe["test_rows"] == 3 * 10  # ceil(0.25 * 40) states x 3 renderings held out
+
+
+def test_background_reading_encoder_scores_badly_and_probes_badly():
+    obs, sid, _, pos = synthetic()
+    lat = invariance.encode_observations(CornerEncoder(), obs)
+    r = invariance.invariance_score(lat, sid)
+    # same-state pairs always differ in background; a third of the different-state pairs share it
+    # (distance 0), so the score is about 1 / (2/3) = 1.5
+    assert r["score"] >= 1.0
+    assert r["score"] == pytest.approx(1.5, rel=0.1)
+    assert invariance.linear_probe_r2(lat, pos[sid], sid)["r2"] < 0.2
+
+
+def test_linear_probe_holds_out_whole_groups():
+    rng = np.random.default_rng(1)
+    lat = rng.normal(size=(60, 5))
+    w = rng.normal(size=(5, 3))
+    targets = lat @ w
+    targets[:, 2] = 7.0  # a constant dimension is dropped
+    groups = np.repeat(np.arange(4), 15)
+    r = invariance.linear_probe_r2(lat, targets, np.arange(60), groups=groups, alpha=1e-8)
+    assert r["split"] == "episode" and r["dims"] == 2 and r["test_rows"] == 15  # ceil(0.25 * 4) = 1 episode
+    assert r["r2"] == pytest.approx(1.0, abs=1e-9)
+    with pytest.raises(ValueError, match="at least 2"):
+        invariance.linear_probe_r2(lat[:3], targets[:3], np.zeros(3, dtype=int))
+
+
+def test_link_segments_and_tsne():
+    pts = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [5.0, 5.0], [6.0, 6.0]])
+    ids = np.array([0, 0, 0, 1, 1])
+    segs = tsne.link_segments(pts, ids)
+    assert segs.shape == (3, 2, 2)  # (3 - 1) + (2 - 1)
+    np.testing.assert_array_equal(segs[1], [[0.0, 0.0], [2.0, 2.0]])
+    np.testing.assert_array_equal(segs[2], [[5.0, 5.0], [6.0, 6.0]])
+    assert tsne.link_segments(pts[:1], ids[:1]).shape == (0, 2, 2)
+
+    obs, sid, _, _ = synthetic(num_states=12, num_backgrounds=2)
+    lat = invariance.encode_observations(CornerEncoder(), obs)
+    emb = tsne.tsne_embed(lat, seed=0, perplexity=5)
+    assert emb.shape == (24, 2) and np.isfinite(emb).all()
+    np.testing.assert_allclose(emb, tsne.tsne_embed(lat, seed=0, perplexity=5))  # seeded
+    rewards = np.linspace(0, 1, 12)[sid]
+    png = tsne.tsne_png([tsne.Panel("a", emb, rewards, sid), tsne.Panel("b", emb[::-1], rewards, sid)], "t")
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_analyse_latents_uses_per_state_arrays():
+    obs, sid, _, pos = synthetic(num_states=16)
+    lat = invariance.encode_observations(SquareEncoder(), obs)
+    episodes = np.repeat(np.arange(4), 4)
+    r = tsne.analyse_latents(lat, sid, pos, episodes)
+    assert r["invariance_score"] == 0.0 and r["probe_split"] == "episode"
+    assert r["probe_r2"] == pytest.approx(1.0, abs=1e-3)
+
+
+# --------------------------------------------------------------------------------------------
+# With the real environment and training code
+# --------------------------------------------------------------------------------------------
+
+
+class ZeroPolicy:
+    """A real (constant) policy: enough to walk through an episode."""
+
+    def __init__(self, action_dim: int):
+        self.action_dim = action_dim
+
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        return np.zeros(self.action_dim, dtype=np.float32)
+
+
+@pytest.mark.slow
+def test_collect_and_render_on_real_env():
+    from sarl.config import EnvConfig
+    from sarl.envs import make_env
+
+    env = make_env(EnvConfig(task="cartpole-swingup"), "unseen", seed=0)
+    try:
+        states = tsne.collect_states(ZeroPolicy(env.action_dim), env, episodes=1, frame_stack=3, max_states=6)
+        assert len(states.stacks) == 6 and all(len(s) == 3 for s in states.stacks)
+        assert states.true_states.shape[0] == 6 and states.timeline[0] == 0
+        obs, sid, vid = tsne.render_views(env, states, [0, 1])
+        assert obs.shape == (12, 9, 84, 84) and obs.dtype == np.uint8
+        assert sid.tolist() == [0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5] and vid.tolist() == [0, 1] * 6
+        assert not np.array_equal(obs[0], obs[1])  # same state, other background
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+def test_sarl_tsne_on_real_runs(tmp_path: Path):
+    from sarl.config import EnvConfig, TrainConfig, apply_overrides
+    from sarl.train import train
+
+    runs = []
+    for method in ("drq", "sar"):
+        cfg = apply_overrides(
+            TrainConfig(env=EnvConfig(task="cartpole-swingup"), method=method, seed=1, frames=16),
+            ["eval_episodes=1", "save_video=false", "progress=false", "num_threads=1"],
+        )
+        d = tmp_path / method
+        train(cfg, d)
+        runs.append(d)
+    out = tmp_path / "fig" / "tsne.png"
+    parser = argparse.ArgumentParser()
+    tsne.add_arguments(parser)
+    argv = [str(d) for d in runs] + [
+        "--episodes",
+        "1",
+        "--backgrounds",
+        "2",
+        "--max-states",
+        "12",
+        "--out",
+        str(out),
+        "--perplexity",
+        "5",
+    ]
+    assert tsne.run(parser.parse_args(argv)) == 0
+    assert out.read_bytes()[:4] == b"\x89PNG"
+    summary = json.loads(out.with_suffix(".json").read_text())
+    assert [r["method"] for r in summary["runs"]] == ["drq", "sar"]
+    for r, d in zip(summary["runs"], runs, strict=True):
+        assert r["num_states"] == 12 and r["num_backgrounds"] == 2 and r["states_from"] == str(runs[0])
+        assert 0.0 <= r["invariance_score"] and math.isfinite(r["probe_r2"])
+        assert json.loads((d / "invariance.json").read_text())["invariance_score"] == r["invariance_score"]
+    with pytest.raises(FileExistsError, match="--force"):
+        tsne.run(parser.parse_args(argv))

@@ -1,0 +1,284 @@
+"""Tables and ``sarl report`` on synthetic run directories with hand-computed numbers.
+
+The runs are written here exactly as docs/run_directory.md describes (config.json from
+``sarl.config.to_dict``, status.json, eval.csv with one row per evaluation episode).
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import csv
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sarl.config import EnvConfig, TrainConfig, to_dict
+from sarl.report import cli as report_cli
+from sarl.report import tables
+from sarl.report.cli import write_files
+
+FRAMES = (1000, 2000, 3000)
+DRIVING = ("distance", "reached_horizon", "mean_abs_steer", "mean_brake", "crash_intensity")
+
+
+def report(*argv: str) -> int:
+    """Run ``sarl report`` with ``argv`` (its own parser: the other subcommands need not exist)."""
+    parser = argparse.ArgumentParser()
+    report_cli.add_arguments(parser)
+    return report_cli.run(parser.parse_args(list(argv)))
+
+
+def write_run(
+    root: Path,
+    task: str,
+    method: str,
+    seed: int,
+    curves: dict[str, list[float]],
+    frames: tuple[int, ...] = FRAMES,
+    state: str = "finished",
+    driving: dict[str, list[float]] | None = None,
+) -> Path:
+    """A run directory whose evaluation at ``frames[i]`` on ``bg`` has mean return ``curves[bg][i]``.
+
+    Each evaluation has two episodes with returns ``mean - 5`` and ``mean + 5`` (their mean is the
+    score). ``driving[col][i]`` is the value of a driving column at evaluation i (both episodes).
+    """
+    run = root / task / method / f"seed{seed}"
+    run.mkdir(parents=True)
+    cfg = TrainConfig(env=EnvConfig(task=task), method=method, seed=seed, frames=frames[-1])
+    (run / "config.json").write_text(json.dumps(to_dict(cfg)))
+    (run / "status.json").write_text(
+        json.dumps({"state": state, "frame": frames[-1], "step": 0, "message": ""})
+    )
+    cols = ["frame", "step", "background", "episode", "return", "length", *(DRIVING if driving else ())]
+    with open(run / "eval.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for bg, means in curves.items():
+            for i, (frame, m) in enumerate(zip(frames, means, strict=True)):
+                for ep, ret in enumerate((m - 5.0, m + 5.0)):
+                    extra = [driving[c][i] for c in DRIVING] if driving else []
+                    w.writerow([frame, frame // 8, bg, ep, ret, 125, *extra])
+    return run
+
+
+#: cartpole-swingup: sar (3 seeds), drq (2 seeds); cheetah-run: one evaluation per seed.
+SAR_UNSEEN = {1: [15, 40, 30], 2: [5, 20, 60], 3: [10, 50, 30]}
+SAR_TRAIN = {1: [50, 80, 70], 2: [40, 60, 100], 3: [30, 90, 60]}
+DRQ_UNSEEN = {1: [5, 10, 20], 2: [15, 30, 10]}
+DRQ_TRAIN = {1: [10, 40, 30], 2: [20, 50, 60]}
+CHEETAH_UNSEEN = {"sar": {1: 100, 2: 200}, "drq": {1: 50, 2: 70}}
+
+
+@pytest.fixture
+def runs_dir(tmp_path: Path) -> Path:
+    root = tmp_path / "runs"
+    for s in SAR_UNSEEN:
+        write_run(root, "cartpole-swingup", "sar", s, {"unseen": SAR_UNSEEN[s], "train": SAR_TRAIN[s]})
+    for s in DRQ_UNSEEN:
+        write_run(root, "cartpole-swingup", "drq", s, {"unseen": DRQ_UNSEEN[s], "train": DRQ_TRAIN[s]})
+    for m, by_seed in CHEETAH_UNSEEN.items():
+        for s, v in by_seed.items():
+            write_run(root, "cheetah-run", m, s, {"unseen": [v], "train": [v * 1.25]}, frames=(1000,))
+    return root
+
+
+def test_find_and_load_runs(runs_dir: Path):
+    (runs_dir / "notarun").mkdir()
+    (runs_dir / "notarun" / "config.json").write_text("{}")  # no eval.csv: not a run
+    runs, warnings = tables.load_runs(runs_dir)
+    assert len(runs) == 9 and warnings == []
+    r = next(r for r in runs if r.key == ("cartpole-swingup", "sar") and r.seed == 2)
+    assert r.state == "finished" and r.frame == 3000
+    assert r.evals["unseen"].frames.tolist() == [1000, 2000, 3000]
+    assert r.evals["unseen"].scores.tolist() == [5.0, 20.0, 60.0]
+    assert r.evals["unseen"].episodes.tolist() == [2, 2, 2]
+    assert not r.is_driving
+
+
+def test_no_runs_is_a_clear_error(tmp_path: Path):
+    with pytest.raises(FileNotFoundError, match="no run directories"):
+        tables.load_runs(tmp_path)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        tables.load_runs(tmp_path / "missing")
+
+
+def test_best_and_final_tables(runs_dir: Path):
+    runs, _ = tables.load_runs(runs_dir)
+    best = tables.score_table(runs, "unseen", "best")
+    c = best[("cartpole-swingup", "sar")]
+    assert c.values.tolist() == [40.0, 60.0, 50.0] and c.seeds == [1, 2, 3]
+    assert c.mean == 50.0 and c.std == pytest.approx(10.0)  # sqrt((100 + 100 + 0) / 2)
+    final = tables.score_table(runs, "unseen", "final")[("cartpole-swingup", "sar")]
+    assert final.values.tolist() == [30.0, 60.0, 30.0]
+    assert final.mean == 40.0 and final.std == pytest.approx(math.sqrt(300.0))
+    drq = best[("cartpole-swingup", "drq")]
+    assert drq.mean == 25.0 and drq.std == pytest.approx(math.sqrt(50.0))
+    train = tables.score_table(runs, "train", "best")[("cartpole-swingup", "sar")]
+    assert train.values.tolist() == [80.0, 100.0, 90.0] and train.mean == 90.0
+    cheetah = tables.score_table(runs, "unseen", "final")[("cheetah-run", "sar")]
+    assert cheetah.mean == 150.0 and cheetah.std == pytest.approx(math.sqrt(5000.0))
+
+
+def test_decay_is_ratio_of_seed_means(runs_dir: Path):
+    runs, _ = tables.load_runs(runs_dir)
+    decay = tables.decay_table(runs, "best", reps=200)
+    assert decay[("cartpole-swingup", "sar")].rho == pytest.approx((90 - 50) / 90)
+    assert decay[("cartpole-swingup", "drq")].rho == pytest.approx((50 - 25) / 50)
+    # cheetah: unseen = train / 1.25 for every seed -> rho = 0.2 exactly, degenerate CI
+    d = decay[("cheetah-run", "sar")]
+    assert (d.rho, d.lo, d.hi) == pytest.approx((0.2, 0.2, 0.2))
+    final = tables.decay_table(runs, "final", reps=10)
+    # sar final train [70, 100, 60] -> 76.67; final unseen [30, 60, 30] -> 40
+    assert final[("cartpole-swingup", "sar")].rho == pytest.approx((230 / 3 - 40) / (230 / 3))
+
+
+def test_aggregate_iqm(runs_dir: Path):
+    runs, _ = tables.load_runs(runs_dir)
+    assert tables.common_tasks(runs) == ["cartpole-swingup", "cheetah-run"]
+    agg = tables.aggregate_table(runs, "unseen", "final", reps=300)
+    # sar final unseen: [30, 60, 30] + [100, 200] -> sorted [30, 30, 60, 100, 200], cut 1 each side
+    assert agg["sar"].iqm == pytest.approx((30 + 60 + 100) / 3)
+    assert agg["sar"].mean == pytest.approx(420 / 5)
+    # drq: [20, 10] + [50, 70] -> [10, 20, 50, 70] -> mean(20, 50)
+    assert agg["drq"].iqm == pytest.approx(35.0)
+    assert agg["drq"].runs == 4 and agg["drq"].tasks == ["cartpole-swingup", "cheetah-run"]
+    for a in agg.values():
+        assert a.iqm_lo <= a.iqm <= a.iqm_hi
+
+
+def test_learning_curves_grid(runs_dir: Path):
+    runs, _ = tables.load_runs(runs_dir)
+    frames, matrix, seeds = tables.learning_curves(runs, "cartpole-swingup", "sar", "unseen")
+    assert frames.tolist() == [1000, 2000, 3000] and seeds == [1, 2, 3]
+    np.testing.assert_array_equal(matrix, np.array([SAR_UNSEEN[s] for s in (1, 2, 3)], dtype=float))
+
+
+def test_driving_table(tmp_path: Path):
+    root = tmp_path / "runs"
+    # seed 1: best eval is index 1 (mean 150); seed 2: index 0 (mean 120)
+    d1 = {
+        "distance": [80, 170, 90],
+        "reached_horizon": [0, 0.5, 0],
+        "mean_abs_steer": [0.2, 0.1, 0.3],
+        "mean_brake": [0.0, 0.02, 0.01],
+        "crash_intensity": [4000, 3000, 5000],
+    }
+    d2 = {
+        "distance": [130, 60, 50],
+        "reached_horizon": [1, 0, 0],
+        "mean_abs_steer": [0.05, 0.4, 0.4],
+        "mean_brake": [0.04, 0.0, 0.0],
+        "crash_intensity": [1000, 2000, 2000],
+    }
+    write_run(root, "driving", "sar", 1, {"unseen": [100, 150, 90]}, driving=d1)
+    write_run(root, "driving", "sar", 2, {"unseen": [120, 60, 50]}, driving=d2)
+    runs, _ = tables.load_runs(root)
+    assert all(r.is_driving for r in runs)
+    t = tables.driving_table(runs, "unseen")["sar"]
+    assert t["return"].values.tolist() == [150.0, 120.0]
+    assert t["distance"].values.tolist() == [170.0, 130.0] and t["distance"].mean == 150.0
+    assert t["reached_horizon"].mean == pytest.approx(0.75)
+    assert t["mean_abs_steer"].mean == pytest.approx(0.075)
+    assert t["mean_brake"].mean == pytest.approx(0.03)
+    assert t["crash_intensity"].mean == 2000.0
+
+
+def test_format_pm():
+    assert tables.format_pm(50.0, 10.0) == "50.0 ± 10.0"
+    assert tables.format_pm(7.0, float("nan")) == "7.0 ± –"
+    assert tables.format_pm(0.075, 0.025, 1, 100.0, "%") == "7.5% ± 2.5%"
+
+
+def test_report_cli_writes_self_contained_files_and_refuses_overwrite(runs_dir: Path, tmp_path: Path):
+    (runs_dir / "cartpole-swingup" / "sar" / "seed1" / "invariance.json").write_text(
+        json.dumps({"invariance_score": 0.25, "probe_r2": 0.8, "num_states": 10, "num_backgrounds": 3})
+    )
+    out = tmp_path / "rep"
+    assert report(str(runs_dir), "--out", str(out), "--bootstrap-reps", "200") == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [
+        "curves_cartpole-swingup.png",
+        "curves_cheetah-run.png",
+        "decay.png",
+        "iqm.png",
+        "report.html",
+        "report.md",
+    ]
+    for n in names:
+        if n.endswith(".png"):
+            assert (out / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    md = (out / "report.md").read_text()
+    assert "50.0 ± 10.0 (n=3)" in md  # sar best unseen cartpole
+    assert "**50.0 ± 10.0 (n=3)**" in md  # bold: the best method of the column
+    assert "0.444" in md and "0.500" in md  # rho sar, drq
+    assert "63.3" in md and "35.0" in md  # IQM final unseen
+    assert "![learning curves cartpole-swingup](curves_cartpole-swingup.png)" in md
+    assert "Invariance score" in md and "0.250" in md
+    html = (out / "report.html").read_text()
+    # self-contained: every image is an embedded PNG, nothing is fetched from a file or the network
+    srcs = re.findall(r'src="([^"]*)"', html)
+    assert len(srcs) == 4 and all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert base64.b64decode(srcs[0].split(",", 1)[1])[:4] == b"\x89PNG"
+    assert "href=" not in html and "<script" not in html
+
+    before = (out / "report.md").read_bytes()
+    with pytest.raises(FileExistsError, match="--force"):
+        report(str(runs_dir), "--out", str(out))
+    assert (out / "report.md").read_bytes() == before
+    assert report(str(runs_dir), "--out", str(out), "--force", "--bootstrap-reps", "50") == 0
+    assert not list(tmp_path.glob(".rep.tmp-*"))  # the temporary directory is gone
+
+
+def test_report_cli_errors(tmp_path: Path):
+    with pytest.raises(FileNotFoundError, match="no run directories"):
+        report(str(tmp_path))
+    root = tmp_path / "runs"
+    run = write_run(root, "cartpole-swingup", "sar", 1, {"unseen": [1, 2, 3]}, state="running")
+    with pytest.raises(FileNotFoundError, match="no finished runs"):
+        report(str(root), "--finished-only")
+    (run / "eval.csv").write_text("frame,step,background,episode,return,length\n")
+    with pytest.raises(ValueError, match="evaluation"):
+        report(str(root))
+
+
+def test_sarl_report_entry_point(runs_dir: Path, tmp_path: Path, capsys):
+    """Through ``sarl.cli.main``: bad input is one line on stderr and exit status 2."""
+    try:
+        from sarl.cli import build_parser
+
+        build_parser()
+    except ModuleNotFoundError as e:  # another subcommand's module is not written yet
+        pytest.skip(f"sarl CLI incomplete: {e}")
+    from sarl.cli import main
+
+    assert main(["report", str(tmp_path / "nothing")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["report", str(runs_dir), "--out", str(tmp_path / "r"), "--bootstrap-reps", "20"]) == 0
+    assert main(["report", str(runs_dir), "--out", str(tmp_path / "r")]) == 2
+    assert "--force" in capsys.readouterr().err
+
+
+def test_write_files_refuses_any_existing_file(tmp_path: Path):
+    out = tmp_path / "o"
+    write_files(out, {"a.png": b"1"})
+    with pytest.raises(FileExistsError, match="a.png"):
+        write_files(out, {"a.png": b"2", "b.md": b"x"})
+    assert (out / "a.png").read_bytes() == b"1" and not (out / "b.md").exists()
+    write_files(out, {"a.png": b"2"}, force=True)
+    assert (out / "a.png").read_bytes() == b"2"
+
+
+def test_report_default_out_and_partial_runs(runs_dir: Path):
+    # a run still going (cut last line) and a run without unseen evaluations do not break the report
+    run = write_run(runs_dir, "cartpole-swingup", "curl", 1, {"train": [5, 6, 7]}, state="running")
+    with open(run / "eval.csv", "a") as f:
+        f.write("4000,500,unseen")
+    assert report(str(runs_dir), "--bootstrap-reps", "20") == 0
+    md = (runs_dir / "report" / "report.md").read_text()
+    assert "| cartpole-swingup | curl | 1 | running 1 |" in md

@@ -1,0 +1,315 @@
+"""``sarl sweep`` on a real process pool with a real (small) training function.
+
+:func:`fake_train` honours :func:`sarl.train.train`'s contract (FileExistsError on an existing
+run without resume; config.json, status.json, eval.csv and a checkpoint written as
+docs/run_directory.md says) in milliseconds, so the pool, skip, resume and retry logic run for
+real. The ``slow`` test at the end drives the real ``sarl.train.train`` at a tiny budget.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import fcntl
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from sarl import sweep
+from sarl.config import to_dict
+from sarl.report import cli as report_cli
+
+EVAL_EVERY = 1000
+
+
+def _atomic_json(path: Path, obj: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj))
+    os.replace(tmp, path)
+
+
+def fake_train(cfg, run_dir, resume: bool = False) -> dict:
+    """A real, tiny training function with ``sarl.train.train``'s signature and contract.
+
+    Evaluates every 1000 frames (return = 10 * seed + frame / 1000 on both background sets) and
+    checkpoints the frame reached into checkpoints/latest.pt. ``method_options.fail_first = N``
+    makes the first N calls of a run raise after the first evaluation and checkpoint (the count
+    is kept in a file beside the run). Every call is logged to ``<run_dir>/../calls.log``.
+    """
+    run_dir = Path(run_dir)
+    if run_dir.exists() and any(run_dir.iterdir()) and not resume:
+        raise FileExistsError(f"run directory {run_dir} already exists and is not empty")
+    if resume and not (run_dir / "config.json").is_file():
+        raise FileNotFoundError(f"{run_dir} is not a run directory")
+    if cfg.method_options.get("die_early"):  # fails before writing config.json, leaving a stray file
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "core").write_text("x")
+        raise OSError("died early")
+    (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+    ckpt = run_dir / "checkpoints" / "latest.pt"
+    start = int(ckpt.read_text()) if resume and ckpt.exists() else 0
+    with open(run_dir.parent / "calls.log", "a") as f:
+        f.write(f"seed={cfg.seed} resume={resume} start={start} pid={os.getpid()}\n")
+    _atomic_json(run_dir / "config.json", to_dict(cfg))
+    _atomic_json(run_dir / "status.json", {"state": "running", "frame": start, "step": 0, "message": ""})
+    eval_csv = run_dir / "eval.csv"
+    if not eval_csv.exists() or start == 0:
+        eval_csv.write_text("frame,step,background,episode,return,length\n")
+    else:  # drop rows after the checkpoint, like sarl.train
+        rows = list(csv.DictReader(open(eval_csv)))
+        keep = [r for r in rows if int(r["frame"]) <= start]
+        with open(eval_csv, "w", newline="") as f:
+            w = csv.DictWriter(f, ["frame", "step", "background", "episode", "return", "length"])
+            w.writeheader()
+            w.writerows(keep)
+    ar = cfg.env.resolved_action_repeat
+    total = (cfg.frames // ar) * ar
+    fails = run_dir.parent / f".fails-seed{cfg.seed}"
+    for frame in range(start + EVAL_EVERY, total + 1, EVAL_EVERY):
+        with open(eval_csv, "a") as f:
+            for bg in ("train", "unseen"):
+                f.write(f"{frame},{frame // ar},{bg},0,{10 * cfg.seed + frame / 1000},{1000 // ar}\n")
+        ckpt.write_text(str(frame))
+        failed = int(fails.read_text()) if fails.exists() else 0
+        if failed < int(cfg.method_options.get("fail_first", 0)):
+            fails.write_text(str(failed + 1))
+            _atomic_json(
+                run_dir / "status.json",
+                {"state": "failed", "frame": frame, "step": 0, "message": "RuntimeError: boom"},
+            )
+            raise RuntimeError("boom")
+    _atomic_json(
+        run_dir / "status.json", {"state": "finished", "frame": total, "step": total // ar, "message": ""}
+    )
+    return {"frames": total}
+
+
+def calls(runs: Path, task: str, method: str) -> list[str]:
+    log = runs / task / method / "calls.log"
+    return (
+        [
+            " ".join(x for x in line.split() if not x.startswith("pid="))
+            for line in log.read_text().splitlines()
+        ]
+        if log.exists()
+        else []
+    )
+
+
+def test_plan_runs_and_seed_parsing(tmp_path: Path):
+    specs = sweep.plan_runs(
+        ["sar", "drq"],
+        ["cartpole-swingup"],
+        [1, 2],
+        tmp_path,
+        frames=4000,
+        sets=["agent.batch_size=64"],
+        threads_per_run=3,
+    )
+    assert [s.label for s in specs] == [
+        "cartpole-swingup/sar/seed1",
+        "cartpole-swingup/sar/seed2",
+        "cartpole-swingup/drq/seed1",
+        "cartpole-swingup/drq/seed2",
+    ]
+    s = specs[3]
+    assert Path(s.run_dir) == (tmp_path / "cartpole-swingup" / "drq" / "seed2").absolute()
+    assert (s.cfg.method, s.cfg.env.task, s.cfg.seed, s.cfg.frames) == ("drq", "cartpole-swingup", 2, 4000)
+    assert s.cfg.agent.batch_size == 64 and s.cfg.progress is False and s.cfg.num_threads == 3
+    # an explicit --set wins over the sweep's defaults
+    s = sweep.plan_runs(
+        ["sar"], ["cheetah-run"], [1], tmp_path, sets=["progress=true", "num_threads=1"], threads_per_run=8
+    )[0]
+    assert s.cfg.progress is True and s.cfg.num_threads == 1 and s.cfg.frames == 500_000
+    # METHOD:key=value applies to that method only
+    s1, s2 = sweep.plan_runs(["sar", "drq"], ["cheetah-run"], [1], tmp_path, sets=["sar:method_options.k=2"])
+    assert s1.cfg.method_options == {"k": 2} and s2.cfg.method_options == {}
+    with pytest.raises(ValueError, match="unknown field"):
+        sweep.plan_runs(["sar"], ["cheetah-run"], [1], tmp_path, sets=["agent.nope=1"])
+    with pytest.raises(ValueError, match="duplicate seeds"):
+        sweep.plan_runs(["sar"], ["cheetah-run"], [1, 1], tmp_path)
+    assert sweep.parse_seeds(["1-3", "5", "7,8"]) == [1, 2, 3, 5, 7, 8]
+    with pytest.raises(ValueError, match="bad seed"):
+        sweep.parse_seeds(["3-1"])
+
+
+def test_local_pool_runs_then_skips_then_resumes(tmp_path: Path):
+    runs = tmp_path / "runs"
+    kw = dict(runs_dir=runs, frames=3000, workers=2, train_fn=fake_train, progress=False)
+    out = sweep.run_sweep(["sar", "drq"], ["cartpole-swingup"], [1, 2], **kw)
+    assert [(o.spec.label, o.action, o.state, o.frame, o.attempts) for o in out] == [
+        ("cartpole-swingup/sar/seed1", "new", "finished", 3000, 1),
+        ("cartpole-swingup/sar/seed2", "new", "finished", 3000, 1),
+        ("cartpole-swingup/drq/seed1", "new", "finished", 3000, 1),
+        ("cartpole-swingup/drq/seed2", "new", "finished", 3000, 1),
+    ]
+    pids = {
+        line.split("pid=")[1]
+        for line in (runs / "cartpole-swingup" / "sar" / "calls.log").read_text().split()
+        if line.startswith("pid=")
+    }
+    assert str(os.getpid()) not in pids  # trained in worker processes
+    assert calls(runs, "cartpole-swingup", "sar") and all(
+        "resume=False" in c for c in calls(runs, "cartpole-swingup", "sar")
+    )
+    # the run directories are real: the report reads them
+    from sarl.report import tables
+
+    loaded, warnings = tables.load_runs(runs)
+    assert len(loaded) == 4 and not warnings
+    r = next(r for r in loaded if r.method == "sar" and r.seed == 2)
+    assert r.evals["unseen"].final == pytest.approx(23.0)  # 10 * 2 + 3000 / 1000
+
+    # second pass: everything finished -> skipped, no training call
+    out = sweep.run_sweep(["sar", "drq"], ["cartpole-swingup"], [1, 2], **kw)
+    assert {(o.action, o.state) for o in out} == {("skip", "skipped")}
+    assert len(calls(runs, "cartpole-swingup", "sar")) == 2
+
+    # interrupt one run: killed at frame 3000 after a checkpoint at 2000 -> resumed from 2000
+    d = runs / "cartpole-swingup" / "drq" / "seed1"
+    _atomic_json(d / "status.json", {"state": "running", "frame": 2500, "step": 0, "message": ""})
+    (d / "checkpoints" / "latest.pt").write_text("2000")
+    # a finished run asked for more frames is extended
+    out = sweep.run_sweep(["drq"], ["cartpole-swingup"], [1, 2], **{**kw, "frames": 4000})
+    assert [(o.action, o.state, o.frame) for o in out] == [
+        ("resume", "finished", 4000),
+        ("extend", "finished", 4000),
+    ]
+    assert sorted(calls(runs, "cartpole-swingup", "drq")[2:]) == [
+        "seed=1 resume=True start=2000",
+        "seed=2 resume=True start=3000",
+    ]
+    frames = [
+        int(row["frame"]) for row in csv.DictReader(open(d / "eval.csv")) if row["background"] == "unseen"
+    ]
+    assert frames == [1000, 2000, 3000, 4000]
+
+
+def test_retries_resume_and_failures_are_reported(tmp_path: Path, capsys):
+    runs = tmp_path / "runs"
+    kw = dict(runs_dir=runs, frames=3000, workers=1, train_fn=fake_train, progress=False)
+    out = sweep.run_sweep(
+        ["sar"], ["cheetah-run"], [1], sets=["method_options.fail_first=1"], max_failures=1, **kw
+    )
+    assert [(o.action, o.state, o.attempts) for o in out] == [("new", "finished", 2)]
+    assert calls(runs, "cheetah-run", "sar") == [
+        "seed=1 resume=False start=0",
+        "seed=1 resume=True start=1000",
+    ]
+
+    out = sweep.run_sweep(["sar"], ["cheetah-run"], [2], sets=["method_options.fail_first=1"], **kw)
+    assert [(o.state, o.frame, o.message) for o in out] == [("failed", 1000, "RuntimeError: boom")]
+    table = sweep.format_outcomes(out)
+    assert "failed" in table and "1 runs: 1 failed" in table
+    # a failure that leaves a directory the sweep cannot resume is not retried
+    out = sweep.run_sweep(
+        ["sar"], ["cheetah-run"], [3], sets=["method_options.die_early=1"], max_failures=2, **kw
+    )
+    assert [(o.state, o.attempts) for o in out] == [("failed", 1)]
+    assert out[0].message.startswith("OSError: died early; not retried: blocked")
+    # the next sweep resumes the failed run from its checkpoint
+    out = sweep.run_sweep(["sar"], ["cheetah-run"], [2], sets=["method_options.fail_first=1"], **kw)
+    assert [(o.action, o.state, o.frame) for o in out] == [("resume", "finished", 3000)]
+
+
+def test_conflict_blocked_and_busy_runs_are_left_alone(tmp_path: Path):
+    runs = tmp_path / "runs"
+    kw = dict(runs_dir=runs, frames=2000, workers=1, train_fn=fake_train, progress=False)
+    sweep.run_sweep(["sar"], ["cheetah-run"], [1], sets=["agent.batch_size=128"], **kw)
+    out = sweep.run_sweep(["sar"], ["cheetah-run"], [1], **kw)  # batch size differs from the stored run
+    assert out[0].state == "conflict" and "agent.batch_size: stored 128, asked 256" in out[0].message
+    (runs / "cheetah-run" / "sar" / "seed2").mkdir(parents=True)
+    (runs / "cheetah-run" / "sar" / "seed2" / "notes.txt").write_text("mine")
+    spec = sweep.plan_runs(["sar"], ["cheetah-run"], [2, 3], runs, frames=2000)
+    assert sweep.execute_run(fake_train, spec[0]).state == "blocked"
+    # another process trains seed 3 right now: it holds the lock file beside the run directory
+    spec[1].lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(spec[1].lock_path, "w") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        assert sweep.execute_run(fake_train, spec[1]).state == "busy"
+    assert not Path(spec[1].run_dir).exists()
+    assert sweep.execute_run(fake_train, spec[1]).state == "finished"
+
+
+def _parse(*argv: str) -> argparse.Namespace:
+    p = argparse.ArgumentParser()
+    sweep.add_arguments(p)
+    return p.parse_args(list(argv))
+
+
+def test_cli_dry_run_and_errors(tmp_path: Path, capsys):
+    args = _parse(
+        "--methods",
+        "sar,drq",
+        "--tasks",
+        "cartpole-swingup",
+        "--seeds",
+        "1-2",
+        "--frames",
+        "1000",
+        "--runs-dir",
+        str(tmp_path),
+        "--dry-run",
+    )
+    assert sweep.run(args) == 0
+    text = capsys.readouterr().out
+    assert text.count("new") == 4 and "4 runs: 4 planned" in text
+    with pytest.raises(ValueError, match="--ray-address needs --engine ray"):
+        sweep.run(_parse("--methods", "sar", "--tasks", "t", "--seeds", "1", "--ray-address", "x:1"))
+    with pytest.raises(ValueError, match="workers"):
+        sweep.run_sweep(["sar"], ["t"], [1], runs_dir=tmp_path, workers=0, train_fn=fake_train)
+
+
+def _real_train_available() -> str | None:
+    try:
+        import sarl.train  # noqa: F401
+        from sarl.envs import make_env  # noqa: F401
+    except ImportError as e:
+        return str(e)
+    return None
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    _real_train_available() is not None, reason=f"sarl.train/make_env: {_real_train_available()}"
+)
+def test_sweep_with_real_train(tmp_path: Path):
+    """2 methods x 1 task x 1 seed through the real sarl.train.train at a tiny budget, then skip."""
+    runs = tmp_path / "runs"
+    sets = [
+        "seed_steps=50",
+        "eval_every_frames=1000",  # > frames: one evaluation, at the end
+        "eval_episodes=1",
+        "agent.batch_size=16",
+        "replay_capacity=1000",
+        "save_video=false",
+        "checkpoint_every_frames=1000",
+        "agent.hidden_dim=64",
+        "sar:method_options.num_theta=16",
+        "num_threads=1",
+    ]
+    kw = dict(runs_dir=runs, frames=600, sets=sets, workers=2, progress=False)
+    out = sweep.run_sweep(["drq", "sar"], ["cartpole-swingup"], [1], **kw)
+    assert [(o.state, o.frame) for o in out] == [("finished", 600), ("finished", 600)], sweep.format_outcomes(
+        out
+    )
+    for o in out:
+        d = Path(o.spec.run_dir)
+        assert (d / "config.json").is_file() and (d / "eval.csv").is_file()
+        assert (d / "checkpoints" / "latest.pt").is_file()
+    again = sweep.run_sweep(["drq", "sar"], ["cartpole-swingup"], [1], **kw)
+    assert [o.state for o in again] == ["skipped", "skipped"]
+    # the real run directories feed the report: one evaluation at frame 600 on both background sets
+    from sarl.report import tables
+
+    loaded, warnings = tables.load_runs(runs)
+    assert not warnings and sorted(r.method for r in loaded) == ["drq", "sar"]
+    for r in loaded:
+        assert r.state == "finished" and set(r.evals) == {"train", "unseen"}
+        assert r.evals["unseen"].frames.tolist() == [600] and r.evals["unseen"].episodes.tolist() == [1]
+    p = argparse.ArgumentParser()
+    report_cli.add_arguments(p)
+    assert report_cli.run(p.parse_args([str(runs), "--bootstrap-reps", "20"])) == 0
+    assert "| cartpole-swingup | sar | 1 | finished 1 |" in (runs / "report" / "report.md").read_text()
