@@ -189,6 +189,16 @@ class TrainConfig:
     """Show a progress bar (frames/s, ETA, last eval returns)."""
 
 
+def default_config(task: str, method: str = "sar", seed: int = 1) -> TrainConfig:
+    """The paper's configuration for ``task``: DMC settings (Table 2) for dm_control tasks, the
+    CARLA settings (Table 3: action repeat 4, batch 128, 100 seed steps, 400,000 frames) for
+    ``driving``. ``sarl train`` and ``sarl sweep`` both start from this."""
+    if task == "driving":
+        return TrainConfig(env=EnvConfig(task=task, action_repeat=4), agent=AgentConfig(batch_size=128),
+                           method=method, seed=seed, seed_steps=100, frames=400_000)
+    return TrainConfig(env=EnvConfig(task=task), method=method, seed=seed)
+
+
 def to_dict(cfg: Any) -> dict[str, Any]:
     """A JSON-ready dict of a config dataclass (nested dataclasses become dicts)."""
     return dataclasses.asdict(cfg)

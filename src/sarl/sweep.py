@@ -34,7 +34,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from sarl.config import EnvConfig, TrainConfig, apply_overrides, to_dict, train_config_from_dict
+from sarl.config import TrainConfig, apply_overrides, default_config, to_dict, train_config_from_dict
 
 TrainFn = Callable[..., Any]
 """``train_fn(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False) -> dict``."""
@@ -121,11 +121,12 @@ def plan_runs(
 ) -> list[RunSpec]:
     """The sweep's runs, task-major then method then seed.
 
-    Each config is ``TrainConfig(env=EnvConfig(task=task), method=method, seed=seed, frames=...)``
-    with ``sets`` applied (``apply_overrides``); a set written ``METHOD:key=value`` applies to that
-    method's runs only (e.g. ``sar:method_options.num_theta=128``). Unless ``sets`` say otherwise,
-    runs show no progress bar of their own (``progress=false``; the sweep shows one) and, when
-    ``threads_per_run`` is given, use that many torch threads (``num_threads``).
+    Each config is ``default_config(task, method, seed)`` (the paper's settings for the task,
+    driving's included) with ``frames`` and ``sets`` applied (``apply_overrides``); a set written
+    ``METHOD:key=value`` applies to that method's runs only (e.g.
+    ``sar:method_options.num_theta=128``). Unless ``sets`` say otherwise, runs show no progress bar
+    of their own (``progress=false``; the sweep shows one) and, when ``threads_per_run`` is given,
+    use that many torch threads (``num_threads``).
 
     Raises:
         ValueError: empty methods/tasks/seeds, duplicates, or a bad ``--set``.
@@ -145,7 +146,7 @@ def plan_runs(
     for task in tasks:
         for method in methods:
             for seed in seeds:
-                cfg = TrainConfig(env=EnvConfig(task=task), method=method, seed=int(seed))
+                cfg = default_config(task, method, int(seed))
                 if frames is not None:
                     cfg = replace(cfg, frames=int(frames))
                 mine = [kv for m, kv in map(_split_set, sets) if m is None or m == method]

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 
-from sarl.config import AgentConfig, EnvConfig, TrainConfig, apply_overrides
+from sarl.config import EnvConfig, TrainConfig, apply_overrides, default_config
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -47,13 +46,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         if args.no_progress:
             sets.append("progress=false")
         return apply_overrides(cfg, sets)
-    env = EnvConfig(task=args.task)
-    if args.task == "driving":
-        # The paper's CARLA settings (Table 3): action repeat 4, batch 128, 100 seed steps, 400k frames.
-        env = dataclasses.replace(env, action_repeat=4)
-    cfg = TrainConfig(env=env, method=args.method, seed=args.seed)
-    if args.task == "driving":
-        cfg = dataclasses.replace(cfg, agent=AgentConfig(batch_size=128), seed_steps=100, frames=400_000)
+    cfg = default_config(args.task, args.method, args.seed)
     sets = []
     if args.frames is not None:
         sets.append(f"frames={args.frames}")
