@@ -55,7 +55,8 @@ def main() -> None:
     p.add_argument("--fast", action="store_true", help="bf16 autocast + channels_last")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--runs-dir", type=Path, default=None)
-    p.add_argument("--set", dest="sets", action="append", default=[])
+    p.add_argument("--set", dest="sets", action="append", default=[],
+                   help="key=value for every run, or METHOD:key=value for one method's runs")
     p.add_argument("--random-episodes", type=int, default=5)
     args = p.parse_args()
 
@@ -77,7 +78,9 @@ def main() -> None:
                 eval_every_frames=args.eval_every, eval_episodes=args.eval_episodes,
                 checkpoint_every_frames=10**9, save_video=False, num_threads=args.threads,
             )
-            cfg = apply_overrides(cfg, args.sets)
+            mine = [kv.split(":", 1)[1] if ":" in kv.split("=", 1)[0] else kv for kv in args.sets
+                    if ":" not in kv.split("=", 1)[0] or kv.startswith(method + ":")]
+            cfg = apply_overrides(cfg, mine)
             run_dir = runs_dir / args.task / method / f"seed{seed}"
             t0 = time.time()
             summary = train(cfg, run_dir)
