@@ -191,3 +191,25 @@ def test_overlapped_env_stepping_gives_the_same_run(tmp_path):
 
     fa, fb = (load_file(r / "checkpoints" / "replay.safetensors") for r in (a, b))
     assert all((fa[k] == fb[k]).all() for k in fa)
+
+
+def test_driving_run_logs_the_table4_metrics_and_report_reads_them(tmp_path):
+    from sarl.config import default_config
+
+    cfg = default_config("driving", "drq", seed=2)
+    import dataclasses
+
+    cfg = dataclasses.replace(cfg, agent=TINY_AGENT, frames=4 * 30, seed_steps=20, eval_every_frames=10**9,
+                              eval_episodes=1, progress=False, num_threads=1, save_video=False)
+    assert cfg.env.resolved_action_repeat == 4 and default_config("driving").agent.batch_size == 128
+    run = tmp_path / "runs" / "driving" / "drq" / "seed2"
+    train(cfg, run)
+    ev = read_csv(run / "eval.csv")
+    assert {r["background"] for r in ev} == {"train", "unseen"}
+    for r in ev:
+        for k in ("distance", "reached_horizon", "mean_abs_steer", "mean_brake", "crash_intensity"):
+            assert r[k] != "", k
+        assert float(r["distance"]) >= 0.0 and float(r["crash_intensity"]) >= 0.0
+    assert cli_main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "report")]) == 0
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "crash" in md.lower() and "distance" in md.lower()
