@@ -57,6 +57,7 @@ from .common import (
     decode_action,
     driving_metrics,
     episode_end,
+    finish_step,
     no_server_message,
     pick_npc_spawns,
     reward_terms,
@@ -403,12 +404,7 @@ class CarlaDrivingEnv:
         }
         if end.done:
             self._done = True
-            m = driving_metrics(self._log, end.reason)
-            info["episode_metrics"] = m.episode_metrics()
-            info["episode_reward"] = m.episode_reward
-        return StepResult(
-            obs=obs, reward=float(reward), terminated=end.terminated, truncated=end.truncated, info=info
-        )
+        return finish_step(obs, reward, end, self._log, info)
 
     def _interrupted_result(self) -> StepResult:
         self._done, self._interrupted = True, False

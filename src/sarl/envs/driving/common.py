@@ -24,6 +24,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
+from sarl.envs.base import StepResult
+
 # --------------------------------------------------------------------------------------------
 # The paper's constants (sar-paper.tex Table 3 and "Task Setting"; SPEC §4 Driving)
 # --------------------------------------------------------------------------------------------
@@ -423,6 +425,18 @@ def driving_metrics(log: DrivingLog, end_reason: EndReason | None) -> DrivingMet
         steps=len(log),
         end_reason=end_reason,
     )
+
+
+def finish_step(obs: np.ndarray, reward: float, end: EndCheck, log: DrivingLog,
+                info: dict) -> StepResult:
+    """The :class:`~sarl.envs.base.StepResult` of one driving step (both backends); at an
+    episode end ``info`` gets ``episode_metrics`` (the Table 4 metrics) and ``episode_reward``."""
+    if end.done:
+        m = driving_metrics(log, end.reason)
+        info["episode_metrics"] = m.episode_metrics()
+        info["episode_reward"] = m.episode_reward
+    return StepResult(obs=obs, reward=float(reward), terminated=end.terminated, truncated=end.truncated,
+                      info=info)
 
 
 # --------------------------------------------------------------------------------------------

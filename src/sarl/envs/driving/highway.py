@@ -90,8 +90,8 @@ from .common import (  # noqa: E402
     check_split,
     contact_impulse,
     decode_action,
-    driving_metrics,
     episode_end,
+    finish_step,
     reward_terms,
     tile_views,
     update_stuck,
@@ -1010,12 +1010,7 @@ class HighwayDrivingEnv:
         }
         if end.done:
             self._done = True
-            m = driving_metrics(self._log, end.reason)
-            info["episode_metrics"] = m.episode_metrics()
-            info["episode_reward"] = m.episode_reward
-        return StepResult(
-            obs=obs, reward=float(reward), terminated=end.terminated, truncated=end.truncated, info=info
-        )
+        return finish_step(obs, reward, end, self._log, info)
 
     def close(self) -> None:
         self._sim.close()
