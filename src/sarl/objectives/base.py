@@ -101,6 +101,15 @@ class Objective(nn.Module):
         """Hook after optimizer steps (e.g. momentum updates). Default: nothing."""
 
 
+def require_windows(batch: Batch, seq_len: int, method: str, *fields: str) -> None:
+    """Raise ``ValueError`` unless ``batch`` holds ``seq_len``-step windows with every ``fields``
+    (e.g. ``"seq_obs", "seq_reward"``) filled, i.e. came from ``replay.sample_sequences``."""
+    if any(getattr(batch, f) is None for f in fields):
+        raise ValueError(f"{method} needs T-step windows: sample with replay.sample_sequences(B, {seq_len})")
+    if batch.seq_len != seq_len:
+        raise ValueError(f"{method} expects windows of T={seq_len} steps, got {batch.seq_len}")
+
+
 _REGISTRY: dict[str, type[Objective]] = {}
 
 

@@ -14,7 +14,7 @@ from typing import Literal
 
 import torch
 
-from sarl.objectives.base import Objective, UpdateContext, register
+from sarl.objectives.base import Objective, UpdateContext, register, require_windows
 from sarl.objectives.cf import CFPredictor, HeadSelect, cf_loss, cf_target, discounted, fp32, sample_theta
 from sarl.replay import Batch
 
@@ -110,11 +110,7 @@ class CRESP(Objective):
         """CRESP's loss on ``batch`` (windows: ``seq_action`` ``(B, T, A)``, ``seq_reward`` ``(B, T)``,
         optional ``seq_mask`` ``(B, T)``) and ``ctx.features`` ``(B, F)``. Masked steps are zeroed."""
         c = self.cfg
-        if batch.seq_action is None or batch.seq_reward is None:
-            raise ValueError(
-                f"CRESP needs T-step windows: sample with replay.sample_sequences(B, {self.seq_len})")
-        if batch.seq_len != self.seq_len:
-            raise ValueError(f"CRESP expects windows of T={self.seq_len} steps, got {batch.seq_len}")
+        require_windows(batch, self.seq_len, "CRESP", "seq_action", "seq_reward")
         z = ctx.features
         actions, rewards = batch.seq_action.float(), batch.seq_reward.float()
         if batch.seq_mask is not None:

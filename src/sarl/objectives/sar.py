@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sarl.nets import weight_init
-from sarl.objectives.base import Objective, UpdateContext, register
+from sarl.objectives.base import Objective, UpdateContext, register, require_windows
 from sarl.objectives.cf import (
     CFPredictor,
     HeadSelect,
@@ -383,11 +383,7 @@ class SAR(Objective):
         action and the reward sequence, so they add nothing to ``<theta, a^s>``.
         """
         o = self.options
-        if batch.seq_obs is None or batch.seq_reward is None:
-            raise ValueError(
-                f"SAR needs T-step windows: sample with replay.sample_sequences(B, {self.seq_len})")
-        if batch.seq_len != self.seq_len:
-            raise ValueError(f"SAR expects windows of T={self.seq_len} steps, got {batch.seq_len}")
+        require_windows(batch, self.seq_len, "SAR", "seq_obs", "seq_reward")
         z = ctx.features
         if z.shape[0] != batch.seq_obs.shape[0]:
             raise ValueError(f"ctx.features has {z.shape[0]} rows for a batch of {batch.seq_obs.shape[0]}")
