@@ -63,6 +63,17 @@ def sync(device: torch.device) -> None:
         torch.cuda.synchronize()
 
 
+def env_step(env, buf: ReplayBuffer, action: np.ndarray) -> np.ndarray:
+    """Step ``env``, store the transition, reset at an episode end; returns the next observation."""
+    res = env.step(action)
+    buf.add(action, res.reward, res.obs, res.terminated)
+    if not res.done:
+        return res.obs
+    obs = env.reset()
+    buf.add_first(obs)
+    return obs
+
+
 def run_one(method: str, batch: int, path: str, device: torch.device, task: str, steps: int,
             prefill: int, sets: list[str]) -> dict:
     env_cfg = EnvConfig(task=task)
@@ -76,18 +87,11 @@ def run_one(method: str, batch: int, path: str, device: torch.device, task: str,
     obs = env.reset()
     buf.add_first(obs)
     for _ in range(prefill):  # random steps, as the seed phase of a run
-        a = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
-        res = env.step(a)
-        buf.add(a, res.reward, res.obs, res.terminated)
-        obs = res.obs
-        if res.done:
-            obs = env.reset()
-            buf.add_first(obs)
+        obs = env_step(env, buf, rng.uniform(-1, 1, env.action_dim).astype(np.float32))
     t_len, ups = agent.seq_len, agent.cfg.updates_per_step
 
     def sample():
-        b = buf.sample_sequences(batch, t_len) if t_len > 1 else buf.sample(batch)
-        return b.to(device)
+        return buf.sample_for(batch, t_len).to(device)
 
     # -- update cost alone, and its FLOPs
     for _ in range(2):
@@ -114,12 +118,7 @@ def run_one(method: str, batch: int, path: str, device: torch.device, task: str,
         a = agent.act(obs)
         for _ in range(ups):
             agent.update(sample())
-        res = env.step(a)
-        buf.add(a, res.reward, res.obs, res.terminated)
-        obs = res.obs
-        if res.done:
-            obs = env.reset()
-            buf.add_first(obs)
+        obs = env_step(env, buf, a)
     sync(device)
     t_e2e = time.perf_counter() - t
     env.close()

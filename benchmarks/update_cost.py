@@ -53,8 +53,7 @@ def time_updates(method: str, batch: int, fast: bool, action_dim: int, reps: int
     t_len = agent.seq_len
 
     def one() -> None:
-        b = buf.sample_sequences(batch, t_len) if t_len > 1 else buf.sample(batch)
-        agent.update(b)
+        agent.update(buf.sample_for(batch, t_len))
 
     for _ in range(warmup):
         one()

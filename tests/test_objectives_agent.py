@@ -51,7 +51,7 @@ def test_one_update_with_each_method(case):
     agent = _agent(method, options)
     buf = tiny_buffer()
     t = agent.seq_len
-    batch = buf.sample_sequences(TINY.batch_size, t) if t > 1 else buf.sample(TINY.batch_size)
+    batch = buf.sample_for(TINY.batch_size, t)
     own = [p.detach().clone() for p in agent.objective.parameters() if p.requires_grad]
     enc = [p.detach().clone() for p in agent.encoder.parameters()]
     metrics = agent.update(batch)
@@ -102,5 +102,5 @@ def test_every_method_runs_under_the_bf16_fast_path():
         torch.manual_seed(0)
         agent = SACAgent(OBS, A, cfg, make_objective(method, options, OBS, A, cfg.feature_dim))
         t = agent.seq_len
-        metrics = agent.update(buf.sample_sequences(6, t) if t > 1 else buf.sample(6))
+        metrics = agent.update(buf.sample_for(6, t))
         assert all(math.isfinite(v) for v in metrics.values()) and f"aux/{method}/loss" in metrics

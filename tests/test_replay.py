@@ -197,3 +197,11 @@ def test_full_buffer_memory_under_budget():
     total = sum(getattr(buf, n).nbytes for n in ReplayBuffer._ARRAYS)
     assert total < 2.3e9
     assert buf.frames.nbytes == 100_000 * 3 * 84 * 84
+
+
+def test_sample_for_picks_transitions_or_windows():
+    buf = ReplayBuffer(100, OBS_SHAPE, 2, STACK, seed=5)
+    Recorder(buf).episode(8)
+    assert buf.sample_for(4, 1).seq_obs is None
+    b = buf.sample_for(4, 5)
+    assert b.seq_obs.shape == (4, 5, *OBS_SHAPE) and b.seq_mask.all()

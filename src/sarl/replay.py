@@ -257,6 +257,11 @@ class ReplayBuffer:
             slots = (k[:, None] + np.minimum(steps, last)) % cap
         return self._batch(k, slots, mask)
 
+    def sample_for(self, batch_size: int, seq_len: int) -> Batch:
+        """What a learner with an objective needing ``seq_len``-step windows samples:
+        :meth:`sample` when ``seq_len == 1``, else :meth:`sample_sequences` (full windows)."""
+        return self.sample_sequences(batch_size, seq_len) if seq_len > 1 else self.sample(batch_size)
+
     def _batch(self, k: np.ndarray, slots: np.ndarray | None, mask: np.ndarray | None = None) -> Batch:
         nxt = (k + 1) % self.capacity
         b = Batch(

@@ -41,7 +41,6 @@ from sarl.replay import Batch, ReplayBuffer
 #: Fields that may differ between a run's stored config and the config it is resumed with.
 RESUMABLE_CHANGES = ("frames", "progress", "device", "num_threads", "tensorboard")
 
-DRIVING_METRICS = ("distance", "reached_horizon", "mean_abs_steer", "mean_brake", "crash_intensity")
 
 
 # ---------------------------------------------------------------------------------- run dir
@@ -366,9 +365,7 @@ class _Trainer:
 
     def sample_batch(self) -> Batch:
         """A batch for the agent: T-step windows when its objective needs them."""
-        b, t = self.agent.cfg.batch_size, self.agent.seq_len
-        batch = self.replay.sample_sequences(b, t) if t > 1 else self.replay.sample(b)
-        return batch.to(self.device)
+        return self.replay.sample_for(self.agent.cfg.batch_size, self.agent.seq_len).to(self.device)
 
     # -- main loop
     def run(self) -> dict[str, Any]:
