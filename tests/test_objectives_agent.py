@@ -11,7 +11,7 @@ import torch
 
 from sarl.agent import SACAgent
 from sarl.config import AgentConfig, TrainConfig
-from sarl.objectives.base import make_objective
+from sarl.objectives.base import UpdateContext, make_objective
 from sarl.replay import ReplayBuffer
 from sarl.train import build_agent
 
@@ -104,3 +104,31 @@ def test_every_method_runs_under_the_bf16_fast_path():
         t = agent.seq_len
         metrics = agent.update(buf.sample_for(6, t))
         assert all(math.isfinite(v) for v in metrics.values()) and f"aux/{method}/loss" in metrics
+
+
+@pytest.mark.parametrize("case", ["sar-paper", "sar-reference", "cresp"])
+def test_naive_path_gives_the_objective_the_same_loss_and_gradients(case):
+    # The naive baseline (UpdateContext.share_passes=False, set by share_encoder_passes=False)
+    # encodes every window slot and runs the CF predictor on concatenated (state, theta) pairs;
+    # loss and gradients must equal the shared path's on overlapping windows. Mean actions: with
+    # sampled ones the naive path draws one sample per occurrence of a slot, the shared one per slot.
+    method, options = CASES[case]
+    agent = _agent(method, {**options, "action_mode": "mean"} if method == "sar" else options)
+    agent.objective.bind({"actor": agent.actor})
+    batch = tiny_buffer().sample_sequences(TINY.batch_size, 5)
+    assert batch.seq_index.unique().numel() < batch.seq_index.numel()  # overlapping windows
+    params = [p for p in [*agent.objective.parameters(), *agent.encoder.parameters()] if p.requires_grad]
+    results = []
+    for share in (True, False):
+        ctx = UpdateContext(encoder=agent.encoder, target_encoder=agent.target_encoder, actor=agent.actor,
+                            critic=agent.critic, augment=agent.augment, features=agent.encoder(batch.obs),
+                            obs_aug=batch.obs, step=0, discount=0.99, share_passes=share)
+        torch.manual_seed(3)
+        loss, _ = agent.objective.loss(batch, ctx)
+        results.append((loss.detach(), torch.autograd.grad(loss, params, allow_unused=True)))
+    (ls, gs), (ln, gn) = results
+    torch.testing.assert_close(ls, ln, rtol=1e-5, atol=1e-6)
+    for a, b in zip(gs, gn, strict=True):
+        assert (a is None) == (b is None)
+        if a is not None:
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)

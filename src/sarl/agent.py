@@ -183,7 +183,7 @@ class SACAgent(nn.Module):
             ctx = UpdateContext(
                 encoder=self.encoder, target_encoder=self.target_encoder, actor=self.actor,
                 critic=self.critic, augment=self.augment, features=features, obs_aug=obs_aug[0],
-                step=self.num_updates, discount=cfg.discount,
+                step=self.num_updates, discount=cfg.discount, share_passes=cfg.share_encoder_passes,
             )
             with self._autocast():
                 aux_loss, aux_metrics = self.objective.loss(batch, ctx)

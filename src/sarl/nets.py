@@ -52,10 +52,10 @@ class Encoder(nn.Module):
         # In-place ReLUs: conv backward needs the conv's input, not its output, so this is safe
         # and saves one activation-sized allocation per layer.
         self.convs = nn.Sequential(
-            nn.Conv2d(c, num_filters, 3, stride=2), nn.ReLU(),
-            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
-            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
-            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
+            nn.Conv2d(c, num_filters, 3, stride=2), nn.ReLU(inplace=True),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(inplace=True),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(inplace=True),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(inplace=True),
         )
         oh, ow = conv_output_hw((h, w))
         self.repr_dim = num_filters * oh * ow
@@ -83,11 +83,12 @@ class Encoder(nn.Module):
 
 
 def mlp(in_dim: int, hidden: int, out_dim: int, depth: int = 2) -> nn.Sequential:
-    """``depth`` hidden ReLU layers of width ``hidden``, then a linear output."""
+    """``depth`` hidden ReLU layers of width ``hidden``, then a linear output. The ReLUs are
+    in place (a Linear's backward needs its input, not its output)."""
     layers: list[nn.Module] = []
     d = in_dim
     for _ in range(depth):
-        layers += [nn.Linear(d, hidden), nn.ReLU()]
+        layers += [nn.Linear(d, hidden), nn.ReLU(inplace=True)]
         d = hidden
     layers.append(nn.Linear(d, out_dim))
     return nn.Sequential(*layers)

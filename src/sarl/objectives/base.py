@@ -39,6 +39,10 @@ class UpdateContext:
         obs_aug: ``(B, C, H, W)`` uint8, the augmented observations that produced ``features``.
         step: the agent's update counter.
         discount: gamma.
+        share_passes: ``False`` on the agent's naive baseline path
+            (``agent.share_encoder_passes=false``): an objective then does its work the plain way
+            the authors' code does (every window slot encoded, the predictor on concatenated
+            pairs). Same numbers either way; only the cost differs.
     """
 
     encoder: nn.Module
@@ -50,6 +54,7 @@ class UpdateContext:
     obs_aug: torch.Tensor
     step: int
     discount: float
+    share_passes: bool = True
 
 
 class Objective(nn.Module):

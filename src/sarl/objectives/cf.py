@@ -155,11 +155,14 @@ class CFPredictor(nn.Module):
 
     def forward_naive(self, state_in: torch.Tensor, theta_in: torch.Tensor
                       ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reference implementation: concatenate every (state, theta) pair, ``(B, S, state+theta)``,
-        then the unsplit MLP. Same result as :meth:`forward`; ``S`` times the first-layer cost."""
+        """Reference implementation and the naive baseline path: concatenate every (state, theta)
+        pair, ``(B, S, state+theta)``, then the unsplit MLP (``W = [W_s W_t]`` built from the same
+        parameters, so gradients reach them). Same result as :meth:`forward`; ``S`` times the
+        first-layer cost."""
         b, s = state_in.shape[0], theta_in.shape[0]
         x = torch.cat([state_in[:, None, :].expand(b, s, -1), theta_in[None, :, :].expand(b, s, -1)], -1)
-        out = self.rest(self.concat_linear()(x))
+        weight = torch.cat([self.state_fc.weight, self.theta_fc.weight], dim=1)
+        out = self.rest(F.linear(x, weight, self.state_fc.bias))
         return out[..., : self.num_heads], out[..., self.num_heads:]
 
 

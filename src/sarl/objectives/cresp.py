@@ -119,7 +119,8 @@ class CRESP(Objective):
         with fp32(z):
             theta = sample_theta(c.num_theta, self.theta_mu, c.theta_std)  # (S, T)
             t_cos, t_sin = cf_target(theta, discounted(rewards, c.reward_discount), c.target_scale)
-        p_cos, p_sin = self.predictor(torch.cat([z, actions.flatten(1).to(z.dtype)], -1), theta)
+        predict = self.predictor if ctx.share_passes else self.predictor.forward_naive
+        p_cos, p_sin = predict(torch.cat([z, actions.flatten(1).to(z.dtype)], -1), theta)
         with fp32(z):
             loss, parts = cresp_loss(p_cos.float(), p_sin.float(), t_cos, t_sin, cosine_loss=c.cosine_loss,
                                      temperature=c.temperature, top_k=c.top_k, head_select=c.head_select)

@@ -256,14 +256,15 @@ def recompute_actions(encoder: nn.Module, actor: nn.Module, seq_obs: torch.Tenso
 
     Overlapping windows share buffer slots; each UNIQUE slot of ``seq_index`` is encoded once
     (``torch.unique`` with inverse) and its action broadcast back to every place it occurs, so a
-    slot gets one action however many windows hold it.
+    slot gets one action however many windows hold it. When every slot is distinct the windows
+    are encoded as they are (no gather).
 
     Args:
         encoder: ``(N, C, H, W)`` uint8 -> ``(N, F)`` (the online encoder).
         actor: has ``sample(h, deterministic) -> (action, log_prob, mean)`` (:class:`sarl.nets.Actor`).
         seq_obs: ``(B, T, C, H, W)`` uint8, un-augmented stored observations.
         seq_index: ``(B, T)`` int64 buffer slots (equal slots = equal observations); ``None``
-            encodes all ``B*T``.
+            encodes all ``B*T`` (the naive path).
         deterministic: use the mean action ``tanh(mu)`` instead of a sample.
 
     Returns:
@@ -271,17 +272,21 @@ def recompute_actions(encoder: nn.Module, actor: nn.Module, seq_obs: torch.Tenso
     """
     b, t = seq_obs.shape[:2]
     flat_obs = seq_obs.reshape(b * t, *seq_obs.shape[2:])
+
+    def policy(obs: torch.Tensor) -> torch.Tensor:
+        act, _, mean = actor.sample(encoder(obs), deterministic)
+        return (mean if deterministic else act).float()
+
     if seq_index is None:
-        act, _, mean = actor.sample(encoder(flat_obs), deterministic)
-        return (mean if deterministic else act).float().view(b, t, -1)
+        return policy(flat_obs).view(b, t, -1)
     flat = seq_index.reshape(-1).to(flat_obs.device)
     uniq, inverse = torch.unique(flat, return_inverse=True)
+    if uniq.numel() == flat.numel():  # no slot repeats: nothing to share
+        return policy(flat_obs).view(b, t, -1)
     pos = torch.arange(flat.numel(), device=flat.device)
     first = torch.full((uniq.numel(),), flat.numel(), dtype=torch.long, device=flat.device)
     first.scatter_reduce_(0, inverse, pos, reduce="amin")  # first occurrence of each slot
-    act, _, mean = actor.sample(encoder(flat_obs[first]), deterministic)
-    a = (mean if deterministic else act).float()
-    return a[inverse].view(b, t, -1)
+    return policy(flat_obs[first])[inverse].view(b, t, -1)
 
 
 # ------------------------------------------------------------------------------------------ module
@@ -389,7 +394,8 @@ class SAR(Objective):
             raise ValueError(f"ctx.features has {z.shape[0]} rows for a batch of {batch.seq_obs.shape[0]}")
 
         # Paper eq 5 / authors' code: current policy on the stored, un-augmented observations.
-        actions = recompute_actions(ctx.encoder, ctx.actor, batch.seq_obs, batch.seq_index,
+        actions = recompute_actions(ctx.encoder, ctx.actor, batch.seq_obs,
+                                    batch.seq_index if ctx.share_passes else None,
                                     deterministic=(o.action_mode == "mean"))
         rewards = batch.seq_reward.float()
         if batch.seq_mask is not None:
@@ -403,7 +409,8 @@ class SAR(Objective):
         if o.target_detach:
             t_cos, t_sin = t_cos.detach(), t_sin.detach()
 
-        p_cos, p_sin = self.predictor(self.state_input(z, rewards), self.theta_embed(theta))
+        predict = self.predictor if ctx.share_passes else self.predictor.forward_naive
+        p_cos, p_sin = predict(self.state_input(z, rewards), self.theta_embed(theta))
         with fp32(z):
             loss, parts = sar_loss(p_cos.float(), p_sin.float(), t_cos, t_sin, cosine_loss=o.cosine_loss,
                                    temperature=o.temperature, top_k=o.top_k, head_select=o.head_select)
