@@ -21,6 +21,7 @@ import torch
 
 from sarl.allocator import minor_faults, tune_allocator
 from sarl.config import AgentConfig, TrainConfig, apply_overrides
+from sarl.objectives.cf import CFPredictor
 from sarl.replay import ReplayBuffer
 from sarl.train import build_agent
 
@@ -38,6 +39,39 @@ def filled_buffer(action_dim: int, transitions: int = 5000, episode: int = 125,
             buf.add_first(frames[i % 64])
         buf.add(rng.uniform(-1, 1, action_dim), float(rng.random()), frames[(i + 1) % 64], False)
     return buf
+
+
+def predictor_floor_ms(agent, batch: int, fast: bool, reps: int) -> float | None:
+    """Time of the CF predictor's hidden-to-hidden matmuls alone (forward, grad-input and
+    grad-weight on ``B x S`` rows) in the run's dtype: what any exact implementation of this
+    model pays on top of DrQ at this batch, with everything else free. ``None`` for methods
+    without a CF predictor."""
+    obj = agent.objective
+    pred = getattr(obj, "predictor", None)
+    if not isinstance(pred, CFPredictor):
+        return None
+    s = obj.options.num_theta if hasattr(obj, "options") else obj.cfg.num_theta
+    hidden = [m for m in pred.rest if isinstance(m, torch.nn.Linear) and m.in_features == m.out_features]
+    if not hidden:
+        return 0.0
+    h = hidden[0].in_features
+    dtype = torch.bfloat16 if fast else torch.float32
+    a = torch.randn(batch * s, h, dtype=dtype)
+    g = torch.randn(batch * s, h, dtype=dtype)
+    w = torch.randn(h, h, dtype=dtype)
+
+    def three() -> None:
+        a @ w.t()  # forward
+        g @ w  # grad w.r.t. the layer's input
+        g.t() @ a  # grad w.r.t. its weight
+
+    three()
+    times = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        three()
+        times.append(time.perf_counter() - t)
+    return round(1000 * len(hidden) * statistics.median(times), 1)
 
 
 def time_updates(method: str, batch: int, fast: bool, action_dim: int, reps: int, warmup: int,
@@ -64,7 +98,8 @@ def time_updates(method: str, batch: int, fast: bool, action_dim: int, reps: int
         times.append(time.perf_counter() - t)
     return {"ms_per_update": round(1000 * statistics.median(times), 1),
             "minor_faults_per_update": int((minor_faults() - f0) / reps),
-            "updates_per_step": agent.cfg.updates_per_step}
+            "updates_per_step": agent.cfg.updates_per_step,
+            "predictor_matmul_floor_ms": predictor_floor_ms(agent, batch, fast, reps)}
 
 
 def main() -> None:
@@ -90,10 +125,17 @@ def main() -> None:
                                  args.sets)
                 if method == "drq":
                     drq[(batch, prec)] = r["ms_per_update"]
-                ratio = r["ms_per_update"] / drq[(batch, prec)] if (batch, prec) in drq else None
+                base = drq.get((batch, prec))
+                ratio = r["ms_per_update"] / base if base else None
+                floor = r["predictor_matmul_floor_ms"]
+                # The lowest ratio an exact implementation could reach here: DrQ + the predictor's
+                # matmuls, everything else of the method free.
+                floor_ratio = (base + floor) / base if base and floor else None
                 print(json.dumps({"bench": "update_cost", "method": method, "batch": batch,
                                   "precision": prec, **r,
-                                  "ratio_to_drq": round(ratio, 2) if ratio else None, **machine}),
+                                  "ratio_to_drq": round(ratio, 2) if ratio else None,
+                                  "floor_ratio_to_drq": round(floor_ratio, 2) if floor_ratio else None,
+                                  **machine}),
                       flush=True)
 
 

@@ -67,12 +67,14 @@ class Encoder(nn.Module):
         """``(N, C, H, W)`` -> flattened conv output ``(N, repr_dim)``."""
         dev = obs.device.type
         # Under autocast the first conv would cast its input to the low-precision dtype anyway:
-        # convert uint8 straight to it (one copy instead of uint8 -> fp32 -> /255 -> bf16).
+        # convert uint8 straight to it, in the conv layout, in ONE copy. The /255 is folded into
+        # the first conv's weight (W/255 * x = W * (x/255); integers 0..255 are exact in bf16).
         dtype = torch.get_autocast_dtype(dev) if torch.is_autocast_enabled(dev) else torch.float32
-        if self.channels_last:
-            obs = obs.contiguous(memory_format=torch.channels_last)
-        x = obs.to(dtype).mul_(1.0 / 255.0) if obs.dtype == torch.uint8 else obs.to(dtype) / 255.0
-        return self.convs(x).flatten(1)
+        fmt = torch.channels_last if self.channels_last else torch.contiguous_format
+        x = obs.to(dtype=dtype, memory_format=fmt)
+        first = self.convs[0]
+        x = F.conv2d(x, first.weight * (1.0 / 255.0), first.bias, first.stride, first.padding)
+        return self.convs[1:](x).flatten(1)
 
     def head(self, conv: torch.Tensor) -> torch.Tensor:
         """``(N, repr_dim)`` -> ``(N, feature_dim)``: Linear, LayerNorm, tanh."""
