@@ -84,18 +84,27 @@ def _bold_extreme(rows: list[list[float]], lower_is_better: bool = False) -> set
     return bold
 
 
-def _score_block(cells: dict[tuple[str, str], Cell], tasks: list[str], methods: list[str]) -> Table:
-    header = ["Method", *tasks]
-    rows, means = [], []
+def _method_table(methods: list[str], cols: list[str], cell, lower_is_better: bool = False) -> Table:
+    """One row per method, one column per ``cols`` entry; ``cell(col, method)`` gives
+    ``(text, value)`` or ``None`` (shown as "–"). Bold: the best value in each column."""
+    rows, vals = [], []
     for m in methods:
-        row, mrow = [m], []
-        for t in tasks:
-            c = cells.get((t, m))
-            row.append(f"{format_pm(c.mean, c.std)} (n={c.n})" if c else "–")
-            mrow.append(c.mean if c else math.nan)
+        row, vrow = [m], []
+        for c in cols:
+            got = cell(c, m)
+            row.append(got[0] if got else "–")
+            vrow.append(got[1] if got else math.nan)
         rows.append(row)
-        means.append(mrow)
-    return Table(header, rows, _bold_extreme(means))
+        vals.append(vrow)
+    return Table(["Method", *cols], rows, _bold_extreme(vals, lower_is_better=lower_is_better))
+
+
+def _score_block(cells: dict[tuple[str, str], Cell], tasks: list[str], methods: list[str]) -> Table:
+    def cell(t: str, m: str) -> tuple[str, float] | None:
+        c = cells.get((t, m))
+        return (f"{format_pm(c.mean, c.std)} (n={c.n})", c.mean) if c else None
+
+    return _method_table(methods, tasks, cell)
 
 
 def _fmt_ci(point: float, lo: float, hi: float, digits: int = 1) -> str:
@@ -206,16 +215,12 @@ def build_report(
             )
         )
         dtasks = [t for t in tasks if any(k[0] == t for k in decay)]
-        rows, vals = [], []
-        for m in methods:
-            row, vrow = [m], []
-            for t in dtasks:
-                d = decay.get((t, m))
-                row.append(f"{_fmt_ci(d.rho, d.lo, d.hi, 3)} (n={len(d.seeds)})" if d else "–")
-                vrow.append(d.rho if d else math.nan)
-            rows.append(row)
-            vals.append(vrow)
-        blocks.append(Table(["Method", *dtasks], rows, _bold_extreme(vals, lower_is_better=True)))
+
+        def decay_cell(t: str, m: str) -> tuple[str, float] | None:
+            d = decay.get((t, m))
+            return (f"{_fmt_ci(d.rho, d.lo, d.hi, 3)} (n={len(d.seeds)})", d.rho) if d else None
+
+        blocks.append(_method_table(methods, dtasks, decay_cell, lower_is_better=True))
         blocks.append(Image("decay.png", plots.decay_png(decay, dtasks, methods, rho_score), "decay rho"))
 
     # ---- aggregate IQM
