@@ -105,6 +105,22 @@ def grads_all_nonzero(params) -> bool:
 
 
 # ------------------------------------------------------------------------------------------ tests
+def losses_around_actor_change(method: str, options: dict, seed: int, scale: float | None):
+    """``(loss, metrics)`` of ``method`` on one batch before and after moving every actor weight
+    (by ``scale * randn`` or, with ``scale=None``, by +1), same RNG seed for both losses."""
+    w = make_world()
+    obj = build(method, options, w)
+    batch = make_batch()
+    ctx = make_ctx(w, batch)
+    torch.manual_seed(seed)
+    before = obj.loss(batch, ctx)
+    with torch.no_grad():
+        for p in w.actor.parameters():
+            p.add_(1.0 if scale is None else scale * torch.randn_like(p))
+    torch.manual_seed(seed)
+    return before, obj.loss(batch, ctx)
+
+
 def test_registry_lists_every_method():
     assert available_methods() == ["drq", "cresp", "curl", "dbc", "sar"]
     assert make_objective("drq", {}, OBS, A, FEAT) is None

@@ -15,6 +15,7 @@ from test_objectives_common import (
     T,
     build,
     grads_all_nonzero,
+    losses_around_actor_change,
     make_batch,
     make_ctx,
     make_world,
@@ -69,17 +70,7 @@ def test_zero_predictor_loss_is_one_and_target_uses_rewards():
 
 
 def test_stored_actions_not_the_policy():
-    w = make_world()
-    obj = build("cresp", SMALL, w)
-    batch = make_batch()
-    ctx = make_ctx(w, batch)
-    torch.manual_seed(0)
-    l1, _ = obj.loss(batch, ctx)
-    with torch.no_grad():
-        for p in w.actor.parameters():
-            p.add_(1.0)
-    torch.manual_seed(0)
-    l2, _ = obj.loss(batch, ctx)
+    (l1, _), (l2, _) = losses_around_actor_change("cresp", SMALL, seed=0, scale=None)
     assert l1.item() == pytest.approx(l2.item(), rel=1e-6)
 
 

@@ -17,6 +17,7 @@ from test_objectives_common import (
     T,
     build,
     grads_all_nonzero,
+    losses_around_actor_change,
     make_batch,
     make_ctx,
     make_world,
@@ -129,17 +130,7 @@ def test_target_is_cf_of_the_current_policys_actions():
 
 
 def test_changing_actor_weights_changes_the_target_and_the_loss():
-    w = make_world()
-    obj = build("sar", SMALL, w)
-    batch = make_batch()
-    ctx = make_ctx(w, batch)
-    torch.manual_seed(5)
-    l1, m1 = obj.loss(batch, ctx)
-    with torch.no_grad():
-        for p in w.actor.parameters():
-            p.add_(0.5 * torch.randn_like(p))
-    torch.manual_seed(5)
-    l2, m2 = obj.loss(batch, ctx)
+    (l1, m1), (l2, m2) = losses_around_actor_change("sar", SMALL, seed=5, scale=0.5)
     assert m1["target_cos_mean"] != pytest.approx(m2["target_cos_mean"], abs=1e-4)
     assert l1.item() != pytest.approx(l2.item(), abs=1e-5)
 
