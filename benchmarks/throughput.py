@@ -88,10 +88,10 @@ def run_one(method: str, batch: int, path: str, device: torch.device, task: str,
     buf.add_first(obs)
     for _ in range(prefill):  # random steps, as the seed phase of a run
         obs = env_step(env, buf, rng.uniform(-1, 1, env.action_dim).astype(np.float32))
-    t_len, ups = agent.seq_len, agent.cfg.updates_per_step
+    ups = agent.cfg.updates_per_step
 
     def sample():
-        return buf.sample_for(batch, t_len).to(device)
+        return agent.sample(buf).to(device)
 
     # -- update cost alone, and its FLOPs
     for _ in range(2):

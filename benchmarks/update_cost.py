@@ -84,19 +84,21 @@ def time_updates(method: str, batch: int, fast: bool, action_dim: int, reps: int
     torch.manual_seed(0)
     agent = build_agent(cfg, OBS_SHAPE, action_dim, torch.device("cpu"))
     buf = filled_buffer(action_dim)
-    t_len = agent.seq_len
 
     def one() -> None:
-        agent.update(buf.sample_for(batch, t_len))
+        agent.update(agent.sample(buf))
 
     for _ in range(warmup):
         one()
-    times, f0 = [], minor_faults()
+    times, cpu, f0 = [], [], minor_faults()
     for _ in range(reps):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         one()
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
     return {"ms_per_update": round(1000 * statistics.median(times), 1),
+            # CPU time of all threads: not inflated when the VM's host steals cycles
+            "cpu_ms_per_update": round(1000 * statistics.median(cpu), 1),
             "minor_faults_per_update": int((minor_faults() - f0) / reps),
             "updates_per_step": agent.cfg.updates_per_step,
             "predictor_matmul_floor_ms": predictor_floor_ms(agent, batch, fast, reps)}

@@ -209,3 +209,32 @@ def test_naive_separate_passes_compute_the_same_update():
             torch.testing.assert_close(ps, pn, rtol=1e-4, atol=1e-5)
     # The one intended difference: the naive path re-encodes obs for the actor AFTER the critic step
     # (the authors' order); the shared path reuses the features of the critic's pass (DrQ-v2's).
+
+
+def test_channels_last_encoder_computes_the_nchw_numbers_and_gradients():
+    """The fast path's layout tricks (conv+ReLU fused when no gradient is needed, the Linear on
+    the (h, w, C)-ordered view with permuted weight columns) change no number: in fp32 the
+    channels_last encoder matches the NCHW one, forward with and without grad, and backward."""
+    from sarl.nets import Encoder
+
+    torch.manual_seed(3)
+    ref = Encoder(OBS, feature_dim=6, num_filters=8)
+    fast = Encoder(OBS, feature_dim=6, num_filters=8)
+    fast.load_state_dict(ref.state_dict())
+    fast.to(memory_format=torch.channels_last)
+    fast.channels_last = True
+    obs = make_batch(5).obs
+    with torch.no_grad():
+        torch.testing.assert_close(fast(obs), ref(obs), rtol=1e-5, atol=1e-6)
+    out_ref, out_fast = ref(obs), fast(obs)
+    torch.testing.assert_close(out_fast, out_ref, rtol=1e-5, atol=1e-6)
+    w = torch.randn_like(out_ref)
+    (out_ref * w).sum().backward()
+    (out_fast * w).sum().backward()
+    for (name, pr), pf in zip(ref.named_parameters(), fast.parameters(), strict=True):
+        assert pr.grad is not None and pr.grad.abs().sum() > 0, name
+        torch.testing.assert_close(pf.grad, pr.grad, rtol=1e-4, atol=1e-6, msg=name)
+    # Frozen weights (the target encoder) in grad mode take the fused path too and stay exact.
+    for p in fast.parameters():
+        p.requires_grad_(False)
+    torch.testing.assert_close(fast(obs), out_ref.detach(), rtol=1e-5, atol=1e-6)

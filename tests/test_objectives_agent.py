@@ -50,8 +50,13 @@ def test_one_update_with_each_method(case):
     method, options = CASES[case]
     agent = _agent(method, options)
     buf = tiny_buffer()
-    t = agent.seq_len
-    batch = buf.sample_for(TINY.batch_size, t)
+    # The agent's own sampling: windows carry only the observation stacks the objective declares
+    # it reads (window_obs), so an objective reading another one would fail here.
+    batch = agent.sample(buf)
+    want = {"sar": ("seq_obs",), "cresp": (), "curl": (), "dbc": ()}[method]
+    assert agent.window_obs == want
+    for name in ("seq_obs", "seq_next_obs"):
+        assert (getattr(batch, name) is not None) == (name in want), name
     own = [p.detach().clone() for p in agent.objective.parameters() if p.requires_grad]
     enc = [p.detach().clone() for p in agent.encoder.parameters()]
     metrics = agent.update(batch)

@@ -95,6 +95,17 @@ def test_recompute_actions_encodes_each_unique_slot_once():
     assert got.shape == (B, T, A) and not got.requires_grad
 
 
+def test_recompute_actions_skips_the_gather_when_few_slots_repeat():
+    w = make_world()
+    batch = make_batch()
+    batch.seq_index[1, 0] = batch.seq_index[0, 1]  # one repeat in B * T = 20 slots: under a quarter
+    rows = []
+    hook = w.encoder.register_forward_hook(lambda m, i, o: rows.append(o.shape[0]))
+    recompute_actions(w.encoder, w.actor, batch.seq_obs, batch.seq_index, deterministic=True)
+    hook.remove()
+    assert rows == [B * T]
+
+
 def test_sampled_actions_agree_on_shared_slots():
     w = make_world()
     batch = make_batch(overlapping=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from sarl.replay import ReplayBuffer
 
@@ -205,3 +206,20 @@ def test_sample_for_picks_transitions_or_windows():
     assert buf.sample_for(4, 1).seq_obs is None
     b = buf.sample_for(4, 5)
     assert b.seq_obs.shape == (4, 5, *OBS_SHAPE) and b.seq_mask.all()
+    assert b.seq_next_obs.shape == (4, 5, *OBS_SHAPE)
+
+
+def test_window_obs_gathers_only_the_stacks_asked_for():
+    buf = ReplayBuffer(100, OBS_SHAPE, 2, STACK, seed=5)
+    Recorder(buf).episode(12)
+    full = buf.sample_sequences(6, 4)
+    buf2 = ReplayBuffer(100, OBS_SHAPE, 2, STACK, seed=5)
+    Recorder(buf2).episode(12)
+    only = buf2.sample_for(6, 4, window_obs=("seq_obs",))
+    assert only.seq_next_obs is None
+    torch.testing.assert_close(only.seq_obs, full.seq_obs)  # same windows, same frames
+    torch.testing.assert_close(only.seq_index, full.seq_index)
+    bare = buf.sample_sequences(6, 4, window_obs=())
+    assert bare.seq_obs is None and bare.seq_next_obs is None and bare.seq_reward.shape == (6, 4)
+    with pytest.raises(ValueError, match=r"window_obs may name \['seq_obs', 'seq_next_obs'\], got \['obs'\]"):
+        buf.sample_sequences(6, 4, window_obs=("obs",))

@@ -35,7 +35,7 @@ from sarl.augment import random_shift
 from sarl.config import AgentConfig
 from sarl.nets import Actor, Critic, Encoder
 from sarl.objectives.base import Objective, UpdateContext
-from sarl.replay import Batch
+from sarl.replay import Batch, ReplayBuffer
 
 
 class NonFiniteLossError(RuntimeError):
@@ -119,6 +119,17 @@ class SACAgent(nn.Module):
     def seq_len(self) -> int:
         """Window length the objective needs from the buffer (1 without objective)."""
         return self.objective.seq_len if self.objective is not None else 1
+
+    @property
+    def window_obs(self) -> tuple[str, ...]:
+        """The window observation stacks the objective reads (what to ask the buffer for; none
+        without windows)."""
+        return self.objective.window_obs if self.seq_len > 1 else ()
+
+    def sample(self, replay: ReplayBuffer) -> Batch:
+        """One update's batch from ``replay`` (CPU tensors): transitions, or the objective's
+        windows with only the observation stacks it reads."""
+        return replay.sample_for(self.cfg.batch_size, self.seq_len, self.window_obs)
 
     def _autocast(self):
         if self.cfg.precision == "bf16":

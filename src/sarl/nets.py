@@ -49,8 +49,8 @@ class Encoder(nn.Module):
         #: Convert inputs to the channels_last layout (set by the agent's fast path); every caller
         #: of the encoder (critic, objectives, acting) then gets the same fast convolutions.
         self.channels_last = False
-        # In-place ReLUs: conv backward needs the conv's input, not its output, so this is safe
-        # and saves one activation-sized allocation per layer.
+        # The ReLU modules define the architecture (and the state_dict keys); the forward pass
+        # applies them through _conv_relu, in place or fused with the conv.
         self.convs = nn.Sequential(
             nn.Conv2d(c, num_filters, 3, stride=2), nn.ReLU(inplace=True),
             nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(inplace=True),
@@ -63,25 +63,61 @@ class Encoder(nn.Module):
         self.ln = nn.LayerNorm(feature_dim)
         self.apply(weight_init)
 
-    def conv_features(self, obs: torch.Tensor) -> torch.Tensor:
-        """``(N, C, H, W)`` -> flattened conv output ``(N, repr_dim)``."""
+    def conv_maps(self, obs: torch.Tensor) -> torch.Tensor:
+        """``(N, C, H, W)`` -> the last conv's ReLU output ``(N, filters, h, w)`` (channels_last
+        memory on the fast path)."""
         dev = obs.device.type
         # Under autocast the first conv would cast its input to the low-precision dtype anyway:
-        # convert uint8 straight to it, in the conv layout, in ONE copy. The /255 is folded into
-        # the first conv's weight (W/255 * x = W * (x/255); integers 0..255 are exact in bf16).
+        # convert uint8 straight to it. The /255 is folded into the first conv's weight
+        # (W/255 * x = W * (x/255); integers 0..255 are exact in bf16). For channels_last, cast
+        # first and transpose second: two copies, but ~1.6x faster than one casting transpose.
         dtype = torch.get_autocast_dtype(dev) if torch.is_autocast_enabled(dev) else torch.float32
-        fmt = torch.channels_last if self.channels_last else torch.contiguous_format
-        x = obs.to(dtype=dtype, memory_format=fmt)
-        first = self.convs[0]
-        x = F.conv2d(x, first.weight * (1.0 / 255.0), first.bias, first.stride, first.padding)
-        return self.convs[1:](x).flatten(1)
+        x = obs.to(dtype=dtype)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        # No gradient needed (target encoder, acting, action recomputation): on CPU the fast path
+        # runs conv and ReLU as one oneDNN op (same numbers, one pass over the output less).
+        fused = (self.channels_last and dev == "cpu" and torch.backends.mkldnn.is_available()
+                 and not (torch.is_grad_enabled()
+                          and (obs.requires_grad or any(p.requires_grad for p in self.convs.parameters()))))
+        for i, conv in enumerate(self.convs[0::2]):
+            weight = conv.weight * (1.0 / 255.0) if i == 0 else conv.weight
+            x = _conv_relu(x, weight, conv.bias, conv.stride, fused)
+        return x
 
-    def head(self, conv: torch.Tensor) -> torch.Tensor:
-        """``(N, repr_dim)`` -> ``(N, feature_dim)``: Linear, LayerNorm, tanh."""
-        return torch.tanh(self.ln(self.fc(conv)))
+    def head(self, maps: torch.Tensor) -> torch.Tensor:
+        """``(N, filters, h, w)`` conv maps -> ``(N, feature_dim)``: flatten, Linear, LayerNorm, tanh.
+
+        The Linear sees the maps in (C, h, w) order. channels_last maps are flattened in their
+        memory order (h, w, C), a view, and the Linear's weight columns are permuted to match:
+        the same products and sums without copying the activations (weight: ~2M values;
+        activations: N x 39,200)."""
+        weight = self.fc.weight
+        if maps.is_contiguous(memory_format=torch.channels_last) and not maps.is_contiguous():
+            n, c, h, w = maps.shape
+            dev = maps.device.type
+            if torch.is_autocast_enabled(dev):  # cast before the permute: one weight copy, not two
+                weight = weight.to(torch.get_autocast_dtype(dev))
+            weight = weight.view(-1, c, h, w).permute(0, 2, 3, 1).reshape(weight.shape[0], -1)
+            flat = maps.permute(0, 2, 3, 1).reshape(n, -1)
+        else:
+            flat = maps.flatten(1)
+        return torch.tanh(self.ln(F.linear(flat, weight, self.fc.bias)))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.head(self.conv_features(obs))
+        return self.head(self.conv_maps(obs))
+
+
+def _conv_relu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
+               stride: tuple[int, int], fused: bool) -> torch.Tensor:
+    """``relu(conv2d(x, weight, bias, stride))`` (no padding); ``fused``: as one oneDNN op
+    (CPU, no autograd; autocast does not reach it, so weight and bias are cast to ``x``'s dtype)."""
+    if fused:
+        b = bias.to(x.dtype) if bias is not None else None
+        return torch.ops.mkldnn._convolution_pointwise(
+            x, weight.to(x.dtype), b, [0, 0], list(stride), [1, 1], 1, "relu", [], "")
+    # In place: conv backward needs the conv's input, not its output.
+    return F.relu(F.conv2d(x, weight, bias, stride), inplace=True)
 
 
 def mlp(in_dim: int, hidden: int, out_dim: int, depth: int = 2) -> nn.Sequential:

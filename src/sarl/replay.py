@@ -17,11 +17,15 @@ they never cross an episode end.
 from __future__ import annotations
 
 import os
+from collections.abc import Collection
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 import torch
+
+#: The observation stacks of a window batch, each ``(B, T, C, H, W)``; gathered only when asked.
+WINDOW_OBS: tuple[str, ...] = ("seq_obs", "seq_next_obs")
 
 
 @dataclass
@@ -35,8 +39,9 @@ class Batch:
         not_done: ``(B,)`` float32, 0 where the transition terminated the MDP, else 1.
         next_obs: ``(B, C, H, W)`` uint8, o_{t+1}.
         index: ``(B,)`` int64, buffer slot of o_t (equal slots = identical observations).
-        seq_obs: ``(B, T, C, H, W)`` uint8, o_t .. o_{t+T-1} (``None`` unless sequences sampled).
-        seq_next_obs: ``(B, T, C, H, W)`` uint8, o_{t+1} .. o_{t+T}.
+        seq_obs: ``(B, T, C, H, W)`` uint8, o_t .. o_{t+T-1} (``None`` unless sequences sampled
+            with it in ``window_obs``).
+        seq_next_obs: ``(B, T, C, H, W)`` uint8, o_{t+1} .. o_{t+T} (same condition).
         seq_action: ``(B, T, A)`` float32, stored a_t .. a_{t+T-1}.
         seq_reward: ``(B, T)`` float32, r_t .. r_{t+T-1}.
         seq_not_done: ``(B, T)`` float32.
@@ -77,7 +82,10 @@ class Batch:
     @property
     def seq_len(self) -> int:
         """T of the windows (1 when no sequences were sampled)."""
-        return 1 if self.seq_obs is None else self.seq_obs.shape[1]
+        for seq in (self.seq_index, self.seq_reward, self.seq_action, self.seq_obs, self.seq_next_obs):
+            if seq is not None:
+                return seq.shape[1]
+        return 1
 
 
 class ReplayBuffer:
@@ -227,14 +235,21 @@ class ReplayBuffer:
         k = self._sample_starts(batch_size, 1)
         return self._batch(k, None)
 
-    def sample_sequences(self, batch_size: int, seq_len: int, partial: bool = False) -> Batch:
+    def sample_sequences(self, batch_size: int, seq_len: int, partial: bool = False,
+                         window_obs: Collection[str] = WINDOW_OBS) -> Batch:
         """``batch_size`` windows of ``seq_len`` transitions that never cross an episode end.
 
         With ``partial=False`` (default) every window lies wholly inside one episode and
         ``seq_mask`` is all True. With ``partial=True`` any valid transition may start a window;
         steps past the episode's last transition repeat the last valid step and are masked False.
         The transition fields (``obs``, ``action``...) are the windows' first steps.
+        ``window_obs`` names the window observation stacks to gather (``seq_obs``,
+        ``seq_next_obs``; default both): each is ``B x T`` stacked frames, the costly part of a
+        window batch, so a learner gathers only the ones its objective reads.
         """
+        unknown = set(window_obs) - set(WINDOW_OBS)
+        if unknown:
+            raise ValueError(f"window_obs may name {list(WINDOW_OBS)}, got {sorted(unknown)}")
         if seq_len < 1:
             raise ValueError(f"seq_len must be >= 1, got {seq_len}")
         k = self._sample_starts(batch_size, 1 if partial else seq_len)
@@ -255,14 +270,19 @@ class ReplayBuffer:
             mask = np.cumprod(mask, axis=1).astype(bool)  # a window stops at its first gap
             last = mask.sum(axis=1, keepdims=True) - 1  # >= 0: step 0 is valid
             slots = (k[:, None] + np.minimum(steps, last)) % cap
-        return self._batch(k, slots, mask)
+        return self._batch(k, slots, mask, window_obs)
 
-    def sample_for(self, batch_size: int, seq_len: int) -> Batch:
+    def sample_for(self, batch_size: int, seq_len: int,
+                   window_obs: Collection[str] = WINDOW_OBS) -> Batch:
         """What a learner with an objective needing ``seq_len``-step windows samples:
-        :meth:`sample` when ``seq_len == 1``, else :meth:`sample_sequences` (full windows)."""
-        return self.sample_sequences(batch_size, seq_len) if seq_len > 1 else self.sample(batch_size)
+        :meth:`sample` when ``seq_len == 1``, else :meth:`sample_sequences` (full windows, with
+        the ``window_obs`` stacks)."""
+        if seq_len > 1:
+            return self.sample_sequences(batch_size, seq_len, window_obs=window_obs)
+        return self.sample(batch_size)
 
-    def _batch(self, k: np.ndarray, slots: np.ndarray | None, mask: np.ndarray | None = None) -> Batch:
+    def _batch(self, k: np.ndarray, slots: np.ndarray | None, mask: np.ndarray | None = None,
+               window_obs: Collection[str] = WINDOW_OBS) -> Batch:
         nxt = (k + 1) % self.capacity
         b = Batch(
             obs=torch.from_numpy(self.stacked(k)),
@@ -274,8 +294,10 @@ class ReplayBuffer:
         )
         if slots is not None:
             snext = (slots + 1) % self.capacity
-            b.seq_obs = torch.from_numpy(self.stacked(slots))
-            b.seq_next_obs = torch.from_numpy(self.stacked(snext))
+            if "seq_obs" in window_obs:
+                b.seq_obs = torch.from_numpy(self.stacked(slots))
+            if "seq_next_obs" in window_obs:
+                b.seq_next_obs = torch.from_numpy(self.stacked(snext))
             b.seq_action = torch.from_numpy(self.actions[slots])
             b.seq_reward = torch.from_numpy(self.rewards[slots])
             b.seq_not_done = torch.from_numpy(self.not_done[slots])

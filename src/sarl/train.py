@@ -365,7 +365,7 @@ class _Trainer:
 
     def sample_batch(self) -> Batch:
         """A batch for the agent: T-step windows when its objective needs them."""
-        return self.replay.sample_for(self.agent.cfg.batch_size, self.agent.seq_len).to(self.device)
+        return self.agent.sample(self.replay).to(self.device)
 
     # -- main loop
     def run(self) -> dict[str, Any]:

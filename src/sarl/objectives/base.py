@@ -20,7 +20,7 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-from sarl.replay import Batch
+from sarl.replay import WINDOW_OBS, Batch
 
 
 @dataclass
@@ -63,6 +63,9 @@ class Objective(nn.Module):
     Class attributes a subclass sets:
         name: registry key (``sar``, ``curl``...).
         Config: a frozen dataclass of the method's hyperparameters (docstring per field).
+        window_obs: which window observation stacks ``loss`` reads (``seq_obs``,
+            ``seq_next_obs``; default both). Each is ``B x T`` stacked frames gathered per update,
+            so an objective that reads fewer says so (SAR: ``("seq_obs",)``, CRESP: ``()``).
 
     Instance attributes the agent reads:
         seq_len: T, the length of the windows it needs from the buffer (1 = transitions only).
@@ -72,6 +75,7 @@ class Objective(nn.Module):
 
     name: ClassVar[str] = ""
     Config: ClassVar[type] = type(None)
+    window_obs: ClassVar[tuple[str, ...]] = WINDOW_OBS
 
     def __init__(self, cfg: Any, obs_shape: tuple[int, ...], action_dim: int, feature_dim: int):
         super().__init__()

@@ -90,6 +90,7 @@ class CRESP(Objective):
     (per state) and raw ``theta`` (per frequency), as in the CRESP code (no embeddings)."""
 
     name = "cresp"
+    window_obs = ()  # reads the stored actions and rewards, no window frames
     Config = CRESPConfig
 
     def __init__(self, cfg: CRESPConfig, obs_shape: tuple[int, ...], action_dim: int, feature_dim: int):

@@ -254,10 +254,14 @@ def recompute_actions(encoder: nn.Module, actor: nn.Module, seq_obs: torch.Tenso
                       seq_index: torch.Tensor | None = None, deterministic: bool = False) -> torch.Tensor:
     """The current policy's actions on stored observations (paper eq 5), without gradient.
 
-    Overlapping windows share buffer slots; each UNIQUE slot of ``seq_index`` is encoded once
+    Overlapping windows share buffer slots. When at least a quarter of the ``B*T`` slots are
+    repeats (small buffers, early in a run), each UNIQUE slot of ``seq_index`` is encoded once
     (``torch.unique`` with inverse) and its action broadcast back to every place it occurs, so a
-    slot gets one action however many windows hold it. When every slot is distinct the windows
-    are encoded as they are (no gather).
+    slot gets one action however many windows hold it. Below that the windows are encoded as they
+    are: gathering the unique frames (a copy of ~64 KB per frame) costs more than encoding the
+    few repeats saves (measured on CPU: a 640-frame gather ~25 ms vs ~0.13 ms per frame encoded),
+    and the encoder keeps one input shape. Either way every action is a draw of the current
+    policy at its step; with ``deterministic`` the two are the same numbers.
 
     Args:
         encoder: ``(N, C, H, W)`` uint8 -> ``(N, F)`` (the online encoder).
@@ -281,7 +285,7 @@ def recompute_actions(encoder: nn.Module, actor: nn.Module, seq_obs: torch.Tenso
         return policy(flat_obs).view(b, t, -1)
     flat = seq_index.reshape(-1).to(flat_obs.device)
     uniq, inverse = torch.unique(flat, return_inverse=True)
-    if uniq.numel() == flat.numel():  # no slot repeats: nothing to share
+    if 4 * uniq.numel() > 3 * flat.numel():  # under a quarter repeats: sharing does not pay
         return policy(flat_obs).view(b, t, -1)
     pos = torch.arange(flat.numel(), device=flat.device)
     first = torch.full((uniq.numel(),), flat.numel(), dtype=torch.long, device=flat.device)
@@ -302,6 +306,7 @@ class SAR(Objective):
     """
 
     name = "sar"
+    window_obs = ("seq_obs",)  # the policy is re-run on o_t .. o_{t+T-1} only
     Config = SARConfig
 
     def __init__(self, cfg: SARConfig, obs_shape: tuple[int, ...], action_dim: int, feature_dim: int):
