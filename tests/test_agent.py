@@ -43,6 +43,10 @@ def test_random_shift_equals_replicate_pad_and_crop():
     # random offsets stay within the pad: every output row/col exists in the padded image.
     r = random_shift(x, 2)
     assert r.shape == x.shape
+    # channels_last input (the fast path): same values, and the result stays channels_last.
+    out_cl = random_shift(x.contiguous(memory_format=torch.channels_last), 4, shifts=shifts)
+    assert torch.equal(out_cl, out)
+    assert out_cl.is_contiguous(memory_format=torch.channels_last) and not out_cl.is_contiguous()
 
 
 def test_drq_target_averages_over_augmentations():

@@ -136,9 +136,14 @@ class SACAgent(nn.Module):
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return nullcontext()
 
+    def input_layout(self, obs: torch.Tensor) -> torch.Tensor:
+        """``obs`` in the encoder's memory format (channels_last on the fast path; same values)."""
+        return obs.contiguous(memory_format=torch.channels_last) if self.cfg.channels_last else obs
+
     def augment(self, obs: torch.Tensor) -> torch.Tensor:
-        """Random shift of ``(N, C, H, W)`` uint8 by up to ``aug_pad`` pixels."""
-        return random_shift(obs, self.cfg.aug_pad)
+        """Random shift of ``(N, C, H, W)`` uint8 by up to ``aug_pad`` pixels (in the encoder's
+        memory format: pass :meth:`input_layout` ``(obs)`` to transpose once for several shifts)."""
+        return random_shift(self.input_layout(obs), self.cfg.aug_pad)
 
     @torch.no_grad()
     def encode(self, obs: torch.Tensor, target: bool = False) -> torch.Tensor:
@@ -167,10 +172,12 @@ class SACAgent(nn.Module):
         """
         cfg = self.cfg
         metrics: dict[str, float] = {}
-        obs_aug = [self.augment(batch.obs) for _ in range(cfg.aug_m)]
+        obs = self.input_layout(batch.obs)
+        obs_aug = [self.augment(obs) for _ in range(cfg.aug_m)]
 
         # --- critic target, averaged over K augmentations of the next observation (DrQ)
-        nxt = torch.cat([self.augment(batch.next_obs) for _ in range(cfg.aug_k)])
+        next_obs = self.input_layout(batch.next_obs)
+        nxt = torch.cat([self.augment(next_obs) for _ in range(cfg.aug_k)])
         target_q = self.target_q(batch.reward, batch.not_done, nxt)
 
         # --- critic loss over M augmentations; one encoder pass for all of them

@@ -22,7 +22,10 @@ def random_shift(x: torch.Tensor, pad: int = 4, generator: torch.Generator | Non
         shifts: optional explicit ``(N, 2)`` int64 offsets ``(dy, dx)`` in ``[-pad, pad]`` (tests).
 
     Returns:
-        ``(N, C, H, W)`` same dtype: ``out[n, c, i, j] = x[n, c, clip(i + dy_n), clip(j + dx_n)]``.
+        ``(N, C, H, W)`` same dtype: ``out[n, c, i, j] = x[n, c, clip(i + dy_n), clip(j + dx_n)]``,
+        in ``x``'s memory format: a channels_last ``x`` (the learner's fast path) is shifted as
+        rows of ``C`` values per pixel (one ``index_select``) and the result stays channels_last,
+        so the encoder's cast to bf16 needs no transpose.
     """
     n, c, h, w = x.shape
     if pad == 0:
@@ -34,4 +37,8 @@ def random_shift(x: torch.Tensor, pad: int = 4, generator: torch.Generator | Non
     # One gather over the flattened image with a per-sample (H*W) source index, broadcast over
     # channels (an expanded view, not a copy): ~2.5x faster than a row gather then a column gather.
     flat = (rows[:, :, None] * w + cols[:, None, :]).view(n, 1, h * w)
+    if c > 1 and not x.is_contiguous() and x.is_contiguous(memory_format=torch.channels_last):
+        src = (flat.view(n, h * w) + torch.arange(n, device=x.device)[:, None] * (h * w)).view(-1)
+        pixels = x.permute(0, 2, 3, 1).reshape(n * h * w, c)  # a view: (pixel, channel) rows
+        return pixels.index_select(0, src).view(n, h, w, c).permute(0, 3, 1, 2)
     return x.reshape(n, c, h * w).gather(2, flat.expand(n, c, h * w)).view(n, c, h, w)
