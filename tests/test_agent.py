@@ -242,3 +242,26 @@ def test_channels_last_encoder_computes_the_nchw_numbers_and_gradients():
     for p in fast.parameters():
         p.requires_grad_(False)
     torch.testing.assert_close(fast(obs), out_ref.detach(), rtol=1e-5, atol=1e-6)
+
+
+def test_adam_is_fused_and_steps_like_the_unfused_one():
+    from sarl.optim import adam
+
+    torch.manual_seed(0)
+    a = [torch.nn.Parameter(torch.randn(100)) for _ in range(3)]
+    b = [torch.nn.Parameter(p.detach().clone()) for p in a]
+    start = [p.detach().clone() for p in a]
+    fused, plain = adam(a, lr=1e-2), torch.optim.Adam(b, lr=1e-2, foreach=False)
+    assert fused.param_groups[0]["fused"] is True
+    for _ in range(20):
+        grads = [torch.randn(100) for _ in range(3)]
+        for ps, opt in ((a, fused), (b, plain)):
+            for p, g in zip(ps, grads, strict=True):
+                p.grad = g.clone()
+            opt.step()
+    for pa, pb, p0 in zip(a, b, start, strict=True):
+        assert (pa - p0).abs().mean() > 5e-3  # the steps moved the values (20 steps of ~lr)
+        torch.testing.assert_close(pa, pb, rtol=0, atol=1e-6)
+    # every optimizer of the learner is built by it
+    agent = SACAgent(OBS, A, SMALL)
+    assert all(opt.param_groups[0]["fused"] for _, opt in agent.optimizers())

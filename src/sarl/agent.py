@@ -35,6 +35,7 @@ from sarl.augment import random_shift
 from sarl.config import AgentConfig
 from sarl.nets import Actor, Critic, Encoder
 from sarl.objectives.base import Objective, UpdateContext
+from sarl.optim import adam
 from sarl.replay import Batch, ReplayBuffer
 
 
@@ -103,9 +104,9 @@ class SACAgent(nn.Module):
                 "encoder": self.encoder, "target_encoder": self.target_encoder, "actor": self.actor,
                 "critic": self.critic, "critic_target": self.critic_target,
             })
-        self.critic_opt = torch.optim.Adam([*self.encoder.parameters(), *self.critic.parameters()], lr=cfg.lr)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr, betas=(cfg.alpha_beta1, 0.999))
+        self.critic_opt = adam([*self.encoder.parameters(), *self.critic.parameters()], lr=cfg.lr)
+        self.actor_opt = adam(self.actor.parameters(), lr=cfg.lr)
+        self.alpha_opt = adam([self.log_alpha], lr=cfg.alpha_lr, betas=(cfg.alpha_beta1, 0.999))
         self.objective_opt = objective.make_optimizer(cfg.lr) if objective is not None else None
         self.num_updates = 0
 

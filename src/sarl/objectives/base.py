@@ -20,6 +20,7 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
+from sarl.optim import adam
 from sarl.replay import WINDOW_OBS, Batch
 
 
@@ -99,7 +100,7 @@ class Objective(nn.Module):
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer | None:
         """The optimizer over this objective's own parameters (``None`` if it has none)."""
         params = [p for p in self.parameters() if p.requires_grad]
-        return torch.optim.Adam(params, lr=lr) if params else None
+        return adam(params, lr=lr) if params else None
 
     def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, float]]:
         """Return the scalar loss (graph reaching ``ctx.features`` / encoder and own heads) and a

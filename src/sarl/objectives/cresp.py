@@ -16,6 +16,7 @@ import torch
 
 from sarl.objectives.base import Objective, UpdateContext, register, require_windows
 from sarl.objectives.cf import CFPredictor, HeadSelect, cf_loss, cf_target, discounted, fp32, sample_theta
+from sarl.optim import adam
 from sarl.replay import Batch
 
 
@@ -105,7 +106,7 @@ class CRESP(Objective):
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer:
         """Adam over the predictor (``cfg.lr`` or the learner's ``lr``)."""
         lr = self.cfg.lr if self.cfg.lr is not None else lr
-        return torch.optim.Adam(self.predictor.parameters(), lr=lr)
+        return adam(self.predictor.parameters(), lr=lr)
 
     def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, float]]:
         """CRESP's loss on ``batch`` (windows: ``seq_action`` ``(B, T, A)``, ``seq_reward`` ``(B, T)``,

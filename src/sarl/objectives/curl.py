@@ -20,6 +20,7 @@ from torch import nn
 
 from sarl.objectives.base import Objective, UpdateContext, register
 from sarl.objectives.cf import fp32
+from sarl.optim import adam
 from sarl.replay import Batch
 
 
@@ -86,7 +87,7 @@ class CURL(Objective):
 
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer:
         """Adam over ``W`` (``cfg.lr``, default 1e-3, or the learner's ``lr``)."""
-        return torch.optim.Adam([self.W], lr=self.cfg.lr if self.cfg.lr is not None else lr)
+        return adam([self.W], lr=self.cfg.lr if self.cfg.lr is not None else lr)
 
     def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, float]]:
         """Contrastive loss on ``batch.obs`` ``(B, C, H, W)`` uint8: query ``ctx.features``

@@ -30,6 +30,7 @@ from torch import nn
 from sarl.nets import weight_init
 from sarl.objectives.base import Objective, UpdateContext, register
 from sarl.objectives.cf import fp32
+from sarl.optim import adam
 from sarl.replay import Batch
 
 Distance = Literal["code", "paper"]
@@ -184,7 +185,7 @@ class DBC(Objective):
 
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer:
         """Adam over the transition model and reward decoder (``cfg.lr``, default 1e-3)."""
-        return torch.optim.Adam(self.parameters(), lr=self.cfg.lr if self.cfg.lr is not None else lr)
+        return adam(self.parameters(), lr=self.cfg.lr if self.cfg.lr is not None else lr)
 
     def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, float]]:
         """DBC's total loss on transitions (``obs``, ``action`` ``(B, A)``, ``reward`` ``(B,)``,

@@ -43,6 +43,7 @@ from sarl.objectives.cf import (
     fp32,
     sample_theta,
 )
+from sarl.optim import adam
 from sarl.replay import Batch
 
 ThetaMode = Literal["per_coordinate", "projected"]
@@ -368,7 +369,7 @@ class SAR(Objective):
         params = [p for p in self.parameters() if p.requires_grad]
         if self.options.aux_trains_actor_trunk:
             params += list(self._actor_first_layer().parameters())
-        return torch.optim.Adam(params, lr=self.cfg.lr if self.cfg.lr is not None else lr)
+        return adam(params, lr=self.cfg.lr if self.cfg.lr is not None else lr)
 
     # ---------------------------------------------------------------------------- the loss
     def action_features(self, actions: torch.Tensor) -> torch.Tensor:
