@@ -7,8 +7,9 @@ One JSON line per (method, batch, path, device), where ``path`` is
 * ``fp32``: exact fp32 with shared encoder passes;
 * ``fast``: bf16 autocast + channels_last + shared passes (CPUs with AMX, GPUs).
 
-plus one ``peak`` line: a large bf16 and fp32 matmul timed in the same process, the machine's
-measured peak that the updates' achieved FLOP/s are set against. End-to-end frames/s runs the
+Each line also has ``peak_tflops``: a 2048^3 matmul in the path's precision, timed once per round
+between the same updates (median), the machine's measured peak that the update's achieved FLOP/s
+are set against (``share_of_peak``). End-to-end frames/s runs the
 real training step (act, update(s), environment step with rendering) on a real distracted task,
 after filling the buffer with ``--prefill`` random steps.
 
@@ -26,7 +27,7 @@ import time
 
 import numpy as np
 import torch
-from torch.utils.flop_counter import FlopCounterMode
+from torch.utils.flop_counter import FlopCounterMode, conv_flop_count, register_flop_formula
 
 from sarl.allocator import minor_faults, tune_allocator
 from sarl.config import AgentConfig, EnvConfig, TrainConfig, apply_overrides
@@ -39,6 +40,14 @@ PATHS = {
     "fp32": dict(precision="fp32", channels_last=False, share_encoder_passes=True),
     "fast": dict(precision="bf16", channels_last=True, share_encoder_passes=True),
 }
+
+
+if hasattr(torch.ops.mkldnn, "_convolution_pointwise"):
+    # The fast path's no-grad conv+ReLU (sarl.nets) is one oneDNN op that the FLOP counter does
+    # not know: count it as the convolution it is.
+    @register_flop_formula(torch.ops.mkldnn._convolution_pointwise)
+    def _conv_pointwise_flop(x_shape, w_shape, *args, out_shape=None, **kwargs) -> int:
+        return conv_flop_count(list(x_shape), list(w_shape), list(out_shape))
 
 
 def matmul_peak(device: torch.device, dtype: torch.dtype, n: int = 4096, reps: int = 5) -> float:
@@ -74,61 +83,93 @@ def env_step(env, buf: ReplayBuffer, action: np.ndarray) -> np.ndarray:
     return obs
 
 
-def run_one(method: str, batch: int, path: str, device: torch.device, task: str, steps: int,
-            prefill: int, sets: list[str]) -> dict:
+def run_paths(method: str, batch: int, paths: list[str], device: torch.device, task: str, steps: int,
+              prefill: int, rounds: int, sets: list[str]) -> dict[str, dict]:
+    """Measure every path of ``paths`` for one (method, batch), interleaved.
+
+    One agent and one environment per path, one replay buffer filled with ``prefill`` random steps
+    and shared (its content does not change the cost). The timed updates and the end-to-end steps
+    go round-robin over the paths (the order rotating each round), so every path sees the same
+    machine: on a shared VM the speed drifts by up to ~2x over minutes, and paths timed one after
+    another would carry that drift into their ratios."""
     env_cfg = EnvConfig(task=task)
-    cfg = TrainConfig(env=env_cfg, method=method, agent=AgentConfig(batch_size=batch, **PATHS[path]))
-    cfg = apply_overrides(cfg, [s.split(":", 1)[1] for s in sets if s.startswith(method + ":")])
-    env = make_env(env_cfg, "train", seed=0)
-    torch.manual_seed(0)
-    agent = build_agent(cfg, tuple(env.obs_shape), env.action_dim, device)
-    buf = ReplayBuffer(prefill + steps + 100, tuple(env.obs_shape), env.action_dim, 3, seed=0)
+    agents, envs, obs = {}, {}, {}
+    for path in paths:
+        cfg = TrainConfig(env=env_cfg, method=method, agent=AgentConfig(batch_size=batch, **PATHS[path]))
+        cfg = apply_overrides(cfg, [s.split(":", 1)[1] for s in sets if s.startswith(method + ":")])
+        envs[path] = make_env(env_cfg, "train", seed=0)
+        torch.manual_seed(0)
+        agents[path] = build_agent(cfg, tuple(envs[path].obs_shape), envs[path].action_dim, device)
+    first = envs[paths[0]]
+    buf = ReplayBuffer(prefill + len(paths) * (steps + 10) + 100, tuple(first.obs_shape), first.action_dim, 3,
+                       seed=0)
     rng = np.random.default_rng(0)
-    obs = env.reset()
-    buf.add_first(obs)
+    o = first.reset()
+    buf.add_first(o)
     for _ in range(prefill):  # random steps, as the seed phase of a run
-        obs = env_step(env, buf, rng.uniform(-1, 1, env.action_dim).astype(np.float32))
-    ups = agent.cfg.updates_per_step
+        o = env_step(first, buf, rng.uniform(-1, 1, first.action_dim).astype(np.float32))
+    for path in paths:
+        obs[path] = envs[path].reset() if path != paths[0] else o
 
-    def sample():
-        return agent.sample(buf).to(device)
+    def order(r: int) -> list[str]:
+        k = r % len(paths)
+        return paths[k:] + paths[:k]
 
+    out: dict[str, dict] = {path: {} for path in paths}
     # -- update cost alone, and its FLOPs
-    for _ in range(2):
-        agent.update(sample())
-    sync(device)
-    flops = FlopCounterMode(display=False)
-    with flops:
-        agent.update(sample())
-    update_flops = flops.get_total_flops()
-    times, f0 = [], minor_faults()
-    for _ in range(3):
-        b = sample()
-        sync(device)
-        t = time.perf_counter()
-        agent.update(b)
-        sync(device)
-        times.append(time.perf_counter() - t)
-    t_update = statistics.median(times)
-    faults = (minor_faults() - f0) / 3
+    for path in paths:
+        agent = agents[path]
+        for _ in range(2):
+            agent.update(agent.sample(buf).to(device))
+        flops = FlopCounterMode(display=False)
+        with flops:
+            agent.update(agent.sample(buf).to(device))
+        out[path]["update_gflop"] = flops.get_total_flops() / 1e9
+    times: dict[str, list[float]] = {path: [] for path in paths}
+    faults: dict[str, int] = dict.fromkeys(paths, 0)
+    peaks: dict[str, list[float]] = {"bf16": [], "fp32": []}
+    for r in range(rounds):
+        # the machine's peak, measured between the same updates (it drifts as they do)
+        peaks["bf16"].append(matmul_peak(device, torch.bfloat16, n=2048, reps=2))
+        peaks["fp32"].append(matmul_peak(device, torch.float32, n=2048, reps=2))
+        for path in order(r):
+            agent = agents[path]
+            b = agent.sample(buf).to(device)
+            sync(device)
+            f0, t = minor_faults(), time.perf_counter()
+            agent.update(b)
+            sync(device)
+            times[path].append(time.perf_counter() - t)
+            faults[path] += minor_faults() - f0
 
     # -- end to end: act, update(s), environment step, as the training loop does
-    t = time.perf_counter()
-    for _ in range(steps):
-        a = agent.act(obs)
-        for _ in range(ups):
-            agent.update(sample())
-        obs = env_step(env, buf, a)
-    sync(device)
-    t_e2e = time.perf_counter() - t
-    env.close()
-    return {
-        "update_ms": round(1000 * t_update, 1), "updates_per_s": round(1 / t_update, 3),
-        "updates_per_step": ups, "frames_per_s": round(steps * env.action_repeat / t_e2e, 2),
-        "step_s": round(t_e2e / steps, 3), "update_gflop": round(update_flops / 1e9, 1),
-        "achieved_tflops": round(update_flops / t_update / 1e12, 3), "minor_faults_per_update": int(faults),
-        "peak_rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2),
-    }
+    e2e: dict[str, float] = dict.fromkeys(paths, 0.0)
+    for r in range(steps):
+        for path in order(r):
+            agent, env = agents[path], envs[path]
+            sync(device)
+            t = time.perf_counter()
+            a = agent.act(obs[path])
+            for _ in range(agent.cfg.updates_per_step):
+                agent.update(agent.sample(buf).to(device))
+            obs[path] = env_step(env, buf, a)
+            sync(device)
+            e2e[path] += time.perf_counter() - t
+    for path in paths:
+        envs[path].close()
+        t_update = statistics.median(times[path])
+        gflop = out[path]["update_gflop"]
+        peak = statistics.median(peaks["bf16" if PATHS[path]["precision"] == "bf16" else "fp32"])
+        out[path] = {
+            "update_ms": round(1000 * t_update, 1), "updates_per_s": round(1 / t_update, 3),
+            "updates_per_step": agents[path].cfg.updates_per_step,
+            "frames_per_s": round(steps * envs[path].action_repeat / e2e[path], 2),
+            "step_s": round(e2e[path] / steps, 3), "update_gflop": round(gflop, 1),
+            "achieved_tflops": round(gflop / 1e3 / t_update, 3),
+            "peak_tflops": round(peak / 1e12, 3), "share_of_peak": round(gflop * 1e9 / t_update / peak, 3),
+            "minor_faults_per_update": int(faults[path] / rounds),
+        }
+    return out
 
 
 def main() -> None:
@@ -138,7 +179,8 @@ def main() -> None:
     p.add_argument("--paths", nargs="+", default=["naive", "fp32", "fast"], choices=list(PATHS))
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--task", default="cheetah-run")
-    p.add_argument("--steps", type=int, default=5, help="end-to-end training steps timed")
+    p.add_argument("--steps", type=int, default=5, help="end-to-end training steps timed per path")
+    p.add_argument("--rounds", type=int, default=5, help="timed updates per path (interleaved)")
     p.add_argument("--prefill", type=int, default=300)
     p.add_argument("--set", dest="sets", action="append", default=[],
                    help="METHOD:key=value, e.g. sar:method_options.variant=reference")
@@ -149,24 +191,19 @@ def main() -> None:
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu"
     machine = {"device": str(device), "device_name": name, "threads": torch.get_num_threads(),
                "malloc_tuned": tuned}
-    peak = {"bf16": matmul_peak(device, torch.bfloat16), "fp32": matmul_peak(device, torch.float32)}
-    print(json.dumps({"bench": "throughput", "peak_tflops_bf16": round(peak["bf16"] / 1e12, 3),
-                      "peak_tflops_fp32": round(peak["fp32"] / 1e12, 3), **machine}), flush=True)
     for method in args.methods:
         for batch in args.batches:
-            base = None
+            res = run_paths(method, batch, args.paths, device, args.task, args.steps, args.prefill,
+                            args.rounds, args.sets)
+            rss = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2)
+            base = res.get("naive")
             for path in args.paths:
-                r = run_one(method, batch, path, device, args.task, args.steps, args.prefill, args.sets)
-                pk = peak["bf16" if PATHS[path]["precision"] == "bf16" else "fp32"]
-                r["share_of_peak"] = round(r["achieved_tflops"] * 1e12 / pk, 3)
-                if path == "naive":
-                    base = r
+                r = res[path]
                 if base is not None:
                     r["speedup_frames_vs_naive"] = round(r["frames_per_s"] / base["frames_per_s"], 2)
                     r["speedup_update_vs_naive"] = round(base["update_ms"] / r["update_ms"], 2)
                 print(json.dumps({"bench": "throughput", "method": method, "batch": batch, "path": path,
-                                  "task": args.task, **r, **machine}), flush=True)
-
+                                  "task": args.task, **r, "process_peak_rss_gb": rss, **machine}), flush=True)
 
 if __name__ == "__main__":
     main()
