@@ -1,7 +1,8 @@
 """Cost of one learner update per method: ms per update at batch 256 and 128, fp32 and fast path.
 
 Prints one JSON line per (method, batch, precision) and a ratio to DrQ at the same batch and
-precision. The buffer is a real :class:`~sarl.replay.ReplayBuffer` filled with 125-step episodes
+precision. The methods of one (batch, precision) are timed interleaved, one update of each per
+round. The buffer is a real :class:`~sarl.replay.ReplayBuffer` filled with 125-step episodes
 of random 84x84 frames (what the update sees; the frames' content does not change the cost).
 
     python benchmarks/update_cost.py                         # all methods, both batches, both paths
@@ -15,6 +16,7 @@ import json
 import platform
 import statistics
 import time
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -41,67 +43,76 @@ def filled_buffer(action_dim: int, transitions: int = 5000, episode: int = 125,
     return buf
 
 
-def predictor_floor_ms(agent, batch: int, fast: bool, reps: int) -> float | None:
-    """Time of the CF predictor's hidden-to-hidden matmuls alone (forward, grad-input and
+def predictor_floor(agent, batch: int, fast: bool) -> Callable[[], float] | None:
+    """A timer of the CF predictor's hidden-to-hidden matmuls alone (forward, grad-input and
     grad-weight on ``B x S`` rows) in the run's dtype: what any exact implementation of this
     model pays on top of DrQ at this batch, with everything else free. ``None`` for methods
-    without a CF predictor."""
+    without a CF predictor. Each call returns one timing in ms."""
     obj = agent.objective
     pred = getattr(obj, "predictor", None)
     if not isinstance(pred, CFPredictor):
         return None
     s = obj.options.num_theta if hasattr(obj, "options") else obj.cfg.num_theta
     hidden = [m for m in pred.rest if isinstance(m, torch.nn.Linear) and m.in_features == m.out_features]
-    if not hidden:
-        return 0.0
-    h = hidden[0].in_features
+    h = pred.state_fc.out_features
     dtype = torch.bfloat16 if fast else torch.float32
     a = torch.randn(batch * s, h, dtype=dtype)
     g = torch.randn(batch * s, h, dtype=dtype)
     w = torch.randn(h, h, dtype=dtype)
 
-    def three() -> None:
-        a @ w.t()  # forward
-        g @ w  # grad w.r.t. the layer's input
-        g.t() @ a  # grad w.r.t. its weight
+    def three() -> float:
+        t = time.perf_counter()
+        for _ in hidden:
+            a @ w.t()  # forward
+            g @ w  # grad w.r.t. the layer's input
+            g.t() @ a  # grad w.r.t. its weight
+        return 1000 * (time.perf_counter() - t)
 
     three()
-    times = []
-    for _ in range(reps):
-        t = time.perf_counter()
-        three()
-        times.append(time.perf_counter() - t)
-    return round(1000 * len(hidden) * statistics.median(times), 1)
+    return three
 
 
-def time_updates(method: str, batch: int, fast: bool, action_dim: int, reps: int, warmup: int,
-                 sets: list[str], share: bool = True) -> dict:
-    """Median wall time of ``reps`` updates after ``warmup`` ones."""
-    cfg = TrainConfig(method=method, agent=AgentConfig(
-        batch_size=batch, precision="bf16" if fast else "fp32", channels_last=fast,
-        share_encoder_passes=share))
-    cfg = apply_overrides(cfg, [s.split(":", 1)[1] for s in sets if s.startswith(method + ":")])
-    torch.manual_seed(0)
-    agent = build_agent(cfg, OBS_SHAPE, action_dim, torch.device("cpu"))
-    buf = filled_buffer(action_dim)
-
-    def one() -> None:
-        agent.update(agent.sample(buf))
-
-    for _ in range(warmup):
-        one()
-    times, cpu, f0 = [], [], minor_faults()
-    for _ in range(reps):
-        t, c = time.perf_counter(), time.process_time()
-        one()
-        times.append(time.perf_counter() - t)
-        cpu.append(time.process_time() - c)
-    return {"ms_per_update": round(1000 * statistics.median(times), 1),
-            # CPU time of all threads: not inflated when the VM's host steals cycles
-            "cpu_ms_per_update": round(1000 * statistics.median(cpu), 1),
-            "minor_faults_per_update": int((minor_faults() - f0) / reps),
-            "updates_per_step": agent.cfg.updates_per_step,
-            "predictor_matmul_floor_ms": predictor_floor_ms(agent, batch, fast, reps)}
+def time_methods(methods: list[str], batch: int, fast: bool, action_dim: int, reps: int, warmup: int,
+                 sets: list[str]) -> dict[str, dict]:
+    """Median wall (and CPU) time of ``reps`` updates per method after ``warmup`` ones, the
+    methods interleaved: round ``r`` runs one update of every method (the order rotating) and
+    times each CF predictor's floor once, so every method sees the same machine (a shared VM
+    drifts by up to ~2x over minutes)."""
+    agents, floors, bufs = {}, {}, {}
+    for method in methods:
+        cfg = TrainConfig(method=method, agent=AgentConfig(
+            batch_size=batch, precision="bf16" if fast else "fp32", channels_last=fast))
+        cfg = apply_overrides(cfg, [s.split(":", 1)[1] for s in sets if s.startswith(method + ":")])
+        torch.manual_seed(0)
+        agents[method] = build_agent(cfg, OBS_SHAPE, action_dim, torch.device("cpu"))
+        bufs[method] = filled_buffer(action_dim) if not bufs else next(iter(bufs.values()))
+        floors[method] = predictor_floor(agents[method], batch, fast)
+        for _ in range(warmup):
+            agents[method].update(agents[method].sample(bufs[method]))
+    times = {m: [] for m in methods}
+    cpu = {m: [] for m in methods}
+    floor_ms = {m: [] for m in methods}
+    faults = dict.fromkeys(methods, 0)
+    for r in range(reps):
+        k = r % len(methods)
+        for method in methods[k:] + methods[:k]:
+            agent = agents[method]
+            b = agent.sample(bufs[method])
+            f0, t, c = minor_faults(), time.perf_counter(), time.process_time()
+            agent.update(b)
+            times[method].append(time.perf_counter() - t)
+            cpu[method].append(time.process_time() - c)
+            faults[method] += minor_faults() - f0
+            if floors[method] is not None:
+                floor_ms[method].append(floors[method]())
+    return {m: {"ms_per_update": round(1000 * statistics.median(times[m]), 1),
+                # CPU time of all threads: not inflated when the VM's host steals cycles
+                "cpu_ms_per_update": round(1000 * statistics.median(cpu[m]), 1),
+                "minor_faults_per_update": int(faults[m] / reps),
+                "updates_per_step": agents[m].cfg.updates_per_step,
+                "predictor_matmul_floor_ms": (round(statistics.median(floor_ms[m]), 1)
+                                              if floor_ms[m] else None)}
+            for m in methods}
 
 
 def main() -> None:
@@ -118,16 +129,13 @@ def main() -> None:
     args = p.parse_args()
     tuned = False if args.no_malloc_tuning else tune_allocator()
     machine = {"machine": platform.node(), "threads": torch.get_num_threads(), "malloc_tuned": tuned}
-    drq: dict[tuple[int, str], float] = {}
     methods = ["drq", *[m for m in args.methods if m != "drq"]] if "drq" in args.methods else args.methods
-    for method in methods:
-        for batch in args.batches:
-            for prec in args.precisions:
-                r = time_updates(method, batch, prec == "fast", args.action_dim, args.reps, args.warmup,
-                                 args.sets)
-                if method == "drq":
-                    drq[(batch, prec)] = r["ms_per_update"]
-                base = drq.get((batch, prec))
+    for batch in args.batches:
+        for prec in args.precisions:
+            res = time_methods(methods, batch, prec == "fast", args.action_dim, args.reps, args.warmup,
+                               args.sets)
+            base = res["drq"]["ms_per_update"] if "drq" in res else None
+            for method, r in res.items():
                 ratio = r["ms_per_update"] / base if base else None
                 floor = r["predictor_matmul_floor_ms"]
                 # The lowest ratio an exact implementation could reach here: DrQ + the predictor's
@@ -139,7 +147,6 @@ def main() -> None:
                                   "floor_ratio_to_drq": round(floor_ratio, 2) if floor_ratio else None,
                                   **machine}),
                       flush=True)
-
 
 if __name__ == "__main__":
     main()
