@@ -115,7 +115,7 @@ def run_paths(method: str, batch: int, paths: list[str], device: torch.device, t
         k = r % len(paths)
         return paths[k:] + paths[:k]
 
-    out: dict[str, dict] = {path: {} for path in paths}
+    gflops: dict[str, float] = {}
     # -- update cost alone, and its FLOPs
     for path in paths:
         agent = agents[path]
@@ -124,7 +124,7 @@ def run_paths(method: str, batch: int, paths: list[str], device: torch.device, t
         flops = FlopCounterMode(display=False)
         with flops:
             agent.update(agent.sample(buf).to(device))
-        out[path]["update_gflop"] = flops.get_total_flops() / 1e9
+        gflops[path] = flops.get_total_flops() / 1e9
     times: dict[str, list[float]] = {path: [] for path in paths}
     faults: dict[str, int] = dict.fromkeys(paths, 0)
     peaks: dict[str, list[float]] = {"bf16": [], "fp32": []}
@@ -155,10 +155,11 @@ def run_paths(method: str, batch: int, paths: list[str], device: torch.device, t
             obs[path] = env_step(env, buf, a)
             sync(device)
             e2e[path] += time.perf_counter() - t
+    out: dict[str, dict] = {}
     for path in paths:
         envs[path].close()
         t_update = statistics.median(times[path])
-        gflop = out[path]["update_gflop"]
+        gflop = gflops[path]
         peak = statistics.median(peaks["bf16" if PATHS[path]["precision"] == "bf16" else "fp32"])
         out[path] = {
             "update_ms": round(1000 * t_update, 1), "updates_per_s": round(1 / t_update, 3),
@@ -204,6 +205,7 @@ def main() -> None:
                     r["speedup_update_vs_naive"] = round(base["update_ms"] / r["update_ms"], 2)
                 print(json.dumps({"bench": "throughput", "method": method, "batch": batch, "path": path,
                                   "task": args.task, **r, "process_peak_rss_gb": rss, **machine}), flush=True)
+
 
 if __name__ == "__main__":
     main()

@@ -78,17 +78,17 @@ def time_methods(methods: list[str], batch: int, fast: bool, action_dim: int, re
     methods interleaved: round ``r`` runs one update of every method (the order rotating) and
     times each CF predictor's floor once, so every method sees the same machine (a shared VM
     drifts by up to ~2x over minutes)."""
-    agents, floors, bufs = {}, {}, {}
+    agents, floors = {}, {}
+    buf = filled_buffer(action_dim)  # shared: its content does not change the cost
     for method in methods:
         cfg = TrainConfig(method=method, agent=AgentConfig(
             batch_size=batch, precision="bf16" if fast else "fp32", channels_last=fast))
         cfg = apply_overrides(cfg, [s.split(":", 1)[1] for s in sets if s.startswith(method + ":")])
         torch.manual_seed(0)
         agents[method] = build_agent(cfg, OBS_SHAPE, action_dim, torch.device("cpu"))
-        bufs[method] = filled_buffer(action_dim) if not bufs else next(iter(bufs.values()))
         floors[method] = predictor_floor(agents[method], batch, fast)
         for _ in range(warmup):
-            agents[method].update(agents[method].sample(bufs[method]))
+            agents[method].update(agents[method].sample(buf))
     times = {m: [] for m in methods}
     cpu = {m: [] for m in methods}
     floor_ms = {m: [] for m in methods}
@@ -97,7 +97,7 @@ def time_methods(methods: list[str], batch: int, fast: bool, action_dim: int, re
         k = r % len(methods)
         for method in methods[k:] + methods[:k]:
             agent = agents[method]
-            b = agent.sample(bufs[method])
+            b = agent.sample(buf)
             f0, t, c = minor_faults(), time.perf_counter(), time.process_time()
             agent.update(b)
             times[method].append(time.perf_counter() - t)
@@ -147,6 +147,7 @@ def main() -> None:
                                   "floor_ratio_to_drq": round(floor_ratio, 2) if floor_ratio else None,
                                   **machine}),
                       flush=True)
+
 
 if __name__ == "__main__":
     main()

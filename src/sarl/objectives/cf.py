@@ -144,12 +144,17 @@ class CFPredictor(nn.Module):
         out = self.rest(hs[:, None, :] + ht[None, :, :])  # (B, S, 2H)
         return out[..., : self.num_heads], out[..., self.num_heads:]
 
+    def concat_weight(self) -> torch.Tensor:
+        """``W = [W_s W_t]``, ``(hidden, state_dim + theta_dim)``, built from the parameters
+        (differentiable: gradients reach ``W_s`` and ``W_t``)."""
+        return torch.cat([self.state_fc.weight, self.theta_fc.weight], dim=1)
+
     def concat_linear(self) -> nn.Linear:
         """The equivalent unsplit first Linear over ``[state; theta]`` (a copy, for tests/export)."""
         lin = nn.Linear(self.state_dim + self.theta_dim, self.state_fc.out_features)
         lin = lin.to(self.state_fc.weight.device, self.state_fc.weight.dtype)
         with torch.no_grad():
-            lin.weight.copy_(torch.cat([self.state_fc.weight, self.theta_fc.weight], dim=1))
+            lin.weight.copy_(self.concat_weight())
             lin.bias.copy_(self.state_fc.bias)
         return lin
 
@@ -161,8 +166,7 @@ class CFPredictor(nn.Module):
         first-layer cost."""
         b, s = state_in.shape[0], theta_in.shape[0]
         x = torch.cat([state_in[:, None, :].expand(b, s, -1), theta_in[None, :, :].expand(b, s, -1)], -1)
-        weight = torch.cat([self.state_fc.weight, self.theta_fc.weight], dim=1)
-        out = self.rest(F.linear(x, weight, self.state_fc.bias))
+        out = self.rest(F.linear(x, self.concat_weight(), self.state_fc.bias))
         return out[..., : self.num_heads], out[..., self.num_heads:]
 
 
