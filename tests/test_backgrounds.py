@@ -1,4 +1,5 @@
-"""Background video sources: built-in, DAVIS layout, folders; splits, errors, compositing maths."""
+"""Background video sources: built-in, DAVIS layout, folders; splits, framing, playback, errors,
+compositing maths."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import pytest
 from PIL import Image
 
 from sarl.envs import backgrounds as B
+from sarl.envs import builtin_videos as builtin
+from sarl.envs import video as V
 from sarl.envs.distract import Compositor
 
 SIZE = 32
@@ -48,7 +51,7 @@ class _Model:
 
 
 def test_builtin_train_and_eval_sets_are_disjoint():
-    train = B.load_videos("builtin", "train", SIZE, num_train_videos=len(B.BUILTIN_TRAIN))
+    train = B.load_videos("builtin", "train", SIZE, num_train_videos=len(builtin.BUILTIN_TRAIN))
     unseen = B.load_videos("builtin", "unseen", SIZE)
     assert len(unseen) == 30 and len(B.load_videos("builtin", "train", SIZE)) == 2
     assert not {v.name for v in train} & {v.name for v in unseen}
@@ -59,7 +62,7 @@ def test_builtin_train_and_eval_sets_are_disjoint():
     # Every still named in a recipe exists on disk (shipped by an installed package).
     for s in train_sources | eval_sources:
         if s.startswith("still:"):
-            assert B.still_path(s.split(":", 1)[1]).is_file()
+            assert builtin.still_path(s.split(":", 1)[1]).is_file()
 
 
 def test_davis_lists_are_disjoint_and_complete():
@@ -68,11 +71,12 @@ def test_davis_lists_are_disjoint_and_complete():
 
 
 def test_builtin_videos_are_deterministic_and_distinct():
-    spec_a, spec_b = B.BUILTIN_EVAL[0], B.BUILTIN_EVAL[-1]
-    a1 = B.generate_builtin(spec_a, SIZE, 12)
-    a2 = B.generate_builtin(spec_a, SIZE, 12)
-    b = B.generate_builtin(spec_b, SIZE, 12)
-    assert a1.shape == (12, SIZE, SIZE, 3) and a1.dtype == np.uint8
+    spec_a, spec_b = builtin.BUILTIN_EVAL[0], builtin.BUILTIN_EVAL[-1]
+    a1 = builtin.generate_builtin(spec_a, SIZE, 12)
+    a2 = builtin.generate_builtin(spec_a, SIZE, 12)
+    b = builtin.generate_builtin(spec_b, SIZE, 12)
+    # Generated on a 16:9 canvas, like DAVIS' 854x480 frames.
+    assert a1.shape == (12, SIZE, round(SIZE * 854 / 480), 3) and a1.dtype == np.uint8
     np.testing.assert_array_equal(a1, a2)
     assert np.abs(a1.astype(int) - b.astype(int)).mean() > 10
     # It moves: consecutive frames differ, and the video is not constant.
@@ -80,9 +84,50 @@ def test_builtin_videos_are_deterministic_and_distinct():
     assert a1.std() > 10
 
 
-def test_pingpong_loops_back_and_forth():
-    assert [B.pingpong(t, 4) for t in range(9)] == [0, 1, 2, 3, 2, 1, 0, 1, 2]
-    assert B.pingpong(5, 1) == 0
+def test_playback_bounces_as_the_distracting_control_suite():
+    # Its rule per step: i += d; i <= 0 -> (0, +1); i >= n -> (n - 1, -1).
+    frames = [V.advance(0, 1, k, 4)[0] for k in range(12)]
+    assert frames == [0, 1, 2, 3, 3, 2, 1, 0, 1, 2, 3, 3]
+    backwards = [V.advance(2, -1, k, 4) for k in range(5)]
+    assert backwards == [(2, -1), (1, -1), (0, 1), (1, 1), (2, 1)]
+    assert V.advance(0, -1, 1, 4) == (0, 1)  # a start at 0 going back turns at once
+    assert V.advance(0, 1, 7, 1) == (0, -1) and V.advance(0, 1, 8, 1)[0] == 0
+    # Skipping whole periods (long jumps) gives the same as stepping one at a time.
+    for n in (2, 3, 7):
+        for start, d in ((0, -1), (n - 1, 1), (n // 2, -1)):
+            state = (start, d)
+            for k in range(1, 6 * n):
+                state = V.advance(*state, 1, n)
+                assert V.advance(start, d, k, n) == state, (n, start, d, k)
+    with pytest.raises(ValueError, match="direction"):
+        V.advance(0, 0, 1, 4)
+    with pytest.raises(ValueError, match="out of range"):
+        V.advance(4, 1, 1, 4)
+
+
+def test_framing_stretches_or_crops_a_wide_frame():
+    from PIL import Image
+
+    wide = np.zeros((20, 40, 3), np.uint8)
+    wide[:, :10] = 255  # the left quarter is white
+    img = Image.fromarray(wide)
+    stretched = V.fit_square(img, 8, "stretch")
+    cropped = V.fit_square(img, 8, "crop")
+    assert stretched.shape == cropped.shape == (8, 8, 3)
+    assert stretched[:, 0].min() == 255 and stretched[:, -1].max() == 0  # whole frame kept
+    assert cropped.max() == 0  # the centre square holds none of the white quarter
+    with pytest.raises(ValueError, match="framing"):
+        V.fit_square(img, 8, "letterbox")
+    with pytest.raises(ValueError, match="framing"):
+        B.load_videos("builtin", "train", SIZE, framing="zoom")
+    # Built-in videos honour it too: the crop is the centre of the stretched canvas' source.
+    spec = builtin.BUILTIN_TRAIN[0]
+    canvas = builtin.generate_builtin(spec, SIZE, builtin.BUILTIN_NUM_FRAMES)
+    crop = B.load_videos("builtin", "train", SIZE, framing="crop")[0].frames
+    left = (canvas.shape[2] - SIZE) // 2
+    np.testing.assert_array_equal(crop[5], canvas[5][:, left:left + SIZE])
+    stretch = B.load_videos("builtin", "train", SIZE, framing="stretch")[0].frames
+    assert stretch.shape == crop.shape and np.any(stretch[5] != crop[5])
 
 
 def test_bad_source_and_counts():
@@ -91,7 +136,7 @@ def test_bad_source_and_counts():
     with pytest.raises(ValueError, match="split"):
         B.load_videos("builtin", "test", SIZE)
     with pytest.raises(ValueError, match="built-in training"):
-        B.load_videos("builtin", "train", SIZE, num_train_videos=len(B.BUILTIN_TRAIN) + 1)
+        B.load_videos("builtin", "train", SIZE, num_train_videos=len(builtin.BUILTIN_TRAIN) + 1)
     assert B.load_videos("none", "train", SIZE) == []
 
 
@@ -107,11 +152,16 @@ def test_davis_loader_reads_train_and_eval(davis_root):
     assert [v.name for v in unseen] == list(B.DAVIS_EVAL_VIDEOS)
     frames = train[0].frames
     assert frames.shape == (3, SIZE, SIZE, 3) and frames.dtype == np.uint8
-    # The frame is the centre square of the jpg, resized: compare with PIL directly.
+    # By default the whole jpg is stretched to the square (as the Distracting Control Suite);
+    # with framing="crop" it is its centre square: compare both with PIL directly.
     with Image.open(davis_root / "JPEGImages" / "480p" / "bear" / "00000.jpg") as img:
+        whole = np.asarray(img.convert("RGB").resize((SIZE, SIZE), Image.Resampling.BILINEAR))
         square = img.convert("RGB").crop((8, 0, 32, 24))
-        ref = np.asarray(square.resize((SIZE, SIZE), Image.Resampling.BILINEAR))
-    assert np.abs(frames[0].astype(int) - ref.astype(int)).mean() < 3
+        centre = np.asarray(square.resize((SIZE, SIZE), Image.Resampling.BILINEAR))
+    assert np.abs(frames[0].astype(int) - whole.astype(int)).mean() < 3
+    cropped = B.load_videos("davis", "train", SIZE, video_dir=str(davis_root), framing="crop")[0].frames
+    assert np.abs(cropped[0].astype(int) - centre.astype(int)).mean() < 3
+    assert np.abs(cropped[0].astype(int) - whole.astype(int)).mean() > 10
     one = B.load_videos("davis", "train", SIZE, video_dir=str(davis_root), num_train_videos=1)
     assert [v.name for v in one] == ["bear"]
 
@@ -151,7 +201,7 @@ def test_davis_errors(davis_root, tmp_path, monkeypatch):
     bad = jpeg / "bear" / "00001.jpg"
     bad.write_bytes(b"this is not a jpeg")
     video = B.load_videos("davis", "train", SIZE, video_dir=str(davis_root))[0]
-    B.clear_cache()
+    V.clear_cache()
     with pytest.raises(ValueError, match=str(bad)):
         _ = video.frames
 

@@ -32,6 +32,14 @@ def _actions(env, n: int, seed: int = 0) -> list[np.ndarray]:
     return [rng.uniform(-1, 1, env.action_dim).astype(np.float32) for _ in range(n)]
 
 
+def _frame_after(frame: int, direction: int, steps: int, env: DMCEnv, video: int) -> int:
+    """The video frame ``steps`` agent steps after ``frame`` (playing in ``direction``)."""
+    from sarl.envs.video import advance
+
+    n = env._videos[video].num_frames
+    return advance(frame, direction, steps * env.video_frames_per_step, n)[0]
+
+
 def _segmentation(env: DMCEnv, state: np.ndarray) -> np.ndarray:
     """Segmentation of ``state`` straight from dm_control (independent of the env's compositor)."""
     saved = env.physics_state()
@@ -78,7 +86,7 @@ def test_background_changes_only_background_pixels(task):
         if alpha == 1.0:  # opaque floor (cheetah): floor pixels untouched as well
             np.testing.assert_array_equal(a[plane], plain[plane])
         # Sky pixels are the video frame itself.
-        video = env._videos[0].frame_at(5 + env.frame_stack - 1)
+        video = env._videos[0].frames[_frame_after(5, 1, env.frame_stack - 1, env, 0)]
         np.testing.assert_array_equal(a[sky], video[sky])
     finally:
         env.close()
@@ -214,12 +222,10 @@ def test_background_schedule_and_info():
         r = env.step(np.zeros(env.action_dim, np.float32))
         names.append(r.info["background"])
         assert r.info["background"] == info0["background"]
-        n = env._videos[0].num_frames
-        # The video plays on one frame per agent step (ping-pong at the ends).
-        from sarl.envs.backgrounds import pingpong
-
-        assert r.info["video_frame"] == pingpong(env._timeline, n)
-        assert r.info["video_frame"] != info0["video_frame"] or n == 1
+        # The video plays on action_repeat frames per agent step (bouncing at the ends).
+        assert r.info["video_frame"] == _frame_after(
+            info0["video_frame"], info0["video_direction"], 1, env, env._video_index)
+        assert r.info["video_frame"] != info0["video_frame"]
     assert names == [env.video_names[i % 2] for i in range(4)]  # alternate episode by episode
     unseen = make_env(_cfg(), "unseen", seed=2)
     assert unseen.num_videos == 30
@@ -248,14 +254,16 @@ def test_render_stack_does_not_disturb_episode_and_matches_rollout():
     a, b = make_env(cfg, "train", seed=4), make_env(cfg, "train", seed=4)
     a.reset(), b.reset()
     acts = _actions(a, 6)
-    states, obs = [], []
+    states, obs, infos = [], [], []
     for act in acts[:3]:
         ra, rb = a.step(act), b.step(act)
         states.append(a.physics_state())
         obs.append(ra.obs)
+        infos.append(ra.info)
         np.testing.assert_array_equal(ra.obs, rb.obs)
-    start = a._timeline - 2  # timeline position of the oldest frame in the current stack
-    again = a.render_stack(states, video=a._video_index, start_frame=start)
+    oldest = infos[0]  # the video frame and direction of the oldest frame in the current stack
+    again = a.render_stack(states, video=a._video_index, start_frame=oldest["video_frame"],
+                           direction=oldest["video_direction"])
     np.testing.assert_array_equal(again, obs[-1])  # re-rendering reproduces the observation
     other = a.render_stack(states, video=1 - a._video_index, start_frame=0)
     assert other.shape == a.obs_shape and np.any(other != again)

@@ -85,6 +85,16 @@ class EnvConfig:
     """Opacity of the floor over the background; ``None`` takes the domain's preset."""
     dynamic: bool = True
     """Play the background video on during an episode (False: one still frame per episode)."""
+    video_frames_per_step: int | None = None
+    """Background video frames advanced per agent step; ``None`` takes the action repeat, as the
+    paper's code (the Distracting Control Suite moves one frame per physics step and the action
+    repeat wraps it). ``1``: one frame per observation (sarl's behaviour before this field)."""
+    video_direction: Literal["random", "forward"] = "random"
+    """Playback direction at each reset: ``random`` (+1 or -1, as the Distracting Control Suite)
+    or ``forward``. Either way playback bounces at both ends of the video."""
+    video_framing: Literal["stretch", "crop"] = "stretch"
+    """How a non-square video frame becomes the square background: ``stretch`` the whole frame
+    (the Distracting Control Suite's texture) or ``crop`` its centre square."""
     camera_distraction: float = 0.0
     """Scale of the Distracting Control Suite's camera distraction (0 = off, 1 = its max)."""
     color_distraction: float = 0.0
@@ -94,6 +104,13 @@ class EnvConfig:
     def resolved_action_repeat(self) -> int:
         """The action repeat actually used (explicit value or the task's preset)."""
         return self.action_repeat if self.action_repeat is not None else action_repeat_for(self.task)
+
+    @property
+    def resolved_video_frames_per_step(self) -> int:
+        """Video frames per agent step actually used (explicit value or the action repeat)."""
+        if self.video_frames_per_step is not None:
+            return self.video_frames_per_step
+        return self.resolved_action_repeat
 
 
 @dataclass(frozen=True)

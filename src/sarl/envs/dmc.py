@@ -6,6 +6,11 @@
 background video frame (:mod:`sarl.envs.distract`) and pushed onto a stack of
 ``frame_stack`` frames, channels first.
 
+Background playback follows the paper's code (the Distracting Control Suite inside an outer
+action repeat): each reset picks a start frame and a direction (+1/-1), the video moves
+``EnvConfig.video_frames_per_step`` frames per agent step (default: the action repeat, i.e. one
+per physics step) and bounces at both ends (:func:`sarl.envs.video.advance`).
+
 Seeds: one integer seed is split (``numpy.random.SeedSequence``) into independent streams for
 the task's physics randomness (initial states), the background schedule (which video, start
 frame) and the colour/camera distractions, so changing e.g. the background source never changes
@@ -20,10 +25,11 @@ from typing import Any, Literal
 import numpy as np
 
 from sarl.config import EnvConfig, ground_alpha_for
-from sarl.envs.backgrounds import Video, load_videos, pingpong
+from sarl.envs.backgrounds import load_videos
 from sarl.envs.base import StepResult
 from sarl.envs.distract import CameraDistraction, ColorDistraction, Compositor
 from sarl.envs.rendering import DEBIAN_PACKAGES, ensure_gl_backend
+from sarl.envs.video import Video, advance
 
 #: Physics (dm_control) steps per episode; the suite's tasks all last 1000 control steps.
 EPISODE_PHYSICS_STEPS = 1000
@@ -63,19 +69,16 @@ class DMCEnv:
         split: ``train`` (the training videos, alternated per episode) or ``unseen`` (evaluation
             videos, in a seeded rotation).
         seed: seeds physics, background schedule and distractions (independent streams).
-        video_frames_per_step: background frames to advance per agent step (1 = the video plays
-            one frame per observation; ``action_repeat`` = one per physics step, as in the
-            Distracting Control Suite).
 
     Attributes:
         obs_shape: ``(3 * frame_stack, S, S)``.
         action_dim: size of the action vector (actions are float32 in [-1, 1]).
         action_repeat: physics steps per agent step.
+        video_frames_per_step: background frames advanced per agent step.
         task, domain, camera_id, split, ground_alpha: as resolved from ``cfg``.
     """
 
-    def __init__(self, cfg: EnvConfig, split: Literal["train", "unseen"] = "train", seed: int = 0,
-                 *, video_frames_per_step: int = 1) -> None:
+    def __init__(self, cfg: EnvConfig, split: Literal["train", "unseen"] = "train", seed: int = 0) -> None:
         if split not in ("train", "unseen"):
             raise ValueError(f"split {split!r} is not valid; valid: ['train', 'unseen']")
         if cfg.image_size < 8:
@@ -84,8 +87,10 @@ class DMCEnv:
             raise ValueError(f"frame_stack must be >= 1, got {cfg.frame_stack}")
         if cfg.resolved_action_repeat < 1:
             raise ValueError(f"action_repeat must be >= 1, got {cfg.resolved_action_repeat}")
-        if video_frames_per_step < 0:
-            raise ValueError(f"video_frames_per_step must be >= 0, got {video_frames_per_step}")
+        if cfg.resolved_video_frames_per_step < 0:
+            raise ValueError(f"video_frames_per_step must be >= 0, got {cfg.video_frames_per_step}")
+        if cfg.video_direction not in ("random", "forward"):
+            raise ValueError(f"unknown video_direction {cfg.video_direction!r}; valid: ['random', 'forward']")
         if cfg.backgrounds not in ("builtin", "davis", "folder", "none"):
             raise ValueError(
                 f"unknown backgrounds {cfg.backgrounds!r}; valid: ['builtin', 'davis', 'folder', 'none']")
@@ -100,13 +105,13 @@ class DMCEnv:
         alpha = cfg.ground_alpha if cfg.ground_alpha is not None else ground_alpha_for(cfg.task)
         self.ground_alpha = float(alpha)
         self.camera_id = camera_id_for(self.domain)
-        self.video_frames_per_step = int(video_frames_per_step)
+        self.video_frames_per_step = int(cfg.resolved_video_frames_per_step)
         self.obs_shape: tuple[int, int, int] = (3 * self.frame_stack, self.image_size, self.image_size)
 
         # Videos first: a missing DAVIS folder should fail before the (slower) MuJoCo set-up.
         self._videos: list[Video] = load_videos(
             cfg.backgrounds, split, self.image_size, video_dir=cfg.video_dir,
-            num_train_videos=cfg.num_train_videos)
+            num_train_videos=cfg.num_train_videos, framing=cfg.video_framing)
 
         ensure_gl_backend()
         import mujoco
@@ -168,7 +173,7 @@ class DMCEnv:
         self._order = self._bg_rng.permutation(n) if (self.split == "unseen" and n) else np.arange(n)
         self._episode = -1
         self._video_index = -1
-        self._timeline = 0
+        self._video_frame, self._video_direction = 0, 1
         self._physics_steps = 0
         self._needs_reset = True
         self._last_info: dict[str, Any] = {}
@@ -198,7 +203,9 @@ class DMCEnv:
         if n:
             # Training alternates episode by episode (episode i -> video i % n).
             self._video_index = int(self._order[self._episode % n])
-            self._timeline = int(self._bg_rng.integers(self._videos[self._video_index].num_frames))
+            self._video_frame = int(self._bg_rng.integers(self._videos[self._video_index].num_frames))
+            random_dir = self.cfg.video_direction == "random"
+            self._video_direction = int(self._bg_rng.choice([-1, 1])) if random_dir else 1
         self._color.apply(self._distract_rng)
         self._camera_distraction.apply(self._distract_rng)
         self._env.reset()
@@ -244,8 +251,10 @@ class DMCEnv:
         terminated = bool(ts.last() and ts.discount == 0.0)
         truncated = not terminated and (ts.last() or self._physics_steps >= EPISODE_PHYSICS_STEPS)
         self._needs_reset = terminated or truncated
-        if self.cfg.dynamic:  # static backgrounds keep the episode's start frame
-            self._timeline += self.video_frames_per_step
+        if self.cfg.dynamic and self._video_index >= 0:  # static backgrounds keep the start frame
+            n = self._videos[self._video_index].num_frames
+            self._video_frame, self._video_direction = advance(
+                self._video_frame, self._video_direction, self.video_frames_per_step, n)
         self._frames.append(self._render_frame())
         self._last_info = self._info()
         return StepResult(self._obs(), reward, terminated, truncated, dict(self._last_info))
@@ -287,9 +296,10 @@ class DMCEnv:
         if self._video_index < 0:
             return {"background": "none", "video_frame": -1}
         video = self._videos[self._video_index]
-        return {"background": video.name, "video_frame": pingpong(self._timeline, video.num_frames)}
+        return {"background": video.name, "video_frame": self._video_frame,
+                "video_direction": self._video_direction}
 
-    def _render_frame(self, video_index: int | None = None, timeline: int | None = None) -> np.ndarray:
+    def _render_frame(self, video_index: int | None = None, video_frame: int | None = None) -> np.ndarray:
         """Render the current physics state over a background: ``(3, S, S)`` uint8."""
         self.render_count += 1
         # Camera.render returns a view of its reusable buffer: copy before the second pass.
@@ -297,8 +307,7 @@ class DMCEnv:
         vi = self._video_index if video_index is None else video_index
         if vi >= 0:
             video = self._videos[vi]
-            t = self._timeline if timeline is None else timeline
-            bg = video.frame_at(t)
+            bg = video.frames[self._video_frame if video_frame is None else video_frame]
             seg = self._camera.render(segmentation=True)
             rgb = self._compositor.composite(rgb, seg, bg)
         return np.ascontiguousarray(rgb.transpose(2, 0, 1))
@@ -331,19 +340,22 @@ class DMCEnv:
         d = self.physics.data
         return np.concatenate([np.asarray(d.qpos), np.asarray(d.qvel)]).astype(np.float64)
 
-    def render_stack(self, states: list[np.ndarray], video: int, start_frame: int) -> np.ndarray:
+    def render_stack(self, states: list[np.ndarray], video: int, start_frame: int,
+                     direction: int = 1) -> np.ndarray:
         """Render physics states over background ``video`` as one stacked observation.
 
-        Frame ``k`` shows ``states[k]`` over timeline position ``start_frame + k`` (ping-pong looped;
-        ``k * video_frames_per_step`` in general, and ``start_frame`` throughout when
-        ``cfg.dynamic`` is False) of video index ``video`` of this split, exactly as an episode
-        would have shown them. The env's own simulation state is restored bit-exactly
-        afterwards, so a running episode continues as if nothing happened.
+        Frame ``k`` shows ``states[k]`` over the video frame an episode would show ``k`` agent
+        steps after ``start_frame`` playing in ``direction`` (``k * video_frames_per_step``
+        playback steps, bouncing at the ends; ``start_frame`` throughout when ``cfg.dynamic`` is
+        False), exactly as an episode would have shown them. The env's own simulation state is
+        restored bit-exactly afterwards, so a running episode continues as if nothing happened.
 
         Args:
             states: ``frame_stack`` arrays as returned by :meth:`physics_state`.
             video: index into :attr:`video_names` (use -1 for no background).
-            start_frame: timeline position of the first frame.
+            start_frame: video frame of the first state (``info["video_frame"]``); a value past
+                the video's end is the frame reached by playing that many steps forward from 0.
+            direction: playback direction at ``start_frame`` (``info["video_direction"]``).
 
         Returns:
             ``(3 * frame_stack, S, S)`` uint8.
@@ -358,17 +370,27 @@ class DMCEnv:
         for s in states:
             if np.shape(s) != size:
                 raise ValueError(f"each state must have shape {size} (physics_state()), got {np.shape(s)}")
+        if start_frame < 0:
+            raise ValueError(f"start_frame must be >= 0, got {start_frame}")
+        playback = [0] * len(states)
+        if video >= 0:
+            n = self._videos[video].num_frames
+            start = int(start_frame)
+            frame, d = advance(0, 1, start, n) if start >= n else (start, direction)
+            step = self.video_frames_per_step if self.cfg.dynamic else 0
+            for k in range(len(states)):
+                playback[k] = frame
+                frame, d = advance(frame, d, step, n)
         mj = self._mujoco
         model, data = self.physics.model.ptr, self.physics.data.ptr
         mj.mj_copyData(self._backup_data, model, data)
         count = self.render_count
         try:
             frames = []
-            for k, s in enumerate(states):
+            for s, frame in zip(states, playback, strict=True):
                 self.physics.set_state(np.asarray(s, dtype=np.float64))
                 self.physics.forward()
-                t = int(start_frame) + (k * self.video_frames_per_step if self.cfg.dynamic else 0)
-                frames.append(self._render_frame(video_index=video, timeline=t))
+                frames.append(self._render_frame(video_index=video, video_frame=frame))
         finally:
             mj.mj_copyData(data, model, self._backup_data)
             self.render_count = count  # analysis renders are not agent-step renders

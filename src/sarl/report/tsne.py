@@ -117,7 +117,9 @@ class States:
 
     Attributes:
         stacks: per kept state, the ``frame_stack`` physics states of its observation (oldest first).
-        timeline: ``(N,)`` episode step of the OLDEST frame of each stack (background timeline start).
+        timeline: ``(N,)`` background playback position of the OLDEST frame of each stack: its
+            episode step times the env's video frames per step, played from frame 0 forward
+            (``env.render_stack``'s ``start_frame``), so every video is shown as far in.
         true_states: ``(N, K)`` ``env.true_state()`` at the state.
         rewards: ``(N,)`` reward of the step taken from the state by the policy.
         episodes: ``(N,)`` episode index.
@@ -146,7 +148,7 @@ def collect_states(
             truth = env.true_state()
             res = env.step(agent.act(obs, deterministic=True))
             stacks.append([hist[max(0, t - k)] for k in range(frame_stack - 1, -1, -1)])
-            timeline.append(max(0, t - frame_stack + 1))
+            timeline.append(max(0, t - frame_stack + 1) * getattr(env, "video_frames_per_step", 1))
             true_states.append(truth)
             rewards.append(float(res.reward))
             eps.append(ep)
