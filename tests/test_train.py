@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import signal
@@ -51,8 +52,16 @@ def test_training_run_writes_a_complete_run_directory(tmp_path):
     assert [int(r["episode"]) for r in train_rows] == [0]  # one full episode of 125 steps
     assert int(train_rows[0]["frame"]) == 8 * int(train_rows[0]["step"]) == 1000
     assert float(train_rows[0]["train/critic_loss"]) > 0  # update metrics are logged
+    # Means over the row's 30 updates: the actor metrics come from its 15 actor updates even
+    # though the last update (the 30th, odd) did not step the actor.
+    for col in ("train/actor_loss", "train/alpha", "train/entropy", "train/alpha_loss"):
+        assert train_rows[0][col] != "", col
     ev = read_csv(run / "eval.csv")
     assert sorted(r["background"] for r in ev) == ["train", "unseen"]
+    # Each episode names the video it showed: a training video, and an unseen one.
+    shown = {r["background"]: r["video"] for r in ev}
+    assert shown["train"].startswith("builtin/") and shown["unseen"].startswith("builtin/")
+    assert shown["train"] != shown["unseen"]
     assert all(int(r["frame"]) == 1040 and int(r["length"]) == 125 for r in ev)
     assert (run / "videos" / "eval_train_1040.mp4").stat().st_size > 0
     assert (run / "videos" / "eval_unseen_1040.mp4").stat().st_size > 0
@@ -63,6 +72,30 @@ def test_training_run_writes_a_complete_run_directory(tmp_path):
     assert buf.num_transitions_added == 130
     agent, _ = load_agent(run)
     assert agent.num_updates == 30
+
+
+def test_clean_runs_evaluate_once_and_checkpoint_by_wall_time(tmp_path, monkeypatch):
+    from sarl import train as train_mod
+
+    written = []
+    real = train_mod._Trainer.checkpoint
+
+    def spy(self):
+        written.append(self.step)
+        real(self)
+
+    monkeypatch.setattr(train_mod._Trainer, "checkpoint", spy)
+    run = tmp_path / "clean"
+    cfg = tiny_cfg(env=EnvConfig(task=TASK, backgrounds="none"), eval_episodes=2, save_video=False,
+                   checkpoint_every_frames=10**9, checkpoint_every_minutes=0.0)
+    train(cfg, run)
+    ev = read_csv(run / "eval.csv")
+    # backgrounds="none": both sets would be the same images, so one "clean" evaluation.
+    assert [r["background"] for r in ev] == ["clean", "clean"] and {r["video"] for r in ev} == {"none"}
+    assert written == [125, 130]  # the first episode end is past the 0-minute clock; then the end
+    written.clear()
+    train(dataclasses.replace(cfg, checkpoint_every_minutes=None), tmp_path / "by-frames")
+    assert written == [130]  # by frames only (10**9): just the end of the budget
 
 
 def test_existing_run_directory_is_never_overwritten(tmp_path):

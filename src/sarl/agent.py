@@ -165,14 +165,18 @@ class SACAgent(nn.Module):
         return (mean if deterministic else action)[0].float().cpu().numpy()
 
     # ------------------------------------------------------------------ updating
-    def update(self, batch: Batch) -> dict[str, float]:
-        """One gradient update on ``batch`` (on this agent's device). Returns namespaced metrics.
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """One gradient update on ``batch`` (on this agent's device). Returns namespaced metrics as
+        detached 0-d float32 tensors (``float(m[k])`` reads one; on a GPU that waits for the
+        update, so loggers accumulate them on the device: :class:`sarl.logger.MetricMeans`).
+        Actor and temperature metrics (``train/actor_loss``, ``train/alpha_loss``,
+        ``train/alpha``, ``train/entropy``) are present only on actor updates.
 
         Raises:
             NonFiniteLossError: a loss is NaN/inf (nothing was stepped).
         """
         cfg = self.cfg
-        metrics: dict[str, float] = {}
+        metrics: dict[str, torch.Tensor] = {}
         obs = self.input_layout(batch.obs)
         obs_aug = [self.augment(obs) for _ in range(cfg.aug_m)]
 
@@ -236,7 +240,7 @@ class SACAgent(nn.Module):
             soft_update(self.critic_target, self.critic, cfg.critic_tau)
             soft_update(self.target_encoder, self.encoder, cfg.encoder_tau)
         self.num_updates += 1
-        return {k: float(v.detach()) if torch.is_tensor(v) else float(v) for k, v in metrics.items()}
+        return {k: torch.as_tensor(v).detach().float() for k, v in metrics.items()}
 
     @torch.no_grad()
     def target_q(self, reward: torch.Tensor, not_done: torch.Tensor, next_aug: torch.Tensor) -> torch.Tensor:

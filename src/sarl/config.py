@@ -192,7 +192,11 @@ class TrainConfig:
     save_video: bool = True
     """Save the first episode of each evaluation (per background set) as mp4."""
     checkpoint_every_frames: int = 50_000
-    """Write a resumable checkpoint (with the replay buffer) every this many frames."""
+    """Write a resumable checkpoint (with the replay buffer) every this many frames, or sooner by
+    :attr:`checkpoint_every_minutes` (checkpoints are written at episode ends)."""
+    checkpoint_every_minutes: float | None = 10.0
+    """Also checkpoint at the first episode end after this many minutes of wall time since the
+    last checkpoint (``None``: by frames only), so a kill loses at most this much work."""
     device: str = "auto"
     """``auto`` (CUDA when present, else CPU), ``cpu``, ``cuda`` or ``cuda:N``."""
     overlap_env: Literal["auto", "on", "off"] = "auto"

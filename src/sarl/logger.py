@@ -1,4 +1,5 @@
-"""Small loggers: append-only CSV that grows its header, optional TensorBoard."""
+"""Small loggers: append-only CSV that grows its header, per-row metric means, optional
+TensorBoard."""
 
 from __future__ import annotations
 
@@ -53,6 +54,38 @@ class CSVLog:
                 w.writerow(r)
         os.replace(tmp, self.path)
         self.fields = list(fields)
+
+
+class MetricMeans:
+    """Running means of update metrics between two log rows, kept as device tensors.
+
+    :meth:`add` takes one update's metrics dict (0-d tensors or floats) and adds each value to
+    its key's sum without reading it (no host-device sync on a GPU); :meth:`pop` returns the mean
+    of every key over the updates that reported it since the last pop (actor metrics over the
+    actor updates only), as floats, and starts over.
+    """
+
+    def __init__(self) -> None:
+        self._sums: dict[str, Any] = {}
+        self._counts: dict[str, int] = {}
+
+    def add(self, metrics: dict[str, Any]) -> None:
+        """Accumulate one update's metrics."""
+        for k, v in metrics.items():
+            if k in self._sums:
+                self._sums[k] = self._sums[k] + v
+                self._counts[k] += 1
+            else:
+                self._sums[k], self._counts[k] = v, 1
+
+    def pop(self) -> dict[str, float]:
+        """Means since the last call (one read per key), then reset; ``{}`` if nothing was added."""
+        out = {k: float(v) / self._counts[k] for k, v in self._sums.items()}
+        self._sums, self._counts = {}, {}
+        return out
+
+    def __len__(self) -> int:
+        return len(self._sums)
 
 
 def _fmt(v: Any) -> Any:

@@ -41,7 +41,8 @@ TrainFn = Callable[..., Any]
 
 #: Config fields that may differ between a stored run and the sweep's config (sarl.train resumes
 #: with them changed; see sarl.train.RESUMABLE_CHANGES).
-RESUMABLE_FIELDS: tuple[str, ...] = ("frames", "progress", "device", "num_threads", "tensorboard")
+RESUMABLE_FIELDS: tuple[str, ...] = ("frames", "progress", "device", "num_threads", "tensorboard",
+                                    "checkpoint_every_frames", "checkpoint_every_minutes")
 
 #: Outcome states that count as success.
 OK_STATES = ("finished", "skipped")

@@ -34,12 +34,13 @@ from sarl.checkpoint import (
     set_rng_state,
 )
 from sarl.config import TrainConfig, to_dict, train_config_from_dict
-from sarl.logger import CSVLog, TensorBoardLog
+from sarl.logger import CSVLog, MetricMeans, TensorBoardLog
 from sarl.objectives.base import make_objective
 from sarl.replay import Batch, ReplayBuffer
 
 #: Fields that may differ between a run's stored config and the config it is resumed with.
-RESUMABLE_CHANGES = ("frames", "progress", "device", "num_threads", "tensorboard")
+RESUMABLE_CHANGES = ("frames", "progress", "device", "num_threads", "tensorboard", "checkpoint_every_frames",
+                     "checkpoint_every_minutes")
 
 
 
@@ -142,23 +143,28 @@ def evaluate(agent: SACAgent, env: Any, episodes: int, video_path: Path | None =
              progress: Any = None) -> list[dict[str, Any]]:
     """Run ``episodes`` deterministic episodes; returns one dict per episode.
 
-    Each dict has ``return``, ``length`` and, when the environment reports them at episode end in
-    ``info["episode_metrics"]`` (driving), those metrics. The first episode is written to
+    Each dict has ``return``, ``length``, ``video`` (the background video or driving scenery the
+    episode showed, when the env's info names it) and, when the environment reports them at
+    episode end in ``info["episode_metrics"]`` (driving), those metrics. The first episode is written to
     ``video_path`` (mp4) when given.
     """
     results = []
     for ep in range(episodes):
         obs = env.reset()
         frames = [obs[-3:]] if (video_path is not None and ep == 0) else None
-        ret, length, info = 0.0, 0, {}
+        ret, length, info, shown = 0.0, 0, {}, None
         while True:
             res = env.step(agent.act(obs, deterministic=True))
             obs, ret, length, info = res.obs, ret + res.reward, length + 1, res.info
+            if shown is None:  # the background video (DMC) or scenery (driving) of the episode
+                shown = info.get("background", info.get("scenery"))
             if frames is not None:
                 frames.append(obs[-3:])
             if res.done:
                 break
-        row = {"return": ret, "length": length}
+        row: dict[str, Any] = {"return": ret, "length": length}
+        if shown is not None:
+            row["video"] = str(shown)
         for k, v in (info.get("episode_metrics") or {}).items():
             row[k] = float(v)
         results.append(row)
@@ -210,6 +216,18 @@ class EnvThread:
             self._pool.submit(self.env.close).result()
         finally:
             self._pool.shutdown(wait=True)
+
+
+def eval_envs(cfg: TrainConfig) -> dict[str, Any]:
+    """The evaluation environments by background set: ``train`` and ``unseen`` (their own
+    seeds), or one ``clean`` env when ``backgrounds="none"`` (both sets would show the same
+    images: evaluating twice would cost twice the time for the same numbers)."""
+    from sarl.envs import make_env
+
+    if cfg.env.backgrounds == "none":
+        return {"clean": make_env(cfg.env, "train", seed=cfg.seed + 10_000)}
+    return {"train": make_env(cfg.env, "train", seed=cfg.seed + 10_000),
+            "unseen": make_env(cfg.env, "unseen", seed=cfg.seed + 20_000)}
 
 
 # ---------------------------------------------------------------------------------- building
@@ -266,8 +284,7 @@ class _Trainer:
             self.env = EnvThread(lambda: make_env(cfg.env, "train", seed=cfg.seed))
         else:
             self.env = make_env(cfg.env, "train", seed=cfg.seed)
-        self.eval_envs = {"train": make_env(cfg.env, "train", seed=cfg.seed + 10_000),
-                          "unseen": make_env(cfg.env, "unseen", seed=cfg.seed + 20_000)}
+        self.eval_envs = eval_envs(cfg)
         self.action_repeat = self.env.action_repeat
         obs_shape, action_dim = tuple(self.env.obs_shape), int(self.env.action_dim)
         self.agent = build_agent(cfg, obs_shape, action_dim, self.device)
@@ -279,6 +296,7 @@ class _Trainer:
         self.episode = 0
         self.next_eval = cfg.eval_every_frames
         self.next_ckpt = cfg.checkpoint_every_frames
+        self.last_ckpt_time = time.monotonic()
         self.last_eval: dict[str, float] = {}
         self.train_log = CSVLog(run_dir / "train.csv")
         self.eval_log = CSVLog(run_dir / "eval.csv")
@@ -311,7 +329,12 @@ class _Trainer:
             "last_eval": dict(self.last_eval),
         }
 
+    def _checkpoint_due_by_time(self) -> bool:
+        minutes = self.cfg.checkpoint_every_minutes
+        return minutes is not None and time.monotonic() - self.last_ckpt_time >= 60.0 * minutes
+
     def checkpoint(self) -> None:
+        self.last_ckpt_time = time.monotonic()
         ckdir = self.run_dir / "checkpoints"
         # Buffer first, then the checkpoint that refers to it: a crash between the two leaves a
         # buffer newer than the checkpoint, detected on resume by its transition count.
@@ -353,7 +376,7 @@ class _Trainer:
         for bg, env in self.eval_envs.items():
             video = (self.run_dir / "videos" / f"eval_{bg}_{frame}.mp4") if self.cfg.save_video else None
             rows = evaluate(self.agent, env, self.cfg.eval_episodes, video)
-            for i, r in enumerate(rows):
+            for i, r in enumerate(rows):  # "background": the set; "video": what the episode showed
                 row = {"frame": frame, "step": self.step, "background": bg, "episode": i, **r}
                 self.eval_log.write(row)
             mean = float(np.mean([r["return"] for r in rows]))
@@ -377,7 +400,7 @@ class _Trainer:
             bar = tqdm(total=self.total_steps * ar, initial=self.step * ar, unit="frame",
                        dynamic_ncols=True, desc=f"{cfg.method} {cfg.env.task} s{cfg.seed}")
         self._status("running")
-        metrics: dict[str, float] = {}
+        metrics = MetricMeans()
         t_start, step_start = time.time(), self.step
         obs, ep_return, ep_len, ep_start = None, 0.0, 0, time.time()
         try:
@@ -393,7 +416,7 @@ class _Trainer:
                     action = self.agent.act(obs)
                     pending = self.env.step_async(action) if self.overlap else None
                     for _ in range(self.agent.cfg.updates_per_step):
-                        metrics = self.agent.update(self.sample_batch())
+                        metrics.add(self.agent.update(self.sample_batch()))
                     res = pending.result() if pending is not None else self.env.step(action)
                 self.replay.add(action, res.reward, res.obs, res.terminated)
                 obs = res.obs
@@ -407,7 +430,7 @@ class _Trainer:
                     row = {"frame": frame, "step": self.step, "episode": self.episode,
                            "episode_return": ep_return, "episode_length": ep_len,
                            "fps": ep_len * ar / max(time.time() - ep_start, 1e-9),
-                           "wall_time": time.time() - t_start, **metrics}
+                           "wall_time": time.time() - t_start, **metrics.pop()}
                     self.train_log.write(row)
                     if self.tb is not None:
                         self.tb.write(row, frame)
@@ -417,7 +440,8 @@ class _Trainer:
                     self.run_eval(bar)
                     while self.next_eval <= frame:
                         self.next_eval += cfg.eval_every_frames
-                if obs is None and (frame >= self.next_ckpt or self.step == self.total_steps):
+                if obs is None and (frame >= self.next_ckpt or self.step == self.total_steps
+                                    or self._checkpoint_due_by_time()):
                     self.checkpoint()
                     while self.next_ckpt <= frame:
                         self.next_ckpt += cfg.checkpoint_every_frames

@@ -102,9 +102,11 @@ class Objective(nn.Module):
         params = [p for p in self.parameters() if p.requires_grad]
         return adam(params, lr=lr) if params else None
 
-    def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, float]]:
+    def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Return the scalar loss (graph reaching ``ctx.features`` / encoder and own heads) and a
-        metrics dict whose keys are relative (``mse`` -> logged as ``aux/<name>/mse``)."""
+        metrics dict of detached 0-d tensors whose keys are relative (``mse`` -> logged as
+        ``aux/<name>/mse``). Tensors, not floats: reading a value on a GPU waits for it, so the
+        trainer reads them only when it writes a log row."""
         raise NotImplementedError
 
     def after_update(self, ctx: UpdateContext) -> None:

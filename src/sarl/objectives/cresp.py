@@ -108,7 +108,7 @@ class CRESP(Objective):
         lr = self.cfg.lr if self.cfg.lr is not None else lr
         return adam(self.predictor.parameters(), lr=lr)
 
-    def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, float]]:
+    def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """CRESP's loss on ``batch`` (windows: ``seq_action`` ``(B, T, A)``, ``seq_reward`` ``(B, T)``,
         optional ``seq_mask`` ``(B, T)``) and ``ctx.features`` ``(B, F)``. Masked steps are zeroed."""
         c = self.cfg
@@ -126,4 +126,4 @@ class CRESP(Objective):
         with fp32(z):
             loss, parts = cresp_loss(p_cos.float(), p_sin.float(), t_cos, t_sin, cosine_loss=c.cosine_loss,
                                      temperature=c.temperature, top_k=c.top_k, head_select=c.head_select)
-        return loss, {k: float(v) for k, v in parts.items()}
+        return loss, {k: v.detach() for k, v in parts.items()}

@@ -89,7 +89,7 @@ class CURL(Objective):
         """Adam over ``W`` (``cfg.lr``, default 1e-3, or the learner's ``lr``)."""
         return adam([self.W], lr=self.cfg.lr if self.cfg.lr is not None else lr)
 
-    def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, float]]:
+    def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Contrastive loss on ``batch.obs`` ``(B, C, H, W)`` uint8: query ``ctx.features``
         ``(B, F)``, key ``ctx.target_encoder(ctx.augment(batch.obs))`` without gradient."""
         query = ctx.features
@@ -97,4 +97,4 @@ class CURL(Objective):
             key = ctx.target_encoder(ctx.augment(batch.obs))
         with fp32(query):
             loss, parts = curl_loss(query.float(), key.float(), self.W)
-        return loss, {k: float(v) for k, v in parts.items()}
+        return loss, {k: v.detach() for k, v in parts.items()}

@@ -187,7 +187,7 @@ class DBC(Objective):
         """Adam over the transition model and reward decoder (``cfg.lr``, default 1e-3)."""
         return adam(self.parameters(), lr=self.cfg.lr if self.cfg.lr is not None else lr)
 
-    def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, float]]:
+    def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """DBC's total loss on transitions (``obs``, ``action`` ``(B, A)``, ``reward`` ``(B,)``,
         ``next_obs``) with ``z = ctx.features`` ``(B, F)``."""
         c = self.cfg
@@ -206,7 +206,7 @@ class DBC(Objective):
             gamma = ctx.discount if c.discount is None else c.discount
             l_bisim, parts = bisim_loss(z32, r, mu, sigma, perm, gamma, c.distance)
             loss = c.bisim_coef * l_bisim + l_trans + l_reward
-        metrics = {"bisim": float(l_bisim.detach()), "transition_nll": float(l_trans.detach()),
-                   "reward_mse": float(l_reward.detach()), "sigma_mean": float(sigma.detach().mean())}
-        metrics.update({k: float(v) for k, v in parts.items()})
+        metrics = {"bisim": l_bisim.detach(), "transition_nll": l_trans.detach(),
+                   "reward_mse": l_reward.detach(), "sigma_mean": sigma.detach().mean()}
+        metrics.update({k: v.detach() for k, v in parts.items()})
         return loss, metrics

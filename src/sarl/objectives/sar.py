@@ -386,7 +386,7 @@ class SAR(Objective):
             z = F.relu(self._actor_first_layer()(features))
         return torch.cat([z, self.reward_embed(rewards)], dim=-1)
 
-    def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, float]]:
+    def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """SAR's loss on ``batch`` (T-step windows; ``seq_obs`` ``(B, T, C, H, W)`` uint8,
         ``seq_reward`` ``(B, T)``, optional ``seq_mask``) and ``ctx.features`` ``(B, F)``.
 
@@ -420,8 +420,8 @@ class SAR(Objective):
         with fp32(z):
             loss, parts = sar_loss(p_cos.float(), p_sin.float(), t_cos, t_sin, cosine_loss=o.cosine_loss,
                                    temperature=o.temperature, top_k=o.top_k, head_select=o.head_select)
-        metrics = {k: float(v) for k, v in parts.items()}
-        metrics["target_cos_mean"] = float(t_cos.detach().mean())
+        metrics = {k: v.detach() for k, v in parts.items()}
+        metrics["target_cos_mean"] = t_cos.detach().mean()
         if o.learn_mu:
-            metrics["theta_mu_norm"] = float(self.theta_mu.detach().norm())
+            metrics["theta_mu_norm"] = self.theta_mu.detach().norm()
         return loss, metrics

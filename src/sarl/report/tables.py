@@ -29,7 +29,7 @@ from sarl.config import PAPER_TASKS
 from sarl.report import stats
 
 #: The background sets of eval.csv.
-BACKGROUNDS: tuple[str, ...] = ("unseen", "train")
+BACKGROUNDS: tuple[str, ...] = ("unseen", "train", "clean")
 
 #: eval.csv columns of driving runs (paper Table 4), in the table's order.
 DRIVING_COLUMNS: tuple[str, ...] = (
