@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -60,8 +61,7 @@ def test_drq_target_averages_over_augmentations():
 
     def v(obs):
         with torch.no_grad():
-            h = agent.encoder(obs)
-            a = torch.tanh(agent.actor(h)[0])
+            a = torch.tanh(agent.actor(agent.policy_input(obs))[0])  # the policy on the online encoder
             q1, q2 = agent.critic_target(agent.target_encoder(obs), a)
             return torch.min(q1, q2).squeeze(1)
 
@@ -84,7 +84,7 @@ def _changed(before, m):
 
 def test_actor_loss_reaches_neither_encoder_nor_critic():
     torch.manual_seed(1)
-    agent = SACAgent(OBS, A, SMALL)
+    agent = SACAgent(OBS, A, dataclasses.replace(SMALL, actor_head="shared"))  # "own": test below
     h = agent.encode(make_batch().obs).detach().requires_grad_(False)
     enc, cri, act = _params(agent.encoder), _params(agent.critic), _params(agent.actor)
     agent.zero_grad(set_to_none=True)
@@ -129,6 +129,38 @@ def test_ema_rates():
         torch.testing.assert_close(p, 0.99 * old + 0.01 * src)
     for old, p, src in zip(te, agent.target_encoder.parameters(), agent.encoder.parameters(), strict=True):
         torch.testing.assert_close(p, 0.95 * old + 0.05 * src)
+
+
+def test_own_actor_head_is_trained_by_the_actor_loss_only():
+    """actor_head="own" (DrQ's layout): the actor reads the detached conv maps through its own
+    Linear + LayerNorm; the critic loss never reaches that projection, the actor loss never
+    reaches the encoder, and acting/targets use it."""
+    torch.manual_seed(5)
+    agent = SACAgent(OBS, A, AgentConfig(hidden_dim=32, batch_size=8, num_filters=8, actor_head="own"))
+    assert agent.actor.reads_maps and agent.actor.head.fc.in_features == agent.encoder.repr_dim
+    head = _params(agent.actor.head)
+    agent.num_updates = 1  # odd: critic only
+    agent.update(make_batch())
+    assert not any(_changed(head, agent.actor.head))
+    m = agent.update(make_batch(seed=1))  # even: actor too
+    assert "train/actor_loss" in m and all(_changed(head, agent.actor.head))
+    # The actor step alone: it moves the actor's projection, and nothing of encoder or critic.
+    obs = make_batch().obs
+    maps = agent.encoder.conv_maps(obs).detach()
+    enc, cri, head = _params(agent.encoder), _params(agent.critic), _params(agent.actor.head)
+    agent.zero_grad(set_to_none=True)
+    agent._update_actor(agent.encode(obs), maps)
+    assert all(p.grad is None for p in agent.encoder.parameters())
+    assert all(p.grad is None for p in agent.critic.parameters())
+    assert not any(_changed(enc, agent.encoder)) and not any(_changed(cri, agent.critic))
+    assert all(_changed(head, agent.actor.head))
+    # Acting reads the maps through the actor's projection.
+    obs = make_batch().obs[:1]
+    with torch.no_grad():
+        mu = torch.tanh(agent.actor.trunk(agent.actor.head(agent.encoder.conv_maps(obs))).chunk(2, -1)[0])
+    torch.testing.assert_close(torch.as_tensor(agent.act(obs[0].numpy(), deterministic=True)), mu[0])
+    with pytest.raises(ValueError, match="actor_head"):
+        SACAgent(OBS, A, AgentConfig(hidden_dim=32, num_filters=8, actor_head="mine"))
 
 
 def test_save_load_same_actions_and_same_next_update(tmp_path):

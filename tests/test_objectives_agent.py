@@ -127,7 +127,8 @@ def test_naive_path_gives_the_objective_the_same_loss_and_gradients(case):
     for share in (True, False):
         ctx = UpdateContext(encoder=agent.encoder, target_encoder=agent.target_encoder, actor=agent.actor,
                             critic=agent.critic, augment=agent.augment, features=agent.encoder(batch.obs),
-                            obs_aug=batch.obs, step=0, discount=0.99, share_passes=share)
+                            obs_aug=batch.obs, step=0, discount=0.99, share_passes=share,
+                            policy_input=agent.policy_input)
         torch.manual_seed(3)
         loss, _ = agent.objective.loss(batch, ctx)
         results.append((loss.detach(), torch.autograd.grad(loss, params, allow_unused=True)))

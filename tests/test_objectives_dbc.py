@@ -78,7 +78,7 @@ def test_total_is_weighted_sum_and_options():
     for opts in ({}, {"distance": "paper", "next_encoder": "target", "augment_next": False}):
         obj = build("dbc", {**SMALL, **opts}, w)
         loss, m = obj.loss(batch, make_ctx(w, batch))
-        total = 0.5 * m["bisim"] + m["transition_nll"] + m["reward_mse"]
+        total = 0.5 * float(m["bisim"]) + float(m["transition_nll"]) + float(m["reward_mse"])
         assert loss.item() == pytest.approx(total, rel=1e-5)
         assert 1e-4 <= m["sigma_mean"] <= 10.0
     with pytest.raises(ValueError, match="distance"):

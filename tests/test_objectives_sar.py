@@ -128,21 +128,21 @@ def test_target_is_cf_of_the_current_policys_actions():
     torch.manual_seed(3)
     theta = torch.randn(16, T * A)
     expected = torch.cos(theta @ act.repeat(T)).mean()
-    assert m["target_cos_mean"] == pytest.approx(float(expected), rel=1e-5)
+    assert float(m["target_cos_mean"]) == pytest.approx(float(expected), rel=1e-5)
     # The stored actions play no part; the policy does.
     batch.seq_action.uniform_(-1, 1)
     torch.manual_seed(3)
     _, m2 = obj.loss(batch, ctx)
-    assert m2["target_cos_mean"] == pytest.approx(m["target_cos_mean"], rel=1e-6)
+    assert float(m2["target_cos_mean"]) == pytest.approx(float(m["target_cos_mean"]), rel=1e-6)
     _constant_policy(w.actor, torch.tensor([-0.9, 0.3]))
     torch.manual_seed(3)
     _, m3 = obj.loss(batch, ctx)
-    assert abs(m3["target_cos_mean"] - m["target_cos_mean"]) > 1e-3
+    assert abs(float(m3["target_cos_mean"]) - float(m["target_cos_mean"])) > 1e-3
 
 
 def test_changing_actor_weights_changes_the_target_and_the_loss():
     (l1, m1), (l2, m2) = losses_around_actor_change("sar", SMALL, seed=5, scale=0.5)
-    assert m1["target_cos_mean"] != pytest.approx(m2["target_cos_mean"], abs=1e-4)
+    assert float(m1["target_cos_mean"]) != pytest.approx(float(m2["target_cos_mean"]), abs=1e-4)
     assert l1.item() != pytest.approx(l2.item(), abs=1e-5)
 
 
@@ -156,7 +156,7 @@ def test_zero_predictor_gives_hand_computed_paper_loss():
     batch = make_batch()
     loss, m = obj.loss(batch, make_ctx(w, batch))
     assert loss.item() == pytest.approx(2.0, abs=1e-5)
-    assert m["mse"] == pytest.approx(1.0, abs=1e-5) and m["cs"] == pytest.approx(1.0, abs=1e-5)
+    assert float(m["mse"]) == pytest.approx(1.0, abs=1e-5) and float(m["cs"]) == pytest.approx(1.0, abs=1e-5)
     # Reference scale: MSE = (pi/2)^2 per head, 5 heads counted.
     ref = build("sar", {**SMALL, "variant": "reference", "target_detach": True}, w)
     with torch.no_grad():

@@ -10,8 +10,9 @@ Per update (SPEC §1, ../shared/ARCHITECTURE.md "Data flow"):
 4. Objective loss on the SAME features ``encoder(obs_0)``; ``total = critic + weight * aux``;
    one backward; step the critic optimizer (encoder + Q heads) and the objective's optimizer.
 5. Every ``actor_update_freq`` updates: actor and temperature on the DETACHED ``encoder(obs_0)``
-   (the actor loss reaches neither encoder nor critic: its gradient is taken w.r.t. the actor's
-   parameters only).
+   (``actor_head="shared"``) or the detached conv maps of the same pass through the actor's own
+   Linear + LayerNorm (``"own"``, as DrQ); the actor loss reaches neither encoder nor critic:
+   its gradient is taken w.r.t. the actor's parameters only.
 6. Every ``critic_target_update_freq`` updates: EMA of Q heads (tau 0.01) and encoder (tau 0.05).
 
 Precision: ``fp32`` is exact; ``bf16`` runs the forward passes under bf16 autocast (losses and
@@ -84,8 +85,12 @@ class SACAgent(nn.Module):
         self.obs_shape = tuple(obs_shape)
         self.action_dim = action_dim
         self.device = torch.device(device)
+        if cfg.actor_head not in ("shared", "own"):
+            raise ValueError(f"unknown actor_head {cfg.actor_head!r}; valid: ['shared', 'own']")
         self.encoder = Encoder(self.obs_shape, cfg.feature_dim, cfg.num_filters)
-        self.actor = Actor(cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.log_std_min, cfg.log_std_max)
+        own = self.encoder.repr_dim if cfg.actor_head == "own" else None
+        self.actor = Actor(cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.log_std_min, cfg.log_std_max,
+                           repr_dim=own)
         self.critic = Critic(cfg.feature_dim, action_dim, cfg.hidden_dim)
         self.target_encoder = copy.deepcopy(self.encoder)
         self.critic_target = copy.deepcopy(self.critic)
@@ -146,6 +151,12 @@ class SACAgent(nn.Module):
         memory format: pass :meth:`input_layout` ``(obs)`` to transpose once for several shifts)."""
         return random_shift(self.input_layout(obs), self.cfg.aug_pad)
 
+    def policy_input(self, obs: torch.Tensor) -> torch.Tensor:
+        """What the actor reads from ``(N, C, H, W)`` uint8 observations: the online encoder's
+        features (``actor_head="shared"``) or its conv maps (``"own"``). Call under no_grad or
+        detach: the actor loss never trains the encoder."""
+        return self.encoder.conv_maps(obs) if self.actor.reads_maps else self.encoder(obs).float()
+
     @torch.no_grad()
     def encode(self, obs: torch.Tensor, target: bool = False) -> torch.Tensor:
         """``(N, C, H, W)`` uint8 -> ``(N, feature_dim)`` float32 with the online/target encoder
@@ -161,7 +172,7 @@ class SACAgent(nn.Module):
         """Action for one observation ``(C, H, W)`` uint8 -> ``(A,)`` float32 in [-1, 1]."""
         o = torch.as_tensor(obs, device=self.device).unsqueeze(0)
         with self._autocast():
-            action, _, mean = self.actor.sample(self.encoder(o).float(), deterministic)
+            action, _, mean = self.actor.sample(self.policy_input(o), deterministic)
         return (mean if deterministic else action)[0].float().cpu().numpy()
 
     # ------------------------------------------------------------------ updating
@@ -187,10 +198,13 @@ class SACAgent(nn.Module):
 
         # --- critic loss over M augmentations; one encoder pass for all of them
         b = batch.obs.shape[0]
+        actor_in = None
         with self._autocast():
             if cfg.share_encoder_passes:
-                h_all = self.encoder(torch.cat(obs_aug)).float()
+                maps = self.encoder.conv_maps(torch.cat(obs_aug))
+                h_all = self.encoder.head(maps).float()
                 features = h_all[:b]
+                actor_in = maps[:b].detach() if self.actor.reads_maps else None
             else:  # naive baseline: one pass per use, as the authors' code
                 h_all = torch.cat([self.encoder(o).float() for o in obs_aug])
                 features = self.encoder(obs_aug[0]).float() if self.objective is not None else h_all[:b]
@@ -207,6 +221,7 @@ class SACAgent(nn.Module):
                 encoder=self.encoder, target_encoder=self.target_encoder, actor=self.actor,
                 critic=self.critic, augment=self.augment, features=features, obs_aug=obs_aug[0],
                 step=self.num_updates, discount=cfg.discount, share_passes=cfg.share_encoder_passes,
+                policy_input=self.policy_input,
             )
             with self._autocast():
                 aux_loss, aux_metrics = self.objective.loss(batch, ctx)
@@ -233,8 +248,13 @@ class SACAgent(nn.Module):
 
         # --- actor and temperature on detached features
         if self.num_updates % cfg.actor_update_freq == 0:
-            h = features.detach() if cfg.share_encoder_passes else self.encode(obs_aug[0])
-            metrics.update(self._update_actor(h))
+            if cfg.share_encoder_passes:
+                h = features.detach()
+            else:  # naive path: its own passes
+                h = self.encode(obs_aug[0])
+                with torch.no_grad(), self._autocast():
+                    actor_in = self.encoder.conv_maps(obs_aug[0]) if self.actor.reads_maps else None
+            metrics.update(self._update_actor(h, actor_in))
 
         if self.num_updates % cfg.critic_target_update_freq == 0:
             soft_update(self.critic_target, self.critic, cfg.critic_tau)
@@ -251,17 +271,19 @@ class SACAgent(nn.Module):
             parts = [self.target_q(reward, not_done, x) for x in next_aug.chunk(k)]
             return torch.stack(parts).mean(0)
         with self._autocast():
-            h_next = self.encoder(next_aug).float()
             h_next_t = self.target_encoder(next_aug).float()
-            a_next, logp_next, _ = self.actor.sample(h_next)
+            a_next, logp_next, _ = self.actor.sample(self.policy_input(next_aug))
             tq1, tq2 = self.critic_target(h_next_t, a_next.float())
         tv = torch.min(tq1, tq2).float() - self.alpha.detach() * logp_next.float()
         tv = tv.view(k, -1).mean(0)
         return reward + self.cfg.discount * not_done * tv
 
-    def _update_actor(self, h: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _update_actor(self, h: torch.Tensor, actor_in: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Actor and temperature step. ``h``: detached encoder features (the critic's input);
+        ``actor_in``: what the actor reads when it differs from ``h`` (detached conv maps for
+        ``actor_head="own"``)."""
         with self._autocast():
-            action, logp, _ = self.actor.sample(h)
+            action, logp, _ = self.actor.sample(h if actor_in is None else actor_in)
             q1, q2 = self.critic(h, action.float())
         logp = logp.float()
         q = torch.min(q1, q2).float()

@@ -141,6 +141,11 @@ class AgentConfig:
     """Update actor and temperature every this many updates."""
     critic_target_update_freq: int = 2
     """Update the EMA targets every this many updates."""
+    actor_head: Literal["own", "shared"] = "own"
+    """What the actor reads: ``own``, the detached conv maps through the actor's own Linear +
+    LayerNorm + tanh, trained by the actor loss (DrQ, SAC-AE and the SAR authors' code share the
+    convolutions only); ``shared``, the encoder's detached features (Linear, LayerNorm and tanh
+    trained by the critic and the objective only; sarl's layout before this field)."""
     log_std_min: float = -5.0
     """Lower bound of the actor's log standard deviation (tanh-squashed into [min, max])."""
     log_std_max: float = 2.0

@@ -86,26 +86,45 @@ class Encoder(nn.Module):
         return x
 
     def head(self, maps: torch.Tensor) -> torch.Tensor:
-        """``(N, filters, h, w)`` conv maps -> ``(N, feature_dim)``: flatten, Linear, LayerNorm, tanh.
-
-        The Linear sees the maps in (C, h, w) order. channels_last maps are flattened in their
-        memory order (h, w, C), a view, and the Linear's weight columns are permuted to match:
-        the same products and sums without copying the activations (weight: ~2M values;
-        activations: N x 39,200)."""
-        weight = self.fc.weight
-        if maps.is_contiguous(memory_format=torch.channels_last) and not maps.is_contiguous():
-            n, c, h, w = maps.shape
-            dev = maps.device.type
-            if torch.is_autocast_enabled(dev):  # cast before the permute: one weight copy, not two
-                weight = weight.to(torch.get_autocast_dtype(dev))
-            weight = weight.view(-1, c, h, w).permute(0, 2, 3, 1).reshape(weight.shape[0], -1)
-            flat = maps.permute(0, 2, 3, 1).reshape(n, -1)
-        else:
-            flat = maps.flatten(1)
-        return torch.tanh(self.ln(F.linear(flat, weight, self.fc.bias)))
+        """``(N, filters, h, w)`` conv maps -> ``(N, feature_dim)``: flatten, Linear, LayerNorm, tanh
+        (:func:`project`)."""
+        return project(maps, self.fc, self.ln)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.head(self.conv_maps(obs))
+
+
+def project(maps: torch.Tensor, fc: nn.Linear, ln: nn.LayerNorm) -> torch.Tensor:
+    """``tanh(ln(fc(flatten(maps))))`` for ``(N, C, h, w)`` conv maps.
+
+    ``fc`` sees the maps in (C, h, w) order. channels_last maps are flattened in their memory
+    order (h, w, C), a view, and the weight columns are permuted to match: the same products and
+    sums without copying the activations (weight: ~2M values; activations: N x 39,200)."""
+    weight = fc.weight
+    if maps.is_contiguous(memory_format=torch.channels_last) and not maps.is_contiguous():
+        n, c, h, w = maps.shape
+        dev = maps.device.type
+        if torch.is_autocast_enabled(dev):  # cast before the permute: one weight copy, not two
+            weight = weight.to(torch.get_autocast_dtype(dev))
+        weight = weight.view(-1, c, h, w).permute(0, 2, 3, 1).reshape(weight.shape[0], -1)
+        flat = maps.permute(0, 2, 3, 1).reshape(n, -1)
+    else:
+        flat = maps.flatten(1)
+    return torch.tanh(ln(F.linear(flat, weight, fc.bias)))
+
+
+class Projection(nn.Module):
+    """``(N, C, h, w)`` conv maps -> ``(N, feature_dim)``: Linear, LayerNorm, tanh (the encoder's
+    head, as a module of its own: the actor's projection with ``actor_head="own"``)."""
+
+    def __init__(self, repr_dim: int, feature_dim: int):
+        super().__init__()
+        self.fc = nn.Linear(repr_dim, feature_dim)
+        self.ln = nn.LayerNorm(feature_dim)
+        self.apply(weight_init)
+
+    def forward(self, maps: torch.Tensor) -> torch.Tensor:
+        return project(maps, self.fc, self.ln)
 
 
 def _conv_relu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
@@ -137,18 +156,30 @@ class Actor(nn.Module):
 
     ``trunk``: MLP feature_dim -> 1024 -> 1024 -> 2|A|. ``forward(h) -> (mu, log_std)`` with
     ``log_std`` squashed into ``[log_std_min, log_std_max]`` by tanh (SAC-AE / DrQ convention).
+
+    With ``repr_dim`` the actor owns a :class:`Projection` (``head``) and reads the encoder's conv
+    maps ``(N, C, h, w)`` instead of its features: ``trunk(head(maps))`` (DrQ, SAC-AE and the
+    SAR authors' code give the actor its own Linear + LayerNorm on the shared convolutions).
     """
 
     def __init__(self, feature_dim: int, action_dim: int, hidden_dim: int = 1024,
-                 log_std_min: float = -5.0, log_std_max: float = 2.0):
+                 log_std_min: float = -5.0, log_std_max: float = 2.0, repr_dim: int | None = None):
         super().__init__()
         self.action_dim = action_dim
         self.log_std_min = log_std_min
         self.log_std_max = log_std_max
+        self.head = Projection(repr_dim, feature_dim) if repr_dim is not None else None
         self.trunk = mlp(feature_dim, hidden_dim, 2 * action_dim)
         self.apply(weight_init)
 
+    @property
+    def reads_maps(self) -> bool:
+        """True when the actor reads conv maps (it has its own projection)."""
+        return self.head is not None
+
     def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.head is not None:
+            h = self.head(h)
         mu, log_std = self.trunk(h).chunk(2, dim=-1)
         log_std = torch.tanh(log_std)
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (log_std + 1)

@@ -40,6 +40,9 @@ class UpdateContext:
         obs_aug: ``(B, C, H, W)`` uint8, the augmented observations that produced ``features``.
         step: the agent's update counter.
         discount: gamma.
+        policy_input: ``policy_input(obs)``: what ``actor`` reads from ``(N, C, H, W)`` uint8
+            observations (the encoder's features, or its conv maps when the actor has its own
+            projection); ``None`` means ``encoder``.
         share_passes: ``False`` on the agent's naive baseline path
             (``agent.share_encoder_passes=false``): an objective then does its work the plain way
             the authors' code does (every window slot encoded, the predictor on concatenated
@@ -56,6 +59,7 @@ class UpdateContext:
     step: int
     discount: float
     share_passes: bool = True
+    policy_input: Callable[[torch.Tensor], torch.Tensor] | None = None
 
 
 class Objective(nn.Module):

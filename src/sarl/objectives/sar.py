@@ -265,7 +265,8 @@ def recompute_actions(encoder: nn.Module, actor: nn.Module, seq_obs: torch.Tenso
     policy at its step; with ``deterministic`` the two are the same numbers.
 
     Args:
-        encoder: ``(N, C, H, W)`` uint8 -> ``(N, F)`` (the online encoder).
+        encoder: ``(N, C, H, W)`` uint8 -> what ``actor`` reads (the online encoder, or the
+            agent's ``policy_input`` when the actor has its own projection).
         actor: has ``sample(h, deterministic) -> (action, log_prob, mean)`` (:class:`sarl.nets.Actor`).
         seq_obs: ``(B, T, C, H, W)`` uint8, un-augmented stored observations.
         seq_index: ``(B, T)`` int64 buffer slots (equal slots = equal observations); ``None``
@@ -400,7 +401,7 @@ class SAR(Objective):
             raise ValueError(f"ctx.features has {z.shape[0]} rows for a batch of {batch.seq_obs.shape[0]}")
 
         # Paper eq 5 / authors' code: current policy on the stored, un-augmented observations.
-        actions = recompute_actions(ctx.encoder, ctx.actor, batch.seq_obs,
+        actions = recompute_actions(ctx.policy_input or ctx.encoder, ctx.actor, batch.seq_obs,
                                     batch.seq_index if ctx.share_passes else None,
                                     deterministic=(o.action_mode == "mean"))
         rewards = batch.seq_reward.float()
