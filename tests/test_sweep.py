@@ -11,78 +11,70 @@ from __future__ import annotations
 import argparse
 import csv
 import fcntl
-import json
 import os
 from pathlib import Path
 
 import pytest
 
 from sarl import sweep
-from sarl.config import to_dict
+from sarl.checkpoint import CheckpointStore
 from sarl.report import cli as report_cli
 
 EVAL_EVERY = 1000
 
 
-def _atomic_json(path: Path, obj: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj))
-    os.replace(tmp, path)
+def inject_failures(runs: Path, task: str, method: str, first: int) -> None:
+    """Make the first ``first`` calls of each (task, method) run raise after their first
+    evaluation and checkpoint (counted per seed in ``.fails-seed<N>`` beside the runs)."""
+    d = runs / task / method
+    d.mkdir(parents=True, exist_ok=True)
+    (d / ".fail-first").write_text(str(first))
 
 
 def fake_train(cfg, run_dir, resume: bool = False) -> dict:
-    """A real, tiny training function with ``sarl.train.train``'s signature and contract.
+    """A real, tiny training function with ``sarl.train.train``'s signature and contract, on the
+    real run directory (:class:`sarl.rundir.RunDir`) and checkpoint store.
 
     Evaluates every 1000 frames (return = 10 * seed + frame / 1000 on both background sets) and
-    checkpoints the frame reached into checkpoints/latest.pt. ``method_options.fail_first = N``
-    makes the first N calls of a run raise after the first evaluation and checkpoint (the count
-    is kept in a file beside the run). Every call is logged to ``<run_dir>/../calls.log``.
+    checkpoints the frame reached. :func:`inject_failures` makes calls raise after the first
+    evaluation and checkpoint; a ``.die-early`` file beside the runs makes a call fail before the
+    run directory is a run (a stray file in it). Every call is logged to
+    ``<run_dir>/../calls.log``.
     """
+    from sarl.checkpoint import CheckpointStore
+    from sarl.logger import CSVLog
+    from sarl.rundir import RunDir
+
     run_dir = Path(run_dir)
-    if run_dir.exists() and any(run_dir.iterdir()) and not resume:
-        raise FileExistsError(f"run directory {run_dir} already exists and is not empty")
-    if resume and not (run_dir / "config.json").is_file():
-        raise FileNotFoundError(f"{run_dir} is not a run directory")
-    if cfg.method_options.get("die_early"):  # fails before writing config.json, leaving a stray file
+    rd = RunDir(run_dir)
+    if (run_dir.parent / ".die-early").exists():  # fails before writing config.json
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "core").write_text("x")
         raise OSError("died early")
-    (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-    ckpt = run_dir / "checkpoints" / "latest.pt"
-    start = int(ckpt.read_text()) if resume and ckpt.exists() else 0
+    rd.prepare(cfg, resume)
+    store = CheckpointStore(rd.checkpoints)
+    start = store.latest_state()["counters"]["frame"] if resume and store.has_checkpoint() else 0
     with open(run_dir.parent / "calls.log", "a") as f:
         f.write(f"seed={cfg.seed} resume={resume} start={start} pid={os.getpid()}\n")
-    _atomic_json(run_dir / "config.json", to_dict(cfg))
-    _atomic_json(run_dir / "status.json", {"state": "running", "frame": start, "step": 0, "message": ""})
-    eval_csv = run_dir / "eval.csv"
-    if not eval_csv.exists() or start == 0:
-        eval_csv.write_text("frame,step,background,episode,return,length\n")
-    else:  # drop rows after the checkpoint, like sarl.train
-        rows = list(csv.DictReader(open(eval_csv)))
-        keep = [r for r in rows if int(r["frame"]) <= start]
-        with open(eval_csv, "w", newline="") as f:
-            w = csv.DictWriter(f, ["frame", "step", "background", "episode", "return", "length"])
-            w.writeheader()
-            w.writerows(keep)
+    rd.write_config(cfg)
     ar = cfg.env.resolved_action_repeat
     total = (cfg.frames // ar) * ar
+    rd.write_status("running", start, start // ar, total)
+    log = CSVLog(rd.eval_csv)
+    log.truncate_after(start // ar)  # drop rows after the checkpoint, like sarl.train
+    plan = run_dir.parent / ".fail-first"
     fails = run_dir.parent / f".fails-seed{cfg.seed}"
     for frame in range(start + EVAL_EVERY, total + 1, EVAL_EVERY):
-        with open(eval_csv, "a") as f:
-            for bg in ("train", "unseen"):
-                f.write(f"{frame},{frame // ar},{bg},0,{10 * cfg.seed + frame / 1000},{1000 // ar}\n")
-        ckpt.write_text(str(frame))
+        for bg in ("train", "unseen"):
+            log.write({"frame": frame, "step": frame // ar, "background": bg, "episode": 0,
+                       "return": 10 * cfg.seed + frame / 1000, "length": 1000 // ar})
+        store.save({"counters": {"frame": frame}}, frame // ar)
         failed = int(fails.read_text()) if fails.exists() else 0
-        if failed < int(cfg.method_options.get("fail_first", 0)):
+        if plan.exists() and failed < int(plan.read_text()):
             fails.write_text(str(failed + 1))
-            _atomic_json(
-                run_dir / "status.json",
-                {"state": "failed", "frame": frame, "step": 0, "message": "RuntimeError: boom"},
-            )
+            rd.write_status("failed", frame, frame // ar, total, "RuntimeError: boom")
             raise RuntimeError("boom")
-    _atomic_json(
-        run_dir / "status.json", {"state": "finished", "frame": total, "step": total // ar, "message": ""}
-    )
+    rd.write_status("finished", total, total // ar, total)
     return {"frames": total}
 
 
@@ -124,8 +116,9 @@ def test_plan_runs_and_seed_parsing(tmp_path: Path):
     )[0]
     assert s.cfg.progress is True and s.cfg.num_threads == 1 and s.cfg.frames == 500_000
     # METHOD:key=value applies to that method only
-    s1, s2 = sweep.plan_runs(["sar", "drq"], ["cheetah-run"], [1], tmp_path, sets=["sar:method_options.k=2"])
-    assert s1.cfg.method_options == {"k": 2} and s2.cfg.method_options == {}
+    s1, s2 = sweep.plan_runs(["sar", "drq"], ["cheetah-run"], [1], tmp_path,
+                             sets=["sar:method_options.num_theta=16"])
+    assert s1.cfg.method_options == {"num_theta": 16} and s2.cfg.method_options == {}
     with pytest.raises(ValueError, match="unknown field"):
         sweep.plan_runs(["sar"], ["cheetah-run"], [1], tmp_path, sets=["agent.nope=1"])
     with pytest.raises(ValueError, match="duplicate seeds"):
@@ -167,10 +160,13 @@ def test_local_pool_runs_then_skips_then_resumes(tmp_path: Path):
     assert {(o.action, o.state) for o in out} == {("skip", "skipped")}
     assert len(calls(runs, "cartpole-swingup", "sar")) == 2
 
-    # interrupt one run: killed at frame 3000 after a checkpoint at 2000 -> resumed from 2000
+    # interrupt one run: killed at frame 2500 after a checkpoint at 2000 -> resumed from 2000
+    from sarl.rundir import RunDir
+
     d = runs / "cartpole-swingup" / "drq" / "seed1"
-    _atomic_json(d / "status.json", {"state": "running", "frame": 2500, "step": 0, "message": ""})
-    (d / "checkpoints" / "latest.pt").write_text("2000")
+    RunDir(d).write_status("running", 2500, 312, 3000)
+    newest = CheckpointStore(d / "checkpoints").checkpoints()[0]
+    (newest / "state.pt").write_bytes(b"damaged")  # the 3000 checkpoint is unusable: falls back to 2000
     # a finished run asked for more frames is extended
     out = sweep.run_sweep(["drq"], ["cartpole-swingup"], [1, 2], **{**kw, "frames": 4000})
     assert [(o.action, o.state, o.frame) for o in out] == [
@@ -190,27 +186,26 @@ def test_local_pool_runs_then_skips_then_resumes(tmp_path: Path):
 def test_retries_resume_and_failures_are_reported(tmp_path: Path, capsys):
     runs = tmp_path / "runs"
     kw = dict(runs_dir=runs, frames=3000, workers=1, train_fn=fake_train, progress=False)
-    out = sweep.run_sweep(
-        ["sar"], ["cheetah-run"], [1], sets=["method_options.fail_first=1"], max_failures=1, **kw
-    )
+    inject_failures(runs, "cheetah-run", "sar", 1)
+    out = sweep.run_sweep(["sar"], ["cheetah-run"], [1], max_failures=1, **kw)
     assert [(o.action, o.state, o.attempts) for o in out] == [("new", "finished", 2)]
     assert calls(runs, "cheetah-run", "sar") == [
         "seed=1 resume=False start=0",
         "seed=1 resume=True start=1000",
     ]
 
-    out = sweep.run_sweep(["sar"], ["cheetah-run"], [2], sets=["method_options.fail_first=1"], **kw)
+    out = sweep.run_sweep(["sar"], ["cheetah-run"], [2], **kw)
     assert [(o.state, o.frame, o.message) for o in out] == [("failed", 1000, "RuntimeError: boom")]
     table = sweep.format_outcomes(out)
     assert "failed" in table and "1 runs: 1 failed" in table
     # a failure that leaves a directory the sweep cannot resume is not retried
-    out = sweep.run_sweep(
-        ["sar"], ["cheetah-run"], [3], sets=["method_options.die_early=1"], max_failures=2, **kw
-    )
+    (runs / "cheetah-run" / "sar" / ".die-early").write_text("")
+    out = sweep.run_sweep(["sar"], ["cheetah-run"], [3], max_failures=2, **kw)
     assert [(o.state, o.attempts) for o in out] == [("failed", 1)]
     assert out[0].message.startswith("OSError: died early; not retried: blocked")
+    (runs / "cheetah-run" / "sar" / ".die-early").unlink()
     # the next sweep resumes the failed run from its checkpoint
-    out = sweep.run_sweep(["sar"], ["cheetah-run"], [2], sets=["method_options.fail_first=1"], **kw)
+    out = sweep.run_sweep(["sar"], ["cheetah-run"], [2], **kw)
     assert [(o.action, o.state, o.frame) for o in out] == [("resume", "finished", 3000)]
 
 
@@ -219,7 +214,7 @@ def test_conflict_blocked_and_busy_runs_are_left_alone(tmp_path: Path):
     kw = dict(runs_dir=runs, frames=2000, workers=1, train_fn=fake_train, progress=False)
     sweep.run_sweep(["sar"], ["cheetah-run"], [1], sets=["agent.batch_size=128"], **kw)
     out = sweep.run_sweep(["sar"], ["cheetah-run"], [1], **kw)  # batch size differs from the stored run
-    assert out[0].state == "conflict" and "agent.batch_size: stored 128, asked 256" in out[0].message
+    assert out[0].state == "conflict" and "agent.batch_size: 128 -> 256" in out[0].message
     (runs / "cheetah-run" / "sar" / "seed2").mkdir(parents=True)
     (runs / "cheetah-run" / "sar" / "seed2" / "notes.txt").write_text("mine")
     spec = sweep.plan_runs(["sar"], ["cheetah-run"], [2, 3], runs, frames=2000)
@@ -298,7 +293,7 @@ def test_sweep_with_real_train(tmp_path: Path):
     for o in out:
         d = Path(o.spec.run_dir)
         assert (d / "config.json").is_file() and (d / "eval.csv").is_file()
-        assert (d / "checkpoints" / "latest.pt").is_file()
+        assert CheckpointStore(d / "checkpoints").newest_step() == 75
     again = sweep.run_sweep(["drq", "sar"], ["cartpole-swingup"], [1], **kw)
     assert [o.state for o in again] == ["skipped", "skipped"]
     # the real run directories feed the report: one evaluation at frame 600 on both background sets
@@ -313,3 +308,45 @@ def test_sweep_with_real_train(tmp_path: Path):
     report_cli.add_arguments(p)
     assert report_cli.run(p.parse_args([str(runs), "--bootstrap-reps", "20"])) == 0
     assert "| cartpole-swingup | sar | 1 | finished 1 |" in (runs / "report" / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_a_preempted_sweep_checkpoints_its_runs_and_the_next_sweep_resumes_them(tmp_path: Path):
+    """SIGTERM to ``sarl sweep`` (a cluster's preemption) reaches every running run: each writes a
+    checkpoint and stops (``interrupted``); the sweep exits 75; the same command resumes them."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from conftest import load_replay
+
+    runs = tmp_path / "runs"
+    cmd = [sys.executable, "-m", "sarl.cli", "sweep", "--methods", "drq", "--tasks", "cartpole-swingup",
+           "--seeds", "1", "2", "--frames", str(8 * 400), "--workers", "2", "--runs-dir", str(runs),
+           "--no-progress", "--set", "agent.hidden_dim=32", "--set", "agent.num_filters=8",
+           "--set", "agent.batch_size=16", "--set", "seed_steps=100", "--set", "eval_episodes=1",
+           "--set", "eval_every_frames=100000", "--set", "save_video=false", "--set", "num_threads=1"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    dirs = [runs / "cartpole-swingup" / "drq" / f"seed{s}" for s in (1, 2)]
+    deadline = time.time() + 300
+    while not all((d / "train.csv").exists() for d in dirs):  # both runs past their first episode
+        assert proc.poll() is None and time.time() < deadline, proc.communicate()
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=180)
+    assert proc.returncode == 75, (out, err)
+    assert "2 interrupted" in out and "run the same command again" in err
+    from sarl.rundir import RunDir
+
+    for d in dirs:
+        status = RunDir(d).read_status()
+        assert status.state == "interrupted" and 125 <= status.step < 400
+        assert CheckpointStore(d / "checkpoints").newest_step() == status.step
+    again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert again.stdout.count("resume") == 2 and "2 finished" in again.stdout
+    for d in dirs:
+        assert RunDir(d).read_status().state == "finished"
+        assert load_replay(d).num_transitions_added == 400

@@ -17,7 +17,7 @@ pytestmark = pytest.mark.ray
 
 def test_ray_engine_runs_retries_and_skips(tmp_path: Path, monkeypatch):
     pytest.importorskip("ray")
-    from test_sweep import calls, fake_train
+    from test_sweep import calls, fake_train, inject_failures
 
     # Ray workers import the train function by module name: let them find tests/ (the local Ray
     # instance started by run_sweep inherits this environment).
@@ -26,13 +26,13 @@ def test_ray_engine_runs_retries_and_skips(tmp_path: Path, monkeypatch):
         "PYTHONPATH", os.pathsep.join(p for p in (tests_dir, os.environ.get("PYTHONPATH")) if p)
     )
     runs = tmp_path / "runs"
-    # drq runs fail once after their first checkpoint (fail_first=1; the count is kept per seed in
+    # drq runs fail once after their first checkpoint (inject_failures; the count is kept per seed in
     # .fails-seed<N>). Seed 1 is finished before the sweep (skipped, no trial started); seed 2
     # fails once, Tune retries it and the retry resumes; seed 3's count starts at -1 so it fails
     # twice: with max_failures=1 it ends failed and the sweep reports it instead of raising.
-    sets = ["method_options.fail_first=1"]
+    sets: list[str] = []
+    inject_failures(runs, "cartpole-swingup", "drq", 1)
     drq = runs / "cartpole-swingup" / "drq"
-    drq.mkdir(parents=True)
     (drq / ".fails-seed1").write_text("1")
     (drq / ".fails-seed3").write_text("-1")
     done = sweep.plan_runs(["drq"], ["cartpole-swingup"], [1], runs, frames=2000, sets=sets)[0]

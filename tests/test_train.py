@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import os
@@ -15,9 +14,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from conftest import latest_payload, load_replay, read_csv, records
 from sarl.cli import main as cli_main
 from sarl.config import AgentConfig, EnvConfig, TrainConfig
-from sarl.replay import ReplayBuffer
 from sarl.train import load_agent, train
 
 pytestmark = pytest.mark.slow
@@ -32,11 +31,6 @@ def tiny_cfg(**kw) -> TrainConfig:
                 checkpoint_every_frames=1000, progress=False, num_threads=1)
     base.update(kw)
     return TrainConfig(**base)
-
-
-def read_csv(path: Path) -> list[dict[str, str]]:
-    with path.open() as f:
-        return list(csv.DictReader(f))
 
 
 def test_training_run_writes_a_complete_run_directory(tmp_path):
@@ -65,10 +59,11 @@ def test_training_run_writes_a_complete_run_directory(tmp_path):
     assert all(int(r["frame"]) == 1040 and int(r["length"]) == 125 for r in ev)
     assert (run / "videos" / "eval_train_1040.mp4").stat().st_size > 0
     assert (run / "videos" / "eval_unseen_1040.mp4").stat().st_size > 0
-    ck = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)
-    assert ck["counters"]["step"] == 130
-    buf = ReplayBuffer(100_000, (9, 84, 84), 1, 3)
-    buf.load(run / "checkpoints" / "replay.safetensors")
+    ckpts = sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.startswith("ckpt-"))
+    assert ckpts == ["ckpt-000000125", "ckpt-000000130"]  # the newest and the fallback
+    torch.load(run / "checkpoints" / "ckpt-000000130" / "state.pt", weights_only=True)  # no pickle
+    assert latest_payload(run)["counters"]["step"] == 130
+    buf = load_replay(run)
     assert buf.num_transitions_added == 130
     agent, _ = load_agent(run)
     assert agent.num_updates == 30
@@ -119,53 +114,114 @@ def _cli(args: list[str]) -> list[str]:
     return [sys.executable, "-m", "sarl.cli", *args]
 
 
-def test_sigkill_then_resume_loses_and_duplicates_nothing(tmp_path):
-    run = tmp_path / "run"
-    total_steps = 400  # 3 full episodes + 25 steps
-    args = ["train", "--task", TASK, "--method", "drq", "--seed", "5", "--run-dir", str(run),
-            "--frames", str(8 * total_steps), "--no-progress",
-            "--set", "agent.hidden_dim=32", "--set", "agent.num_filters=8", "--set", "agent.batch_size=16",
-            "--set", "seed_steps=100", "--set", "eval_every_frames=100000", "--set", "eval_episodes=1",
-            "--set", "checkpoint_every_frames=1000", "--set", "num_threads=1", "--set", "save_video=false"]
+KILL_ARGS = ["--task", TASK, "--method", "drq", "--seed", "5", "--no-progress",
+             "--set", "agent.hidden_dim=32", "--set", "agent.num_filters=8", "--set", "agent.batch_size=16",
+             "--set", "seed_steps=100", "--set", "eval_every_frames=2000", "--set", "eval_episodes=1",
+             "--set", "checkpoint_every_frames=1000", "--set", "num_threads=1", "--set", "save_video=false"]
+KILL_STEPS = 640  # 5 full episodes + 15 steps; a checkpoint at every episode end (1000 frames)
+
+
+def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path):
+    """Fault injection: SIGKILL a real run 12 times at random moments, half of them while a
+    checkpoint is being written, resume each time; the records equal those of a run never killed
+    (fp32, one thread: the same numbers), none duplicated or missing, and no kill loses more than
+    the work since the last checkpoint."""
+    import random
+
+    ref = tmp_path / "unkilled"
+    frames = ["--frames", str(8 * KILL_STEPS)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(_cli(args), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    ck = run / "checkpoints" / "latest.pt"
-    deadline = time.time() + 240
-    # Kill once the second checkpoint (end of episode 2, step 250) exists and the run has moved on.
-    while time.time() < deadline:
-        if ck.exists() and (run / "train.csv").exists() and len(read_csv(run / "train.csv")) >= 2:
-            c = torch.load(ck, weights_only=True)["counters"]["step"]
-            if c >= 250:
-                time.sleep(1.0)
-                break
+    subprocess.run(_cli(["train", *KILL_ARGS, *frames, "--run-dir", str(ref)]), env=env, check=True,
+                   capture_output=True, timeout=600)
+    run = tmp_path / "killed"
+    rng = random.Random(0)
+    kills = during_write = 0
+    while True:
+        # Killed before its config.json existed, the run directory is still empty: start it again.
+        new = not (run / "config.json").exists()
+        cmd = ["train", *KILL_ARGS, *frames, "--run-dir", str(run)] if new else \
+            ["train", "--resume", "--run-dir", str(run), "--no-progress"]
+        before = _checkpoint_step(run)
+        started = time.time()
+        proc = subprocess.Popen(_cli(cmd), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        delay = rng.uniform(0.0, 4.0)
+        at_write = kills % 2 == 1 and before is not None  # (a fallback checkpoint exists)
+        if kills < 12 and _wait_to_kill(proc, run, started, at_write=at_write, delay=delay):
+            writing = _checkpoint_being_written(run)
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+            kills += 1
+            during_write += writing
+            after = _checkpoint_step(run)
+            assert after is None or before is None or after >= before  # never went back
+            continue
+        assert proc.wait(timeout=600) == 0, proc.stderr.read().decode()
+        break
+    assert kills == 12 and during_write >= 3, (kills, during_write)
+    assert json.loads((run / "status.json").read_text())["state"] == "finished"
+    got, want = records(run), records(ref)
+    assert [r["step"] for r in got["train.csv"]] == ["125", "250", "375", "500", "625"]
+    assert got == want  # same episodes, returns, update metrics and evaluations, bit for bit
+    buf = load_replay(run)
+    assert buf.num_transitions_added == KILL_STEPS and len(buf) == KILL_STEPS
+    for k, v in latest_payload(ref)["agent"]["model"].items():
+        assert torch.equal(v, latest_payload(run)["agent"]["model"][k]), k
+
+
+def _checkpoint_being_written(run: Path) -> bool:
+    ck = run / "checkpoints"
+    return ck.exists() and (any(ck.glob("ckpt-*.tmp")) or any(ck.glob("replay/.chunk-*.tmp")))
+
+
+def _wait_to_kill(proc, run: Path, started: float, at_write: bool, delay: float) -> bool:
+    """Wait until the (re)started run is training (status.json rewritten), then ``delay`` seconds,
+    or, with ``at_write``, until a checkpoint write is under way. False if the run ended first."""
+    status = run / "status.json"
+    while not (status.exists() and status.stat().st_mtime >= started):
         if proc.poll() is not None:
-            pytest.fail(f"training ended before it could be killed: {proc.stderr.read().decode()}")
+            return False
+        time.sleep(0.05)
+    until = time.time() + (60.0 if at_write else delay)
+    while time.time() < until:
+        if proc.poll() is not None:
+            return False
+        if at_write and _checkpoint_being_written(run):
+            return True
+        time.sleep(0.002 if at_write else 0.05)
+    return proc.poll() is None
+
+
+def _checkpoint_step(run: Path) -> int | None:
+    from sarl.checkpoint import CheckpointStore
+
+    return CheckpointStore(run / "checkpoints").newest_step() if (run / "checkpoints").exists() else None
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_and_sigint_checkpoint_and_exit_interrupted(tmp_path, sig):
+    run = tmp_path / "run"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(_cli(["train", *KILL_ARGS, "--frames", str(8 * 400), "--run-dir", str(run)]),
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 240
+    while time.time() < deadline and not (run / "train.csv").exists():  # mid-run: past episode 0
+        assert proc.poll() is None, proc.stderr.read().decode()
         time.sleep(0.2)
-    else:
-        proc.kill()
-        pytest.fail("no checkpoint appeared in time")
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert json.loads((run / "status.json").read_text())["state"] == "running"  # killed, not finished
-    # Resume through the CLI.
+    proc.send_signal(sig)
+    assert proc.wait(timeout=120) == 75  # EXIT_INTERRUPTED
+    assert "interrupted by" in proc.stderr.read().decode()
+    status = json.loads((run / "status.json").read_text())
+    assert status["state"] == "interrupted" and "--resume" in status["message"]
+    step = latest_payload(run)["counters"]["step"]
+    assert step == status["step"] and step >= 125  # a checkpoint where the run stood
     rc = subprocess.run(_cli(["train", "--resume", "--run-dir", str(run), "--no-progress"]), env=env,
-                        capture_output=True, text=True, timeout=400)
+                        capture_output=True, text=True, timeout=600)
     assert rc.returncode == 0, rc.stderr
     status = json.loads((run / "status.json").read_text())
-    assert status["state"] == "finished" and status["step"] == total_steps
-    buf = ReplayBuffer(100_000, (9, 84, 84), 1, 3)
-    buf.load(run / "checkpoints" / "replay.safetensors")
-    # Exactly one transition per agent step: none lost, none duplicated.
-    assert buf.num_transitions_added == total_steps
-    assert len(buf) == total_steps
-    episodes = [int(r["episode"]) for r in read_csv(run / "train.csv")]
-    assert episodes == [0, 1, 2]
-    steps = [int(r["step"]) for r in read_csv(run / "train.csv")]
-    assert steps == [125, 250, 375]
-    ev = read_csv(run / "eval.csv")
-    assert len(ev) == 2 and {r["background"] for r in ev} == {"train", "unseen"}
-    meta = json.loads((run / "meta.json").read_text())
-    assert len(meta["resumed"]) == 1
+    assert status["state"] == "finished" and status["step"] == 400
+    assert load_replay(run).num_transitions_added == 400  # one transition per agent step
+    eps = [int(r["episode"]) for r in read_csv(run / "train.csv")]
+    assert eps == list(range(len(eps)))  # no episode twice
 
 
 def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_checkpoint(tmp_path, capsys):
@@ -180,8 +236,7 @@ def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_checkpoint(tmp_p
     assert "non-finite loss" in err
     status = json.loads((run / "status.json").read_text())
     assert status["state"] == "failed" and "last good checkpoint kept" in status["message"]
-    ck = torch.load(run / "checkpoints" / "latest.pt", weights_only=True)
-    assert ck["counters"]["step"] == 125  # the checkpoint written before updates started
+    assert latest_payload(run)["counters"]["step"] == 125  # the checkpoint written before updates started
     agent, _ = load_agent(run)
     assert all(torch.isfinite(p).all() for p in agent.parameters())
 
@@ -200,6 +255,34 @@ def test_bad_input_gives_clear_errors(tmp_path, capsys):
     assert "config.json is missing" in capsys.readouterr().err
     assert cli_main(["train", "--set", "agent.batchsize=3", "--run-dir", str(tmp_path / "c")]) == 2
     assert "batchsize" in capsys.readouterr().err
+    # Types and ranges are checked before anything is written.
+    for bad, said in (("agent.batch_size=abc", "agent.batch_size='abc' must be an integer"),
+                      ("agent.batch_size=-5", "agent.batch_size=-5 is out of range: valid values lie in "
+                                              "[1, inf]"),
+                      ("agent.discount=1.5", "agent.discount=1.5 is out of range"),
+                      ("agent.precision=fp16", "agent.precision='fp16' is not valid; valid: "
+                                               "['fp32', 'bf16']"),
+                      ("save_video=1", "save_video=1 must be a boolean"),
+                      ("method_options.num_theta=0", "method_options.num_theta=0 is out of range"),
+                      ("method_options.variant=ref", "method_options.variant='ref' is not valid")):
+        assert cli_main(["train", "--set", bad, "--run-dir", str(tmp_path / "d")]) == 2
+        assert said in capsys.readouterr().err, bad
+        assert not (tmp_path / "d").exists()
+
+
+def test_resume_flags_that_change_the_experiment_are_refused(tmp_path, capsys):
+    run = tmp_path / "run"
+    train(tiny_cfg(frames=8 * 101, eval_every_frames=10**9), run)
+    for flags, said in ((["--method", "sar"], "the run trains 'drq'"),
+                        (["--seed", "9"], "seed: 3 -> 9"),
+                        (["--fast"], "agent.precision: 'fp32' -> 'bf16'"),
+                        (["--backgrounds", "none"], "env.backgrounds: 'builtin' -> 'none'"),
+                        (["--set", "agent.lr=0.001"], "agent.lr: 0.0005 -> 0.001")):
+        assert cli_main(["train", "--resume", "--run-dir", str(run), *flags]) == 2
+        assert said in capsys.readouterr().err, flags
+    # Resumable fields may change (here: more frames, another eval cadence).
+    assert cli_main(["train", "--resume", "--run-dir", str(run), "--frames", str(8 * 105), "--no-progress",
+                     "--set", "eval_episodes=1"]) == 0
 
 
 def test_eval_command_on_a_corrupt_checkpoint(tmp_path, capsys):
@@ -208,22 +291,21 @@ def test_eval_command_on_a_corrupt_checkpoint(tmp_path, capsys):
     assert cli_main(["eval", str(run), "--episodes", "1"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["backgrounds"] == "unseen" and len(list((run / "evals").glob("*.json"))) == 1
-    (run / "checkpoints" / "latest.pt").write_bytes(b"truncated")
+    (ckpt,) = [p for p in (run / "checkpoints").iterdir() if p.name.startswith("ckpt-")]
+    (ckpt / "state.pt").write_bytes(b"truncated")
     assert cli_main(["eval", str(run)]) == 2
-    assert "corrupt" in capsys.readouterr().err
+    assert "no usable checkpoint" in capsys.readouterr().err
 
 
 def test_overlapped_env_stepping_gives_the_same_run(tmp_path):
     a, b = tmp_path / "off", tmp_path / "on"
     for run, mode in ((a, "off"), (b, "on")):
         train(tiny_cfg(frames=8 * 110, eval_every_frames=10**9, eval_episodes=0, overlap_env=mode), run)
-    ra, rb = (torch.load(r / "checkpoints" / "latest.pt", weights_only=True) for r in (a, b))
+    ra, rb = (latest_payload(r) for r in (a, b))
     for k, v in ra["agent"]["model"].items():
         assert torch.equal(v, rb["agent"]["model"][k]), k
-    from safetensors.numpy import load_file
-
-    fa, fb = (load_file(r / "checkpoints" / "replay.safetensors") for r in (a, b))
-    assert all((fa[k] == fb[k]).all() for k in fa)
+    fa, fb = (load_replay(r) for r in (a, b))
+    assert all((getattr(fa, k) == getattr(fb, k)).all() for k in ("frames", "actions", "rewards", "episode"))
 
 
 def test_driving_run_logs_the_table4_metrics_and_report_reads_them(tmp_path):

@@ -1,22 +1,54 @@
-"""Checkpoints: state_dicts + counters + RNG states, never a pickled agent.
+"""Checkpoints: state_dicts + counters + RNG states, never a pickled agent; the replay buffer
+written incrementally; the previous checkpoint kept until the next one is complete.
 
-``checkpoints/latest.pt`` loads with ``torch.load(path, weights_only=True)``; the replay buffer
-sits beside it as ``replay.safetensors``. Both are written to a temporary name and renamed, so a
-crash mid-write leaves the previous checkpoint intact.
+Layout of ``RUN_DIR/checkpoints/`` (:class:`CheckpointStore`)::
+
+    ckpt-000012500/            one complete checkpoint (named by agent step)
+      state.pt                 agent, optimizers, counters, RNG states, env streams
+      manifest.json            step, sha256 + size of state.pt and of every replay chunk it needs
+    ckpt-000010000/            the previous one, kept as the fallback
+    replay/
+      chunk-000000000000-000000010125.safetensors   replay slots [start, end) in write order
+
+A checkpoint writes only the replay slots stored since the last one (one chunk), so its cost
+does not grow with the run. It is written into ``ckpt-<step>.tmp/`` and renamed once complete;
+a crash at any moment leaves the previous checkpoints as they were. Loading verifies sizes and
+checksums of everything it reads: a damaged newest checkpoint is reported and the previous one
+is used (one interval of work lost, not the run). ``state.pt`` loads with
+``torch.load(weights_only=True)``; chunks are safetensors files (no pickle anywhere).
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
+import json
 import os
 import random
+import re
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
-CHECKPOINT_NAME = "latest.pt"
-REPLAY_NAME = "replay.safetensors"
-FORMAT_VERSION = 1
+from sarl.rundir import write_atomic, write_json
+
+FORMAT_VERSION = 2
+STATE_NAME = "state.pt"
+MANIFEST_NAME = "manifest.json"
+REPLAY_DIR = "replay"
+#: Checkpoints kept: the newest and the fallback.
+KEEP = 2
+
+_CKPT_RE = re.compile(r"^ckpt-(\d{9})$")
+_CHUNK_RE = re.compile(r"^chunk-(\d{12})-(\d{12})\.safetensors$")
+
+
+class CheckpointError(ValueError):
+    """No usable checkpoint: every candidate is missing or damaged (the message says how)."""
 
 
 def rng_state() -> dict[str, Any]:
@@ -52,17 +84,16 @@ def _python_state_from_list(s: list) -> tuple:
     return (version, tuple(internal), gauss)
 
 
+# ---------------------------------------------------------------------------------- one file
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> None:
     """Write ``payload`` (tensors, dicts, lists, numbers, strings) to ``path`` atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format_version": FORMAT_VERSION, **payload}, tmp)
-    os.replace(tmp, path)
+    buf = io.BytesIO()
+    torch.save({"format_version": FORMAT_VERSION, **payload}, buf)
+    write_atomic(path, buf.getvalue())
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Load a checkpoint with ``weights_only=True``; clear errors for missing or corrupt files."""
+    """Load a checkpoint file with ``weights_only=True``; clear errors for missing or corrupt files."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} does not exist")
@@ -75,3 +106,251 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"checkpoint {path} is not a sarl checkpoint of format {FORMAT_VERSION}")
     return state
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+# ---------------------------------------------------------------------------------- the store
+@dataclass(frozen=True)
+class Loaded:
+    """A checkpoint that loaded: its payload, its directory, and what was wrong with newer ones."""
+
+    payload: dict[str, Any]
+    path: Path
+    skipped: list[str]
+
+
+class CheckpointStore:
+    """The checkpoints of one run (``RUN_DIR/checkpoints``).
+
+    Args:
+        root: the checkpoints folder.
+        keep: complete checkpoints kept (the newest plus fallbacks; at least 1).
+    """
+
+    def __init__(self, root: str | os.PathLike, keep: int = KEEP):
+        if keep < 1:
+            raise ValueError(f"keep must be >= 1, got {keep}")
+        self.root = Path(root)
+        self.keep = keep
+
+    # -- what is there
+    def checkpoints(self) -> list[Path]:
+        """Complete checkpoint folders (renamed from ``.tmp``), newest first."""
+        if not self.root.is_dir():
+            return []
+        found = [p for p in self.root.iterdir() if p.is_dir() and _CKPT_RE.match(p.name)]
+        return sorted(found, key=lambda p: p.name, reverse=True)
+
+    def has_checkpoint(self) -> bool:
+        return bool(self.checkpoints())
+
+    def newest_step(self) -> int | None:
+        c = self.checkpoints()
+        return int(_CKPT_RE.match(c[0].name).group(1)) if c else None
+
+    @property
+    def replay_dir(self) -> Path:
+        return self.root / REPLAY_DIR
+
+    # -- writing
+    def save(self, payload: dict[str, Any], step: int, replay: Any | None = None) -> Path:
+        """Write a checkpoint at agent step ``step``: the replay slots added since the previous
+        checkpoint as one chunk, then ``state.pt`` and the manifest in a temp folder renamed when
+        complete, then prune to :attr:`keep` checkpoints and the chunks they need.
+
+        ``replay`` is a :class:`sarl.replay.ReplayBuffer` (or None: no replay saved)."""
+        from safetensors.numpy import save_file
+
+        self.root.mkdir(parents=True, exist_ok=True)
+        self._remove_temps()
+        final = self.root / f"ckpt-{step:09d}"
+        if final.exists():  # already saved at this step (e.g. the budget ended at a checkpoint)
+            return final
+        chunks: list[dict[str, Any]] = []
+        replay_state = None
+        if replay is not None:
+            replay_state = replay.counters_state()
+            end = replay.slots_written
+            start = max(0, end - replay.capacity)
+            prev = self._newest_manifest()
+            have = [c for c in (prev or {}).get("chunks", []) if c["end"] > start]
+            if not all((self.replay_dir / c["name"]).is_file()
+                       and (self.replay_dir / c["name"]).stat().st_size == c["bytes"] for c in have):
+                have = []  # an inherited chunk is gone or cut short: write the whole buffer again
+            done = max((c["end"] for c in have), default=start)
+            if done < end:
+                self.replay_dir.mkdir(exist_ok=True)
+                name = f"chunk-{done:012d}-{end:012d}.safetensors"
+                path = self.replay_dir / name
+                fd_tmp = self.replay_dir / f".{name}.tmp"
+                try:
+                    save_file(replay.export_slots(done, end), str(fd_tmp))
+                    with fd_tmp.open("rb+") as f:
+                        os.fsync(f.fileno())
+                    os.replace(fd_tmp, path)
+                except BaseException:
+                    fd_tmp.unlink(missing_ok=True)
+                    raise
+                have.append({"name": name, "start": done, "end": end, "bytes": path.stat().st_size,
+                             "sha256": _sha256(path)})
+            chunks = have
+        tmp = self.root / f"ckpt-{step:09d}.tmp"
+        try:
+            tmp.mkdir()
+            save_checkpoint(tmp / STATE_NAME, {**payload, "replay_state": replay_state})
+            manifest = {"format_version": FORMAT_VERSION, "step": step,
+                        "state": {"bytes": (tmp / STATE_NAME).stat().st_size,
+                                  "sha256": _sha256(tmp / STATE_NAME)},
+                        "replay": replay_state is not None, "chunks": chunks}
+            write_json(tmp / MANIFEST_NAME, manifest)
+            _fsync_dir(tmp)
+            os.replace(tmp, final)
+            _fsync_dir(self.root)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        self._prune()
+        return final
+
+    def _newest_manifest(self) -> dict[str, Any] | None:
+        for c in self.checkpoints():
+            try:
+                return json.loads((c / MANIFEST_NAME).read_text())
+            except (OSError, ValueError):
+                continue
+        return None
+
+    def _remove_temps(self) -> None:
+        for p in self.root.glob("ckpt-*.tmp"):
+            shutil.rmtree(p, ignore_errors=True)
+        if self.replay_dir.is_dir():
+            for p in self.replay_dir.glob(".chunk-*.tmp"):
+                p.unlink(missing_ok=True)
+
+    def _prune(self) -> None:
+        kept = self.checkpoints()[: self.keep]
+        for old in self.checkpoints()[self.keep:]:
+            shutil.rmtree(old, ignore_errors=True)
+        needed: set[str] = set()
+        for c in kept:
+            try:
+                needed |= {ch["name"] for ch in json.loads((c / MANIFEST_NAME).read_text())["chunks"]}
+            except (OSError, ValueError, KeyError):
+                return  # a kept checkpoint is unreadable: delete no chunk
+        if self.replay_dir.is_dir():
+            for p in self.replay_dir.iterdir():
+                if _CHUNK_RE.match(p.name) and p.name not in needed:
+                    p.unlink(missing_ok=True)
+
+    # -- reading
+    def verify(self, ckpt: Path) -> dict[str, Any]:
+        """The manifest of ``ckpt`` after checking that ``state.pt`` and every chunk it lists exist
+        with the recorded size and sha256 (``ValueError`` saying what is wrong otherwise)."""
+        try:
+            manifest = json.loads((ckpt / MANIFEST_NAME).read_text())
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{ckpt / MANIFEST_NAME} is missing or corrupt ({e})") from e
+        if manifest.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"{ckpt} is not a checkpoint of format {FORMAT_VERSION}")
+        files = [(ckpt / STATE_NAME, manifest["state"])]
+        files += [(self.replay_dir / c["name"], c) for c in manifest["chunks"]]
+        for path, rec in files:
+            if not path.is_file():
+                raise ValueError(f"{path} is missing")
+            size = path.stat().st_size
+            if size != rec["bytes"]:
+                raise ValueError(f"{path} has {size} bytes, the manifest says {rec['bytes']} (cut short?)")
+            if _sha256(path) != rec["sha256"]:
+                raise ValueError(f"{path} does not match its checksum (damaged)")
+        return manifest
+
+    def load(self, map_location: str | torch.device = "cpu", replay: Any | None = None,
+             check: Callable[[dict[str, Any]], None] | None = None,
+             warn: Callable[[str], None] | None = None) -> Loaded:
+        """The newest checkpoint that verifies and loads, falling back to older ones.
+
+        Args:
+            map_location: where tensors go.
+            replay: a fresh :class:`sarl.replay.ReplayBuffer` to fill from the chunks (or None).
+            check: raises ``ValueError`` if a payload does not fit the run (e.g. shapes).
+            warn: called with a message for every checkpoint skipped as damaged.
+
+        Raises:
+            CheckpointError: none is usable (every reason is in the message).
+        """
+        reasons = []
+        for ckpt in self.checkpoints():
+            try:
+                manifest = self.verify(ckpt)
+                payload = load_checkpoint(ckpt / STATE_NAME, map_location=map_location)
+                if check is not None:
+                    check(payload)
+                if replay is not None:
+                    self._load_replay(manifest, payload, replay)
+            except (ValueError, KeyError, OSError) as e:
+                reason = f"{ckpt.name}: {e}"
+                reasons.append(reason)
+                if warn is not None:
+                    warn(f"checkpoint {ckpt} is damaged and was skipped: {e}")
+                continue
+            return Loaded(payload, ckpt, reasons)
+        where = "; ".join(reasons) if reasons else f"no checkpoint in {self.root}"
+        raise CheckpointError(f"no usable checkpoint in {self.root}: {where}")
+
+    def _load_replay(self, manifest: dict[str, Any], payload: dict[str, Any], replay: Any) -> None:
+        from safetensors import safe_open
+
+        state = payload.get("replay_state")
+        if state is None or not manifest.get("replay"):
+            raise ValueError("the checkpoint holds no replay buffer")
+        replay.load_counters_state(state)
+        end = int(state["slots_written"])
+        chunks = sorted(manifest["chunks"], key=lambda c: c["start"])
+        covered = max(0, end - replay.capacity)
+        for c in chunks:
+            if c["start"] > covered:
+                raise ValueError(f"replay chunks leave slots [{covered}, {c['start']}) missing")
+            covered = max(covered, c["end"])
+        if covered != end:
+            raise ValueError(f"replay chunks end at slot {covered}, the buffer holds {end}")
+        for c in chunks:
+            path = self.replay_dir / c["name"]
+            try:
+                with safe_open(str(path), framework="numpy") as f:
+                    arrays = {k: f.get_tensor(k) for k in f.keys()}
+            except Exception as e:  # safetensors raises its own error types
+                raise ValueError(f"replay chunk {path} is corrupt: {e}") from e
+            replay.import_slots(int(c["start"]), int(c["end"]), arrays, where=str(path))
+        if replay.num_transitions_added != int(state["transitions"]):
+            raise ValueError("replay counters do not match")
+
+    def latest_state(self, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+        """The newest usable checkpoint's payload, without the replay buffer (for evaluation and
+        analysis)."""
+        return self.load(map_location=map_location).payload
+
+    def bytes_on_disk(self) -> int:
+        """Total size of the checkpoints folder."""
+        return sum(p.stat().st_size for p in self.root.rglob("*") if p.is_file()) if self.root.exists() else 0
+
+
+def chunk_files(store: CheckpointStore) -> list[Path]:
+    """The replay chunk files of ``store``, in slot order."""
+    if not store.replay_dir.is_dir():
+        return []
+    return sorted(p for p in store.replay_dir.iterdir() if _CHUNK_RE.match(p.name))

@@ -231,11 +231,12 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 
 
 def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
-    """Inverse of :func:`to_dict` for :class:`TrainConfig`; unknown keys raise ``ValueError``."""
+    """Inverse of :func:`to_dict` for :class:`TrainConfig`, validated (:func:`validate`);
+    unknown keys and bad values raise ``ValueError``."""
     d = dict(d)
     env = _build(EnvConfig, d.pop("env", {}), "env")
     agent = _build(AgentConfig, d.pop("agent", {}), "agent")
-    return _build(TrainConfig, {**d, "env": env, "agent": agent}, "train")
+    return validate(_build(TrainConfig, {**d, "env": env, "agent": agent}, "train"))
 
 
 def _build(cls: type, values: dict[str, Any], where: str) -> Any:
@@ -249,7 +250,8 @@ def _build(cls: type, values: dict[str, Any], where: str) -> Any:
 
 
 def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
-    """Apply ``section.field=value`` overrides (values parsed as JSON, else kept as strings).
+    """Apply ``section.field=value`` overrides (values parsed as JSON, else kept as strings), and
+    validate the result (:func:`validate`: a bad type or range is an error naming the field).
 
     Examples: ``agent.batch_size=128``, ``env.backgrounds=davis``, ``frames=40000``,
     ``method_options.variant=reference``.
@@ -275,3 +277,160 @@ def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
             )
         node[parts[-1]] = value
     return train_config_from_dict(d)
+
+
+# --------------------------------------------------------------------------------------------
+# Validation: every field's type and range, checked before anything is written or run
+# --------------------------------------------------------------------------------------------
+
+#: Allowed ranges, by ``section.field`` (``(lo, hi, lo_open, hi_open)``; None = unbounded).
+#: Fields not listed only have their type checked.
+RANGES: dict[str, tuple[float | None, float | None, bool, bool]] = {
+    "env.image_size": (8, None, False, False),
+    "env.frame_stack": (1, None, False, False),
+    "env.action_repeat": (1, None, False, False),
+    "env.num_train_videos": (1, None, False, False),
+    "env.ground_alpha": (0.0, 1.0, False, False),
+    "env.video_frames_per_step": (0, None, False, False),
+    "env.camera_distraction": (0.0, 1.0, False, False),
+    "env.color_distraction": (0.0, 1.0, False, False),
+    "agent.feature_dim": (1, None, False, False),
+    "agent.num_filters": (1, None, False, False),
+    "agent.hidden_dim": (1, None, False, False),
+    "agent.lr": (0.0, None, True, False),
+    "agent.alpha_lr": (0.0, None, True, False),
+    "agent.alpha_beta1": (0.0, 1.0, False, True),
+    "agent.init_temperature": (0.0, None, True, False),
+    "agent.discount": (0.0, 1.0, False, False),
+    "agent.critic_tau": (0.0, 1.0, True, False),
+    "agent.encoder_tau": (0.0, 1.0, True, False),
+    "agent.actor_update_freq": (1, None, False, False),
+    "agent.critic_target_update_freq": (1, None, False, False),
+    "agent.batch_size": (1, None, False, False),
+    "agent.aug_pad": (0, None, False, False),
+    "agent.aug_k": (1, None, False, False),
+    "agent.aug_m": (1, None, False, False),
+    "agent.updates_per_step": (1, None, False, False),
+    "frames": (1, None, False, False),
+    "seed": (0, None, False, False),
+    "seed_steps": (0, None, False, False),
+    "eval_every_frames": (1, None, False, False),
+    "eval_episodes": (0, None, False, False),
+    "replay_capacity": (2, None, False, False),
+    "checkpoint_every_frames": (1, None, False, False),
+    "checkpoint_every_minutes": (0.0, None, False, False),
+    "num_threads": (1, None, False, False),
+    # method options (whichever methods have them)
+    "method_options.num_theta": (1, None, False, False),
+    "method_options.seq_len": (1, None, False, False),
+    "method_options.hidden_dim": (1, None, False, False),
+    "method_options.depth": (1, None, False, False),
+    "method_options.projection_dim": (1, None, False, False),
+    "method_options.num_heads": (1, None, False, False),
+    "method_options.top_k": (1, None, False, False),
+    "method_options.weight": (0.0, None, False, False),
+    "method_options.lr": (0.0, None, True, False),
+    "method_options.temperature": (0.0, None, True, False),
+    "method_options.theta_std": (0.0, None, True, False),
+    "method_options.reward_discount": (0.0, 1.0, False, False),
+    "method_options.updates_per_step": (1, None, False, False),
+}
+
+
+def check_value(where: str, value: Any, hint: Any) -> Any:
+    """``value`` checked against the type ``hint`` (int, float, bool, str, Literal, X | None,
+    dict): returns it (an int given for a float becomes a float) or raises ``ValueError`` naming
+    ``where``, the value and what is valid."""
+    import types
+    import typing
+
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(hint)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return check_value(where, value, a)
+            except ValueError as e:
+                errors.append(str(e))
+        raise ValueError(errors[0] if len(errors) == 1 else f"{where}={value!r}: " + "; or ".join(
+            e.split(": ", 1)[-1] for e in errors) + (" (or null)" if type(None) in args else ""))
+    if origin is typing.Literal:
+        choices = typing.get_args(hint)
+        if value not in choices or isinstance(value, bool) != any(isinstance(c, bool) for c in choices):
+            raise ValueError(f"{where}={value!r} is not valid; valid: {list(choices)}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{where}={value!r} must be a boolean (true or false)")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{where}={value!r} must be an integer")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{where}={value!r} must be a number")
+        if value != value or value in (float("inf"), float("-inf")):
+            raise ValueError(f"{where}={value!r} must be a finite number")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{where}={value!r} must be a string")
+        return value
+    if origin is dict or hint is dict:
+        if not isinstance(value, dict):
+            raise ValueError(f"{where}={value!r} must be a mapping of names to values")
+        return value
+    return value  # other annotations (nested configs) are checked where they are built
+
+
+def check_range(where: str, value: Any, bounds: tuple[float | None, float | None, bool, bool]) -> None:
+    """Raise ``ValueError`` unless ``value`` lies within ``bounds`` (see :data:`RANGES`)."""
+    if value is None:
+        return
+    lo, hi, lo_open, hi_open = bounds
+    bad = (lo is not None and (value <= lo if lo_open else value < lo)) or (
+        hi is not None and (value >= hi if hi_open else value > hi))
+    if bad:
+        left = "(" if lo_open else "["
+        right = ")" if hi_open else "]"
+        span = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
+        raise ValueError(f"{where}={value!r} is out of range: valid values lie in {span}")
+
+
+def check_fields(cls: type, values: dict[str, Any], section: str) -> dict[str, Any]:
+    """Type- and range-check ``values`` for the dataclass ``cls`` (fields of ``section``)."""
+    import typing
+
+    hints = typing.get_type_hints(cls)
+    out = dict(values)
+    for f in dataclasses.fields(cls):
+        if f.name not in values:
+            continue
+        where = f"{section}.{f.name}" if section else f.name
+        out[f.name] = check_value(where, values[f.name], hints[f.name])
+        if where in RANGES:
+            check_range(where, out[f.name], RANGES[where])
+    return out
+
+
+def validate(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` with every field checked (types, ranges, choices, the method and its options);
+    raises ``ValueError`` naming the field, the value given and what is valid."""
+    env = check_fields(EnvConfig, dataclasses.asdict(cfg.env), "env")
+    agent = check_fields(AgentConfig, dataclasses.asdict(cfg.agent), "agent")
+    top = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(TrainConfig)
+           if f.name not in ("env", "agent")}
+    top = check_fields(TrainConfig, top, "")
+    if agent["log_std_min"] >= agent["log_std_max"]:
+        raise ValueError(f"agent.log_std_min={agent['log_std_min']} must be below "
+                         f"agent.log_std_max={agent['log_std_max']}")
+    from sarl.objectives.base import check_method_options
+
+    check_method_options(top["method"], top["method_options"])
+    return TrainConfig(env=EnvConfig(**env), agent=AgentConfig(**agent), **top)

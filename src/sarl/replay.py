@@ -20,6 +20,7 @@ import os
 from collections.abc import Collection
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -307,6 +308,63 @@ class ReplayBuffer:
 
     # ------------------------------------------------------------------ persistence
     _ARRAYS = ("frames", "actions", "rewards", "not_done", "episode", "t", "has_next")
+
+    @property
+    def slots_written(self) -> int:
+        """Slots ever written (observations stored); slot ``g`` of this count lives at index
+        ``g % capacity``."""
+        return self._total_slots
+
+    def export_slots(self, start: int, end: int) -> dict[str, np.ndarray]:
+        """The arrays of the slots written ``start <= g < end`` (at most ``capacity`` of them), in
+        write order: what an incremental checkpoint stores. ``has_next`` comes as uint8."""
+        if not 0 <= start <= end <= self._total_slots or end - start > self.capacity:
+            raise ValueError(f"slots [{start}, {end}) are not among the last {self.capacity} of the "
+                             f"{self._total_slots} written")
+        idx = np.arange(start, end) % self.capacity
+        d = {name: getattr(self, name)[idx] for name in self._ARRAYS}
+        d["has_next"] = d["has_next"].astype(np.uint8)
+        return d
+
+    def import_slots(self, start: int, end: int, arrays: dict[str, np.ndarray], where: str = "chunk") -> None:
+        """Write back what :meth:`export_slots` gave for ``[start, end)``; shapes and dtypes are
+        checked (``where`` names the source in errors)."""
+        n = end - start
+        if n < 0 or n > self.capacity:
+            raise ValueError(f"{where}: slot range [{start}, {end}) is not 0..{self.capacity} slots")
+        want = {"frames": ((n, *self.frame_shape), np.uint8), "actions": ((n, self.action_dim), np.float32),
+                "rewards": ((n,), np.float32), "not_done": ((n,), np.float32), "episode": ((n,), np.int64),
+                "t": ((n,), np.int64), "has_next": ((n,), np.uint8)}
+        for name, (shape, dtype) in want.items():
+            arr = arrays.get(name)
+            if arr is None:
+                raise ValueError(f"{where} lacks the array {name!r}")
+            if arr.shape != shape or arr.dtype != dtype:
+                raise ValueError(
+                    f"{where}: {name} is {arr.dtype} {arr.shape}, expected {np.dtype(dtype)} {shape}")
+        idx = np.arange(start, end) % self.capacity
+        for name in self._ARRAYS:
+            arr = arrays[name]
+            getattr(self, name)[idx] = arr.astype(bool) if name == "has_next" else arr
+
+    def counters_state(self) -> dict[str, Any]:
+        """Counters, shapes and the sampling RNG (JSON-ready): the rest of the buffer's state."""
+        return {"cursor": self._cursor, "last": self._last, "episode_id": self._episode_id,
+                "slots_written": self._total_slots, "transitions": self.num_transitions_added,
+                "capacity": self.capacity, "frame_stack": self.frame_stack,
+                "frame_shape": list(self.frame_shape), "action_dim": self.action_dim,
+                "rng": _rng_to_str(self.rng)}
+
+    def load_counters_state(self, d: dict[str, Any]) -> None:
+        """Inverse of :meth:`counters_state`; the shapes must match this buffer's."""
+        mine = (self.capacity, self.frame_stack, list(self.frame_shape), self.action_dim)
+        theirs = (d["capacity"], d["frame_stack"], list(d["frame_shape"]), d["action_dim"])
+        if mine != theirs:
+            raise ValueError(f"replay state has capacity, frame_stack, frame shape, action dim {theirs}; "
+                             f"this buffer has {mine}")
+        self._cursor, self._last, self._episode_id = int(d["cursor"]), int(d["last"]), int(d["episode_id"])
+        self._total_slots, self.num_transitions_added = int(d["slots_written"]), int(d["transitions"])
+        self.rng = _rng_from_str(d["rng"])
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """Arrays and counters as numpy arrays (what :meth:`save` writes). Only the slots holding

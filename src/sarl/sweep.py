@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import contextlib
-import json
 import multiprocessing
 import os
 import re
@@ -34,15 +33,12 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from sarl.config import TrainConfig, apply_overrides, default_config, to_dict, train_config_from_dict
+from sarl.checkpoint import CheckpointStore
+from sarl.config import TrainConfig, apply_overrides, default_config
+from sarl.rundir import RunDir, resume_conflicts
 
 TrainFn = Callable[..., Any]
 """``train_fn(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False) -> dict``."""
-
-#: Config fields that may differ between a stored run and the sweep's config (sarl.train resumes
-#: with them changed; see sarl.train.RESUMABLE_CHANGES).
-RESUMABLE_FIELDS: tuple[str, ...] = ("frames", "progress", "device", "num_threads", "tensorboard",
-                                    "checkpoint_every_frames", "checkpoint_every_minutes")
 
 #: Outcome states that count as success.
 OK_STATES = ("finished", "skipped")
@@ -166,38 +162,14 @@ def _split_set(item: str) -> tuple[str | None, str]:
     return None, item
 
 
-def _read_json(path: Path) -> dict[str, Any] | None:
-    try:
-        with open(path, encoding="utf-8") as f:
-            d = json.load(f)
-        return d if isinstance(d, dict) else None
-    except (OSError, json.JSONDecodeError):
-        return None
-
-
-def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = []
-        for k in sorted(set(a) | set(b)):
-            out += _diff(a.get(k), b.get(k), f"{prefix}{k}.")
-        return out
-    return [] if a == b else [f"{prefix[:-1]}: stored {a!r}, asked {b!r}"]
-
-
 def config_conflicts(run_dir: Path, cfg: TrainConfig) -> list[str]:
-    """Differences between ``run_dir/config.json`` and ``cfg`` beyond :data:`RESUMABLE_FIELDS`."""
-    stored = _read_json(run_dir / "config.json")
-    if stored is None:
-        return ["config.json is unreadable"]
+    """Differences between the run's stored config and ``cfg`` that a resume may not make
+    (:func:`sarl.rundir.resume_conflicts`; stored -> asked)."""
     try:
-        stored = to_dict(train_config_from_dict(stored))
-    except (TypeError, ValueError) as e:
-        return [f"config.json is not a TrainConfig: {e}"]
-    asked = to_dict(cfg)
-    for k in RESUMABLE_FIELDS:
-        stored.pop(k, None)
-        asked.pop(k, None)
-    return _diff(stored, asked)
+        stored = RunDir(run_dir).read_config()
+    except (OSError, ValueError) as e:
+        return [f"config.json is unreadable: {e}"]
+    return resume_conflicts(stored, cfg)
 
 
 def decide(spec: RunSpec) -> tuple[str, str]:
@@ -207,32 +179,32 @@ def decide(spec: RunSpec) -> tuple[str, str]:
     (finished with fewer frames), ``resume`` (exists, not finished), ``conflict`` (config differs),
     ``blocked`` (non-empty without config.json).
     """
-    d = Path(spec.run_dir)
-    if not d.exists() or (d.is_dir() and not any(d.iterdir())):
+    d = RunDir(spec.run_dir)
+    if d.is_empty():
         return "new", ""
-    if not (d / "config.json").is_file():
-        return "blocked", f"{d} exists but holds no config.json; move it away to run this"
-    diff = config_conflicts(d, spec.cfg)
+    if not d.is_run():
+        return "blocked", f"{d.path} exists but holds no config.json; move it away to run this"
+    diff = config_conflicts(d.path, spec.cfg)
     if diff:
-        return "conflict", "stored config differs: " + "; ".join(diff)
-    status = _read_json(d / "status.json") or {}
-    state = status.get("state")
+        return "conflict", "stored config differs (stored -> asked): " + "; ".join(diff)
+    status = d.read_status()
+    state = status.state if status is not None else None
     if state == "finished":
         # train runs frames // action_repeat agent steps, so that is the frame it finishes at
         ar = spec.cfg.env.resolved_action_repeat
         target = (spec.cfg.frames // ar) * ar
-        if int(status.get("frame", 0)) >= target:
+        if status.frame >= target:
             return "skip", ""
-        return "extend", f"finished at frame {status.get('frame')} < {target}"
-    has_ckpt = (d / "checkpoints" / "latest.pt").is_file()
+        return "extend", f"finished at frame {status.frame} < {target}"
+    has_ckpt = CheckpointStore(d.checkpoints).has_checkpoint()
     return "resume", f"status {state or 'missing'}, " + (
         "from checkpoint" if has_ckpt else "no checkpoint: restart"
     )
 
 
 def _status(run_dir: Path) -> tuple[str, int, str]:
-    s = _read_json(run_dir / "status.json") or {}
-    return str(s.get("state", "unknown")), int(s.get("frame", -1)), str(s.get("message", ""))
+    s = RunDir(run_dir).read_status()
+    return (s.state, s.frame, s.message) if s is not None else ("unknown", -1, "")
 
 
 # --------------------------------------------------------------------------------------------
@@ -270,6 +242,8 @@ def execute_run(
         raise_errors: re-raise the training function's exception after the last attempt (Ray
             counts trial failures this way) instead of returning a ``failed`` outcome.
     """
+    from sarl.train import RunInterrupted
+
     t0 = time.time()
     run_dir = Path(spec.run_dir)
     with _run_lock(spec.lock_path) as got:
@@ -286,6 +260,10 @@ def execute_run(
             out.attempts += 1
             try:
                 train_fn(spec.cfg, run_dir, resume=action in ("resume", "extend"))
+            except RunInterrupted as e:  # preempted: checkpointed; the next sweep resumes it
+                out.state, out.frame, out.message = "interrupted", _status(run_dir)[1], str(e)
+                out.seconds = time.time() - t0
+                return out
             except Exception as e:  # noqa: BLE001 - any failure of a run is recorded, the sweep goes on
                 out.errors.append(f"{type(e).__name__}: {e}")
                 action, why = decide(spec)
@@ -326,6 +304,34 @@ def _counts(outcomes: Sequence[RunOutcome]) -> dict[str, int]:
     return counts
 
 
+@contextlib.contextmanager
+def _forward_preemption(pool: cf.ProcessPoolExecutor, futures: dict) -> Iterator[list[int]]:
+    """While the pool runs: SIGTERM/SIGINT to the sweep start no new run and send SIGTERM to every
+    worker, whose run then checkpoints and stops (``interrupted``). Yields the signals received."""
+    import signal
+    import threading
+
+    received: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield received
+        return
+
+    def handle(signum: int, _frame: Any) -> None:
+        received.append(signum)
+        for f in futures:
+            f.cancel()
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            with contextlib.suppress(ProcessLookupError, OSError):
+                os.kill(proc.pid, signal.SIGTERM)  # (a Ctrl-C reached them already as SIGINT)
+
+    old = {sig: signal.signal(sig, handle) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield received
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
 def _run_local(
     specs: Sequence[RunSpec], train_fn: TrainFn, workers: int, max_failures: int, progress: bool
 ) -> list[RunOutcome]:
@@ -336,16 +342,20 @@ def _run_local(
         cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool,
     ):
         futures = {pool.submit(execute_run, train_fn, s, max_failures): i for i, s in enumerate(specs)}
-        for fut in cf.as_completed(futures):
-            i = futures[fut]
-            try:
-                outcomes[i] = fut.result()
-            except Exception as e:  # noqa: BLE001 - a worker died (e.g. killed by the OS) or pickling failed
-                outcomes[i] = RunOutcome(
-                    specs[i], "?", "failed", message=f"worker error: {type(e).__name__}: {e}"
-                )
-            bar.set_postfix(_counts(list(outcomes.values())), refresh=False)
-            bar.update(1)
+        with _forward_preemption(pool, futures) as received:
+            for fut in cf.as_completed(futures):
+                i = futures[fut]
+                if fut.cancelled():
+                    outcomes[i] = RunOutcome(specs[i], "?", "interrupted", message="not started: preempted")
+                    continue
+                try:
+                    outcomes[i] = fut.result()
+                except Exception as e:  # noqa: BLE001 - a worker died (killed by the OS) or pickling failed
+                    state = "interrupted" if received else "failed"
+                    why = f"worker error: {type(e).__name__}: {e}"
+                    outcomes[i] = RunOutcome(specs[i], "?", state, message=why)
+                bar.set_postfix(_counts(list(outcomes.values())), refresh=False)
+                bar.update(1)
     return [outcomes[i] for i in range(len(specs))]
 
 
@@ -680,6 +690,11 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
     )
     print(format_outcomes(outcomes))
+    if any(o.state == "interrupted" for o in outcomes):
+        from sarl.train import EXIT_INTERRUPTED
+
+        print("sweep interrupted: run the same command again to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0 if all(o.ok for o in outcomes) else 1
 
 

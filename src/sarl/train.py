@@ -1,9 +1,21 @@
 """The training loop: collect, update, evaluate on training and unseen backgrounds, checkpoint.
 
-The run directory is described in ``docs/run_directory.md``. One agent step = ``action_repeat``
-frames; ``frame = step * action_repeat`` is logged with every record. Checkpoints are written at
-episode ends, so a resumed run starts a fresh episode from exactly the saved learner, buffer and
-counters; CSV rows written after the checkpoint are dropped on resume (nothing is duplicated).
+The run directory is :mod:`sarl.rundir` (``docs/run_directory.md``). One agent step =
+``action_repeat`` frames; ``frame = step * action_repeat`` is logged with every record.
+
+Reliability (``README.md``, "Reliability"):
+
+* Checkpoints (:class:`sarl.checkpoint.CheckpointStore`) are written at episode ends, every
+  ``checkpoint_every_frames`` or ``checkpoint_every_minutes`` of wall time, whichever comes first;
+  the replay buffer incrementally. A resume continues from exactly the saved learner, buffer,
+  counters and environment streams: on the fp32 path with a fixed thread count, a run killed and
+  resumed writes the same records as one never killed. CSV rows written after the checkpoint
+  are dropped on resume (nothing is duplicated); a damaged newest checkpoint falls back to the
+  previous one.
+* SIGTERM / SIGINT (preemption, Ctrl-C) write a checkpoint where the run stands, set
+  status.json to ``interrupted`` and raise :class:`RunInterrupted` (``sarl train`` exits with
+  :data:`EXIT_INTERRUPTED`); the resumed run starts a fresh episode (the interrupted one's
+  transitions stay in the buffer, its return is not logged).
 """
 
 from __future__ import annotations
@@ -14,8 +26,10 @@ import json
 import os
 import platform
 import random
+import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -23,47 +37,30 @@ from typing import Any
 import numpy as np
 import torch
 
+from sarl import rundir
 from sarl.agent import NonFiniteLossError, SACAgent, resolve_device
 from sarl.allocator import tune_allocator
-from sarl.checkpoint import (
-    CHECKPOINT_NAME,
-    REPLAY_NAME,
-    load_checkpoint,
-    rng_state,
-    save_checkpoint,
-    set_rng_state,
-)
-from sarl.config import TrainConfig, to_dict, train_config_from_dict
+from sarl.checkpoint import CheckpointError, CheckpointStore, rng_state, set_rng_state
+from sarl.config import TrainConfig, validate
 from sarl.logger import CSVLog, MetricMeans, TensorBoardLog
 from sarl.objectives.base import make_objective
 from sarl.replay import Batch, ReplayBuffer
 
-#: Fields that may differ between a run's stored config and the config it is resumed with.
-RESUMABLE_CHANGES = ("frames", "progress", "device", "num_threads", "tensorboard", "checkpoint_every_frames",
-                     "checkpoint_every_minutes")
+#: Exit status of ``sarl train`` stopped by SIGTERM/SIGINT after checkpointing (EX_TEMPFAIL:
+#: "try again"): ``--resume`` continues the run.
+EXIT_INTERRUPTED = 75
 
 
+class RunInterrupted(Exception):
+    """The run was stopped by a signal after writing a checkpoint; ``--resume`` continues it."""
 
-# ---------------------------------------------------------------------------------- run dir
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """Write ``obj`` as JSON to ``path`` via a temp file + rename."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
-    os.replace(tmp, path)
+    def __init__(self, run_dir: Path, signum: int, frame: int):
+        self.run_dir, self.signum, self.frame = run_dir, signum, frame
+        super().__init__(f"{signal.Signals(signum).name} at frame {frame}: checkpoint written, "
+                         f"continue with: sarl train --resume --run-dir {run_dir}")
 
-
-def read_config(run_dir: str | os.PathLike) -> TrainConfig:
-    """The resolved :class:`TrainConfig` stored in ``run_dir/config.json``."""
-    run_dir = Path(run_dir)
-    path = run_dir / "config.json"
-    if not run_dir.is_dir():
-        raise FileNotFoundError(f"run directory {run_dir} does not exist")
-    if not path.is_file():
-        raise FileNotFoundError(f"{run_dir} is not a sarl run directory: {path} is missing")
-    try:
-        return train_config_from_dict(json.loads(path.read_text()))
-    except (json.JSONDecodeError, TypeError, ValueError) as e:
-        raise ValueError(f"{path} is corrupt or not a sarl config: {e}") from e
+    def __reduce__(self) -> tuple:  # picklable across processes (sweep workers)
+        return type(self), (self.run_dir, self.signum, self.frame)
 
 
 def _git_revision() -> dict[str, Any]:
@@ -103,39 +100,6 @@ def _meta(device: torch.device) -> dict[str, Any]:
         "command": sys.argv,
         "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
     }
-
-
-def _config_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:
-    out = []
-    for k in sorted(set(a) | set(b)):
-        va, vb = a.get(k), b.get(k)
-        if isinstance(va, dict) and isinstance(vb, dict) and k != "method_options":
-            out += _config_diff(va, vb, f"{prefix}{k}.")
-        elif va != vb:
-            out.append(f"{prefix}{k}: {va!r} -> {vb!r}")
-    return out
-
-
-def prepare_run_dir(run_dir: Path, cfg: TrainConfig, resume: bool) -> None:
-    """Create a new run directory or check that ``cfg`` may resume the one there.
-
-    Raises FileExistsError when ``run_dir`` holds anything and ``resume`` is False; ValueError when
-    resuming with a config that differs in more than :data:`RESUMABLE_CHANGES`.
-    """
-    if resume:
-        stored = read_config(run_dir)
-        diff = [d for d in _config_diff(to_dict(stored), to_dict(cfg))
-                if d.split(":")[0] not in RESUMABLE_CHANGES]
-        if diff:
-            raise ValueError(f"cannot resume {run_dir} with a different config: {'; '.join(diff)} "
-                             f"(only {', '.join(RESUMABLE_CHANGES)} may change)")
-        return
-    if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
-        raise FileExistsError(
-            f"run directory {run_dir} already exists and is not empty; pass --resume to continue it "
-            f"or choose another --run-dir (sarl never overwrites a run)"
-        )
-    (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
 
 
 # ---------------------------------------------------------------------------------- evaluation
@@ -251,11 +215,12 @@ def build_agent(cfg: TrainConfig, obs_shape: tuple[int, int, int], action_dim: i
 
 
 def load_agent(run_dir: str | os.PathLike, device: str = "cpu") -> tuple[SACAgent, TrainConfig]:
-    """The agent of ``run_dir``'s latest checkpoint and the run's config (for eval / analysis)."""
-    run_dir = Path(run_dir)
-    cfg = read_config(run_dir)
+    """The agent of ``run_dir``'s newest usable checkpoint and the run's config (for eval and
+    analysis)."""
+    rd = rundir.RunDir(run_dir)
+    cfg = rd.read_config()
     dev = resolve_device(device)
-    state = load_checkpoint(run_dir / "checkpoints" / CHECKPOINT_NAME, map_location=dev)
+    state = CheckpointStore(rd.checkpoints).latest_state(map_location=dev)
     agent = build_agent(cfg, tuple(state["obs_shape"]), int(state["action_dim"]), dev)
     agent.load_full_state_dict(state["agent"])
     agent.eval()
@@ -268,12 +233,38 @@ def _seed_everything(seed: int) -> None:
 
 
 # ---------------------------------------------------------------------------------- the loop
+class _Signals:
+    """SIGTERM/SIGINT set a flag the loop checks once per agent step (installed in the main
+    thread only; elsewhere, e.g. a Ray trial thread, signals keep their default action)."""
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _Signals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, _frame: Any) -> None:
+        if self.received is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl-C: stop now, without a checkpoint
+        self.received = signum
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
 class _Trainer:
     def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool):
         from sarl.envs import make_env
 
+        cfg = validate(cfg)
         self.cfg, self.run_dir = cfg, run_dir
-        prepare_run_dir(run_dir, cfg, resume)
+        self.rd = rundir.RunDir(run_dir)
+        self.rd.prepare(cfg, resume)
         tune_allocator()
         if cfg.num_threads:
             torch.set_num_threads(cfg.num_threads)
@@ -298,83 +289,92 @@ class _Trainer:
         self.next_ckpt = cfg.checkpoint_every_frames
         self.last_ckpt_time = time.monotonic()
         self.last_eval: dict[str, float] = {}
-        self.train_log = CSVLog(run_dir / "train.csv")
-        self.eval_log = CSVLog(run_dir / "eval.csv")
-        ckpt = run_dir / "checkpoints" / CHECKPOINT_NAME
-        if resume and ckpt.exists():
-            self._restore(ckpt)
+        self.train_log = CSVLog(self.rd.train_csv)
+        self.eval_log = CSVLog(self.rd.eval_csv)
+        self.store = CheckpointStore(self.rd.checkpoints)
+        self.restored_from: str | None = None
+        if resume and self.store.has_checkpoint():
+            self._restore()
         elif resume:
             # Killed before its first checkpoint: start over, dropping any rows logged so far.
             self.train_log.truncate_after(0)
             self.eval_log.truncate_after(0)
-        write_json_atomic(run_dir / "config.json", to_dict(cfg))
-        meta_path = run_dir / "meta.json"
+        self.rd.write_config(cfg)
         meta = _meta(self.device)
-        if resume and meta_path.exists():
-            old = json.loads(meta_path.read_text())
-            meta = {**old, "resumed": [*old.get("resumed", []), meta]}
-        write_json_atomic(meta_path, meta)
-        self.tb = TensorBoardLog(run_dir / "tb") if cfg.tensorboard else None
+        if self.restored_from is not None:
+            meta["checkpoint"] = self.restored_from
+        self.rd.append_meta(meta, resumed=resume)
+        self.tb = TensorBoardLog(self.rd / rundir.TENSORBOARD) if cfg.tensorboard else None
 
     # -- persistence
+    def _envs(self) -> dict[str, Any]:
+        env = self.env.env if isinstance(self.env, EnvThread) else self.env
+        return {"train": env, **{f"eval/{k}": v for k, v in self.eval_envs.items()}}
+
     def _payload(self) -> dict[str, Any]:
+        streams = {k: e.rng_state() for k, e in self._envs().items() if hasattr(e, "rng_state")}
         return {
             "agent": self.agent.full_state_dict(),
             "counters": {"step": self.step, "episode": self.episode, "next_eval": self.next_eval,
                          "next_ckpt": self.next_ckpt},
             "rng": rng_state(),
-            "action_rng": json.dumps(self.action_rng.bit_generator.state),
+            "action_rng": _json(self.action_rng.bit_generator.state),
+            "env_streams": _json(streams),
             "obs_shape": list(self.agent.obs_shape),
             "action_dim": self.agent.action_dim,
             "last_eval": dict(self.last_eval),
         }
 
-    def _checkpoint_due_by_time(self) -> bool:
-        minutes = self.cfg.checkpoint_every_minutes
-        return minutes is not None and time.monotonic() - self.last_ckpt_time >= 60.0 * minutes
-
     def checkpoint(self) -> None:
         self.last_ckpt_time = time.monotonic()
-        ckdir = self.run_dir / "checkpoints"
-        # Buffer first, then the checkpoint that refers to it: a crash between the two leaves a
-        # buffer newer than the checkpoint, detected on resume by its transition count.
-        self.replay.save(ckdir / REPLAY_NAME)
-        payload = self._payload()
-        payload["replay_transitions"] = self.replay.num_transitions_added
-        save_checkpoint(ckdir / CHECKPOINT_NAME, payload)
+        self.store.save(self._payload(), self.step, self.replay)
 
-    def _restore(self, ckpt: Path) -> None:
-        state = load_checkpoint(ckpt, map_location=self.device)
+    def _check_payload(self, state: dict[str, Any]) -> None:
+        theirs = (list(state["obs_shape"]), int(state["action_dim"]))
+        mine = (list(self.agent.obs_shape), self.agent.action_dim)
+        if theirs != mine:
+            raise ValueError(f"checkpoint is for (obs shape, action dim) {theirs}; this run has {mine}")
+
+    def _restore(self) -> None:
+        def warn(msg: str) -> None:
+            print(f"sarl: {msg}; using the previous checkpoint", file=sys.stderr)
+
+        try:
+            loaded = self.store.load(map_location=self.device, replay=self.replay, check=self._check_payload,
+                                     warn=warn)
+        except CheckpointError as e:
+            raise CheckpointError(f"{e}. The run cannot continue from its checkpoints; restore "
+                                  f"{self.rd.checkpoints} from a backup or start a new run directory") from e
+        state = loaded.payload
         self.agent.load_full_state_dict(state["agent"])
-        self.replay.load(ckpt.parent / REPLAY_NAME)
-        if self.replay.num_transitions_added != state["replay_transitions"]:
-            raise ValueError(
-                f"{ckpt.parent / REPLAY_NAME} holds {self.replay.num_transitions_added} transitions but "
-                f"the checkpoint expects {state['replay_transitions']}: the run was killed while "
-                f"checkpointing; restore a backup of the checkpoint directory"
-            )
         c = state["counters"]
         self.step, self.episode = int(c["step"]), int(c["episode"])
         self.next_eval, self.next_ckpt = int(c["next_eval"]), int(c["next_ckpt"])
         set_rng_state(state["rng"])
-        bg = self.action_rng.bit_generator
-        bg.state = json.loads(state["action_rng"])
+        self.action_rng.bit_generator.state = _unjson(state["action_rng"])
+        streams = _unjson(state.get("env_streams", "{}"))
+        for k, env in self._envs().items():
+            if k in streams and hasattr(env, "set_rng_state"):
+                env.set_rng_state(streams[k])
         self.last_eval = dict(state.get("last_eval", {}))
         self.train_log.truncate_after(self.step)
         self.eval_log.truncate_after(self.step)
+        self.restored_from = loaded.path.name + (f" (skipped damaged: {'; '.join(loaded.skipped)})"
+                                                 if loaded.skipped else "")
 
     def _status(self, state: str, message: str = "") -> None:
-        write_json_atomic(self.run_dir / "status.json", {
-            "state": state, "frame": self.step * self.action_repeat, "step": self.step,
-            "total_frames": self.total_steps * self.action_repeat, "message": message,
-            "time": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        })
+        self.rd.write_status(state, frame=self.step * self.action_repeat, step=self.step,
+                             total_frames=self.total_steps * self.action_repeat, message=message)
+
+    def _checkpoint_due_by_time(self) -> bool:
+        minutes = self.cfg.checkpoint_every_minutes
+        return minutes is not None and time.monotonic() - self.last_ckpt_time >= 60.0 * minutes
 
     # -- evaluation
     def run_eval(self, bar: Any) -> None:
         frame = self.step * self.action_repeat
         for bg, env in self.eval_envs.items():
-            video = (self.run_dir / "videos" / f"eval_{bg}_{frame}.mp4") if self.cfg.save_video else None
+            video = self.rd.video(bg, frame) if self.cfg.save_video else None
             rows = evaluate(self.agent, env, self.cfg.eval_episodes, video)
             for i, r in enumerate(rows):  # "background": the set; "video": what the episode showed
                 row = {"frame": frame, "step": self.step, "background": bg, "episode": i, **r}
@@ -404,51 +404,58 @@ class _Trainer:
         t_start, step_start = time.time(), self.step
         obs, ep_return, ep_len, ep_start = None, 0.0, 0, time.time()
         try:
-            while self.step < self.total_steps:
-                if obs is None:
-                    obs = self.env.reset()
-                    self.replay.add_first(obs)
-                    ep_return, ep_len, ep_start = 0.0, 0, time.time()
-                if self.step < cfg.seed_steps:
-                    action = self.action_rng.uniform(-1, 1, self.agent.action_dim).astype(np.float32)
-                    res = self.env.step(action)
-                else:
-                    action = self.agent.act(obs)
-                    pending = self.env.step_async(action) if self.overlap else None
-                    for _ in range(self.agent.cfg.updates_per_step):
-                        metrics.add(self.agent.update(self.sample_batch()))
-                    res = pending.result() if pending is not None else self.env.step(action)
-                self.replay.add(action, res.reward, res.obs, res.terminated)
-                obs = res.obs
-                ep_return += res.reward
-                ep_len += 1
-                self.step += 1
-                frame = self.step * ar
-                if bar is not None:
-                    bar.update(ar)
-                if res.done:
-                    row = {"frame": frame, "step": self.step, "episode": self.episode,
-                           "episode_return": ep_return, "episode_length": ep_len,
-                           "fps": ep_len * ar / max(time.time() - ep_start, 1e-9),
-                           "wall_time": time.time() - t_start, **metrics.pop()}
-                    self.train_log.write(row)
-                    if self.tb is not None:
-                        self.tb.write(row, frame)
-                    self.episode += 1
-                    obs = None
-                if cfg.eval_episodes and (frame >= self.next_eval or self.step == self.total_steps):
-                    self.run_eval(bar)
-                    while self.next_eval <= frame:
-                        self.next_eval += cfg.eval_every_frames
-                if obs is None and (frame >= self.next_ckpt or self.step == self.total_steps
-                                    or self._checkpoint_due_by_time()):
+            with _Signals() as signals:
+                while self.step < self.total_steps:
+                    if signals.received is not None:
+                        self.checkpoint()
+                        raise RunInterrupted(self.run_dir, signals.received, self.step * ar)
+                    if obs is None:
+                        obs = self.env.reset()
+                        self.replay.add_first(obs)
+                        ep_return, ep_len, ep_start = 0.0, 0, time.time()
+                    if self.step < cfg.seed_steps:
+                        action = self.action_rng.uniform(-1, 1, self.agent.action_dim).astype(np.float32)
+                        res = self.env.step(action)
+                    else:
+                        action = self.agent.act(obs)
+                        pending = self.env.step_async(action) if self.overlap else None
+                        for _ in range(self.agent.cfg.updates_per_step):
+                            metrics.add(self.agent.update(self.sample_batch()))
+                        res = pending.result() if pending is not None else self.env.step(action)
+                    self.replay.add(action, res.reward, res.obs, res.terminated)
+                    obs = res.obs
+                    ep_return += res.reward
+                    ep_len += 1
+                    self.step += 1
+                    frame = self.step * ar
+                    if bar is not None:
+                        bar.update(ar)
+                    if res.done:
+                        row = {"frame": frame, "step": self.step, "episode": self.episode,
+                               "episode_return": ep_return, "episode_length": ep_len,
+                               "fps": ep_len * ar / max(time.time() - ep_start, 1e-9),
+                               "wall_time": time.time() - t_start, **metrics.pop()}
+                        self.train_log.write(row)
+                        if self.tb is not None:
+                            self.tb.write(row, frame)
+                        self.episode += 1
+                        obs = None
+                    if cfg.eval_episodes and (frame >= self.next_eval or self.step == self.total_steps):
+                        self.run_eval(bar)
+                        while self.next_eval <= frame:
+                            self.next_eval += cfg.eval_every_frames
+                    if obs is None and (frame >= self.next_ckpt or self.step == self.total_steps
+                                        or self._checkpoint_due_by_time()):
+                        self.checkpoint()
+                        while self.next_ckpt <= frame:
+                            self.next_ckpt += cfg.checkpoint_every_frames
+                if obs is not None:
+                    # Budget ended mid-episode: checkpoint anyway so eval/analysis can load the agent;
+                    # a later resume with more frames restarts the episode.
                     self.checkpoint()
-                    while self.next_ckpt <= frame:
-                        self.next_ckpt += cfg.checkpoint_every_frames
-            if obs is not None:
-                # Budget ended mid-episode: checkpoint anyway so eval/analysis can load the agent;
-                # a later resume with more frames restarts the episode.
-                self.checkpoint()
+        except RunInterrupted as e:
+            self._status("interrupted", str(e))
+            raise
         except NonFiniteLossError as e:
             self._status("failed", f"{e} (last good checkpoint kept)")
             raise
@@ -469,8 +476,16 @@ class _Trainer:
             "episodes": self.episode, "updates": self.agent.num_updates,
             "fps": (self.step - step_start) * ar / max(elapsed, 1e-9), "eval": dict(self.last_eval),
         }
-        write_json_atomic(self.run_dir / "summary.json", summary)
+        self.rd.write_summary(summary)
         return summary
+
+
+def _json(obj: Any) -> str:
+    return json.dumps(obj)
+
+
+def _unjson(s: str) -> Any:
+    return json.loads(s)
 
 
 def train(cfg: TrainConfig, run_dir: str | os.PathLike, resume: bool = False) -> dict[str, Any]:
@@ -478,7 +493,9 @@ def train(cfg: TrainConfig, run_dir: str | os.PathLike, resume: bool = False) ->
 
     Raises:
         FileExistsError: ``run_dir`` exists, is not empty and ``resume`` is False.
-        ValueError: bad config, or resuming with a different config.
+        ValueError: bad config, or resuming with a different experiment.
+        CheckpointError: resuming, and no checkpoint of the run is usable.
         NonFiniteLossError: a loss went NaN/inf (status.json says failed; last checkpoint kept).
+        RunInterrupted: SIGTERM/SIGINT; a checkpoint was written (status.json: interrupted).
     """
     return _Trainer(cfg, Path(run_dir), resume).run()

@@ -23,7 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Evaluate; prints a JSON line and writes it under RUN_DIR/evals/ (never overwriting)."""
     from sarl.envs import make_env
-    from sarl.train import evaluate, load_agent, write_json_atomic
+    from sarl.rundir import EVALS, write_json
+    from sarl.train import evaluate, load_agent
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
@@ -31,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     seed = cfg.seed + 30_000 if args.seed is None else args.seed
     env = make_env(cfg.env, args.backgrounds, seed=seed)
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
-    out_dir = args.run_dir / "evals"
+    out_dir = args.run_dir / EVALS
     out_dir.mkdir(exist_ok=True)
     video = out_dir / f"{args.backgrounds}_{stamp}.mp4" if args.video else None
     try:
@@ -42,6 +43,6 @@ def run(args: argparse.Namespace) -> int:
     result = {"run_dir": str(args.run_dir), "backgrounds": args.backgrounds, "episodes": rows,
               "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)),
               "updates": agent.num_updates, "seed": seed, "video": str(video) if video else None}
-    write_json_atomic(out_dir / f"{args.backgrounds}_{stamp}.json", result)
+    write_json(out_dir / f"{args.backgrounds}_{stamp}.json", result)
     print(json.dumps({k: v for k, v in result.items() if k != "episodes"}))
     return 0

@@ -11,10 +11,12 @@ from sarl.config import EnvConfig, TrainConfig, apply_overrides, default_config
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``sarl train``."""
-    p.add_argument("--task", default=EnvConfig.task, help="dm_control task (domain-task) or 'driving'")
-    p.add_argument("--method", default=TrainConfig.method, help="sar | drq | curl | cresp | dbc")
+    p.add_argument("--task", default=None, help=f"dm_control task (domain-task) or 'driving' "
+                                                f"(default {EnvConfig.task})")
+    p.add_argument("--method", default=None,
+                   help=f"sar | drq | curl | cresp | dbc (default {TrainConfig.method})")
     p.add_argument("--variant", default=None, help="SAR variant: paper (default) or reference")
-    p.add_argument("--seed", type=int, default=TrainConfig.seed)
+    p.add_argument("--seed", type=int, default=None, help=f"default {TrainConfig.seed}")
     p.add_argument("--frames", type=int, default=None, help="environment frames (default 500000)")
     p.add_argument("--backgrounds", default=None, help="builtin | davis | folder | none")
     p.add_argument("--video-dir", default=None, help="DAVIS root or video folder")
@@ -23,31 +25,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="CPU/GPU fast path: bf16 autocast + channels_last (fp32 is the exact default)")
     p.add_argument("--run-dir", type=Path, default=None,
                    help="run directory (default runs/<task>/<method>/seed<seed>)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its checkpoint")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --run-dir from its checkpoint (other flags must agree with "
+                        "its config, except those docs/run_directory.md lists as resumable)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config field, e.g. agent.batch_size=128, eval_episodes=5, "
                         "method_options.num_theta=128 (repeatable)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    """The TrainConfig the arguments describe (a stored one when resuming)."""
-    if args.resume:
-        if args.run_dir is None:
-            raise ValueError("--resume needs --run-dir RUN_DIR")
-        from sarl.train import read_config
-
-        cfg = read_config(args.run_dir)
-        sets = list(args.sets)
-        if args.frames is not None:
-            sets.append(f"frames={args.frames}")
-        if args.device is not None:
-            sets.append(f"device={json.dumps(args.device)}")
-        if args.no_progress:
-            sets.append("progress=false")
-        return apply_overrides(cfg, sets)
-    cfg = default_config(args.task, args.method, args.seed)
+def _flag_sets(args: argparse.Namespace) -> list[str]:
+    """The config overrides the explicit flags stand for."""
     sets = []
+    if args.seed is not None:
+        sets.append(f"seed={args.seed}")
     if args.frames is not None:
         sets.append(f"frames={args.frames}")
     if args.variant is not None:
@@ -62,19 +53,45 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         sets += ["agent.precision=\"bf16\"", "agent.channels_last=true"]
     if args.no_progress:
         sets.append("progress=false")
-    return apply_overrides(cfg, sets + list(args.sets))
+    return sets
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """The TrainConfig the arguments describe. Resuming, it is the stored config with the explicit
+    flags applied: ``sarl.train`` then refuses any flag that changes the experiment, naming the
+    stored and the asked value."""
+    if args.resume:
+        if args.run_dir is None:
+            raise ValueError("--resume needs --run-dir RUN_DIR")
+        from sarl.rundir import RunDir
+
+        cfg = RunDir(args.run_dir).read_config()
+        if args.task is not None and args.task != cfg.env.task:
+            raise ValueError(f"cannot resume {args.run_dir} with --task {args.task}: the run trains "
+                             f"{cfg.env.task!r}")
+        if args.method is not None and args.method != cfg.method:
+            raise ValueError(f"cannot resume {args.run_dir} with --method {args.method}: the run trains "
+                             f"{cfg.method!r}")
+        return apply_overrides(cfg, _flag_sets(args) + list(args.sets))
+    cfg = default_config(args.task or EnvConfig.task, args.method or TrainConfig.method,
+                         TrainConfig.seed if args.seed is None else args.seed)
+    return apply_overrides(cfg, _flag_sets(args) + list(args.sets))
 
 
 def run(args: argparse.Namespace) -> int:
-    """Train; prints the summary JSON."""
+    """Train; prints the summary JSON. Exit status :data:`sarl.train.EXIT_INTERRUPTED` after
+    SIGTERM/SIGINT (a checkpoint was written: ``--resume`` continues)."""
+    import sys
+
     from sarl.envs import make_env  # noqa: F401  (fail early on a broken GL set-up)
-    from sarl.objectives.base import available_methods
-    from sarl.train import train
+    from sarl.train import EXIT_INTERRUPTED, RunInterrupted, train
 
     cfg = config_from_args(args)
-    if cfg.method not in available_methods():
-        raise ValueError(f"unknown method {cfg.method!r}; valid methods: {available_methods()}")
     run_dir = args.run_dir or Path("runs") / cfg.env.task / cfg.method / f"seed{cfg.seed}"
-    summary = train(cfg, run_dir, resume=args.resume)
+    try:
+        summary = train(cfg, run_dir, resume=args.resume)
+    except RunInterrupted as e:
+        print(f"sarl train: interrupted by {e}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     print(json.dumps(summary))
     return 0

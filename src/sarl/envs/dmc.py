@@ -187,6 +187,24 @@ class DMCEnv:
         self._env.task.random.seed(physics_seed)
         self._init_streams()
 
+    def rng_state(self) -> dict[str, Any]:
+        """The env's random streams and episode counter, JSON-ready: a checkpoint taken between
+        episodes and restored with :meth:`set_rng_state` makes the following episodes the ones
+        the original env would have played (same initial states, videos, start frames)."""
+        kind, keys, pos, has_gauss, gauss = self._env.task.random.get_state()
+        return {"task": [kind, keys.tolist(), int(pos), int(has_gauss), float(gauss)],
+                "background": self._bg_rng.bit_generator.state,
+                "distraction": self._distract_rng.bit_generator.state, "episode": self._episode}
+
+    def set_rng_state(self, state: dict[str, Any]) -> None:
+        """Inverse of :meth:`rng_state` (the next :meth:`reset` starts the next episode)."""
+        kind, keys, pos, has_gauss, gauss = state["task"]
+        self._env.task.random.set_state((kind, np.asarray(keys, dtype=np.uint32), pos, has_gauss, gauss))
+        self._bg_rng.bit_generator.state = state["background"]
+        self._distract_rng.bit_generator.state = state["distraction"]
+        self._episode = int(state["episode"])
+        self._needs_reset = True
+
     # ----------------------------------------------------------------------------------------
     # PixelEnv
     # ----------------------------------------------------------------------------------------

@@ -172,6 +172,27 @@ def make_objective(
     return cls(cfg, obs_shape, action_dim, feature_dim)
 
 
+def check_method_options(method: str, options: dict[str, Any]) -> None:
+    """Raise ``ValueError`` unless ``method`` exists and ``options`` are valid for it: known names,
+    the right types and ranges (:func:`sarl.config.check_fields` over the method's ``Config``),
+    and whatever the ``Config`` itself checks. Builds no networks."""
+    from sarl.config import check_fields
+
+    _import_builtin()
+    if method == "drq":
+        if options:
+            raise ValueError(f"method 'drq' takes no method options, got {sorted(options)}")
+        return
+    if method not in _REGISTRY:
+        raise ValueError(f"unknown method {method!r}; valid methods: {available_methods()}")
+    cls = _REGISTRY[method].Config
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(options) - names)
+    if unknown:
+        raise ValueError(f"unknown option(s) {unknown} for method {method!r}; valid: {sorted(names)}")
+    cls(**check_fields(cls, options, "method_options"))
+
+
 def _import_builtin() -> None:
     # Importing the modules registers them; kept lazy so base.py has no import cycle.
     import importlib

@@ -1,0 +1,314 @@
+"""The run directory: its layout, its one atomic write, its config and status, its resume rules.
+
+A run directory is the interface between ``sarl train`` (which writes it), ``sarl sweep``
+(which decides what to do with it), ``sarl report`` / ``sarl tsne`` / ``sarl eval`` (which read
+it) and the tests. This module is the only place that names its files::
+
+    RUN_DIR/
+      config.json      the resolved TrainConfig (every field)
+      meta.json        git revision, package versions, machine, command; one entry per resume
+      status.json      {"state": running|finished|failed|interrupted, "frame", "step", ...}
+      summary.json     written when the run finishes
+      train.csv        one row per training episode (means of the update metrics since the last row)
+      eval.csv         one row per evaluation episode
+      checkpoints/     see sarl.checkpoint.CheckpointStore
+      videos/          eval_<set>_<frame>.mp4
+      evals/           sarl eval results (never overwritten)
+      invariance.json  written by sarl tsne, read by sarl report
+      tb/, wandb/      optional loggers
+
+Every JSON file is written with :func:`write_atomic` (temp file in the same folder, fsync,
+rename), so a reader sees the old file or the new one, never half of one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sarl.config import TrainConfig, to_dict, train_config_from_dict
+
+CONFIG = "config.json"
+META = "meta.json"
+STATUS = "status.json"
+SUMMARY = "summary.json"
+TRAIN_CSV = "train.csv"
+EVAL_CSV = "eval.csv"
+CHECKPOINTS = "checkpoints"
+VIDEOS = "videos"
+EVALS = "evals"
+INVARIANCE = "invariance.json"
+TENSORBOARD = "tb"
+WANDB = "wandb"
+
+#: States of status.json. ``interrupted``: stopped by SIGTERM/SIGINT after writing a checkpoint.
+STATES: tuple[str, ...] = ("running", "finished", "failed", "interrupted")
+
+#: Config fields a resume may change: they do not change the experiment, only how long it runs,
+#: how it is watched, where it computes and how often it saves. Every other field (task, method,
+#: method options, seed, backgrounds, learner, ...) must match the stored config.
+RESUMABLE_FIELDS: tuple[str, ...] = (
+    "frames", "eval_every_frames", "eval_episodes", "save_video", "device", "num_threads", "progress",
+    "tensorboard", "wandb", "checkpoint_every_frames", "checkpoint_every_minutes",
+)  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------- writing
+def write_atomic(path: str | os.PathLike, data: bytes | str) -> None:
+    """Write ``data`` to ``path`` through a temp file in the same folder, fsync and rename.
+
+    A crash (or a full disk) leaves ``path`` as it was: the temp file is removed on any error.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    raw = data.encode() if isinstance(data, str) else data
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(raw)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> None:
+    """:func:`write_atomic` of ``obj`` as indented, key-sorted JSON."""
+    write_atomic(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
+
+
+def read_json(path: str | os.PathLike) -> Any:
+    """The JSON in ``path``; ``FileNotFoundError`` if absent, ``ValueError`` naming the file if
+    it is not JSON."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path} is corrupt (not JSON: {e})") from e
+
+
+# ---------------------------------------------------------------------------------- config
+def config_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:
+    """Fields that differ between two config dicts, as ``"agent.lr: 0.0005 -> 0.001"``.
+
+    Nested sections are compared field by field, ``method_options`` included (a differing option
+    is named, e.g. ``method_options.num_theta: 128 -> 256``); a key present on one side only
+    shows ``<unset>`` on the other."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k, _UNSET), b.get(k, _UNSET)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += config_diff(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            out.append(f"{prefix}{k}: {va!r} -> {vb!r}")
+    return out
+
+
+class _Unset:
+    def __repr__(self) -> str:
+        return "<unset>"
+
+
+_UNSET = _Unset()
+
+
+def resume_conflicts(stored: TrainConfig, asked: TrainConfig) -> list[str]:
+    """The differences between a run's stored config and the one it would be resumed with that a
+    resume may not make (every field but :data:`RESUMABLE_FIELDS`)."""
+    a, b = to_dict(stored), to_dict(asked)
+    for k in RESUMABLE_FIELDS:
+        a.pop(k, None)
+        b.pop(k, None)
+    return config_diff(a, b)
+
+
+# ---------------------------------------------------------------------------------- the directory
+@dataclass(frozen=True)
+class Status:
+    """The content of status.json."""
+
+    state: str
+    frame: int
+    step: int
+    total_frames: int
+    message: str
+    time: str
+
+
+class RunDir:
+    """One run directory (the path need not exist yet)."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+
+    def __repr__(self) -> str:
+        return f"RunDir({str(self.path)!r})"
+
+    def __truediv__(self, name: str) -> Path:
+        return self.path / name
+
+    # -- files
+    @property
+    def config_path(self) -> Path:
+        return self.path / CONFIG
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.path / CHECKPOINTS
+
+    @property
+    def train_csv(self) -> Path:
+        return self.path / TRAIN_CSV
+
+    @property
+    def eval_csv(self) -> Path:
+        return self.path / EVAL_CSV
+
+    def video(self, background: str, frame: int) -> Path:
+        """Where the eval video of ``background`` at ``frame`` goes."""
+        return self.path / VIDEOS / f"eval_{background}_{frame}.mp4"
+
+    # -- what is there
+    def exists(self) -> bool:
+        return self.path.exists()
+
+    def is_empty(self) -> bool:
+        """True if the directory is absent or holds nothing but sarl's own leftover temp files
+        (a run killed while creating its directory)."""
+        if not self.path.exists():
+            return True
+        return self.path.is_dir() and all(_is_temp(p) for p in self.path.iterdir())
+
+    def is_run(self) -> bool:
+        """True if this is a sarl run directory (it has config.json)."""
+        return self.config_path.is_file()
+
+    # -- config
+    def read_config(self) -> TrainConfig:
+        """The stored :class:`TrainConfig`; clear errors for a missing directory, a folder that is
+        not a run, or a corrupt config."""
+        if not self.path.is_dir():
+            raise FileNotFoundError(f"run directory {self.path} does not exist")
+        if not self.is_run():
+            raise FileNotFoundError(f"{self.path} is not a sarl run directory: {self.config_path} is missing")
+        try:
+            return train_config_from_dict(read_json(self.config_path))
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{self.config_path} is corrupt or not a sarl config: {e}") from e
+
+    def write_config(self, cfg: TrainConfig) -> None:
+        write_json(self.config_path, to_dict(cfg))
+
+    # -- status
+    def read_status(self) -> Status | None:
+        """status.json, or None when it is absent or unreadable."""
+        try:
+            d = read_json(self.path / STATUS)
+        except (OSError, ValueError):
+            return None
+        if not isinstance(d, dict):
+            return None
+        return Status(state=str(d.get("state", "unknown")), frame=int(d.get("frame", -1)),
+                      step=int(d.get("step", -1)), total_frames=int(d.get("total_frames", -1)),
+                      message=str(d.get("message", "")), time=str(d.get("time", "")))
+
+    def write_status(self, state: str, frame: int, step: int, total_frames: int, message: str = "") -> None:
+        import datetime as _dt
+
+        if state not in STATES:
+            raise ValueError(f"unknown run state {state!r}; valid: {list(STATES)}")
+        write_json(self.path / STATUS, {
+            "state": state, "frame": frame, "step": step, "total_frames": total_frames, "message": message,
+            "time": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        })
+
+    # -- meta, summary
+    def append_meta(self, meta: dict[str, Any], resumed: bool) -> None:
+        """Write meta.json; a resume keeps the first run's entry and appends ``meta`` to its
+        ``resumed`` list."""
+        path = self.path / META
+        if resumed and path.exists():
+            old = read_json(path)
+            meta = {**old, "resumed": [*old.get("resumed", []), meta]}
+        write_json(path, meta)
+
+    def read_meta(self) -> dict[str, Any] | None:
+        try:
+            d = read_json(self.path / META)
+        except (OSError, ValueError):
+            return None
+        return d if isinstance(d, dict) else None
+
+    def write_summary(self, summary: dict[str, Any]) -> None:
+        write_json(self.path / SUMMARY, summary)
+
+    def read_summary(self) -> dict[str, Any] | None:
+        try:
+            d = read_json(self.path / SUMMARY)
+        except (OSError, ValueError):
+            return None
+        return d if isinstance(d, dict) else None
+
+    # -- analysis files
+    @property
+    def invariance_path(self) -> Path:
+        return self.path / INVARIANCE
+
+    # -- creating / resuming
+    def prepare(self, cfg: TrainConfig, resume: bool) -> None:
+        """Create a new run directory, or check that ``cfg`` may resume the one there.
+
+        Raises:
+            FileExistsError: ``resume`` is False and the directory holds anything (sarl never
+                overwrites a run).
+            ValueError: resuming with a config that differs beyond :data:`RESUMABLE_FIELDS`
+                (the message names every field and both values).
+            FileNotFoundError: resuming a directory that is not a run.
+        """
+        if resume:
+            diff = resume_conflicts(self.read_config(), cfg)
+            if diff:
+                raise ValueError(
+                    f"cannot resume {self.path} with a different experiment: {'; '.join(diff)} "
+                    f"(stored -> asked). A resume may change only {', '.join(RESUMABLE_FIELDS)}; "
+                    "start a new run directory for a different experiment")
+            return
+        if not self.is_empty():
+            raise FileExistsError(
+                f"run directory {self.path} already exists and is not empty; pass --resume to continue it "
+                f"or choose another --run-dir (sarl never overwrites a run)")
+        # config.json first: from here on the directory is a run that --resume can continue.
+        self.path.mkdir(parents=True, exist_ok=True)
+        for p in self.path.iterdir():  # temp files of an earlier attempt killed at this point
+            p.unlink()
+        self.write_config(cfg)
+        self.checkpoints.mkdir(exist_ok=True)
+
+
+def _is_temp(p: Path) -> bool:
+    return p.is_file() and p.name.startswith(".") and p.name.endswith(".tmp")
+
+
+def find_runs(root: str | os.PathLike) -> list[Path]:
+    """Every run directory under ``root`` (``root`` itself included), sorted: directories with
+    config.json and eval.csv."""
+    root = Path(root)
+    out = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+        if CONFIG in filenames and EVAL_CSV in filenames:
+            out.append(Path(dirpath))
+    return sorted(out)
+
+
+def names() -> Iterable[str]:
+    """Every file and folder name of a run directory (for docs and tests)."""
+    return (CONFIG, META, STATUS, SUMMARY, TRAIN_CSV, EVAL_CSV, CHECKPOINTS, VIDEOS, EVALS, INVARIANCE,
+            TENSORBOARD, WANDB)
