@@ -14,6 +14,7 @@ from sarl.objectives.cf import (
     discounted,
     per_head_cosine,
     per_head_infonce,
+    per_head_infonce_surrogate,
     per_head_mse,
     sample_theta,
     select_heads,
@@ -138,3 +139,54 @@ def test_loss_on_the_best_heads_only():
     torch.testing.assert_close(loss, torch.tensor(5.0))
     loss.backward()
     assert pc.grad[..., 2].abs().sum() == 0 and pc.grad[..., :2].abs().sum() > 0  # worst head untouched
+
+
+def test_two_copies_by_hand_joint_and_per_copy():
+    # Two heads predicting constants, zero targets, 2 states x 1 frequency, 2 copies:
+    # copy 0 heads (1, 3) -> per-head MSE (cos) 1, 9; copy 1 heads (2, 0) -> 4, 0.
+    pc = torch.cat([torch.ones(2, 1, 2) * torch.tensor([1.0, 3.0]),
+                    torch.ones(2, 1, 2) * torch.tensor([2.0, 0.0])])
+    zeros = torch.zeros(2, 1)
+    kw = {"cosine_loss": "none", "top_k": 1, "copies": 2}
+    # joint: per head 1 + 4 = 5 and 9 + 0 = 9 -> keeps head 0: 5. per copy: min(1, 9) + min(4, 0) = 1.
+    loss, parts = cf_loss(pc, torch.zeros_like(pc), zeros, zeros, copy_heads="joint", **kw)
+    torch.testing.assert_close(loss, torch.tensor(5.0))
+    loss, _ = cf_loss(pc, torch.zeros_like(pc), zeros, zeros, copy_heads="per_copy", **kw)
+    torch.testing.assert_close(loss, torch.tensor(1.0))
+    assert float(parts["mse_cos"]) == pytest.approx((1 + 9 + 4 + 0) / 4)
+    with pytest.raises(ValueError, match="copies"):
+        cf_loss(pc, torch.zeros_like(pc), zeros, zeros, cosine_loss="none", copies=3)
+
+
+def test_two_copies_infonce_mean_or_sum_of_the_copies():
+    # S = 1: copy 0 predicts the targets (CE log(1 + e^-10) per row), copy 1 swaps them (log(1 + e^10)).
+    pc, ps = torch.tensor([[1.0], [0.0]]), torch.tensor([[0.0], [1.0]])
+    good, bad = math.log1p(math.exp(-10.0)), math.log1p(math.exp(10.0))
+    two_c, two_s = torch.cat([pc, ps]), torch.cat([ps, pc])
+    loss, parts = cf_loss(two_c, two_s, pc, ps, cosine_loss="infonce", copies=2, infonce_copies="mean")
+    assert float(parts["infonce"]) == pytest.approx((good + bad) / 2, rel=1e-5)
+    assert float(parts["infonce_acc"]) == pytest.approx(0.5)
+    _, parts = cf_loss(two_c, two_s, pc, ps, cosine_loss="infonce", copies=2, infonce_copies="sum",
+                       copy_heads="per_copy")
+    assert float(parts["infonce"]) == pytest.approx(good + bad, rel=1e-5)
+    assert float(parts["mse"]) == pytest.approx(0.0 + 2.0)  # copy 1: (0-1)^2 and (1-0)^2 per part
+
+
+def test_head_rank_surrogate_keeps_other_heads_than_the_cross_entropy():
+    # Random predictions (fixed seed) for which the two rankings of 7 heads disagree on the best 5.
+    torch.manual_seed(0)
+    for _ in range(50):
+        pc, ps = torch.randn(6, 4, 7), torch.randn(6, 4, 7)
+        tc, ts = torch.randn(6, 4), torch.randn(6, 4)
+        ce, _ = per_head_infonce(pc, ps, tc, ts, 0.1)
+        sur = per_head_infonce_surrogate(pc, ps, tc, ts, 0.1)
+        by_ce, by_sur = torch.argsort(ce)[:5], torch.argsort(sur)[:5]
+        if set(by_ce.tolist()) != set(by_sur.tolist()):
+            break
+    else:
+        raise AssertionError("no draw separated the rankings")
+    for rank, want in (("loss", by_ce), ("surrogate", by_sur)):
+        loss, parts = cf_loss(pc, ps, tc, ts, cosine_loss="infonce", top_k=5, head_rank=rank)
+        assert float(parts["infonce"]) == pytest.approx(float(ce[want].sum()), rel=1e-6)
+    with pytest.raises(ValueError, match="head_rank"):
+        cf_loss(pc, ps, tc, ts, cosine_loss="infonce", head_rank="entropy")

@@ -9,10 +9,12 @@ lives here, as pure tensor functions plus one module:
 * :class:`CFPredictor`: the MLP ``G`` over ``[state_part, theta_part]`` with its first Linear split
   into a per-state and a per-theta part (exact maths, ~S times fewer first-layer FLOPs).
 * :func:`cf_loss` and its per-head pieces: MSE on the cos and sin parts (paper eq 11), the cosine
-  term (paper eq 12) or the authors' InfoNCE over the batch, and the "best k of H heads" selection
-  of the authors' code.
+  term (paper eq 12) or the authors' InfoNCE over the batch, the "best k of H heads" selection
+  of the authors' code (ranked, for InfoNCE, by the loss itself or by the authors' stand-in value,
+  :func:`per_head_infonce_surrogate`), and the loss over ``C`` augmented copies of each state.
 
-Shapes: ``B`` states, ``S`` frequencies, ``H`` predictor heads, ``D`` frequency dimension.
+Shapes: ``B`` states, ``S`` frequencies, ``H`` predictor heads, ``D`` frequency dimension, ``C``
+augmented copies of each state (rows copy-major: row ``c * B + b`` is copy ``c`` of state ``b``).
 """
 
 from __future__ import annotations
@@ -29,6 +31,9 @@ from sarl.nets import weight_init
 Activation = Literal["swish", "relu"]
 CosineLoss = Literal["none", "cosine", "infonce"]
 HeadSelect = Literal["min", "max"]
+HeadRank = Literal["loss", "surrogate"]
+CopyHeads = Literal["joint", "per_copy"]
+CopyReduce = Literal["sum", "mean"]
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"swish": nn.SiLU, "relu": nn.ReLU}
 
@@ -210,6 +215,29 @@ def per_head_cosine(pred_cos: torch.Tensor, target_cos: torch.Tensor, eps: float
     return 1.0 - sim.mean(0)
 
 
+def _infonce_logits(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor,
+                    target_sin: torch.Tensor, temperature: float) -> torch.Tensor:
+    """``(H, B, B)`` logits ``cos_sim(G_b, Y_b') / temperature`` on the ``[cos; sin]`` vectors."""
+    pc, ps = _heads(pred_cos), _heads(pred_sin)
+    pred = F.normalize(torch.cat([pc, ps], dim=1), dim=1, eps=1e-8).permute(2, 0, 1)  # (H, B, 2S)
+    targ = F.normalize(torch.cat([target_cos, target_sin], dim=1), dim=1, eps=1e-8)  # (B, 2S)
+    return pred @ targ.t() / temperature
+
+
+def _infonce_terms(logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(H, B, B)`` logits -> per head ``(cross-entropy, accuracy, surrogate)``, each ``(H,)``;
+    the last two detached."""
+    h, b, _ = logits.shape
+    labels = torch.arange(b, device=logits.device)
+    ce = F.cross_entropy(logits.reshape(h * b, b), labels.repeat(h), reduction="none").view(h, b)
+    acc = (logits.argmax(-1) == labels).float().mean(1)
+    with torch.no_grad():
+        # The authors' value: sum_b' logit_bb' * (softmax_bb' - [b' = b]), mean over rows b. It equals
+        # cross-entropy minus the softmax entropy of the row and has the cross-entropy's gradient.
+        sur = (logits * (torch.softmax(logits, -1) - torch.eye(b, device=logits.device))).sum(-1).mean(1)
+    return ce.mean(1), acc.detach(), sur
+
+
 def per_head_infonce(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor,
                      target_sin: torch.Tensor, temperature: float = 0.1
                      ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -228,25 +256,36 @@ def per_head_infonce(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos:
         ``(loss, accuracy)``, each ``(H,)`` float; accuracy = share of rows whose argmax is the
         positive.
     """
-    pc, ps = _heads(pred_cos), _heads(pred_sin)
-    b, _, h = pc.shape
-    pred = F.normalize(torch.cat([pc, ps], dim=1), dim=1, eps=1e-8).permute(2, 0, 1)  # (H, B, 2S)
-    targ = F.normalize(torch.cat([target_cos, target_sin], dim=1), dim=1, eps=1e-8)  # (B, 2S)
-    logits = pred @ targ.t() / temperature  # (H, B, B)
-    labels = torch.arange(b, device=pc.device)
-    ce = F.cross_entropy(logits.reshape(h * b, b), labels.repeat(h), reduction="none").view(h, b)
-    acc = (logits.argmax(-1) == labels).float().mean(1)
-    return ce.mean(1), acc.detach()
+    ce, acc, _ = _infonce_terms(_infonce_logits(pred_cos, pred_sin, target_cos, target_sin, temperature))
+    return ce, acc
 
 
-def select_heads(values: torch.Tensor, k: int, mode: HeadSelect = "min") -> tuple[torch.Tensor, torch.Tensor]:
+def per_head_infonce_surrogate(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor,
+                               target_sin: torch.Tensor, temperature: float = 0.1) -> torch.Tensor:
+    """The value the authors' InfoNCE returns, per head (detached): with ``p = softmax(logits)`` per
+    row, ``mean_b sum_b' logit_bb' (p_bb' - [b' = b])``, i.e. the cross-entropy minus the mean
+    softmax entropy of the rows. Its gradient equals the cross-entropy's, its value does not: the
+    authors' code ranks its heads by it (``head_rank="surrogate"``).
+
+    Args:
+        as :func:`per_head_infonce`.
+
+    Returns:
+        ``(H,)`` float, detached.
+    """
+    return _infonce_terms(_infonce_logits(pred_cos, pred_sin, target_cos, target_sin, temperature))[2]
+
+
+def select_heads(values: torch.Tensor, k: int, mode: HeadSelect = "min",
+                 rank_by: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Sum of the ``k`` per-head losses with the smallest (``min``, "best") or largest (``max``)
-    values, ranked on detached values (authors' code: 7 heads, loss on the 5 best).
+    ranking values, ranked on detached values (authors' code: 7 heads, loss on the 5 best).
 
     Args:
         values: ``(H,)`` float per-head losses.
         k: how many heads count (``1 <= k <= H``).
         mode: ``min`` or ``max``.
+        rank_by: ``(H,)`` float values to rank the heads by; ``None`` = ``values`` themselves.
 
     Returns:
         ``(sum, index)``: scalar and ``(k,)`` int64 of the chosen heads.
@@ -256,53 +295,99 @@ def select_heads(values: torch.Tensor, k: int, mode: HeadSelect = "min") -> tupl
         raise ValueError(f"top_k must be in [1, {h}], got {k}")
     if mode not in ("min", "max"):
         raise ValueError(f"head_select must be 'min' or 'max', got {mode!r}")
-    order = torch.argsort(values.detach(), descending=(mode == "max"))
+    key = values if rank_by is None else rank_by
+    order = torch.argsort(key.detach(), descending=(mode == "max"))
     idx = order[:k]
     return values[idx].sum(), idx
 
 
+def _select_over_copies(values: torch.Tensor, rank: torch.Tensor, k: int, mode: HeadSelect,
+                        copy_heads: CopyHeads, reduce: CopyReduce) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-copy per-head values ``(C, H)`` -> the selected total and the chosen heads ``(C', k)``.
+
+    ``joint``: the copies' values are combined per head (``reduce``: sum or mean), the heads are
+    ranked once on ``rank`` combined the same way (one row of chosen heads). ``per_copy``: each
+    copy ranks and selects its own ``k`` heads; the copies' selected sums are combined.
+    """
+    combine = (lambda x: x.sum(0)) if reduce == "sum" else (lambda x: x.mean(0))
+    if copy_heads == "joint":
+        total, idx = select_heads(combine(values), k, mode, rank_by=combine(rank))
+        return total, idx[None]
+    chosen = [select_heads(values[c], k, mode, rank_by=rank[c]) for c in range(values.shape[0])]
+    return combine(torch.stack([t for t, _ in chosen])), torch.stack([i for _, i in chosen])
+
+
 def cf_loss(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor,
             target_sin: torch.Tensor, *, cosine_loss: CosineLoss = "cosine", temperature: float = 0.1,
-            top_k: int | None = None, head_select: HeadSelect = "min"
+            top_k: int | None = None, head_select: HeadSelect = "min", head_rank: HeadRank = "loss",
+            copies: int = 1, copy_heads: CopyHeads = "joint", infonce_copies: CopyReduce = "mean"
             ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """``L = sum_{k chosen heads} MSE_h + sum_{k chosen heads} C_h`` with ``C`` the cosine term
     (paper eq 12), the authors' InfoNCE, or nothing. Each term chooses its heads on its own values
-    (as the authors' code ranks MSE and InfoNCE separately). With one head and ``cosine`` this is
-    exactly ``MSE(G_cos, Y_cos) + MSE(G_sin, Y_sin) + 1 - cos_sim`` (paper eqs 11-12).
+    (as the authors' code ranks MSE and InfoNCE separately); the InfoNCE heads are ranked on the
+    cross-entropy itself (``head_rank="loss"``) or on the authors' stand-in value
+    (``"surrogate"``, :func:`per_head_infonce_surrogate`). With one head, one copy and ``cosine``
+    this is exactly ``MSE(G_cos, Y_cos) + MSE(G_sin, Y_sin) + 1 - cos_sim`` (paper eqs 11-12).
+
+    With ``copies = C > 1`` the predictions hold ``C`` augmented copies of each of the ``B`` states
+    (copy-major rows) and every copy is compared with the same target. Each term is computed per copy
+    (InfoNCE over the ``B`` states of one copy), then combined: the MSE and the cosine term are summed
+    over the copies (the authors' MSE is the sum over their two copies); the InfoNCE terms are
+    averaged (``infonce_copies="mean"``: SAR's authors count one InfoNCE) or summed (``"sum"``:
+    CRESP's authors). ``copy_heads="joint"`` ranks the heads once on the combined values (SAR's
+    authors); ``"per_copy"`` lets each copy choose its own heads (CRESP's authors).
 
     Args:
-        pred_cos, pred_sin: ``(B, S, H)`` (or ``(B, S)``) float predictions.
-        target_cos, target_sin: ``(B, S)`` float targets.
+        pred_cos, pred_sin: ``(C*B, S, H)`` (or ``(C*B, S)`` for one head) float predictions.
+        target_cos, target_sin: ``(B, S)`` float targets, shared by the copies.
         cosine_loss: ``cosine`` | ``infonce`` | ``none``.
         temperature: InfoNCE temperature.
         top_k: heads that count (``None`` = all).
         head_select: ``min`` (best heads) or ``max``.
+        head_rank: what ranks the InfoNCE heads: ``loss`` or ``surrogate``.
+        copies: C.
+        copy_heads: ``joint`` or ``per_copy`` (see above; no effect with one copy).
+        infonce_copies: ``mean`` or ``sum`` of the copies' InfoNCE terms.
 
     Returns:
         ``(loss, parts)``: scalar loss; ``parts`` holds detached scalars ``mse`` (the selected sum),
-        ``mse_cos``/``mse_sin`` (means over all heads) and, per ``cosine_loss``, ``cs`` or
-        ``infonce`` and ``infonce_acc``.
+        ``mse_cos``/``mse_sin`` (means over all heads and copies) and, per ``cosine_loss``, ``cs`` or
+        ``infonce`` and ``infonce_acc`` (mean over the copies and their chosen heads).
     """
     if cosine_loss not in ("none", "cosine", "infonce"):
         raise ValueError(f"cosine_loss must be 'none', 'cosine' or 'infonce', got {cosine_loss!r}")
+    if head_rank not in ("loss", "surrogate"):
+        raise ValueError(f"head_rank must be 'loss' or 'surrogate', got {head_rank!r}")
+    if copy_heads not in ("joint", "per_copy") or infonce_copies not in ("sum", "mean"):
+        raise ValueError(f"copy_heads must be 'joint' or 'per_copy' (got {copy_heads!r}) and "
+                         f"infonce_copies 'sum' or 'mean' (got {infonce_copies!r})")
     pc, ps = _heads(pred_cos), _heads(pred_sin)
+    b = target_cos.shape[0]
+    if copies < 1 or pc.shape[0] != copies * b:
+        raise ValueError(f"predictions have {pc.shape[0]} rows; expected copies * B = {copies} * {b}")
     k = pc.shape[-1] if top_k is None else top_k
-    mse_h = per_head_mse(pc, ps, target_cos, target_sin)
-    mse, _ = select_heads(mse_h, k, head_select)
+    pcs, pss = pc.chunk(copies), ps.chunk(copies)  # C x (B, S, H)
+    mse_c = torch.stack([per_head_mse(c, s, target_cos, target_sin) for c, s in zip(pcs, pss, strict=True)])
+    mse, _ = _select_over_copies(mse_c, mse_c, k, head_select, copy_heads, "sum")
     parts: dict[str, torch.Tensor] = {
         "mse": mse.detach(),
-        "mse_cos": (pc - target_cos[..., None]).pow(2).mean().detach(),
-        "mse_sin": (ps - target_sin[..., None]).pow(2).mean().detach(),
+        "mse_cos": (pc - target_cos.repeat(copies, 1)[..., None]).pow(2).mean().detach(),
+        "mse_sin": (ps - target_sin.repeat(copies, 1)[..., None]).pow(2).mean().detach(),
     }
     loss = mse
     if cosine_loss == "cosine":
-        cs, _ = select_heads(per_head_cosine(pc, target_cos), k, head_select)
+        cs_c = torch.stack([per_head_cosine(c, target_cos) for c in pcs])
+        cs, _ = _select_over_copies(cs_c, cs_c, k, head_select, copy_heads, "sum")
         parts["cs"] = cs.detach()
         loss = loss + cs
     elif cosine_loss == "infonce":
-        nce_h, acc_h = per_head_infonce(pc, ps, target_cos, target_sin, temperature)
-        nce, idx = select_heads(nce_h, k, head_select)
+        terms = [_infonce_terms(_infonce_logits(c, s, target_cos, target_sin, temperature))
+                 for c, s in zip(pcs, pss, strict=True)]
+        nce_c, acc_c, sur_c = (torch.stack(t) for t in zip(*terms, strict=True))  # each (C, H)
+        rank = nce_c if head_rank == "loss" else sur_c
+        nce, idx = _select_over_copies(nce_c, rank, k, head_select, copy_heads, infonce_copies)
+        acc_rows = acc_c if copy_heads == "per_copy" else acc_c.mean(0, keepdim=True)
         parts["infonce"] = nce.detach()
-        parts["infonce_acc"] = acc_h[idx].mean()
+        parts["infonce_acc"] = acc_rows.gather(1, idx).mean()
         loss = loss + nce
     return loss, parts
