@@ -221,7 +221,7 @@ class SACAgent(nn.Module):
                 encoder=self.encoder, target_encoder=self.target_encoder, actor=self.actor,
                 critic=self.critic, augment=self.augment, features=features, obs_aug=obs_aug[0],
                 step=self.num_updates, discount=cfg.discount, share_passes=cfg.share_encoder_passes,
-                policy_input=self.policy_input,
+                policy_input=self.policy_input, features_all=h_all,
             )
             with self._autocast():
                 aux_loss, aux_metrics = self.objective.loss(batch, ctx)

@@ -47,6 +47,11 @@ class UpdateContext:
             (``agent.share_encoder_passes=false``): an objective then does its work the plain way
             the authors' code does (every window slot encoded, the predictor on concatenated
             pairs). Same numbers either way; only the cost differs.
+        features_all: ``(M*B, feature_dim)``, the encoder's features of all M augmented copies
+            the critic loss saw, copy-major (rows ``m*B .. m*B + B - 1`` are copy ``m``; copy 0 is
+            ``features``), with grad; ``None`` when the caller has only ``features``. Objectives
+            that run on several copies of each state read their extra copies here
+            (:func:`augmented_copies`).
     """
 
     encoder: nn.Module
@@ -60,6 +65,7 @@ class UpdateContext:
     discount: float
     share_passes: bool = True
     policy_input: Callable[[torch.Tensor], torch.Tensor] | None = None
+    features_all: torch.Tensor | None = None
 
 
 class Objective(nn.Module):
@@ -124,6 +130,37 @@ def require_windows(batch: Batch, seq_len: int, method: str, *fields: str) -> No
         raise ValueError(f"{method} needs T-step windows: sample with replay.sample_sequences(B, {seq_len})")
     if batch.seq_len != seq_len:
         raise ValueError(f"{method} expects windows of T={seq_len} steps, got {batch.seq_len}")
+
+
+def augmented_copies(ctx: UpdateContext, obs: torch.Tensor, copies: int) -> torch.Tensor:
+    """The features of ``copies`` augmented copies of each state, copy-major: ``(copies*B, F)``.
+
+    Copy 0 is ``ctx.features``; copy ``c >= 1`` is row block ``c`` of ``ctx.features_all`` (the
+    agent's one pass over its M augmentations) when it holds that block, else a fresh
+    ``ctx.encoder(ctx.augment(obs))`` encoded here (with gradient; one extra encoder pass per
+    missing copy, e.g. with an own agent that fills only ``features``).
+
+    Args:
+        ctx: the update's context.
+        obs: ``(B, C, H, W)`` uint8, the observations ``ctx.features`` were computed from.
+        copies: how many copies (>= 1).
+
+    Returns:
+        ``(copies*B, F)`` float, ``ctx.features`` itself when ``copies == 1``.
+    """
+    z = ctx.features
+    if copies == 1:
+        return z
+    b = z.shape[0]
+    extra = ctx.features_all
+    if extra is not None and (extra.ndim != 2 or extra.shape[0] % b != 0 or extra.shape[1] != z.shape[1]):
+        raise ValueError(f"ctx.features_all must be (M*B, F) = (M*{b}, {z.shape[1]}), "
+                         f"got {tuple(extra.shape)}")
+    have = 0 if extra is None else extra.shape[0] // b
+    parts = [z]
+    for c in range(1, copies):
+        parts.append(extra[c * b:(c + 1) * b] if c < have else ctx.encoder(ctx.augment(obs)).to(z.dtype))
+    return torch.cat(parts)
 
 
 _REGISTRY: dict[str, type[Objective]] = {}
