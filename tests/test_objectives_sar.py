@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
 import torch
 
 from sarl.objectives.base import make_objective
-from sarl.objectives.sar import VARIANTS, SARConfig, recompute_actions, sar_loss
+from sarl.objectives.sar import VARIANTS, SARConfig, SAROptions, recompute_actions, sar_loss
 from test_objectives_common import (
     FEAT,
     OBS,
@@ -37,8 +38,27 @@ def test_variant_defaults_are_the_spec_table():
     assert r.target_scale == pytest.approx(math.pi / 2)
     assert (r.num_heads, r.top_k, r.cosine_loss, r.temperature) == (7, 5, "infonce", 0.1)
     assert (r.aux_trains_actor_trunk, r.updates_per_step) == (True, 2)
+    assert (p.head_rank, p.aux_copies, r.head_rank, r.aux_copies) == ("loss", 1, "surrogate", 2)
     assert r.reward_discount == pytest.approx(0.792)
     assert set(VARIANTS["paper"]) == set(VARIANTS["reference"])
+
+
+def test_options_are_defined_once_as_config_fields():
+    # The per-variant table is read from the fields: every variant field defaults to None and
+    # carries both values; resolving fills exactly those fields (and projection_dim).
+    fields = {f.name: f for f in dataclasses.fields(SARConfig)}
+    variant_fields = {n for n, f in fields.items() if f.metadata}
+    assert variant_fields == set(VARIANTS["paper"])
+    assert {"head_rank", "aux_copies", "theta_mode", "top_k", "updates_per_step"} <= variant_fields
+    for n in variant_fields:
+        assert fields[n].default is None
+        assert VARIANTS["reference"][n] == fields[n].metadata["reference"]
+    r = SARConfig(variant="reference").resolved()
+    assert isinstance(r, SARConfig) and SAROptions is SARConfig
+    assert r.resolved() is r  # already concrete: resolving again is the identity
+    assert all(getattr(r, n) is not None for n in fields if n not in ("lr", "projection_dim"))
+    assert SARConfig(head_rank="loss", aux_copies=3).resolved() == SARConfig(head_rank="loss", aux_copies=3,
+                                                                           variant="paper").resolved()
 
 
 def test_explicit_options_override_the_variant():
@@ -59,6 +79,9 @@ def test_explicit_options_override_the_variant():
     ({"num_heads": 2, "top_k": 3}, "top_k"),
     ({"cosine_loss": "l2"}, "cosine_loss"),
     ({"reward_discount": 1.5}, "reward_discount"),
+    ({"head_rank": "entropy"}, "head_rank"),
+    ({"aux_copies": 0}, "aux_copies"),
+    ({"action_mode": "greedy"}, "action_mode"),
 ])
 def test_bad_options_fail_at_construction(bad, match):
     with pytest.raises(ValueError, match=match):
@@ -157,13 +180,17 @@ def test_zero_predictor_gives_hand_computed_paper_loss():
     loss, m = obj.loss(batch, make_ctx(w, batch))
     assert loss.item() == pytest.approx(2.0, abs=1e-5)
     assert float(m["mse"]) == pytest.approx(1.0, abs=1e-5) and float(m["cs"]) == pytest.approx(1.0, abs=1e-5)
-    # Reference scale: MSE = (pi/2)^2 per head, 5 heads counted.
+    # Reference scale: MSE = (pi/2)^2 per head and copy, 5 heads counted, summed over 2 copies.
     ref = build("sar", {**SMALL, "variant": "reference", "target_detach": True}, w)
     with torch.no_grad():
         ref.predictor.rest[-1].weight.zero_()
         ref.predictor.rest[-1].bias.zero_()
     _, mr = ref.loss(batch, make_ctx(w, batch))
-    assert mr["mse"] == pytest.approx(5 * (math.pi / 2) ** 2, rel=1e-5)
+    assert mr["mse"] == pytest.approx(2 * 5 * (math.pi / 2) ** 2, rel=1e-5)
+    one = build("sar", {**SMALL, "variant": "reference", "target_detach": True, "aux_copies": 1}, w)
+    one.load_state_dict(ref.state_dict())
+    _, m1 = one.loss(batch, make_ctx(w, batch))
+    assert m1["mse"] == pytest.approx(5 * (math.pi / 2) ** 2, rel=1e-5)
 
 
 def test_sar_loss_is_the_cf_loss_on_the_toy():

@@ -8,8 +8,12 @@ sequence ``a^s`` on the stored, un-augmented observations (paper eq 5), ``S`` fr
 ``L = MSE(G_cos, Y_cos) + MSE(G_sin, Y_sin) + L_CS`` (eqs 11-12). Its gradient trains the encoder
 phi and the predictor.
 
-The paper and the authors' code (DMU-XMU/SAR) differ on several points (../shared/SPEC.md §2).
-Each point is its own option of :class:`SARConfig`; ``variant`` only chooses their defaults:
+The paper and the authors' code (DMU-XMU/SAR) differ on several points (the table "Paper vs the
+authors' code" in docs/methods/sar.md). Each point is its own option of :class:`SARConfig`;
+``variant`` only chooses their defaults. The options are defined once, as the fields of
+:class:`SARConfig`; a *variant* field carries the value of each variant in its metadata, and
+:data:`VARIANTS` (the table of per-variant defaults) and the choices of every ``Literal`` field are
+read from the fields.
 
 1. ``variant`` (``paper`` | ``reference``) picks a column of :data:`VARIANTS`.
 2. Every variant-dependent option left at ``None`` takes that column's value; any option given
@@ -17,14 +21,15 @@ Each point is its own option of :class:`SARConfig`; ``variant`` only chooses the
 3. Dependent defaults: ``projection_dim`` -> 5 when ``theta_mode="projected"``; ``top_k`` -> the
    variant's value, except that if you set ``num_heads`` yourself and leave ``top_k`` unset, all
    heads count.
-4. The result is validated and frozen as :class:`SAROptions` (``SARConfig.resolved()``); the
-   objective keeps it as ``.options``.
+4. The result is validated and frozen as an :class:`SARConfig` with every option filled in
+   (``SARConfig.resolved()``); the objective keeps it as ``.options``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -33,9 +38,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from sarl.nets import weight_init
-from sarl.objectives.base import Objective, UpdateContext, register, require_windows
+from sarl.objectives.base import Objective, UpdateContext, augmented_copies, register, require_windows
 from sarl.objectives.cf import (
     CFPredictor,
+    HeadRank,
     HeadSelect,
     cf_loss,
     cf_target,
@@ -49,77 +55,17 @@ from sarl.replay import Batch
 ThetaMode = Literal["per_coordinate", "projected"]
 SARCosine = Literal["cosine", "infonce"]
 
-#: The two columns of the SPEC §2 table: the defaults each variant gives its options.
-VARIANTS: dict[str, dict[str, Any]] = {
-    "paper": {
-        "theta_mode": "per_coordinate",  # theta in R^{T x |A|} (paper eq 6)
-        "target_detach": True,
-        "target_scale": 1.0,
-        "learn_mu": False,  # theta ~ N(0, 1)
-        "num_heads": 1,
-        "top_k": 1,
-        "cosine_loss": "cosine",  # paper eq 12
-        "aux_trains_actor_trunk": False,  # "the auxiliary module will only train phi"
-        "reward_discount": 0.99,  # SPEC §2: gamma^k with the learner's gamma
-        "updates_per_step": 1,
-    },
-    "reference": {
-        "theta_mode": "projected",  # authors' code: Linear(T*|A| -> 5), 5-dim theta
-        "target_detach": False,  # gradient reaches the projection and mu
-        "target_scale": math.pi / 2,  # authors' code scales cos and sin by pi/2
-        "learn_mu": True,  # authors' `min_mu`: mu learned, sigma fixed at 1
-        "num_heads": 7,
-        "top_k": 5,  # loss on the 5 best heads
-        "cosine_loss": "infonce",  # InfoNCE over the batch, temperature 0.1
-        "aux_trains_actor_trunk": True,
-        # The authors' buffer discounts the reward sequence by gamma = 0.99 per step and their
-        # SAR module again by discount_of_rs = 0.8: 0.99 * 0.8 per step.
-        "reward_discount": 0.99 * 0.8,
-        "updates_per_step": 2,  # 2 batches per env step, critic and aux each twice
-    },
-}
 
-_CHOICES: dict[str, tuple[Any, ...]] = {
-    "variant": tuple(VARIANTS),
-    "theta_mode": ("per_coordinate", "projected"),
-    "cosine_loss": ("cosine", "infonce"),
-    "action_mode": ("sample", "mean"),
-    "activation": ("swish", "relu"),
-    "head_select": ("min", "max"),
-}
-
-
-@dataclass(frozen=True)
-class SAROptions:
-    """Every SAR option with a concrete value (what :meth:`SARConfig.resolved` returns)."""
-
-    variant: str
-    seq_len: int
-    num_theta: int
-    action_mode: str
-    hidden_dim: int
-    depth: int
-    activation: str
-    theta_std: float
-    temperature: float
-    head_select: str
-    theta_mode: str
-    projection_dim: int | None
-    target_detach: bool
-    target_scale: float
-    learn_mu: bool
-    num_heads: int
-    top_k: int
-    cosine_loss: str
-    aux_trains_actor_trunk: bool
-    reward_discount: float
-    updates_per_step: int
+def _by_variant(paper: Any, reference: Any) -> Any:
+    """A *variant* field: default ``None`` = the variant's value; both values live in its metadata."""
+    return dataclasses.field(default=None, metadata={"paper": paper, "reference": reference})
 
 
 @dataclass(frozen=True)
 class SARConfig:
     """SAR's hyperparameters. Fields marked *variant* default to ``None`` = the variant's value
-    (:data:`VARIANTS`); set them to mix the paper's and the authors' choices."""
+    (:data:`VARIANTS`, read from each field's ``_by_variant(paper, reference)``); set them to mix
+    the paper's and the authors' choices."""
 
     variant: Literal["paper", "reference"] = "paper"
     """``paper`` (the paper's equations) or ``reference`` (the authors' released code); only sets
@@ -149,52 +95,66 @@ class SARConfig:
     lr: float | None = None
     """Adam learning rate of the predictor (and its other parameters); ``None`` = the learner's
     (5e-4, as the authors' ``extr_lr``)."""
-    theta_mode: Literal["per_coordinate", "projected"] | None = None
+    theta_mode: Literal["per_coordinate", "projected"] | None = _by_variant("per_coordinate", "projected")
     """*variant*. ``per_coordinate``: theta in R^{T x |A|}, one frequency per action coordinate and
-    step (paper); ``projected``: actions go through a learned Linear(T*|A| -> projection_dim) and
-    theta has projection_dim entries (authors' code)."""
+    step (paper eq 6); ``projected``: actions go through a learned Linear(T*|A| -> projection_dim)
+    and theta has projection_dim entries (authors' code)."""
     projection_dim: int | None = None
-    """*variant*. Output size of the action projection (authors' code: 5); only with
-    ``theta_mode="projected"``."""
-    target_detach: bool | None = None
+    """*variant* (dependent). Output size of the action projection (authors' code: 5); only with
+    ``theta_mode="projected"``, where it defaults to 5."""
+    target_detach: bool | None = _by_variant(True, False)
     """*variant*. Stop the gradient at the target Y (paper: yes; authors' code: no, so the
     projection and mu are trained through it)."""
-    target_scale: float | None = None
+    target_scale: float | None = _by_variant(1.0, math.pi / 2)
     """*variant*. Multiplier of both target parts (paper: 1; authors' code: pi/2 = 1.5707963...)."""
-    learn_mu: bool | None = None
-    """*variant*. Learn the mean mu of theta by the same loss (authors' ``min_mu``) instead of the
-    fixed N(0, 1) (paper)."""
-    num_heads: int | None = None
+    learn_mu: bool | None = _by_variant(False, True)
+    """*variant*. Learn the mean mu of theta by the same loss (authors' ``min_mu``, sigma fixed at
+    1) instead of the fixed N(0, 1) (paper)."""
+    num_heads: int | None = _by_variant(1, 7)
     """*variant*. H, (cos, sin) output pairs of the predictor (paper: 1; authors' code: 7)."""
-    top_k: int | None = None
+    top_k: int | None = _by_variant(1, 5)
     """*variant*. Heads whose losses count, chosen per term by ``head_select`` (paper: 1; authors'
-    code: 5). Unset with an explicit ``num_heads``: all heads."""
-    cosine_loss: Literal["cosine", "infonce"] | None = None
+    code: the 5 best). Unset with an explicit ``num_heads``: all heads."""
+    cosine_loss: Literal["cosine", "infonce"] | None = _by_variant("cosine", "infonce")
     """*variant*. The second term: ``cosine`` = 1 - cosine(G_cos, Y_cos) over the S samples, mean
-    over the batch (paper eq 12); ``infonce`` = InfoNCE over the batch on the [cos; sin] vectors
-    (authors' code)."""
-    aux_trains_actor_trunk: bool | None = None
+    over the batch (paper eq 12); ``infonce`` = InfoNCE over the batch on the [cos; sin] vectors,
+    temperature ``temperature`` (authors' code)."""
+    head_rank: Literal["loss", "surrogate"] | None = _by_variant("loss", "surrogate")
+    """*variant*. What ranks the InfoNCE heads for ``top_k``: the InfoNCE loss itself
+    (cross-entropy; paper variant) or the value the authors' InfoNCE returns (cross-entropy minus
+    the mean softmax entropy; same gradient per head, other heads chosen). Matters only with
+    ``cosine_loss="infonce"`` and ``top_k < num_heads``."""
+    aux_copies: int | None = _by_variant(1, 2)
+    """*variant*. Augmented copies of each state the loss runs on (paper: 1, the learner's first
+    augmentation; authors' code: 2, both DrQ augmentations). MSE and cosine terms are summed over
+    the copies, InfoNCE is averaged, heads are ranked once on the combined values. Copies past the
+    first come from ``UpdateContext.features_all`` (no extra encoder pass inside the learner)."""
+    aux_trains_actor_trunk: bool | None = _by_variant(False, True)
     """*variant*. Route the predictor's state input through the actor's first trunk layer, so the
-    aux loss also trains it (the authors' aux reads the actor's own state projection; see
+    aux loss also trains it (paper: "the auxiliary module will only train phi", no; the authors'
+    aux reads the actor's own state projection and steps the actor optimizer, yes; see
     docs/methods/sar.md for how sarl maps this). Requires :meth:`SAR.bind`."""
-    reward_discount: float | None = None
+    # The authors' buffer discounts the reward sequence by gamma = 0.99 per step and their SAR
+    # module again by discount_of_rs = 0.8: 0.99 * 0.8 per step.
+    reward_discount: float | None = _by_variant(0.99, 0.99 * 0.8)
     """*variant*. gamma_r of the reward sequence, discounted gamma_r^k before its embedding
     (paper variant: the learner's 0.99; authors' code: 0.99 * 0.8 = 0.792)."""
-    updates_per_step: int | None = None
+    updates_per_step: int | None = _by_variant(1, 2)
     """*variant*. Gradient updates per environment step the agent should run (paper: 1; authors'
-    code: 2); passed on by :meth:`SAR.agent_overrides`."""
+    code: 2 batches per step, critic and aux each twice); passed on by :meth:`SAR.agent_overrides`."""
 
     def __post_init__(self) -> None:
         self.resolved()  # fail at construction on a bad option
 
-    def resolved(self) -> SAROptions:
-        """The concrete options: variant defaults, explicit fields override (module docstring)."""
+    def resolved(self) -> SARConfig:
+        """The concrete options: variant defaults, explicit fields override (module docstring).
+        Returns ``self`` when every option is already concrete."""
         for name, choices in _CHOICES.items():
             v = getattr(self, name)
             if v is not None and v not in choices:
                 raise ValueError(f"SAR option {name}={v!r} is not one of {list(choices)}")
-        base = VARIANTS[self.variant]
-        vals = {k: (getattr(self, k) if getattr(self, k) is not None else v) for k, v in base.items()}
+        vals = {k: (getattr(self, k) if getattr(self, k) is not None else v)
+                for k, v in VARIANTS[self.variant].items()}
         if self.top_k is None and self.num_heads is not None:
             vals["top_k"] = self.num_heads
         if vals["theta_mode"] == "projected":
@@ -204,16 +164,40 @@ class SARConfig:
                              "set theta_mode='projected' or drop projection_dim")
         else:
             vals["projection_dim"] = None
-        common = {f.name: getattr(self, f.name) for f in dataclasses.fields(SAROptions)
-                  if f.name not in vals}
-        opts = SAROptions(**common, **vals)
-        _validate(opts)
-        return opts
+        if all(getattr(self, k) == v for k, v in vals.items()):
+            _validate(self)
+            return self
+        return dataclasses.replace(self, **vals)  # its __post_init__ validates it
 
 
-def _validate(o: SAROptions) -> None:
+#: Every SAR option with a concrete value: :meth:`SARConfig.resolved` (kept as ``SAR.options``).
+SAROptions = SARConfig
+
+
+def _literal_choices(cls: type) -> dict[str, tuple[Any, ...]]:
+    """``{field: allowed values}`` for every field annotated ``Literal[...]`` (or ``Literal[...] | None``)."""
+    out: dict[str, tuple[Any, ...]] = {}
+    for name, hint in typing.get_type_hints(cls).items():
+        for h in (hint, *typing.get_args(hint)):
+            if typing.get_origin(h) is Literal:
+                out[name] = typing.get_args(h)
+    return out
+
+
+_CHOICES: dict[str, tuple[Any, ...]] = _literal_choices(SARConfig)
+
+#: The per-variant defaults of the *variant* options (the table in docs/methods/sar.md), read from
+#: the fields of :class:`SARConfig`.
+VARIANTS: dict[str, dict[str, Any]] = {
+    v: {f.name: f.metadata[v] for f in dataclasses.fields(SARConfig) if v in f.metadata}
+    for v in _CHOICES["variant"]
+}
+
+
+def _validate(o: SARConfig) -> None:
     positive = {"seq_len": o.seq_len, "num_theta": o.num_theta, "hidden_dim": o.hidden_dim,
-                "depth": o.depth, "num_heads": o.num_heads, "updates_per_step": o.updates_per_step}
+                "depth": o.depth, "num_heads": o.num_heads, "updates_per_step": o.updates_per_step,
+                "aux_copies": o.aux_copies}
     for k, v in positive.items():
         if int(v) != v or v < 1:
             raise ValueError(f"SAR option {k} must be a positive integer, got {v!r}")
@@ -230,24 +214,29 @@ def _validate(o: SAROptions) -> None:
 # ------------------------------------------------------------------------------------ pure pieces
 def sar_loss(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor,
              target_sin: torch.Tensor, *, cosine_loss: SARCosine = "cosine", temperature: float = 0.1,
-             top_k: int | None = None, head_select: HeadSelect = "min"
-             ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+             top_k: int | None = None, head_select: HeadSelect = "min", head_rank: HeadRank = "loss",
+             copies: int = 1) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """SAR's loss: ``MSE(G_cos, Y_cos) + MSE(G_sin, Y_sin) + L_CS`` (paper eqs 11-12), or the
-    authors' form (best ``top_k`` of H heads, InfoNCE instead of the cosine term).
+    authors' form (best ``top_k`` of H heads, InfoNCE instead of the cosine term, two copies).
 
     Args:
-        pred_cos, pred_sin: ``(B, S, H)`` (or ``(B, S)``) float, ``G``'s outputs.
+        pred_cos, pred_sin: ``(C*B, S, H)`` (or ``(C*B, S)``) float, ``G``'s outputs on ``C``
+            augmented copies of the ``B`` states (copy-major rows).
         target_cos, target_sin: ``(B, S)`` float, ``Y`` (detach them for the paper variant).
         cosine_loss: ``cosine`` (paper eq 12) or ``infonce`` (authors' code).
         temperature: InfoNCE temperature.
         top_k: heads that count (``None`` = all).
         head_select: ``min`` or ``max``.
+        head_rank: what ranks the InfoNCE heads: ``loss`` or the authors' ``surrogate``.
+        copies: C. As the authors' code: MSE (and cosine) summed over the copies, the InfoNCE term
+            averaged, the heads ranked once on the combined values.
 
     Returns:
         ``(loss, parts)`` as :func:`sarl.objectives.cf.cf_loss`.
     """
     return cf_loss(pred_cos, pred_sin, target_cos, target_sin, cosine_loss=cosine_loss,
-                   temperature=temperature, top_k=top_k, head_select=head_select)
+                   temperature=temperature, top_k=top_k, head_select=head_select, head_rank=head_rank,
+                   copies=copies, copy_heads="joint", infonce_copies="mean")
 
 
 @torch.no_grad()
@@ -389,16 +378,18 @@ class SAR(Objective):
 
     def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """SAR's loss on ``batch`` (T-step windows; ``seq_obs`` ``(B, T, C, H, W)`` uint8,
-        ``seq_reward`` ``(B, T)``, optional ``seq_mask``) and ``ctx.features`` ``(B, F)``.
+        ``seq_reward`` ``(B, T)``, optional ``seq_mask``) and ``ctx.features`` ``(B, F)`` (with
+        ``aux_copies > 1`` also the further copies, :func:`~sarl.objectives.base.augmented_copies`).
 
         Steps past a window's end (``seq_mask`` False, partial windows) are zeroed in both the
         action and the reward sequence, so they add nothing to ``<theta, a^s>``.
         """
         o = self.options
         require_windows(batch, self.seq_len, "SAR", "seq_obs", "seq_reward")
-        z = ctx.features
-        if z.shape[0] != batch.seq_obs.shape[0]:
-            raise ValueError(f"ctx.features has {z.shape[0]} rows for a batch of {batch.seq_obs.shape[0]}")
+        if ctx.features.shape[0] != batch.seq_obs.shape[0]:
+            raise ValueError(f"ctx.features has {ctx.features.shape[0]} rows for a batch of "
+                             f"{batch.seq_obs.shape[0]}")
+        z = augmented_copies(ctx, batch.obs, o.aux_copies)  # (C*B, F), copy-major
 
         # Paper eq 5 / authors' code: current policy on the stored, un-augmented observations.
         actions = recompute_actions(ctx.policy_input or ctx.encoder, ctx.actor, batch.seq_obs,
@@ -417,10 +408,12 @@ class SAR(Objective):
             t_cos, t_sin = t_cos.detach(), t_sin.detach()
 
         predict = self.predictor if ctx.share_passes else self.predictor.forward_naive
-        p_cos, p_sin = predict(self.state_input(z, rewards), self.theta_embed(theta))
+        state_in = self.state_input(z, rewards.repeat(o.aux_copies, 1))
+        p_cos, p_sin = predict(state_in, self.theta_embed(theta))  # (C*B, S, H)
         with fp32(z):
             loss, parts = sar_loss(p_cos.float(), p_sin.float(), t_cos, t_sin, cosine_loss=o.cosine_loss,
-                                   temperature=o.temperature, top_k=o.top_k, head_select=o.head_select)
+                                   temperature=o.temperature, top_k=o.top_k, head_select=o.head_select,
+                                   head_rank=o.head_rank, copies=o.aux_copies)
         metrics = {k: v.detach() for k, v in parts.items()}
         metrics["target_cos_mean"] = t_cos.detach().mean()
         if o.learn_mu:
