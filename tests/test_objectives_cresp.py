@@ -98,3 +98,33 @@ def test_code_options_heads_and_infonce():
         CRESPConfig(num_heads=2, top_k=3)
     with pytest.raises(ValueError, match="cosine_loss"):
         CRESPConfig(cosine_loss="cosine")
+
+
+def test_learn_mu_trains_the_mean_of_theta():
+    w = make_world()
+    fixed = build("cresp", SMALL, w)
+    batch = make_batch()
+    loss, _ = fixed.loss(batch, make_ctx(w, batch))
+    loss.backward()
+    assert fixed.theta_mu.grad is None and not fixed.theta_mu.requires_grad
+    opt = {id(p) for g in fixed.make_optimizer(1e-3).param_groups for p in g["params"]}
+    assert id(fixed.theta_mu) not in opt
+    learned = build("cresp", {**SMALL, "learn_mu": True}, w)
+    loss, _ = learned.loss(batch, make_ctx(w, batch))
+    loss.backward()
+    assert learned.theta_mu.grad is not None and learned.theta_mu.grad.abs().sum() > 0
+    opt = {id(p) for g in learned.make_optimizer(1e-3).param_groups for p in g["params"]}
+    assert id(learned.theta_mu) in opt
+    assert set(fixed.state_dict()) == set(learned.state_dict())  # same checkpoint keys either way
+
+
+def test_two_copies_sum_the_copies_losses():
+    # G == 0: per copy MSE = mean(cos^2 + sin^2) = 1; two copies add up to 2.
+    w = make_world()
+    obj = build("cresp", {**SMALL, "aux_copies": 2}, w)
+    _zero_output(obj)
+    batch = make_batch()
+    loss, m = obj.loss(batch, make_ctx(w, batch))
+    assert loss.item() == pytest.approx(2.0, abs=1e-5) and float(m["mse"]) == pytest.approx(2.0, abs=1e-5)
+    with pytest.raises(ValueError, match="aux_copies"):
+        CRESPConfig(aux_copies=0)

@@ -5,6 +5,10 @@ actions, not recomputed) and predicts the characteristic function of the discoun
 sequence ``r^s = (gamma_r^k r_{t+k})_k`` at frequencies ``theta ~ N(0, I_T)``:
 ``Y = (cos, sin)(<theta, r^s>)``; the loss is the MSE on the cos and sin parts (CRESP's paper).
 Shares the CF target, predictor and losses with SAR (:mod:`sarl.objectives.cf`).
+
+CRESP has no ``variant``: its defaults are its paper's, and the options its authors' code
+(MIRALab-USTC/RL-CRESP) adds are set one by one (docs/methods/cresp.md lists them). ``head_rank``
+qualifies only that code's InfoNCE term and so defaults to that code's ranking.
 """
 
 from __future__ import annotations
@@ -13,9 +17,19 @@ from dataclasses import dataclass
 from typing import Literal
 
 import torch
+from torch import nn
 
-from sarl.objectives.base import Objective, UpdateContext, register, require_windows
-from sarl.objectives.cf import CFPredictor, HeadSelect, cf_loss, cf_target, discounted, fp32, sample_theta
+from sarl.objectives.base import Objective, UpdateContext, augmented_copies, register, require_windows
+from sarl.objectives.cf import (
+    CFPredictor,
+    HeadRank,
+    HeadSelect,
+    cf_loss,
+    cf_target,
+    discounted,
+    fp32,
+    sample_theta,
+)
 from sarl.optim import adam
 from sarl.replay import Batch
 
@@ -37,7 +51,10 @@ class CRESPConfig:
     activation: Literal["swish", "relu"] = "swish"
     """Predictor non-linearity (CRESP code: Swish)."""
     theta_std: float = 1.0
-    """sigma of theta ~ N(0, sigma^2 I)."""
+    """sigma of theta ~ N(mu, sigma^2 I)."""
+    learn_mu: bool = False
+    """Learn the mean mu of theta by the same loss (CRESP run.sh: ``omega_cf_output_mode=min_mu``,
+    sigma fixed at 1) instead of the fixed N(0, I) (paper; CRESP code's default)."""
     target_scale: float = 1.0
     """Multiplier of both target parts (paper: 1; CRESP code: pi/2)."""
     num_heads: int = 1
@@ -49,15 +66,22 @@ class CRESPConfig:
     cosine_loss: Literal["none", "infonce"] = "none"
     """Extra term: ``none`` (the paper's MSE only) or the CRESP code's InfoNCE over the batch."""
     temperature: float = 0.1
-    """InfoNCE temperature (CRESP code: ``cf_temp`` 0.1)."""
+    """InfoNCE temperature (CRESP code: ``cf_temp`` 0.1; its run.sh: 0.01)."""
+    head_rank: Literal["loss", "surrogate"] = "surrogate"
+    """What ranks the InfoNCE heads for ``top_k``: the CRESP code's stand-in value (cross-entropy
+    minus the mean softmax entropy, ``surrogate``; same gradient per head) or the cross-entropy
+    itself (``loss``). Matters only with ``cosine_loss="infonce"`` and ``top_k < num_heads``."""
+    aux_copies: int = 1
+    """Augmented copies of each state the loss runs on (1: the learner's first augmentation; CRESP
+    code: 2). Each copy chooses its own heads and the copies' losses are summed, as the CRESP code."""
     weight: float = 1.0
     """Multiplier of this loss in the encoder's total loss (CRESP: ``cf_weight`` 1)."""
     lr: float | None = None
     """Adam learning rate of the predictor; ``None`` = the learner's."""
 
     def __post_init__(self) -> None:
-        if self.seq_len < 1 or self.num_theta < 1 or self.num_heads < 1:
-            raise ValueError("CRESP options seq_len, num_theta and num_heads must be >= 1")
+        if self.seq_len < 1 or self.num_theta < 1 or self.num_heads < 1 or self.aux_copies < 1:
+            raise ValueError("CRESP options seq_len, num_theta, num_heads and aux_copies must be >= 1")
         if self.top_k is not None and not 1 <= self.top_k <= self.num_heads:
             raise ValueError(f"CRESP option top_k={self.top_k} must be in [1, num_heads={self.num_heads}]")
         if self.cosine_loss not in ("none", "infonce"):
@@ -65,30 +89,38 @@ class CRESPConfig:
                 f"CRESP option cosine_loss must be 'none' or 'infonce', got {self.cosine_loss!r}")
         if self.activation not in ("swish", "relu") or self.head_select not in ("min", "max"):
             raise ValueError("CRESP options: activation is 'swish'|'relu', head_select is 'min'|'max'")
+        if self.head_rank not in ("loss", "surrogate"):
+            raise ValueError(f"CRESP option head_rank must be 'loss' or 'surrogate', got {self.head_rank!r}")
 
 
 def cresp_loss(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor,
                target_sin: torch.Tensor, *, cosine_loss: Literal["none", "infonce"] = "none",
-               temperature: float = 0.1, top_k: int | None = None, head_select: HeadSelect = "min"
+               temperature: float = 0.1, top_k: int | None = None, head_select: HeadSelect = "min",
+               head_rank: HeadRank = "surrogate", copies: int = 1
                ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """CRESP's loss: ``MSE(G_cos, Y_cos) + MSE(G_sin, Y_sin)`` (its paper), optionally with the
-    best-``top_k``-heads selection and InfoNCE term of its code.
+    best-``top_k``-heads selection, InfoNCE term and two copies of its code.
 
     Args:
-        pred_cos, pred_sin: ``(B, S, H)`` (or ``(B, S)``) float.
+        pred_cos, pred_sin: ``(C*B, S, H)`` (or ``(C*B, S)``) float, ``C`` copies copy-major.
         target_cos, target_sin: ``(B, S)`` float, CF samples of the discounted reward sequence.
+        cosine_loss, temperature, top_k, head_select, head_rank: as :class:`CRESPConfig`.
+        copies: C. As the CRESP code: each copy ranks and selects its own heads, every term is
+            summed over the copies.
 
     Returns:
         ``(loss, parts)`` as :func:`sarl.objectives.cf.cf_loss`.
     """
     return cf_loss(pred_cos, pred_sin, target_cos, target_sin, cosine_loss=cosine_loss,
-                   temperature=temperature, top_k=top_k, head_select=head_select)
+                   temperature=temperature, top_k=top_k, head_select=head_select, head_rank=head_rank,
+                   copies=copies, copy_heads="per_copy", infonce_copies="sum")
 
 
 @register
 class CRESP(Objective):
     """CRESP as an objective: owns the predictor ``G`` over ``[z, flattened stored actions]``
-    (per state) and raw ``theta`` (per frequency), as in the CRESP code (no embeddings)."""
+    (per state) and raw ``theta`` (per frequency), as in the CRESP code (no embeddings), and the
+    mean ``theta_mu`` of theta (trainable only with ``learn_mu``)."""
 
     name = "cresp"
     window_obs = ()  # reads the stored actions and rewards, no window frames
@@ -99,21 +131,25 @@ class CRESP(Objective):
         self.seq_len = cfg.seq_len
         self.weight = float(cfg.weight)
         t = cfg.seq_len
-        self.register_buffer("theta_mu", torch.zeros(t))  # theta ~ N(0, I_T), fixed
+        self.theta_mu = nn.Parameter(torch.zeros(t), requires_grad=cfg.learn_mu)  # theta ~ N(mu, I_T)
         self.predictor = CFPredictor(feature_dim + t * action_dim, t, cfg.hidden_dim, cfg.depth,
                                      cfg.num_heads, cfg.activation)
 
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer:
-        """Adam over the predictor (``cfg.lr`` or the learner's ``lr``)."""
+        """Adam over the predictor and, with ``learn_mu``, ``theta_mu`` (``cfg.lr`` or the learner's
+        ``lr``)."""
         lr = self.cfg.lr if self.cfg.lr is not None else lr
-        return adam(self.predictor.parameters(), lr=lr)
+        mu = [self.theta_mu] if self.cfg.learn_mu else []
+        return adam([*self.predictor.parameters(), *mu], lr=lr)
 
     def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """CRESP's loss on ``batch`` (windows: ``seq_action`` ``(B, T, A)``, ``seq_reward`` ``(B, T)``,
-        optional ``seq_mask`` ``(B, T)``) and ``ctx.features`` ``(B, F)``. Masked steps are zeroed."""
+        optional ``seq_mask`` ``(B, T)``) and ``ctx.features`` ``(B, F)`` (with ``aux_copies > 1``
+        also the further copies, :func:`~sarl.objectives.base.augmented_copies`). Masked steps are
+        zeroed."""
         c = self.cfg
         require_windows(batch, self.seq_len, "CRESP", "seq_action", "seq_reward")
-        z = ctx.features
+        z = augmented_copies(ctx, batch.obs, c.aux_copies)  # (C*B, F), copy-major
         actions, rewards = batch.seq_action.float(), batch.seq_reward.float()
         if batch.seq_mask is not None:
             m = batch.seq_mask.to(actions.dtype)
@@ -122,8 +158,10 @@ class CRESP(Objective):
             theta = sample_theta(c.num_theta, self.theta_mu, c.theta_std)  # (S, T)
             t_cos, t_sin = cf_target(theta, discounted(rewards, c.reward_discount), c.target_scale)
         predict = self.predictor if ctx.share_passes else self.predictor.forward_naive
-        p_cos, p_sin = predict(torch.cat([z, actions.flatten(1).to(z.dtype)], -1), theta)
+        acts = actions.flatten(1).repeat(c.aux_copies, 1).to(z.dtype)
+        p_cos, p_sin = predict(torch.cat([z, acts], -1), theta)  # (C*B, S, H)
         with fp32(z):
             loss, parts = cresp_loss(p_cos.float(), p_sin.float(), t_cos, t_sin, cosine_loss=c.cosine_loss,
-                                     temperature=c.temperature, top_k=c.top_k, head_select=c.head_select)
+                                     temperature=c.temperature, top_k=c.top_k, head_select=c.head_select,
+                                     head_rank=c.head_rank, copies=c.aux_copies)
         return loss, {k: v.detach() for k, v in parts.items()}
