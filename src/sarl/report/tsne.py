@@ -265,12 +265,8 @@ def _pick_videos(env: Any, n: int, seed: int) -> list[int]:
     return sorted(int(v) for v in rng.choice(nv, size=min(n, nv), replace=False))
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run ``sarl tsne``."""
-    from sarl.config import to_dict
-    from sarl.envs import make_env
-    from sarl.train import load_agent
-
+def _check_args(args: argparse.Namespace) -> tuple[list[Path], Path, Path]:
+    """``(run_dirs, out, out_json)`` after checking the arguments and that no output would be replaced."""
     if args.episodes < 1 or args.max_states < 3:
         raise ValueError("--episodes must be >= 1 and --max-states >= 3")
     run_dirs = [Path(d) for d in args.run_dirs]
@@ -283,7 +279,31 @@ def run(args: argparse.Namespace) -> int:
     existing = [str(p) for p in targets if p.exists()]
     if existing and not args.force:
         raise FileExistsError(f"{', '.join(existing)} exist(s); pass --force to replace")
+    return run_dirs, out, out_json
 
+
+def _write_outputs(
+    out: Path, out_json: Path, png: bytes, results: list[dict[str, Any]], run_files: bool
+) -> None:
+    """The figure, the JSON of all runs and (``run_files``) each run's ``invariance.json``."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _write_atomic(out, png)
+    _write_atomic(out_json, (json.dumps({"runs": results}, indent=2, default=_json_default) + "\n").encode())
+    if run_files:
+        for r in results:
+            _write_atomic(
+                Path(r["run_dir"]) / INVARIANCE_FILE,
+                (json.dumps(r, indent=2, default=_json_default) + "\n").encode(),
+            )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``sarl tsne``."""
+    from sarl.config import to_dict
+    from sarl.envs import make_env
+    from sarl.train import load_agent
+
+    run_dirs, out, out_json = _check_args(args)
     loaded = [(d, *load_agent(d, device=args.device)) for d in run_dirs]
     if args.states == "shared":
         envs = {json.dumps(to_dict(cfg.env), sort_keys=True) for _, _, cfg in loaded}
@@ -337,15 +357,7 @@ def run(args: argparse.Namespace) -> int:
         f"t-SNE of latents; each state rendered over {len(shared[3])} unseen backgrounds "
         "(grey links join renderings of one state)",
     )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomic(out, png)
-    _write_atomic(out_json, (json.dumps({"runs": results}, indent=2, default=_json_default) + "\n").encode())
-    if not args.no_run_files:
-        for r in results:
-            _write_atomic(
-                Path(r["run_dir"]) / INVARIANCE_FILE,
-                (json.dumps(r, indent=2, default=_json_default) + "\n").encode(),
-            )
+    _write_outputs(out, out_json, png, results, run_files=not args.no_run_files)
     for r in results:
         print(
             f"{r['run_dir']}: invariance {r['invariance_score']:.3f}, probe R^2 {r['probe_r2']:.3f} "
