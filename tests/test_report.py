@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rliable import library as rly
 
 from sarl.config import EnvConfig, TrainConfig, to_dict
+from sarl.report import aggregates, tables
 from sarl.report import cli as report_cli
-from sarl.report import tables
 from sarl.report.cli import write_files
 
 FRAMES = (1000, 2000, 3000)
@@ -42,11 +43,14 @@ def write_run(
     frames: tuple[int, ...] = FRAMES,
     state: str = "finished",
     driving: dict[str, list[float]] | None = None,
+    videos: dict[str, list[tuple[str, str]]] | None = None,
 ) -> Path:
     """A run directory whose evaluation at ``frames[i]`` on ``bg`` has mean return ``curves[bg][i]``.
 
     Each evaluation has two episodes with returns ``mean - 5`` and ``mean + 5`` (their mean is the
     score). ``driving[col][i]`` is the value of a driving column at evaluation i (both episodes).
+    ``videos[bg][i]`` names the videos of evaluation i's two episodes; without ``videos`` eval.csv
+    has no ``video`` column (as files written before it existed).
     """
     run = root / task / method / f"seed{seed}"
     run.mkdir(parents=True)
@@ -58,12 +62,13 @@ def write_run(
     cols = ["frame", "step", "background", "episode", "return", "length", *(DRIVING if driving else ())]
     with open(run / "eval.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(cols)
+        w.writerow([*cols, *(["video"] if videos else [])])
         for bg, means in curves.items():
             for i, (frame, m) in enumerate(zip(frames, means, strict=True)):
                 for ep, ret in enumerate((m - 5.0, m + 5.0)):
                     extra = [driving[c][i] for c in DRIVING] if driving else []
-                    w.writerow([frame, frame // 8, bg, ep, ret, 125, *extra])
+                    video = [videos[bg][i][ep]] if videos else []
+                    w.writerow([frame, frame // 8, bg, ep, ret, 125, *extra, *video])
     return run
 
 
@@ -138,18 +143,136 @@ def test_decay_is_ratio_of_seed_means(runs_dir: Path):
     assert final[("cartpole-swingup", "sar")].rho == pytest.approx((230 / 3 - 40) / (230 / 3))
 
 
-def test_aggregate_iqm(runs_dir: Path):
+def test_aggregates_use_rliable_on_the_common_seed_matrix(runs_dir: Path):
     runs, _ = tables.load_runs(runs_dir)
-    assert tables.common_tasks(runs) == ["cartpole-swingup", "cheetah-run"]
-    agg = tables.aggregate_table(runs, "unseen", "final", reps=300)
-    # sar final unseen: [30, 60, 30] + [100, 200] -> sorted [30, 30, 60, 100, 200], cut 1 each side
-    assert agg["sar"].iqm == pytest.approx((30 + 60 + 100) / 3)
-    assert agg["sar"].mean == pytest.approx(420 / 5)
-    # drq: [20, 10] + [50, 70] -> [10, 20, 50, 70] -> mean(20, 50)
-    assert agg["drq"].iqm == pytest.approx(35.0)
-    assert agg["drq"].runs == 4 and agg["drq"].tasks == ["cartpole-swingup", "cheetah-run"]
-    for a in agg.values():
-        assert a.iqm_lo <= a.iqm <= a.iqm_hi
+    assert aggregates.common_tasks(runs, "unseen") == ["cartpole-swingup", "cheetah-run"]
+    agg = aggregates.aggregate_table(runs, "unseen", "final", reps=300, seed=4)
+    # sar: cartpole has seeds 1-3, cheetah 1-2 -> seeds [1, 2]; final unseen /1000:
+    # [[0.03, 0.1], [0.06, 0.2]] -> IQM mean(0.06, 0.1); task means 0.045, 0.15
+    sar = agg["sar"]
+    assert sar.matrix.seeds == [1, 2] and sar.matrix.dropped == ["cartpole-swingup seed 3"]
+    np.testing.assert_allclose(sar.matrix.scores, [[0.03, 0.1], [0.06, 0.2]])
+    assert sar.metrics["iqm"].point == pytest.approx(0.08)
+    assert sar.metrics["mean"].point == pytest.approx(0.0975)
+    assert sar.metrics["median"].point == pytest.approx(0.0975)
+    assert sar.metrics["optimality_gap"].point == pytest.approx(1 - 0.0975)
+    # drq: [[0.02, 0.05], [0.01, 0.07]] -> IQM mean(0.02, 0.05)
+    assert agg["drq"].metrics["iqm"].point == pytest.approx(0.035) and agg["drq"].runs == 4
+    # the report's numbers are rliable's on the same matrix, with the same seed
+    for m in ("sar", "drq"):
+        np.random.seed(4)  # noqa: NPY002 (rliable draws from the global RNG)
+        point, ci = rly.get_interval_estimates(
+            {m: agg[m].matrix.scores}, aggregates._aggregates, reps=300
+        )
+        for i, k in enumerate(aggregates.METRICS):
+            e = agg[m].metrics[k]
+            assert (e.point, e.lo, e.hi) == (point[m][i], ci[m][0, i], ci[m][1, i])
+    assert aggregates.aggregate_table(runs, "unseen", "final", reps=300, seed=4)["sar"].metrics == sar.metrics
+
+
+def test_score_matrix_ragged_seeds(tmp_path: Path):
+    root = tmp_path / "runs"
+    for s in (1, 2, 3):
+        write_run(root, "cartpole-swingup", "sar", s, {"unseen": [10 * s]}, frames=(1000,))
+    for s in (2, 3, 4):
+        write_run(root, "cheetah-run", "sar", s, {"unseen": [100 * s]}, frames=(1000,))
+    write_run(root, "walker-walk", "sar", 9, {"unseen": [5]}, frames=(1000,))
+    runs, _ = tables.load_runs(root)
+    sm = aggregates.score_matrix(runs, "sar", "unseen", "final", ["cartpole-swingup", "cheetah-run"])
+    assert sm is not None and sm.seeds == [2, 3]
+    np.testing.assert_allclose(sm.scores, [[0.02, 0.2], [0.03, 0.3]])
+    assert sm.dropped == ["cartpole-swingup seed 1", "cheetah-run seed 4"]
+    # no seed common to all tasks, a task without runs, no tasks: no matrix
+    disjoint = ["cartpole-swingup", "walker-walk"]
+    assert aggregates.score_matrix(runs, "sar", "unseen", "final", disjoint) is None
+    assert aggregates.score_matrix(runs, "sar", "unseen", "final", ["finger-spin"]) is None
+    assert aggregates.score_matrix(runs, "sar", "train", "final", ["cartpole-swingup"]) is None
+    assert aggregates.score_matrix(runs, "sar", "unseen", "final", []) is None
+    # a second run of the same seed is left out (the first by path counts)
+    dup = root / "dup"
+    write_run(dup, "cartpole-swingup", "sar", 2, {"unseen": [999]}, frames=(1000,))
+    runs, warnings = tables.load_runs(root)
+    assert any("both count" in w for w in warnings)
+    sm = aggregates.score_matrix(runs, "sar", "unseen", "final", ["cartpole-swingup"])
+    assert sm.seeds == [1, 2, 3] and sm.scores[:, 0].tolist() == [0.01, 0.02, 0.03]
+    assert len(sm.dropped) == 1 and "second run" in sm.dropped[0]
+
+
+def test_probability_of_improvement_of_sar(runs_dir: Path):
+    # curl shares only cheetah-run with sar; dbc shares no task (walker-walk only)
+    for s, v in ((1, 120), (2, 300)):
+        write_run(runs_dir, "cheetah-run", "curl", s, {"unseen": [v]}, frames=(1000,))
+    write_run(runs_dir, "walker-walk", "dbc", 1, {"unseen": [10]}, frames=(1000,))
+    runs, _ = tables.load_runs(runs_dir)
+    poi = aggregates.improvement_table(runs, "unseen", "final", reps=200, seed=0)
+    assert list(poi) == ["curl", "drq"]
+    # sar beats drq on every pair of both tasks
+    e, tasks = poi["drq"]
+    assert (e.point, e.lo, e.hi) == (1.0, 1.0, 1.0) and tasks == ["cartpole-swingup", "cheetah-run"]
+    # cheetah: sar [100, 200] vs curl [120, 300] -> 200 > 120 only: 1 of 4 pairs
+    e, tasks = poi["curl"]
+    assert e.point == pytest.approx(0.25) and tasks == ["cheetah-run"]
+    assert aggregates.improvement_table(runs, "clean", "final") == {}
+
+
+def write_video_runs(root: Path) -> None:
+    """cartpole-swingup runs whose unseen evaluations name their videos (DAVIS-style names).
+
+    Final evaluation (mean m, episodes m - 5 and m + 5): sar seed 1 m=30 (blackswan 25, dog 35),
+    sar seed 2 m=60 (blackswan 55, 65), drq seed 1 m=22 (dog 17, camel 27). Earlier evaluations
+    show "early"; drq seed 2 is an old eval.csv without a video column; train videos differ.
+    """
+    early = [("early", "early")] * 2
+    runs = {
+        ("sar", 1): ([10, 20, 30], [("blackswan", "dog")]),
+        ("sar", 2): ([10, 20, 60], [("blackswan", "blackswan")]),
+        ("drq", 1): ([10, 20, 22], [("dog", "camel")]),
+    }
+    for (m, s), (means, final) in runs.items():
+        train = [("builtin/astronaut-pan", "builtin/astronaut-pan")] * 3
+        videos = {"unseen": early + final, "train": train}
+        write_run(root, "cartpole-swingup", m, s, {"unseen": means, "train": means}, videos=videos)
+    write_run(root, "cartpole-swingup", "drq", 2, {"unseen": [0, 0, 0]})
+
+
+def test_video_table_hardest_first(tmp_path: Path):
+    root = tmp_path / "runs"
+    write_video_runs(root)
+    runs, _ = tables.load_runs(root)
+    assert next(r for r in runs if r.method == "drq" and r.seed == 2).evals["unseen"].videos is None
+    t = tables.video_table(runs, "unseen")["cartpole-swingup"]
+    # dog: mean(35, 17) = 26; camel: 27 (drq only); blackswan: mean(25, 55, 65) = 48.33 (sar only)
+    assert t.videos == ["dog", "camel", "blackswan"] and t.methods == ["drq", "sar"]
+    assert t.cells[("blackswan", "sar")] == (pytest.approx(145 / 3), 3)
+    assert t.cells[("dog", "sar")] == (35.0, 1) and t.cells[("dog", "drq")] == (17.0, 1)
+    assert t.cells[("camel", "drq")] == (27.0, 1) and ("camel", "sar") not in t.cells
+    assert t.runs == {"sar": 2, "drq": 1}  # the run without a video column is skipped
+    assert t.difficulty("dog") == 26.0
+    # the last 3 evaluations: "early" (means 10 and 20: episodes 5, 15, 15, 25 per run) comes in first
+    t3 = tables.video_table(runs, "unseen", last=3)["cartpole-swingup"]
+    assert t3.videos[0] == "early" and t3.cells[("early", "sar")] == (15.0, 8)
+    assert tables.video_table(runs, "train")["cartpole-swingup"].videos == ["builtin/astronaut-pan"]
+    with pytest.raises(ValueError, match="last"):
+        tables.video_table(runs, last=0)
+
+
+def test_report_per_video_section(tmp_path: Path):
+    root = tmp_path / "runs"
+    write_video_runs(root)
+    out = tmp_path / "rep"
+    assert report(str(root), "--out", str(out), "--bootstrap-reps", "50") == 0
+    assert (out / "videos_cartpole-swingup.png").read_bytes()[:4] == b"\x89PNG"
+    md = (out / "report.md").read_text()
+    section = md.split("## Per background video, unseen backgrounds")[1].split("\n## ")[0]
+    rows = [line for line in section.splitlines() if line.startswith("| ") and "Video" not in line]
+    assert rows == [
+        "| dog | 17.0 (n=1) | 35.0 (n=1) | 26.0 |",
+        "| camel | 27.0 (n=1) | – | 27.0 |",
+        "| blackswan | – | 48.3 (n=3) | 48.3 |",
+    ]
+    assert "early" not in section and "astronaut" not in section
+    assert report(str(root), "--out", str(out), "--force", "--video-evals", "3", "--bootstrap-reps", "9") == 0
+    assert "| early |" in (out / "report.md").read_text()
 
 
 def test_learning_curves_grid(runs_dir: Path):
@@ -203,10 +326,12 @@ def test_report_cli_writes_self_contained_files_and_refuses_overwrite(runs_dir: 
     assert report(str(runs_dir), "--out", str(out), "--bootstrap-reps", "200") == 0
     names = sorted(p.name for p in out.iterdir())
     assert names == [
+        "aggregates.png",
         "curves_cartpole-swingup.png",
         "curves_cheetah-run.png",
         "decay.png",
-        "iqm.png",
+        "improvement.png",
+        "profiles.png",
         "report.html",
         "report.md",
     ]
@@ -217,13 +342,17 @@ def test_report_cli_writes_self_contained_files_and_refuses_overwrite(runs_dir: 
     assert "50.0 ± 10.0 (n=3)" in md  # sar best unseen cartpole
     assert "**50.0 ± 10.0 (n=3)**" in md  # bold: the best method of the column
     assert "0.444" in md and "0.500" in md  # rho sar, drq
-    assert "63.3" in md and "35.0" in md  # IQM final unseen
+    # rliable aggregates, normalised scores (return / 1000), IQM final unseen of sar and drq
+    assert "| sar | 0.080 [" in md and "| drq | 0.035 [" in md
+    assert "cartpole-swingup seed 3" in md  # left out of sar's rectangular matrix
+    assert "| sar > drq | 1.000 [1.000, 1.000] | cartpole-swingup, cheetah-run |" in md
+    assert "P(score > 0.25)" in md and "Per background video" not in md  # no video column here
     assert "![learning curves cartpole-swingup](curves_cartpole-swingup.png)" in md
     assert "Invariance score" in md and "0.250" in md
     html = (out / "report.html").read_text()
     # self-contained: every image is an embedded PNG, nothing is fetched from a file or the network
     srcs = re.findall(r'src="([^"]*)"', html)
-    assert len(srcs) == 4 and all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert len(srcs) == 6 and all(s.startswith("data:image/png;base64,") for s in srcs)
     assert base64.b64decode(srcs[0].split(",", 1)[1])[:4] == b"\x89PNG"
     assert "href=" not in html and "<script" not in html
 
@@ -242,6 +371,8 @@ def test_report_cli_errors(tmp_path: Path):
     run = write_run(root, "cartpole-swingup", "sar", 1, {"unseen": [1, 2, 3]}, state="running")
     with pytest.raises(FileNotFoundError, match="no finished runs"):
         report(str(root), "--finished-only")
+    with pytest.raises(ValueError, match="--video-evals"):
+        report(str(root), "--video-evals", "0")
     (run / "eval.csv").write_text("frame,step,background,episode,return,length\n")
     with pytest.raises(ValueError, match="evaluation"):
         report(str(root))

@@ -1,4 +1,4 @@
-"""Statistics on hand-computed values: mean/std, bootstrap CIs, IQM, stratified bootstrap, decay."""
+"""Statistics on hand-computed values: sarl's (mean/std, curve CIs, decay) and rliable's through sarl."""
 
 from __future__ import annotations
 
@@ -6,8 +6,10 @@ import math
 
 import numpy as np
 import pytest
+from rliable import library as rly
+from rliable import metrics
 
-from sarl.report import stats
+from sarl.report import aggregates, stats
 
 
 def test_mean_std_uses_sample_std():
@@ -26,40 +28,90 @@ def test_mean_std_single_seed_and_nan():
     assert all(math.isnan(v) for v in stats.mean_std([]))
 
 
-def test_iqm_is_trimmed_mean_of_the_middle_half():
-    assert stats.iqm(np.arange(1, 9)) == 4.5  # cut 2 each side: mean(3, 4, 5, 6)
-    # outliers are cut: sorted [0, 1, 2, 3, 4, 5, 6, 100] -> mean(2, 3, 4, 5)
-    assert stats.iqm([100, 0, 1, 2, 3, 4, 5, 6]) == 3.5
-    # a runs x tasks matrix is flattened: [[1, 10], [2, 20], [3, 30], [4, 40]] -> [1,2,3,4,10,20,30,40]
-    matrix = np.array([[1, 10], [2, 20], [3, 30], [4, 40]])
-    assert stats.iqm(matrix) == pytest.approx((3 + 4 + 10 + 20) / 4)
-    # n = 5: int(1.25) = 1 cut each side
-    assert stats.iqm([30, 60, 30, 100, 200]) == pytest.approx((30 + 60 + 100) / 3)
+def _rliable_aggregates(x: np.ndarray) -> np.ndarray:
+    return np.array(
+        [
+            metrics.aggregate_iqm(x),
+            metrics.aggregate_median(x),
+            metrics.aggregate_mean(x),
+            metrics.aggregate_optimality_gap(x, gamma=1.0),
+        ]
+    )
 
 
-def test_stratified_bootstrap_resamples_within_tasks():
-    # Every resample keeps two runs of each task; IQM of [0, 0, 100, 100]-like draws is always
-    # 50 (the middle two are one 0 and one 100), so the CI collapses on 50. A bootstrap pooling
-    # both tasks would produce draws like [0, 0, 0, 0] and a wide interval.
-    point, lo, hi = stats.stratified_bootstrap_ci([[0.0, 0.0], [100.0, 100.0]], reps=500, seed=3)
-    assert (point, lo, hi) == (50.0, 50.0, 50.0)
+def test_interval_estimates_hand_values():
+    # runs x tasks [[1, 10], [2, 20], [3, 30], [4, 40]] (scaled by 1/100): IQM cuts 2 of the 8 from
+    # each end -> mean(3, 4, 10, 20); task means 2.5 and 25 -> median = mean = 13.75; optimality gap
+    # (gamma 1 on normalised scores) = 1 - mean(min(x, 1)) = 1 - 0.1375.
+    x = np.array([[1, 10], [2, 20], [3, 30], [4, 40]]) / 100.0
+    est = aggregates.interval_estimates({"sar": x}, reps=200, seed=0)["sar"]
+    assert est["iqm"].point == pytest.approx((3 + 4 + 10 + 20) / 400)
+    assert est["median"].point == pytest.approx(0.1375)
+    assert est["mean"].point == pytest.approx(0.1375)
+    assert est["optimality_gap"].point == pytest.approx(1 - 0.1375)
+    # stratified: task 0 always draws 0s, task 1 always 1s -> every resample's IQM is 0.5
+    est = aggregates.interval_estimates({"a": np.array([[0.0, 1.0], [0.0, 1.0]])}, reps=300, seed=3)["a"]
+    assert (est["iqm"].point, est["iqm"].lo, est["iqm"].hi) == (0.5, 0.5, 0.5)
+    # one task, runs [0, 1]: resampled means 0, 0.5, 1 w.p. 1/4, 1/2, 1/4 -> 95% interval [0, 1]
+    m = aggregates.interval_estimates({"a": np.array([[0.0], [1.0]])}, reps=4000, seed=0)["a"]["mean"]
+    assert (m.point, m.lo, m.hi) == (0.5, 0.0, 1.0)
 
 
-def test_stratified_bootstrap_interval_on_one_task():
-    # One task, runs [0, 10]: resampled means are 0, 5, 10 with probability 1/4, 1/2, 1/4, so the
-    # 2.5% and 97.5% quantiles are 0 and 10 (n=2: IQM cuts nothing).
-    point, lo, hi = stats.stratified_bootstrap_ci([[0.0, 10.0]], reps=4000, seed=0)
-    assert (point, lo, hi) == (5.0, 0.0, 10.0)
-    # seeded: same seed, same interval
-    assert stats.stratified_bootstrap_ci(
-        [[1.0, 5.0, 9.0]], reps=200, seed=7
-    ) == stats.stratified_bootstrap_ci([[1.0, 5.0, 9.0]], reps=200, seed=7)
+def test_interval_estimates_equal_rliable_on_the_same_matrix_and_are_seeded():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 1, size=(5, 3))
+    before = np.random.get_state()[1].copy()  # noqa: NPY002
+    ours = aggregates.interval_estimates({"sar": x, "drq": x[:3] * 0.5}, reps=500, seed=11)
+    after = np.random.get_state()[1]  # noqa: NPY002
+    np.testing.assert_array_equal(after, before)  # the global RNG is restored
+    for name, m in (("sar", x), ("drq", x[:3] * 0.5)):
+        np.random.seed(11)  # noqa: NPY002 (rliable draws from the global RNG)
+        point, ci = rly.get_interval_estimates({name: m}, _rliable_aggregates, reps=500)
+        got = np.array([[e.point, e.lo, e.hi] for e in (ours[name][k] for k in aggregates.METRICS)])
+        np.testing.assert_array_equal(got[:, 0], point[name])
+        np.testing.assert_array_equal(got[:, 1:].T, ci[name])
+    # reproducible for a seed, and a method's interval does not depend on the others present
+    alone = aggregates.interval_estimates({"sar": x}, reps=500, seed=11)["sar"]
+    assert alone == ours["sar"]
+    other = aggregates.interval_estimates({"sar": x}, reps=500, seed=12)["sar"]
+    assert other["iqm"].point == alone["iqm"].point and other["iqm"].lo != alone["iqm"].lo
 
 
-def test_stratified_bootstrap_mean_statistic_and_empty():
-    point, lo, hi = stats.stratified_bootstrap_ci([[2.0, 2.0], [4.0]], statistic=np.mean, reps=50)
-    assert (point, lo, hi) == pytest.approx((8.0 / 3.0, 8.0 / 3.0, 8.0 / 3.0))
-    assert all(math.isnan(v) for v in stats.stratified_bootstrap_ci([[], [float("nan")]]))
+def test_performance_profiles_equal_rliable():
+    x = np.array([[0.03, 0.1], [0.06, 0.2]])
+    prof = aggregates.performance_profiles({"sar": x}, reps=300, seed=5)["sar"]
+    taus = aggregates.PROFILE_TAUS
+    at = {float(t): float(f) for t, f in zip(taus, prof.fraction, strict=True)}
+    assert at[0.0] == 1.0 and at[0.05] == 0.75 and at[0.1] == 0.25 and at[0.2] == 0.0  # P(score > tau)
+    np.random.seed(5)  # noqa: NPY002 (rliable draws from the global RNG)
+    ref, ref_ci = rly.create_performance_profile({"sar": x}, taus, reps=300)
+    np.testing.assert_array_equal(prof.fraction, ref["sar"])
+    np.testing.assert_array_equal(np.stack([prof.lo, prof.hi]), ref_ci["sar"])
+
+
+def test_probability_of_improvement_hand_value_and_rliable():
+    # task 0: x [3, 1] vs y [2, 2] -> 2 of 4 pairs won: 0.5; task 1: x [0.5, 0.4] vs y [0.3, 0.0]
+    # -> all 4 won: 1.0; average over tasks 0.75. y has another run count on purpose (1 run).
+    x = np.array([[3.0, 0.5], [1.0, 0.4]])
+    y = np.array([[2.0, 0.3], [2.0, 0.0]])
+    poi = aggregates.probability_of_improvement(x, {"drq": y}, reps=300, seed=2)["drq"]
+    assert poi.point == pytest.approx(0.75)
+    np.random.seed(2)  # noqa: NPY002 (rliable draws from the global RNG)
+    point, ci = rly.get_interval_estimates({"p": (x, y)}, metrics.probability_of_improvement, reps=300)
+    assert (poi.point, poi.lo, poi.hi) == (float(point["p"]), *map(float, np.ravel(ci["p"])))
+    ties = aggregates.probability_of_improvement(np.array([[1.0], [2.0], [3.0]]), {"y": np.array([[2.0]])})
+    assert ties["y"].point == pytest.approx(0.5)  # 0 + 1/2 (tie) + 1, over 3 pairs
+    with pytest.raises(ValueError, match="share the tasks"):
+        aggregates.probability_of_improvement(x, {"y": np.ones((2, 3))})
+
+
+def test_aggregates_reject_bad_input():
+    with pytest.raises(ValueError, match="finite"):
+        aggregates.interval_estimates({"a": np.array([[np.nan, 1.0]])})
+    with pytest.raises(ValueError, match="num_runs, num_tasks"):
+        aggregates.interval_estimates({"a": np.ones(3)})
+    with pytest.raises(ValueError, match="reps"):
+        aggregates.performance_profiles({"a": np.ones((2, 2))}, reps=0)
 
 
 def test_bootstrap_mean_ci_per_frame():

@@ -1,4 +1,8 @@
-"""``sarl report RUNS_DIR``: tables, learning curves, decay and aggregate IQM from run directories.
+"""``sarl report RUNS_DIR``: tables and figures from run directories, one function per section.
+
+Sections: runs, scores, learning curves, decay (sarl's statistics), aggregates, performance
+profiles and probability of improvement (rliable, :mod:`sarl.report.aggregates`), per background
+video, driving, invariance.
 
 Writes ``report.md`` (images linked) and a self-contained ``report.html`` (images embedded) plus
 the PNGs into ``--out`` (default ``RUNS_DIR/report``). Existing report files are never replaced
@@ -17,12 +21,28 @@ import shutil
 import tempfile
 from collections import defaultdict
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 import sarl
 from sarl.report import plots, stats
+from sarl.report.aggregates import (
+    DMC_MAX_RETURN,
+    METRIC_NAMES,
+    METRICS,
+    OPTIMALITY_GAMMA,
+    Aggregate,
+    Interval,
+    Profile,
+    ScoreMatrix,
+    aggregate_table,
+    common_tasks,
+    improvement_table,
+    performance_profiles,
+    score_matrices,
+)
 from sarl.report.html import Block, Heading, Image, Paragraph, Table, to_html, to_markdown
 from sarl.report.tables import (
     BACKGROUNDS,
@@ -31,16 +51,19 @@ from sarl.report.tables import (
     Cell,
     Run,
     Which,
-    aggregate_table,
-    common_tasks,
     decay_table,
     driving_table,
     format_pm,
+    group_runs,
     load_runs,
     order_methods,
     order_tasks,
     score_table,
+    video_table,
 )
+
+#: The method whose probability of improvement over each other method the report shows.
+IMPROVEMENT_METHOD = "sar"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -64,6 +87,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"bootstrap resamples for every CI (default {stats.DEFAULT_REPS})",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap resampling")
+    parser.add_argument(
+        "--video-evals",
+        type=int,
+        default=1,
+        help="per-video table: use each run's last N evaluations (default 1: the final one)",
+    )
 
 
 def _safe_name(text: str) -> str:
@@ -115,6 +144,19 @@ def _fmt_ci(point: float, lo: float, hi: float, digits: int = 1) -> str:
     return f"{point:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
+@dataclass
+class _Context:
+    """What every report section reads."""
+
+    runs: Sequence[Run]
+    tasks: list[str]
+    methods: list[str]
+    rho_score: Which
+    reps: int
+    seed: int
+    video_evals: int
+
+
 def build_report(
     runs: Sequence[Run],
     runs_dir: str,
@@ -122,37 +164,75 @@ def build_report(
     rho_score: Which = "best",
     reps: int = stats.DEFAULT_REPS,
     seed: int = 0,
+    video_evals: int = 1,
 ) -> list[Block]:
-    """All report blocks (tables and figures) for ``runs``."""
-    tasks = order_tasks({r.task for r in runs})
-    methods = order_methods({r.method for r in runs})
+    """All report blocks (tables and figures) for ``runs``, section after section.
+
+    Args:
+        runs: the runs.
+        runs_dir: shown in the header.
+        warnings: shown under the header.
+        rho_score: the score the decay rho is computed on.
+        reps: bootstrap resamples of every CI.
+        seed: seed of every bootstrap.
+        video_evals: the per-video section uses each run's last ``video_evals`` evaluations.
+    """
+    ctx = _Context(
+        runs=runs,
+        tasks=order_tasks({r.task for r in runs}),
+        methods=order_methods({r.method for r in runs}),
+        rho_score=rho_score,
+        reps=reps,
+        seed=seed,
+        video_evals=video_evals,
+    )
+    blocks = _header_section(ctx, runs_dir, warnings)
+    for section in (
+        _inventory_section,
+        _scores_section,
+        _curves_section,
+        _decay_section,
+        _aggregates_section,
+        _profiles_section,
+        _improvement_section,
+        _videos_section,
+        _driving_section,
+        _invariance_section,
+    ):
+        blocks += section(ctx)
+    return blocks
+
+
+def _header_section(ctx: _Context, runs_dir: str, warnings: Sequence[str]) -> list[Block]:
     blocks: list[Block] = [
         Heading("sarl report", 1),
         Paragraph(
-            f"Runs directory `{runs_dir}`: {len(runs)} runs, {len(tasks)} task(s), {len(methods)} method(s). "
+            f"Runs directory `{runs_dir}`: {len(ctx.runs)} runs, {len(ctx.tasks)} task(s), "
+            f"{len(ctx.methods)} method(s). "
             f"Generated {_dt.datetime.now().isoformat(timespec='seconds')} by sarl {sarl.__version__}. "
             "Scores are mean eval returns per evaluation; mean ± sample std (ddof=1) over seeds; "
-            f"CIs are 95% percentile bootstraps ({reps} resamples, seed {seed}). "
+            f"CIs are 95% percentile bootstraps ({ctx.reps} resamples, seed {ctx.seed}). "
+            "Aggregates, performance profiles and probabilities of improvement are computed by rliable. "
             "Definitions: docs/analysis.md."
         ),
     ]
     if warnings:
         blocks += [Heading("Warnings", 2), *[Paragraph(f"- {w}") for w in warnings]]
+    return blocks
 
-    # ---- inventory
-    inv_rows = []
-    by_key: dict[tuple[str, str], list[Run]] = defaultdict(list)
-    for r in runs:
-        by_key[r.key].append(r)
-    for t in tasks:
-        for m in methods:
-            group = sorted(by_key.get((t, m), []), key=lambda r: r.seed)
+
+def _inventory_section(ctx: _Context) -> list[Block]:
+    rows = []
+    groups = group_runs(ctx.runs)
+    for t in ctx.tasks:
+        for m in ctx.methods:
+            group = groups.get((t, m), [])
             if not group:
                 continue
-            states = defaultdict(int)
+            states: dict[str, int] = defaultdict(int)
             for r in group:
                 states[r.state] += 1
-            inv_rows.append(
+            rows.append(
                 [
                     t,
                     m,
@@ -163,187 +243,262 @@ def build_report(
                     ", ".join(sorted({bg for r in group for bg in r.evals})) or "none yet",
                 ]
             )
-    blocks += [
-        Heading("Runs", 2),
-        Table(["Task", "Method", "Seeds", "States", "Frames reached / budget", "Evaluated on"], inv_rows),
-    ]
+    header = ["Task", "Method", "Seeds", "States", "Frames reached / budget", "Evaluated on"]
+    return [Heading("Runs", 2), Table(header, rows)]
 
-    # ---- Table 1 style
-    blocks.append(Heading("Scores (Table 1 style)", 2))
-    blocks.append(
+
+def _scores_section(ctx: _Context) -> list[Block]:
+    blocks: list[Block] = [
+        Heading("Scores (Table 1 style)", 2),
         Paragraph(
             "Best = max over evaluations of the mean eval return; final = the last evaluation. "
             "Bold: highest mean in the column."
-        )
-    )
+        ),
+    ]
     for which in ("best", "final"):
         for bg in BACKGROUNDS:
-            cells = score_table(runs, bg, which)
+            cells = score_table(ctx.runs, bg, which)
             if not cells:
                 continue
+            tasks = [t for t in ctx.tasks if any(k[0] == t for k in cells)]
             blocks.append(Heading(f"{which.capitalize()} score, {bg} backgrounds", 3))
-            blocks.append(_score_block(cells, [t for t in tasks if any(k[0] == t for k in cells)], methods))
+            blocks.append(_score_block(cells, tasks, ctx.methods))
+    return blocks
 
-    # ---- learning curves
-    blocks.append(Heading("Learning curves", 2))
-    blocks.append(
+
+def _curves_section(ctx: _Context) -> list[Block]:
+    blocks: list[Block] = [
+        Heading("Learning curves", 2),
         Paragraph(
             "Eval return vs environment frames: line = mean over seeds, band = 95% bootstrap CI of the mean "
             "over seeds (per evaluation frame)."
-        )
-    )
-    for t in tasks:
-        task_runs = [r for r in runs if r.task == t and r.evals]
+        ),
+    ]
+    for t in ctx.tasks:
+        task_runs = [r for r in ctx.runs if r.task == t and r.evals]
         if not task_runs:
             continue
         bgs = [bg for bg in BACKGROUNDS if any(bg in r.evals for r in task_runs)]
-        png = plots.learning_curves_png(
-            task_runs, t, order_methods({r.method for r in task_runs}), bgs, reps=reps, seed=seed
-        )
+        methods = order_methods({r.method for r in task_runs})
+        png = plots.learning_curves_png(task_runs, t, methods, bgs, reps=ctx.reps, seed=ctx.seed)
         blocks.append(Image(f"curves_{_safe_name(t)}.png", png, f"learning curves {t}"))
+    return blocks
 
-    # ---- decay
-    decay = decay_table(runs, rho_score, reps=reps, seed=seed)
-    if decay:
-        blocks.append(Heading("Generalization decay", 2))
-        blocks.append(
-            Paragraph(
-                f"rho = (mean_seeds T - mean_seeds U) / mean_seeds T on the {rho_score} score, "
-                "T on the training "
-                "backgrounds, U on the unseen ones (lower = generalizes better; NaN when mean T <= 0). "
-                "[lo, hi] = paired 95% bootstrap CI over seeds. Bold: lowest rho in the column."
-            )
+
+def _decay_section(ctx: _Context) -> list[Block]:
+    decay = decay_table(ctx.runs, ctx.rho_score, reps=ctx.reps, seed=ctx.seed)
+    if not decay:
+        return []
+    dtasks = [t for t in ctx.tasks if any(k[0] == t for k in decay)]
+
+    def cell(t: str, m: str) -> tuple[str, float] | None:
+        d = decay.get((t, m))
+        return (f"{_fmt_ci(d.rho, d.lo, d.hi, 3)} (n={len(d.seeds)})", d.rho) if d else None
+
+    return [
+        Heading("Generalization decay", 2),
+        Paragraph(
+            f"rho = (mean_seeds T - mean_seeds U) / mean_seeds T on the {ctx.rho_score} score, "
+            "T on the training backgrounds, U on the unseen ones (lower = generalizes better; NaN when "
+            "mean T <= 0). [lo, hi] = paired 95% bootstrap CI over seeds (computed by sarl). "
+            "Bold: lowest rho in the column."
+        ),
+        _method_table(ctx.methods, dtasks, cell, lower_is_better=True),
+        Image("decay.png", plots.decay_png(decay, dtasks, ctx.methods, ctx.rho_score), "decay rho"),
+    ]
+
+
+def _dropped_note(mats: dict[str, ScoreMatrix]) -> list[Block]:
+    dropped = [f"{m}: {', '.join(sm.dropped)}" for m, sm in mats.items() if sm.dropped]
+    if not dropped:
+        return []
+    return [
+        Paragraph(
+            "Left out to keep each method's runs x tasks matrix rectangular (only seeds every task has "
+            "count): " + "; ".join(dropped) + "."
         )
-        dtasks = [t for t in tasks if any(k[0] == t for k in decay)]
+    ]
 
-        def decay_cell(t: str, m: str) -> tuple[str, float] | None:
-            d = decay.get((t, m))
-            return (f"{_fmt_ci(d.rho, d.lo, d.hi, 3)} (n={len(d.seeds)})", d.rho) if d else None
 
-        blocks.append(_method_table(methods, dtasks, decay_cell, lower_is_better=True))
-        blocks.append(Image("decay.png", plots.decay_png(decay, dtasks, methods, rho_score), "decay rho"))
-
-    # ---- aggregate IQM
-    agg_tasks = common_tasks(runs)
-    if agg_tasks:
-        blocks.append(Heading("Aggregate over tasks (IQM, rliable-style)", 2))
-        blocks.append(
-            Paragraph(
-                "IQM = scipy.stats.trim_mean(scores, 0.25) over all runs x tasks (mean of the middle 50%); "
-                "mean = plain mean over the same scores. [lo, hi] = 95% stratified-bootstrap CI "
-                "(seeds resampled "
-                f"within each task). Tasks: {', '.join(agg_tasks)} (the non-driving tasks every method has)."
-            )
-        )
-        panels = {}
-        for bg in BACKGROUNDS:
-            aggs = {
-                which: aggregate_table(runs, bg, which, agg_tasks, reps=reps, seed=seed)
-                for which in ("final", "best")
-            }
-            if not any(aggs.values()):
-                continue
-            rows = []
-            for m in methods:
-                f, b = aggs["final"].get(m), aggs["best"].get(m)
-                if f is None and b is None:
-                    continue
-                a = f or b
-                rows.append(
-                    [
-                        m,
-                        _fmt_ci(f.iqm, f.iqm_lo, f.iqm_hi) if f else "–",
-                        _fmt_ci(b.iqm, b.iqm_lo, b.iqm_hi) if b else "–",
-                        _fmt_ci(f.mean, f.mean_lo, f.mean_hi) if f else "–",
-                        _fmt_ci(b.mean, b.mean_lo, b.mean_hi) if b else "–",
-                        str(len(a.tasks)),
-                        str(a.runs),
-                    ]
-                )
-            blocks.append(Heading(f"{bg} backgrounds", 3))
-            blocks.append(
-                Table(["Method", "IQM final", "IQM best", "Mean final", "Mean best", "Tasks", "Runs"], rows)
-            )
-            for which in ("final", "best"):
-                panels[f"{bg}, {which}"] = aggs[which]
-        blocks.append(
-            Image(
-                "iqm.png",
-                plots.aggregate_png(panels, "IQM over tasks, 95% stratified-bootstrap CI"),
-                "aggregate IQM",
-            )
-        )
-
-    # ---- driving
+def _aggregates_section(ctx: _Context) -> list[Block]:
+    blocks: list[Block] = []
+    panels: dict[str, dict[str, Aggregate]] = {}
     for bg in BACKGROUNDS:
-        drive = driving_table(runs, bg)
+        tasks = common_tasks(ctx.runs, bg)
+        if not tasks:
+            continue
+        aggs = {w: aggregate_table(ctx.runs, bg, w, tasks, ctx.reps, ctx.seed) for w in ("final", "best")}
+        if not aggs["final"]:
+            continue
+        blocks.append(Heading(f"{bg} backgrounds", 3))
+        blocks.append(Paragraph(f"Tasks: {', '.join(tasks)}."))
+        for which, agg in aggs.items():
+            rows = [
+                [m, *[_fmt_ci(e.point, e.lo, e.hi, 3) for e in (a.metrics[k] for k in METRICS)],
+                 str(len(a.matrix.seeds)), str(a.runs)]
+                for m, a in agg.items()
+            ]
+            header = ["Method", *[f"{METRIC_NAMES[k]} ({which})" for k in METRICS], "Seeds", "Runs"]
+            blocks.append(Table(header, rows))
+        blocks += _dropped_note({m: a.matrix for m, a in aggs["final"].items()})
+        panels[f"{bg}, final"] = aggs["final"]
+    if not panels:
+        return []
+    intro = [
+        Heading("Aggregates over tasks (rliable)", 2),
+        Paragraph(
+            "Computed by rliable on each method's runs x tasks matrix of normalised scores "
+            f"(return / {DMC_MAX_RETURN:g}; driving excluded), over the non-driving tasks every method "
+            "evaluated on that background set. IQM = 25% trimmed mean of all runs x tasks; median and mean "
+            f"of the per-task means; optimality gap = {OPTIMALITY_GAMMA:g} - mean(min(score, "
+            f"{OPTIMALITY_GAMMA:g})) (lower is better). [lo, hi] = 95% stratified-bootstrap CI (seeds "
+            "resampled within each task). The figure shows the final score."
+        ),
+    ]
+    title = "rliable aggregates over tasks (final score), 95% stratified-bootstrap CIs"
+    return [*intro, *blocks, Image("aggregates.png", plots.aggregates_png(panels, title), "aggregates")]
+
+
+def _profiles_section(ctx: _Context) -> list[Block]:
+    blocks: list[Block] = []
+    profiles: dict[str, dict[str, Profile]] = {}
+    show = [0.25, 0.5, 0.75, 0.9]
+    for bg in BACKGROUNDS:
+        mats = score_matrices(ctx.runs, bg, "final", common_tasks(ctx.runs, bg))
+        if not mats:
+            continue
+        prof = performance_profiles({m: sm.scores for m, sm in mats.items()}, reps=ctx.reps, seed=ctx.seed)
+        profiles[f"{bg} backgrounds, final score"] = prof
+        rows = []
+        for m, p in prof.items():
+            idx = [int(np.argmin(np.abs(p.taus - tau))) for tau in show]
+            rows.append([m, *[_fmt_ci(p.fraction[i], p.lo[i], p.hi[i], 2) for i in idx]])
+        header = ["Method", *[f"P(score > {t:g})" for t in show]]
+        blocks += [Heading(f"{bg} backgrounds", 3), Table(header, rows)]
+    if not profiles:
+        return []
+    intro = [
+        Heading("Performance profiles (rliable)", 2),
+        Paragraph(
+            "Score distributions by rliable: the fraction of all runs x tasks whose normalised final score "
+            f"(return / {DMC_MAX_RETURN:g}) exceeds tau, with 95% stratified-bootstrap CIs, on the same "
+            "matrices as the aggregates."
+        ),
+    ]
+    title = "Performance profiles (final score), 95% CIs"
+    png = plots.profiles_png(profiles, title)
+    return [*intro, *blocks, Image("profiles.png", png, "performance profiles")]
+
+
+def _improvement_section(ctx: _Context) -> list[Block]:
+    method = IMPROVEMENT_METHOD
+    if method not in ctx.methods:
+        return []
+    blocks: list[Block] = []
+    panels: dict[str, dict[str, Interval]] = {}
+    for bg in BACKGROUNDS:
+        poi = improvement_table(ctx.runs, bg, "final", method, reps=ctx.reps, seed=ctx.seed)
+        if not poi:
+            continue
+        rows = [
+            [f"{method} > {b}", _fmt_ci(e.point, e.lo, e.hi, 3), ", ".join(t)] for b, (e, t) in poi.items()
+        ]
+        blocks += [Heading(f"{bg} backgrounds", 3), Table(["Pair", "P(improvement), final", "Tasks"], rows)]
+        panels[f"{bg} backgrounds, final score"] = {b: e for b, (e, _) in poi.items()}
+    if not panels:
+        return []
+    intro = [
+        Heading(f"Probability of improvement of {method} (rliable)", 2),
+        Paragraph(
+            f"P({method} > X) by rliable: per task, the probability that a run of {method} scores higher "
+            "than a run of X (Mann-Whitney U / (n_x n_y), ties count half), averaged over the non-driving "
+            "tasks both methods evaluated; final scores. [lo, hi] = 95% stratified bootstrap, each method's "
+            "runs resampled independently within each task. 0.5 = no difference."
+        ),
+    ]
+    title = f"Probability of improvement of {method}, 95% CIs"
+    png = plots.improvement_png(panels, method, title)
+    return [*intro, *blocks, Image("improvement.png", png, "probability of improvement")]
+
+
+def _videos_section(ctx: _Context) -> list[Block]:
+    tables = video_table(ctx.runs, "unseen", last=ctx.video_evals)
+    if not tables:
+        return []
+    last = "final evaluation" if ctx.video_evals == 1 else f"last {ctx.video_evals} evaluations"
+    blocks: list[Block] = [
+        Heading("Per background video, unseen backgrounds", 2),
+        Paragraph(
+            f"Mean return over the episodes of each run's {last} on the unseen backgrounds that showed the "
+            "video (all seeds pooled; n = episodes). Hardest first: lowest mean over the methods that "
+            "showed it. Runs whose eval.csv names no video are left out."
+        ),
+    ]
+    for task, tab in tables.items():
+        rows = []
+        for v in tab.videos:
+            cells = [tab.cells.get((v, m)) for m in tab.methods]
+            shown = [f"{c[0]:.1f} (n={c[1]})" if c else "–" for c in cells]
+            rows.append([v, *shown, f"{tab.difficulty(v):.1f}"])
+        blocks += [
+            Heading(task, 3),
+            Table(["Video", *tab.methods, "Mean over methods"], rows),
+            Image(f"videos_{_safe_name(task)}.png", plots.videos_png(tab, task), f"per video {task}"),
+        ]
+    return blocks
+
+
+def _driving_section(ctx: _Context) -> list[Block]:
+    blocks: list[Block] = []
+    for bg in BACKGROUNDS:
+        drive = driving_table(ctx.runs, bg)
         if not drive:
             continue
-        blocks.append(Heading(f"Driving (Table 4 style), {bg} conditions", 2))
-        blocks.append(
+        rows, vals = [], []
+        for m, cells in drive.items():
+            shown = [format_pm(cells[k].mean, cells[k].std, 1, sc, suf) for k, _, sc, suf in DRIVING_TABLE]
+            rows.append([m, *shown, str(cells["return"].n)])
+            vals.append([cells[k].mean for k, *_ in DRIVING_TABLE])
+        bold = _bold_extreme([v[:3] for v in vals])  # higher is better: reward, distance, horizon
+        blocks += [
+            Heading(f"Driving (Table 4 style), {bg} conditions", 2),
             Paragraph(
                 "Per seed, the metrics of its best evaluation (highest mean return); mean ± std over seeds. "
                 "Reached horizon = share of episodes that ran to the step limit."
-            )
-        )
-        rows, vals = [], []
-        for m, cells in drive.items():
-            rows.append(
-                [
-                    m,
-                    *[
-                        format_pm(cells[k].mean, cells[k].std, 1, scale, suf)
-                        for k, _, scale, suf in DRIVING_TABLE
-                    ],
-                    str(cells["return"].n),
-                ]
-            )
-            vals.append([cells[k].mean for k, *_ in DRIVING_TABLE])
-        bold = _bold_extreme(
-            [[v[0], v[1], v[2]] for v in vals]
-        )  # higher is better: reward, distance, horizon
-        blocks.append(Table(["Method", *[h for _, h, _, _ in DRIVING_TABLE], "Seeds"], rows, bold))
-
-    # ---- invariance
-    inv = [r for r in runs if isinstance(r.invariance, dict)]
-    if inv:
-        blocks.append(Heading("Background invariance of the latents", 2))
-        blocks.append(
-            Paragraph(
-                f"From each run's `{INVARIANCE_FILE}` (written by `sarl tsne`). "
-                "Invariance score = mean latent distance between renderings of the same state over "
-                "different backgrounds / mean distance between different states (lower = more invariant). "
-                "Probe R^2 = ridge regression of the true physical state "
-                "from the latent, on held-out states (unseen backgrounds)."
-            )
-        )
-        rows = []
-        per_key: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
-        for r in sorted(inv, key=lambda r: (tasks.index(r.task), methods.index(r.method), r.seed)):
-            s = _num(r.invariance.get("invariance_score"))
-            p = _num(r.invariance.get("probe_r2"))
-            per_key[r.key].append((s, p))
-            rows.append(
-                [
-                    r.task,
-                    r.method,
-                    str(r.seed),
-                    f"{s:.3f}",
-                    f"{p:.3f}",
-                    str(r.invariance.get("num_states", "")),
-                    str(r.invariance.get("num_backgrounds", "")),
-                ]
-            )
-        blocks.append(
-            Table(["Task", "Method", "Seed", "Invariance score", "Probe R^2", "States", "Backgrounds"], rows)
-        )
-        summary = []
-        for (t, m), vals in per_key.items():
-            s = stats.mean_std(np.array([v[0] for v in vals]))
-            p = stats.mean_std(np.array([v[1] for v in vals]))
-            summary.append([t, m, format_pm(*s, 3), format_pm(*p, 3), str(len(vals))])
-        blocks.append(Table(["Task", "Method", "Invariance score", "Probe R^2", "Runs"], summary))
+            ),
+            Table(["Method", *[h for _, h, _, _ in DRIVING_TABLE], "Seeds"], rows, bold),
+        ]
     return blocks
+
+
+def _invariance_section(ctx: _Context) -> list[Block]:
+    inv = [r for r in ctx.runs if isinstance(r.invariance, dict)]
+    if not inv:
+        return []
+    rows = []
+    per_key: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
+    for r in sorted(inv, key=lambda r: (ctx.tasks.index(r.task), ctx.methods.index(r.method), r.seed)):
+        s, p = _num(r.invariance.get("invariance_score")), _num(r.invariance.get("probe_r2"))
+        per_key[r.key].append((s, p))
+        n_states, n_bgs = r.invariance.get("num_states", ""), r.invariance.get("num_backgrounds", "")
+        rows.append([r.task, r.method, str(r.seed), f"{s:.3f}", f"{p:.3f}", str(n_states), str(n_bgs)])
+    summary = []
+    for (t, m), vals in per_key.items():
+        s = stats.mean_std(np.array([v[0] for v in vals]))
+        p = stats.mean_std(np.array([v[1] for v in vals]))
+        summary.append([t, m, format_pm(*s, 3), format_pm(*p, 3), str(len(vals))])
+    return [
+        Heading("Background invariance of the latents", 2),
+        Paragraph(
+            f"From each run's `{INVARIANCE_FILE}` (written by `sarl tsne`). "
+            "Invariance score = mean latent distance between renderings of the same state over "
+            "different backgrounds / mean distance between different states (lower = more invariant). "
+            "Probe R^2 = ridge regression of the true physical state "
+            "from the latent, on held-out states (unseen backgrounds)."
+        ),
+        Table(["Task", "Method", "Seed", "Invariance score", "Probe R^2", "States", "Backgrounds"], rows),
+        Table(["Task", "Method", "Invariance score", "Probe R^2", "Runs"], summary),
+    ]
 
 
 def _num(v: object) -> float:
@@ -404,6 +559,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else runs_dir / "report"
     if args.bootstrap_reps < 1:
         raise ValueError("--bootstrap-reps must be >= 1")
+    if args.video_evals < 1:
+        raise ValueError("--video-evals must be >= 1")
     runs, warnings = load_runs(runs_dir)
     if args.finished_only:
         runs = [r for r in runs if r.state == "finished"]
@@ -418,7 +575,9 @@ def run(args: argparse.Namespace) -> int:
         raise FileExistsError(
             f"{out / 'report.md'} exists; pass --force to replace the report, or choose --out"
         )
-    blocks = build_report(runs, str(runs_dir), warnings, args.rho_score, args.bootstrap_reps, args.seed)
+    blocks = build_report(
+        runs, str(runs_dir), warnings, args.rho_score, args.bootstrap_reps, args.seed, args.video_evals
+    )
     files = report_files(blocks, f"sarl report — {runs_dir}")
     write_files(out, files, force=args.force)
     for w in warnings:

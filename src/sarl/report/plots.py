@@ -1,4 +1,5 @@
-"""Figures of the report: learning curves, decay bars, aggregate IQM. PNG bytes out.
+"""Figures of the report (PNG bytes out): learning curves, decay, rliable aggregates, performance
+profiles, probability of improvement, per-video returns.
 
 Figures are drawn on :class:`matplotlib.figure.Figure` with the Agg canvas directly (no pyplot),
 so importing this module never changes the user's matplotlib backend.
@@ -15,7 +16,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from sarl.report import stats
-from sarl.report.tables import METHOD_ORDER, Aggregate, Decay, Run, learning_curves, order_methods
+from sarl.report.aggregates import METRIC_NAMES, METRICS, Aggregate, Interval, Profile
+from sarl.report.tables import METHOD_ORDER, Decay, Run, VideoTable, learning_curves, order_methods
 
 #: One colour per method, stable across figures (paper methods first).
 _PALETTE = (
@@ -123,28 +125,106 @@ def decay_png(
     return figure_png(fig)
 
 
-def aggregate_png(aggs: Mapping[str, Mapping[str, Aggregate]], title: str) -> bytes:
-    """IQM with stratified-bootstrap 95% CIs per method; one panel per key of ``aggs``.
+def aggregates_png(panels: Mapping[str, Mapping[str, Aggregate]], title: str) -> bytes:
+    """rliable aggregates with 95% CIs: one row of panels per key of ``panels``, one panel per metric.
 
     Args:
-        aggs: panel label (e.g. ``"unseen, final"``) -> method -> :class:`Aggregate`.
+        panels: row label (e.g. ``"unseen, final"``) -> method -> :class:`Aggregate`.
         title: figure title.
     """
-    methods = order_methods({m for a in aggs.values() for m in a})
+    methods = order_methods({m for a in panels.values() for m in a})
     colors = method_colors(methods)
-    fig = Figure(figsize=(3.2 * max(1, len(aggs)), 0.45 * len(methods) + 1.6))
-    axes = fig.subplots(1, max(1, len(aggs)), squeeze=False)[0]
-    for ax, (label, agg) in zip(axes, aggs.items(), strict=False):
-        for i, m in enumerate(methods):
-            a = agg.get(m)
-            if a is None or not math.isfinite(a.iqm):
+    rows = max(1, len(panels))
+    fig = Figure(figsize=(3.0 * len(METRICS), (0.35 * len(methods) + 1.2) * rows))
+    axes = fig.subplots(rows, len(METRICS), squeeze=False)
+    for r, (label, agg) in enumerate(panels.items()):
+        for c, key in enumerate(METRICS):
+            ax = axes[r, c]
+            for i, m in enumerate(methods):
+                a = agg.get(m)
+                if a is None or not math.isfinite(a.metrics[key].point):
+                    continue
+                e = a.metrics[key]
+                ax.barh(i, e.hi - e.lo, left=e.lo, height=0.6, color=colors[m], alpha=0.5)
+                ax.plot([e.point, e.point], [i - 0.3, i + 0.3], color="black", lw=1.5)
+            ax.set_yticks(range(len(methods)), methods if c == 0 else [""] * len(methods))
+            ax.set_title(f"{METRIC_NAMES[key]} — {label}", fontsize=9)
+            ax.set_xlabel("normalised score" + (" (lower is better)" if key == "optimality_gap" else ""))
+            ax.grid(axis="x", alpha=0.3)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return figure_png(fig)
+
+
+def profiles_png(profiles: Mapping[str, Mapping[str, Profile]], title: str) -> bytes:
+    """Performance profiles (score distributions) with 95% CI bands; one panel per key of ``profiles``."""
+    methods = order_methods({m for p in profiles.values() for m in p})
+    colors = method_colors(methods)
+    fig = Figure(figsize=(4.6 * max(1, len(profiles)), 3.6))
+    axes = fig.subplots(1, max(1, len(profiles)), squeeze=False)[0]
+    for ax, (label, by_method) in zip(axes, profiles.items(), strict=False):
+        for m in methods:
+            p = by_method.get(m)
+            if p is None:
                 continue
-            ax.barh(i, a.iqm_hi - a.iqm_lo, left=a.iqm_lo, height=0.6, color=colors[m], alpha=0.5)
-            ax.plot([a.iqm, a.iqm], [i - 0.3, i + 0.3], color="black", lw=1.5)
-        ax.set_yticks(range(len(methods)), methods)
-        ax.set_title(f"IQM — {label}", fontsize=10)
-        ax.set_xlabel("return")
+            ax.plot(p.taus, p.fraction, color=colors[m], lw=1.6, label=m)
+            ax.fill_between(p.taus, p.lo, p.hi, color=colors[m], alpha=0.2, lw=0)
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("normalised score tau (return / 1000)")
+        ax.set_ylabel("fraction of runs with score > tau")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        if ax.has_data():
+            ax.legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return figure_png(fig)
+
+
+def improvement_png(poi: Mapping[str, Mapping[str, Interval]], method: str, title: str) -> bytes:
+    """P(``method`` > baseline) with 95% CIs: one panel per key of ``poi``, one bar per baseline."""
+    baselines = order_methods({b for p in poi.values() for b in p})
+    colors = method_colors([method, *baselines])
+    fig = Figure(figsize=(4.2 * max(1, len(poi)), 0.4 * len(baselines) + 1.4))
+    axes = fig.subplots(1, max(1, len(poi)), squeeze=False)[0]
+    for ax, (label, by_base) in zip(axes, poi.items(), strict=False):
+        for i, b in enumerate(baselines):
+            e = by_base.get(b)
+            if e is None:
+                continue
+            ax.barh(i, e.hi - e.lo, left=e.lo, height=0.6, color=colors[b], alpha=0.5)
+            ax.plot([e.point, e.point], [i - 0.3, i + 0.3], color="black", lw=1.5)
+        ax.axvline(0.5, color="grey", lw=0.8, ls="--")
+        ax.set_xlim(0.0, 1.0)
+        ax.set_yticks(range(len(baselines)), [f"{method} > {b}" for b in baselines])
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("probability of improvement")
         ax.grid(axis="x", alpha=0.3)
     fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return figure_png(fig)
+
+
+def videos_png(table: VideoTable, task: str, background: str = "unseen") -> bytes:
+    """Mean return per background video (hardest at the top): one marker per method, a bar for the
+    mean over methods (the sort key)."""
+    colors = method_colors(table.methods)
+    markers = "os^Dv<>Ph*"
+    n_v = len(table.videos)
+    fig = Figure(figsize=(6.4, 0.32 * n_v + 1.5))
+    ax = fig.subplots()
+    y = np.arange(n_v)
+    ax.barh(y, [table.difficulty(v) for v in table.videos], 0.6, color="0.85", label="mean over methods")
+    for j, m in enumerate(table.methods):
+        pts = [(table.cells[(v, m)][0], i) for i, v in enumerate(table.videos) if (v, m) in table.cells]
+        marker = markers[j % len(markers)]
+        xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+        ax.scatter(xs, ys, s=28, color=colors[m], marker=marker, zorder=3, label=m)
+    ax.set_yticks(y, table.videos)
+    ax.set_ylim(n_v - 0.5, -0.5)  # hardest first, at the top
+    ax.set_xlabel("mean eval return")
+    ax.set_title(f"{task} — per video, {background} backgrounds (hardest first)", fontsize=10)
+    ax.grid(axis="x", alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     return figure_png(fig)

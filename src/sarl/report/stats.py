@@ -1,24 +1,24 @@
-"""Statistics over seeds: mean/std, bootstrap CIs, IQM and stratified bootstrap (rliable-style).
+"""sarl's own statistics: what rliable does not compute. Aggregates over tasks are rliable's
+(:mod:`sarl.report.aggregates`).
+
+- :func:`mean_std`: per-cell mean and sample std over seeds (``ddof=1``; NaN for a single seed).
+- :func:`bootstrap_mean_ci`: the learning curves' per-frame CI of the mean over seeds, where a
+  seed may lack an evaluation at a frame (NaN; rliable takes no missing values).
+- :func:`decay_ratio` and :func:`decay_bootstrap_ci`: generalization decay rho and its paired
+  bootstrap CI (train and unseen scores of the same seed resampled together).
 
 Every function takes plain arrays and a seed, so results are reproducible and testable by hand.
-Definitions (also in ``docs/analysis.md``):
-
-- ``std`` is the sample standard deviation, ``ddof=1`` (divide by n - 1); NaN for a single seed.
-- Bootstrap CIs are percentile intervals: resample seeds with replacement ``reps`` times, compute
-  the statistic each time, take the ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles.
-- IQM = ``scipy.stats.trim_mean(x, 0.25)`` of the flattened runs x tasks score matrix (the mean of
-  the middle 50%), as in rliable (Agarwal et al., 2021).
-- Stratified bootstrap: resample runs (seeds) with replacement *within each task*, recompute the
-  aggregate on the resampled matrix.
+Bootstrap CIs are percentile intervals: resample seeds with replacement ``reps`` times, compute
+the statistic each time, take the ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles.
+Definitions are also in ``docs/analysis.md``.
 """
 
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
-from scipy.stats import trim_mean
 
 #: Default number of bootstrap resamples (rliable uses 2,000 for interval estimates).
 DEFAULT_REPS = 2000
@@ -95,56 +95,6 @@ def bootstrap_mean_ci(
         boot = np.nanmean(x[idx], axis=1)  # (reps, n_points)
     lo, hi = _quantiles(boot, level)
     return mean, lo, hi
-
-
-def iqm(scores: np.ndarray | Sequence[float]) -> float:
-    """Interquartile mean: ``trim_mean(x, 0.25)`` over ALL entries (runs x tasks flattened).
-
-    ``scipy.stats.trim_mean`` cuts ``int(0.25 * n)`` values from each end of the sorted scores.
-    """
-    x = np.asarray(scores, dtype=np.float64).ravel()
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return float("nan")
-    return float(trim_mean(x, 0.25))
-
-
-def stratified_bootstrap_ci(
-    per_task: Sequence[np.ndarray | Sequence[float]],
-    statistic: Callable[[np.ndarray], float] = iqm,
-    reps: int = DEFAULT_REPS,
-    level: float = DEFAULT_LEVEL,
-    seed: int = 0,
-) -> tuple[float, float, float]:
-    """Aggregate ``statistic`` over tasks with a stratified-bootstrap percentile CI.
-
-    Each resample draws, independently for every task, as many runs as that task has, with
-    replacement, from that task's runs only (rliable's ``StratifiedBootstrap``); the statistic is
-    computed on the concatenation of all tasks' resampled scores. Tasks may have different numbers
-    of runs (then a task weighs in proportion to its run count, as in a runs x tasks matrix).
-
-    Args:
-        per_task: one ``(n_runs_task,)`` array of scores per task.
-        statistic: maps the flat ``(sum n_runs,)`` score vector to a float (default :func:`iqm`).
-        reps: bootstrap resamples.
-        level: confidence level.
-        seed: seed of the resampling.
-
-    Returns:
-        ``(point, lo, hi)``: the statistic on the data and the interval bounds.
-    """
-    tasks = [np.asarray(t, dtype=np.float64).ravel() for t in per_task]
-    tasks = [t[np.isfinite(t)] for t in tasks]
-    tasks = [t for t in tasks if t.size]
-    if not tasks:
-        return float("nan"), float("nan"), float("nan")
-    point = float(statistic(np.concatenate(tasks)))
-    rng = np.random.default_rng(seed)
-    draws = [t[rng.integers(0, t.size, size=(reps, t.size))] for t in tasks]  # each (reps, n_t)
-    boot_matrix = np.concatenate(draws, axis=1)  # (reps, sum n_t)
-    boot = np.array([statistic(row) for row in boot_matrix])
-    lo, hi = _quantiles(boot, level)
-    return point, float(lo), float(hi)
 
 
 def decay_ratio(train_score: float, unseen_score: float) -> float:

@@ -64,12 +64,16 @@ class EvalCurve:
         episodes: ``(n,)`` int, episodes in each evaluation.
         metrics: column -> ``(n,)`` per-evaluation episode means of other numeric columns
             (``length`` and, for driving runs, :data:`DRIVING_COLUMNS`).
+        videos: per evaluation, ``(video, return)`` of each of its episodes that names the
+            background video (or driving scenery) it showed; ``None`` when eval.csv has no
+            ``video`` column (files written before it existed).
     """
 
     frames: np.ndarray
     scores: np.ndarray
     episodes: np.ndarray
     metrics: dict[str, np.ndarray] = field(default_factory=dict)
+    videos: list[list[tuple[str, float]]] | None = None
 
     @property
     def best_index(self) -> int:
@@ -160,6 +164,7 @@ def read_eval_csv(path: Path) -> dict[str, EvalCurve]:
     """Parse ``eval.csv`` (one row per evaluation episode) into per-background :class:`EvalCurve`.
 
     Rows missing ``frame``, ``background`` or ``return`` (e.g. a line cut by a crash) are skipped.
+    With a ``video`` column, each episode's video is kept (:attr:`EvalCurve.videos`).
     """
     rows: dict[str, dict[int, list[dict[str, str]]]] = defaultdict(lambda: defaultdict(list))
     with open(path, newline="", encoding="utf-8") as f:
@@ -186,7 +191,14 @@ def read_eval_csv(path: Path) -> dict[str, EvalCurve]:
             c: np.array([np.nanmean([_to_float(r.get(c)) for r in by_frame[f]]) for f in frames])
             for c in extra
         }
-        curves[bg] = EvalCurve(frames=frames, scores=scores, episodes=episodes, metrics=metrics)
+        videos = None
+        if "video" in fields:
+            videos = [
+                [(r["video"], _to_float(r["return"])) for r in by_frame[f] if r.get("video")] for f in frames
+            ]
+        curves[bg] = EvalCurve(
+            frames=frames, scores=scores, episodes=episodes, metrics=metrics, videos=videos
+        )
     return curves
 
 
@@ -372,59 +384,6 @@ def decay_table(
     return table
 
 
-@dataclass
-class Aggregate:
-    """Aggregate score of one method over tasks: IQM (and mean) with stratified-bootstrap CIs."""
-
-    iqm: float
-    iqm_lo: float
-    iqm_hi: float
-    mean: float
-    mean_lo: float
-    mean_hi: float
-    tasks: list[str]
-    runs: int
-
-
-def aggregate_table(
-    runs: Sequence[Run],
-    background: str,
-    which: Which = "final",
-    tasks: Sequence[str] | None = None,
-    reps: int = stats.DEFAULT_REPS,
-    seed: int = 0,
-) -> dict[str, Aggregate]:
-    """method -> IQM and mean over ``tasks`` of the per-run ``which`` scores, stratified bootstrap.
-
-    ``tasks`` defaults to :func:`common_tasks` (tasks every method has, driving excluded).
-    Scores are raw returns (DMC returns lie in [0, 1000], so no normalisation is needed).
-    """
-    cells = score_table(runs, background, which)
-    if tasks is None:
-        tasks = common_tasks(runs)
-    out: dict[str, Aggregate] = {}
-    for method in order_methods({m for _, m in cells}):
-        per_task = [cells[(t, method)].values for t in tasks if (t, method) in cells]
-        if not per_task:
-            continue
-        i, ilo, ihi = stats.stratified_bootstrap_ci(per_task, stats.iqm, reps=reps, seed=seed)
-        m, mlo, mhi = stats.stratified_bootstrap_ci(per_task, np.mean, reps=reps, seed=seed)
-        used = [t for t in tasks if (t, method) in cells]
-        out[method] = Aggregate(i, ilo, ihi, m, mlo, mhi, used, int(sum(len(v) for v in per_task)))
-    return out
-
-
-def common_tasks(runs: Sequence[Run]) -> list[str]:
-    """Non-driving tasks on which every method present has at least one evaluated run."""
-    by_method: dict[str, set[str]] = defaultdict(set)
-    for r in runs:
-        if r.evals and r.task != "driving":
-            by_method[r.method].add(r.task)
-    if not by_method:
-        return []
-    return order_tasks(set.intersection(*by_method.values()))
-
-
 def learning_curves(
     runs: Sequence[Run], task: str, method: str, background: str
 ) -> tuple[np.ndarray, np.ndarray, list[int]]:
@@ -443,6 +402,63 @@ def learning_curves(
         c = r.evals[background]
         matrix[i, np.searchsorted(frames, c.frames)] = c.scores
     return frames, matrix, [r.seed for r in group]
+
+
+@dataclass
+class VideoTable:
+    """Mean eval return per background video and method, for one task.
+
+    Attributes:
+        videos: the video names, hardest first (lowest mean over methods of their per-video
+            means; ties by name).
+        methods: the methods with at least one episode (paper order).
+        cells: ``(video, method)`` -> ``(mean return, episodes)``; absent where that method never
+            showed that video.
+        runs: method -> runs that contributed.
+    """
+
+    videos: list[str]
+    methods: list[str]
+    cells: dict[tuple[str, str], tuple[float, int]]
+    runs: dict[str, int]
+
+    def difficulty(self, video: str) -> float:
+        """Mean over methods of their mean return on ``video`` (the sort key, lower = harder)."""
+        vals = [self.cells[(video, m)][0] for m in self.methods if (video, m) in self.cells]
+        return float(np.mean(vals))
+
+
+def video_table(runs: Sequence[Run], background: str = "unseen", last: int = 1) -> dict[str, VideoTable]:
+    """task -> :class:`VideoTable` of the episodes on ``background`` in each run's ``last`` evaluations.
+
+    A cell is the mean return over ALL those episodes that showed the video (every seed of the
+    method pooled, one episode = one sample); the episode count comes with it. Runs whose eval.csv
+    has no ``video`` column are skipped, as are episodes with an empty video name.
+
+    Raises:
+        ValueError: ``last < 1``.
+    """
+    if last < 1:
+        raise ValueError(f"last must be >= 1 evaluation, got {last}")
+    pooled: dict[str, dict[tuple[str, str], list[float]]] = defaultdict(lambda: defaultdict(list))
+    counted: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+    for r in runs:
+        curve = r.evals.get(background)
+        if curve is None or curve.videos is None:
+            continue
+        episodes = [ep for per_eval in curve.videos[-last:] for ep in per_eval]
+        for video, ret in episodes:
+            pooled[r.task][(video, r.method)].append(ret)
+        if episodes:
+            counted[r.task][r.method] += 1
+    out: dict[str, VideoTable] = {}
+    for task in order_tasks(pooled):
+        cells = {k: (float(np.mean(v)), len(v)) for k, v in pooled[task].items()}
+        methods = order_methods({m for _, m in cells})
+        table = VideoTable([], methods, cells, dict(counted[task]))
+        table.videos = sorted({v for v, _ in cells}, key=lambda v: (table.difficulty(v), v))
+        out[task] = table
+    return out
 
 
 #: Driving table columns: (key, header, scale for display, unit suffix).
