@@ -22,6 +22,7 @@ import torch
 
 from sarl.config import AgentConfig, EnvConfig, TrainConfig, apply_overrides
 from sarl.envs import make_env
+from sarl.rundir import RunDir
 from sarl.train import train
 
 
@@ -87,7 +88,7 @@ def main() -> None:
             evals: dict[str, dict[int, list[float]]] = {"train": {}, "unseen": {}}
             import csv
 
-            with (run_dir / "eval.csv").open() as f:
+            with RunDir(run_dir).eval_csv.open() as f:
                 for row in csv.DictReader(f):
                     evals[row["background"]].setdefault(int(row["frame"]), []).append(float(row["return"]))
             out = {"bench": "learn", "method": method, "task": args.task, "seed": seed,

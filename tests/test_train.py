@@ -170,7 +170,7 @@ def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path)
 
 def _checkpoint_being_written(run: Path) -> bool:
     ck = run / "checkpoints"
-    return ck.exists() and (any(ck.glob("ckpt-*.tmp")) or any(ck.glob("replay/.chunk-*.tmp")))
+    return ck.exists() and (any(ck.glob("ckpt-*.tmp")) or any(ck.glob("replay/.chunk-*.tmp*")))
 
 
 def _wait_to_kill(proc, run: Path, started: float, at_write: bool, delay: float) -> bool:

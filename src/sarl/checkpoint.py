@@ -34,7 +34,7 @@ from typing import Any
 
 import torch
 
-from sarl.rundir import write_atomic, write_json
+from sarl.rundir import atomic_path, write_atomic, write_json
 
 FORMAT_VERSION = 2
 STATE_NAME = "state.pt"
@@ -197,15 +197,8 @@ class CheckpointStore:
                 self.replay_dir.mkdir(exist_ok=True)
                 name = f"chunk-{done:012d}-{end:012d}.safetensors"
                 path = self.replay_dir / name
-                fd_tmp = self.replay_dir / f".{name}.tmp"
-                try:
-                    save_file(replay.export_slots(done, end), str(fd_tmp))
-                    with fd_tmp.open("rb+") as f:
-                        os.fsync(f.fileno())
-                    os.replace(fd_tmp, path)
-                except BaseException:
-                    fd_tmp.unlink(missing_ok=True)
-                    raise
+                with atomic_path(path) as tmp_chunk:
+                    save_file(replay.export_slots(done, end), str(tmp_chunk))
                 have.append({"name": name, "start": done, "end": end, "bytes": path.stat().st_size,
                              "sha256": _sha256(path)})
             chunks = have
@@ -239,7 +232,7 @@ class CheckpointStore:
         for p in self.root.glob("ckpt-*.tmp"):
             shutil.rmtree(p, ignore_errors=True)
         if self.replay_dir.is_dir():
-            for p in self.replay_dir.glob(".chunk-*.tmp"):
+            for p in self.replay_dir.glob(".chunk-*.tmp*"):
                 p.unlink(missing_ok=True)
 
     def _prune(self) -> None:

@@ -46,13 +46,13 @@ class CSVLog:
         return len(rows) - len(keep)
 
     def _rewrite(self, rows: Iterable[dict[str, Any]], fields: list[str]) -> None:
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        with tmp.open("w", newline="") as f:
+        from sarl.rundir import atomic_path
+
+        with atomic_path(self.path) as tmp, tmp.open("w", newline="") as f:
             w = csv.DictWriter(f, fields)
             w.writeheader()
             for r in rows:
                 w.writerow(r)
-        os.replace(tmp, self.path)
         self.fields = list(fields)
 
 

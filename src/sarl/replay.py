@@ -386,12 +386,12 @@ class ReplayBuffer:
         """
         from safetensors.numpy import save_file
 
-        path = Path(path)
+        from sarl.rundir import atomic_path
+
         d = self.state_dict()
         d["has_next"] = d["has_next"].astype(np.uint8)
-        tmp = path.with_name(path.name + ".tmp")
-        save_file(d, str(tmp), metadata={"rng": _rng_to_str(self.rng)})
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            save_file(d, str(tmp), metadata={"rng": _rng_to_str(self.rng)})
 
     def load(self, path: str | os.PathLike) -> None:
         """Restore what :meth:`save` wrote; shapes must match this buffer's."""

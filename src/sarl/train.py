@@ -143,11 +143,9 @@ def write_video(path: Path, frames: list[np.ndarray], scale: int = 4, fps: int =
     """Write ``(3, H, W)`` uint8 frames as an mp4, upscaled ``scale`` x (nearest)."""
     import imageio.v2 as imageio
 
-    path.parent.mkdir(parents=True, exist_ok=True)
     hwc = [np.repeat(np.repeat(f.transpose(1, 2, 0), scale, 0), scale, 1) for f in frames]
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    imageio.mimwrite(tmp, hwc, fps=fps, macro_block_size=1)
-    os.replace(tmp, path)
+    with rundir.atomic_path(path) as tmp:
+        imageio.mimwrite(tmp, hwc, fps=fps, macro_block_size=1)
 
 
 class EnvThread:

@@ -25,6 +25,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from sarl import rundir
 from sarl.config import PAPER_TASKS
 from sarl.report import stats
 
@@ -44,7 +45,7 @@ DRIVING_COLUMNS: tuple[str, ...] = (
 METHOD_ORDER: tuple[str, ...] = ("curl", "dbc", "drq", "cresp", "sar")
 
 #: The name of a run's optional invariance file (written by ``sarl tsne``).
-INVARIANCE_FILE = "invariance.json"
+INVARIANCE_FILE = rundir.INVARIANCE
 
 Which = Literal["best", "final"]
 
@@ -135,7 +136,7 @@ def find_run_dirs(root: str | os.PathLike) -> list[Path]:
         raise FileNotFoundError(f"runs directory {str(root)!r} does not exist or is not a directory")
     found: list[Path] = []
     for dirpath, dirnames, filenames in os.walk(root):
-        if "config.json" in filenames and "eval.csv" in filenames:
+        if rundir.CONFIG in filenames and rundir.EVAL_CSV in filenames:
             found.append(Path(dirpath))
             dirnames[:] = []  # runs do not nest
             continue
@@ -206,22 +207,17 @@ def load_run(path: str | os.PathLike) -> Run:
     """Read one run directory. Raises ``ValueError`` on a malformed config.json or eval.csv."""
     path = Path(path)
     try:
-        config = _read_json(path / "config.json")
+        config = _read_json(path / rundir.CONFIG)
     except (OSError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: cannot read config.json: {e}") from e
+        raise ValueError(f"{path}: cannot read {rundir.CONFIG}: {e}") from e
     env = config.get("env") or {}
     if "method" not in config or "task" not in env:
         raise ValueError(f"{path}: config.json lacks 'method' or 'env.task'")
-    evals = read_eval_csv(path / "eval.csv")
+    evals = read_eval_csv(path / rundir.EVAL_CSV)
     state, frame = "unknown", -1
-    status_path = path / "status.json"
-    if status_path.exists():
-        try:
-            status = _read_json(status_path)
-            state = str(status.get("state", "unknown"))
-            frame = int(status.get("frame", -1))
-        except (OSError, json.JSONDecodeError, ValueError, TypeError):
-            state = "unreadable"
+    if (path / rundir.STATUS).exists():
+        status = rundir.RunDir(path).read_status()
+        state, frame = (status.state, status.frame) if status is not None else ("unreadable", -1)
     if frame < 0:
         frame = max((int(c.frames[-1]) for c in evals.values()), default=0)
     invariance = None

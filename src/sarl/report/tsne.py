@@ -23,7 +23,6 @@ import argparse
 import datetime as _dt
 import json
 import math
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,8 +30,10 @@ from typing import Any
 
 import numpy as np
 
+from sarl import rundir
 from sarl.report.invariance import encode_observations, invariance_score, linear_probe_r2
 from sarl.report.tables import INVARIANCE_FILE
+from sarl.rundir import RunDir, write_atomic
 
 # --------------------------------------------------------------------------------------------
 # Numeric parts (arrays in, arrays out)
@@ -246,12 +247,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="replace existing output files")
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def _pick_videos(env: Any, n: int, seed: int) -> list[int]:
     nv = int(getattr(env, "num_videos", 0))
     if nv < 2:
@@ -271,8 +266,8 @@ def _check_args(args: argparse.Namespace) -> tuple[list[Path], Path, Path]:
         raise ValueError("--episodes must be >= 1 and --max-states >= 3")
     run_dirs = [Path(d) for d in args.run_dirs]
     for d in run_dirs:
-        if not (d / "config.json").is_file():
-            raise FileNotFoundError(f"{d} is not a run directory (no config.json)")
+        if not RunDir(d).is_run():
+            raise FileNotFoundError(f"{d} is not a run directory (no {rundir.CONFIG})")
     out = Path(args.out)
     out_json = out.with_suffix(".json")
     targets = [out, out_json] + ([] if args.no_run_files else [d / INVARIANCE_FILE for d in run_dirs])
@@ -287,11 +282,11 @@ def _write_outputs(
 ) -> None:
     """The figure, the JSON of all runs and (``run_files``) each run's ``invariance.json``."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomic(out, png)
-    _write_atomic(out_json, (json.dumps({"runs": results}, indent=2, default=_json_default) + "\n").encode())
+    write_atomic(out, png)
+    write_atomic(out_json, (json.dumps({"runs": results}, indent=2, default=_json_default) + "\n").encode())
     if run_files:
         for r in results:
-            _write_atomic(
+            write_atomic(
                 Path(r["run_dir"]) / INVARIANCE_FILE,
                 (json.dumps(r, indent=2, default=_json_default) + "\n").encode(),
             )
