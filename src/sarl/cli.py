@@ -1,4 +1,4 @@
-"""The ``sarl`` command: ``sarl train | eval | sweep | report | tsne``.
+"""The ``sarl`` command: ``sarl train | eval | sweep | report | tsne | records``.
 
 Each subcommand lives in its own module exposing ``add_arguments(parser)`` and ``run(args) -> int``;
 modules are imported only when their subcommand runs, so ``sarl --help`` stays fast.
@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("sarl.sweep", "run methods x tasks x seeds (local pool or Ray)"),
     "report": ("sarl.report.cli", "tables, curves, decay and IQM from run directories"),
     "tsne": ("sarl.report.tsne", "t-SNE of latents over swapped backgrounds, one panel per run"),
+    "records": ("sarl.commands.records", "copy the records of finished runs (no checkpoints) for results/"),
 }
 
 

@@ -184,6 +184,9 @@ class TrainConfig:
     """Overrides of the method's own config fields (e.g. ``{"variant": "reference"}``)."""
     seed: int = 1
     """Seed of environment, networks, replay sampling and backgrounds."""
+    label: str = ""
+    """Name of this configuration in reports (``sarl report`` groups runs by it); empty: the
+    method's name. E.g. ``drq-fp32`` beside ``drq-fast`` when comparing paths of one method."""
     frames: int = 500_000
     """Environment frames to train for (agent steps x action repeat)."""
     seed_steps: int = 1000

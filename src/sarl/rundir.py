@@ -55,7 +55,7 @@ STATES: tuple[str, ...] = ("running", "finished", "failed", "interrupted")
 #: method options, seed, backgrounds, learner, ...) must match the stored config.
 RESUMABLE_FIELDS: tuple[str, ...] = (
     "frames", "eval_every_frames", "eval_episodes", "save_video", "device", "num_threads", "progress",
-    "tensorboard", "wandb", "checkpoint_every_frames", "checkpoint_every_minutes",
+    "tensorboard", "wandb", "wandb_project", "checkpoint_every_frames", "checkpoint_every_minutes", "label",
 )  # fmt: skip
 
 
@@ -309,6 +309,58 @@ class RunDir:
             p.unlink()
         self.write_config(cfg)
         self.checkpoints.mkdir(exist_ok=True)
+
+
+#: The files of a run that are its record (what results/ commits): no checkpoints, buffers,
+#: videos or logger folders.
+RECORD_FILES: tuple[str, ...] = (CONFIG, META, STATUS, SUMMARY, TRAIN_CSV, EVAL_CSV, INVARIANCE)
+
+
+def _scrub(obj: Any, root: Path) -> Any:
+    """``obj`` with machine-specific values made portable: absolute paths under ``root`` become
+    relative to it, other absolute paths keep only their last component, ``host`` is dropped."""
+    if isinstance(obj, dict):
+        return {k: _scrub(v, root) for k, v in obj.items() if k != "host"}
+    if isinstance(obj, list):
+        return [_scrub(v, root) for v in obj]
+    if isinstance(obj, str) and os.path.isabs(obj):
+        p = Path(obj)
+        try:
+            return str(p.relative_to(root))
+        except ValueError:
+            return p.name
+    if isinstance(obj, str) and "=" in obj and os.path.isabs(obj.split("=", 1)[1]):
+        key, value = obj.split("=", 1)
+        return f"{key}={_scrub(value, root)}"
+    return obj
+
+
+def export_records(run: str | os.PathLike, dest: str | os.PathLike, root: str | os.PathLike) -> list[Path]:
+    """Copy the record of run directory ``run`` (:data:`RECORD_FILES` that exist) to ``dest``,
+    with machine paths made relative to ``root`` (JSON files); returns the files written.
+
+    Never overwrites a different file: an existing ``dest`` file must be identical (re-exporting
+    the same finished run is a no-op) or ``FileExistsError`` names it."""
+    run, dest, root = Path(run), Path(dest), Path(root).absolute()
+    if not RunDir(run).is_run():
+        raise FileNotFoundError(f"{run} is not a sarl run directory ({CONFIG} missing)")
+    out = []
+    for name in RECORD_FILES:
+        src = run / name
+        if not src.is_file():
+            continue
+        if name.endswith(".json"):
+            data = (json.dumps(_scrub(read_json(src), root), indent=2, sort_keys=True) + "\n").encode()
+        else:
+            data = src.read_bytes()
+        target = dest / name
+        if target.exists():
+            if target.read_bytes() == data:
+                continue
+            raise FileExistsError(f"{target} exists and differs from {src}; remove it to export again")
+        write_atomic(target, data)
+        out.append(target)
+    return out
 
 
 def _is_temp(p: Path) -> bool:

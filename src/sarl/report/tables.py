@@ -233,7 +233,7 @@ def load_run(path: str | os.PathLike) -> Run:
     return Run(
         path=path,
         task=str(env["task"]),
-        method=str(config["method"]),
+        method=str(config.get("label") or config["method"]),
         seed=int(config.get("seed", 0)),
         state=state,
         frame=frame,

@@ -1,0 +1,41 @@
+"""``sarl records RUNS_ROOT --out DEST``: copy the records of finished runs for committing.
+
+Each run directory under ``RUNS_ROOT`` (config.json + eval.csv) is copied to the same relative
+place under ``DEST`` with only its record (:data:`sarl.rundir.RECORD_FILES`: config, meta,
+status, summary, train.csv, eval.csv, invariance.json; no checkpoints, buffers or videos), and
+machine paths made relative, so ``sarl report DEST`` rebuilds tables and curves on any machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``sarl records``."""
+    p.add_argument("runs_root", type=Path, help="a run directory or a folder of run directories")
+    p.add_argument("--out", type=Path, required=True, help="where the records go (e.g. results/<experiment>)")
+    p.add_argument("--all", action="store_true", help="also runs that are not finished")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Export; prints one line per run."""
+    from sarl.rundir import RunDir, export_records, find_runs
+
+    root = args.runs_root
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root} does not exist or is not a directory")
+    runs = find_runs(root)
+    if not runs:
+        raise FileNotFoundError(f"no run directory (config.json + eval.csv) under {root}")
+    for run in runs:
+        status = RunDir(run).read_status()
+        state = status.state if status is not None else "unknown"
+        rel = run.relative_to(root)
+        if state != "finished" and not args.all:
+            print(f"skipped  {rel} ({state}; --all exports it anyway)")
+            continue
+        written = export_records(run, args.out / rel, root)
+        print(f"{'exported' if written else 'same    '} {rel} -> {args.out / rel} ({len(written)} files)")
+    return 0
