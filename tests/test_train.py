@@ -14,24 +14,12 @@ from pathlib import Path
 import pytest
 import torch
 
-from conftest import latest_payload, load_replay, read_csv, records
+from conftest import TASK, TINY_AGENT, latest_payload, load_replay, read_csv, records, tiny_cfg
 from sarl.cli import main as cli_main
-from sarl.config import AgentConfig, EnvConfig, TrainConfig
+from sarl.config import EnvConfig
 from sarl.train import load_agent, train
 
 pytestmark = pytest.mark.slow
-
-TINY_AGENT = AgentConfig(hidden_dim=32, num_filters=8, batch_size=16)
-TASK = "cartpole-swingup"  # action repeat 8: an episode is 125 agent steps
-
-
-def tiny_cfg(**kw) -> TrainConfig:
-    base = dict(env=EnvConfig(task=TASK), agent=TINY_AGENT, method="drq", seed=3, frames=8 * 130,
-                seed_steps=100, eval_every_frames=8 * 130, eval_episodes=1,
-                checkpoint_every_frames=1000, progress=False, num_threads=1)
-    base.update(kw)
-    return TrainConfig(**base)
-
 
 def test_training_run_writes_a_complete_run_directory(tmp_path):
     run = tmp_path / "run"

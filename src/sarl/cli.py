@@ -26,9 +26,14 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="sarl", description="Distraction-robust RL from pixels: SAR and its baselines."
     )
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS,
+                        help="show everything, including the known third-party noise sarl filters "
+                             "(sarl.quiet.KNOWN_NOISE)")
+    parser.add_argument("--verbose", action="store_true", help="(also accepted after the command)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_, description=help_)
+        p = sub.add_parser(name, help=help_, description=help_, parents=[common])
         if only is None or name == only:
             importlib.import_module(module).add_arguments(p)
         p.set_defaults(_module=module)
@@ -41,6 +46,10 @@ def main(argv: list[str] | None = None) -> int:
     first = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(first if first in COMMANDS else None)
     args = parser.parse_args(argv)
+    if args.verbose:
+        from sarl.quiet import set_verbose
+
+        set_verbose(True)
     mod = importlib.import_module(args._module)
     try:
         return int(mod.run(args) or 0)

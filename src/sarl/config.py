@@ -214,6 +214,12 @@ class TrainConfig:
     """Torch intra-op threads on CPU; ``None`` leaves torch's default."""
     tensorboard: bool = False
     """Also log to TensorBoard (needs the ``tensorboard`` extra)."""
+    wandb: bool = False
+    """Also log to Weights & Biases (needs the ``wandb`` extra): train.csv's metrics, each
+    evaluation, the resolved config and the eval videos. Offline (files under ``RUN_DIR/wandb``)
+    unless ``WANDB_MODE`` says otherwise or an API key and the network are there."""
+    wandb_project: str = "sarl"
+    """W&B project; the run's name is its run directory's last three parts (task/method/seedN)."""
     progress: bool = True
     """Show a progress bar (frames/s, ETA, last eval returns)."""
 

@@ -1,10 +1,11 @@
 """Small loggers: append-only CSV that grows its header, per-row metric means, optional
-TensorBoard."""
+TensorBoard and Weights & Biases."""
 
 from __future__ import annotations
 
 import csv
 import os
+import secrets
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -115,3 +116,75 @@ class TensorBoardLog:
     def close(self) -> None:
         """Flush and close the event file."""
         self.writer.close()
+
+
+class WandbLog:
+    """Weights & Biases logging of one run (the ``wandb`` extra), under ``RUN_DIR/wandb``.
+
+    Logs every train.csv row (step = frame), each evaluation's mean and std return per background
+    set plus its episodes as a table (the eval.csv rows), the first episode's mp4, and the
+    resolved config. The W&B run id is kept in ``RUN_DIR/wandb/run_id``, so a resumed sarl run
+    continues the same W&B run. Mode: ``WANDB_MODE`` if set, else ``online`` when an API key is
+    configured and api.wandb.ai answers, else ``offline`` (sync later with ``wandb sync``).
+    """
+
+    def __init__(self, run_dir: str | os.PathLike, config: dict[str, Any], project: str, name: str):
+        from sarl.rundir import write_atomic
+
+        try:
+            import wandb
+        except ImportError as e:  # pragma: no cover - depends on the extra
+            raise RuntimeError("wandb logging needs the extra: pip install 'sarl[wandb]'") from e
+        self._wandb = wandb
+        root = Path(run_dir) / "wandb"
+        root.mkdir(parents=True, exist_ok=True)
+        id_file = root / "run_id"
+        run_id = id_file.read_text().strip() if id_file.exists() else secrets.token_hex(4)
+        write_atomic(id_file, run_id + "\n")
+        self.mode = os.environ.get("WANDB_MODE") or ("online" if _wandb_reachable() else "offline")
+        self.run = wandb.init(project=project, name=name, id=run_id, resume="allow", dir=str(run_dir),
+                              config=config, mode=self.mode, settings=wandb.Settings(silent=True))
+
+    def write(self, row: dict[str, Any], frame: int) -> None:
+        """Log the numeric values of a train.csv row at step ``frame``."""
+        self.run.log({k: v for k, v in row.items() if _numeric(v)}, step=frame)
+
+    def write_eval(self, background: str, rows: list[dict[str, Any]], frame: int,
+                   video: str | os.PathLike | None = None) -> None:
+        """Log one evaluation on ``background``: mean/std return, the episodes (eval.csv rows) and
+        the video."""
+        import numpy as np
+
+        returns = [float(r["return"]) for r in rows]
+        data: dict[str, Any] = {f"eval/{background}/return": float(np.mean(returns)),
+                                f"eval/{background}/return_std": float(np.std(returns))}
+        cols = sorted({k for r in rows for k in r})
+        data[f"eval/{background}/episodes"] = self._wandb.Table(
+            columns=cols, data=[[r.get(c) for c in cols] for r in rows])
+        if video is not None and Path(video).exists():
+            data[f"eval/{background}/video"] = self._wandb.Video(str(video), format="mp4")
+        self.run.log(data, step=frame)
+
+    def close(self) -> None:
+        """Finish the W&B run (flushes the files)."""
+        self.run.finish()
+
+
+def _numeric(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _wandb_reachable(timeout: float = 2.0) -> bool:
+    """An API key is configured and api.wandb.ai accepts a connection."""
+    import socket
+
+    netrc = Path.home() / ".netrc"
+    in_netrc = netrc.exists() and "api.wandb.ai" in netrc.read_text()
+    has_key = bool(os.environ.get("WANDB_API_KEY")) or in_netrc
+    if not has_key:
+        return False
+    try:
+        socket.create_connection(("api.wandb.ai", 443), timeout=timeout).close()
+        return True
+    except OSError:
+        return False

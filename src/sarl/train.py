@@ -303,6 +303,13 @@ class _Trainer:
             meta["checkpoint"] = self.restored_from
         self.rd.append_meta(meta, resumed=resume)
         self.tb = TensorBoardLog(self.rd / rundir.TENSORBOARD) if cfg.tensorboard else None
+        self.wandb = None
+        if cfg.wandb:
+            from sarl.config import to_dict
+            from sarl.logger import WandbLog
+
+            name = "/".join(run_dir.absolute().parts[-3:])
+            self.wandb = WandbLog(run_dir, to_dict(cfg), cfg.wandb_project, name)
 
     # -- persistence
     def _envs(self) -> dict[str, Any]:
@@ -381,6 +388,8 @@ class _Trainer:
             self.last_eval[bg] = mean
             if self.tb is not None:
                 self.tb.write({f"eval/{bg}/return": mean}, frame)
+            if self.wandb is not None:
+                self.wandb.write_eval(bg, rows, frame, video)
         if bar is not None:
             bar.set_postfix({f"eval_{k}": f"{v:.1f}" for k, v in self.last_eval.items()}, refresh=False)
 
@@ -436,6 +445,8 @@ class _Trainer:
                         self.train_log.write(row)
                         if self.tb is not None:
                             self.tb.write(row, frame)
+                        if self.wandb is not None:
+                            self.wandb.write(row, frame)
                         self.episode += 1
                         obs = None
                     if cfg.eval_episodes and (frame >= self.next_eval or self.step == self.total_steps):
@@ -465,6 +476,8 @@ class _Trainer:
                 bar.close()
             if self.tb is not None:
                 self.tb.close()
+            if self.wandb is not None:
+                self.wandb.close()
             for env in (self.env, *self.eval_envs.values()):
                 env.close()
         elapsed = time.time() - t_start

@@ -46,5 +46,7 @@ def make_env(cfg: EnvConfig, split: Literal["train", "unseen"], seed: int) -> Pi
 
         return make_driving_env(cfg, split, seed)
     from sarl.envs.dmc import DMCEnv
+    from sarl.quiet import known_noise_filtered
 
-    return DMCEnv(cfg, split, seed)
+    with known_noise_filtered():  # dm_control's model compile warnings (sarl.quiet.KNOWN_NOISE)
+        return DMCEnv(cfg, split, seed)
