@@ -1,6 +1,6 @@
 """The one learner: SAC from pixels with DrQ augmentation, plus an optional objective.
 
-Per update (SPEC §1, ../shared/ARCHITECTURE.md "Data flow"):
+Per update (docs/architecture.md, "One update"):
 
 1. ``obs_m = aug(obs)`` for m < M, ``next_k = aug(next_obs)`` for k < K (random shift on uint8).
 2. Critic target (no grad), averaged over the K augmentations (DrQ eq. 3):

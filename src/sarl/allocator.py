@@ -2,7 +2,7 @@
 
 With default settings glibc serves big allocations with ``mmap`` and unmaps them on free, so each
 update re-faults its activations page by page (~12M minor faults per SAR update measured here;
-half the wall time of the authors' code, ../shared/SPEC.md §6). ``mallopt`` changes the same three
+half the wall time of the authors' code, docs/performance.md). ``mallopt`` changes the same three
 knobs as ``MALLOC_MMAP_MAX_=0 MALLOC_TRIM_THRESHOLD_=100000000000 MALLOC_TOP_PAD_=1073741824``,
 but at run time, so ``sarl`` applies it itself; set ``SARL_MALLOC_TUNING=0`` to keep glibc's
 defaults.

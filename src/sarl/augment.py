@@ -1,4 +1,4 @@
-"""DrQ's random shift as one batched op on uint8 (SPEC §1).
+"""DrQ's random shift as one batched op on uint8 (docs/methods/drq.md).
 
 Replicate-pad by ``pad`` then crop back to the original size at a random integer offset per
 sample. Implemented as a clamped-index gather instead of materialising the padded tensor or

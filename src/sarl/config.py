@@ -1,8 +1,9 @@
 """Configuration: frozen dataclasses with one docstring per field, and per-task presets.
 
-Every hyperparameter of the learner lives here with the paper's value as its default
-(paper Table 2, ../shared/SPEC.md §1). Per-task values (action repeat, ground alpha) are named
-presets, not knowledge in someone's head.
+Every hyperparameter of the learner lives here with the paper's value as its default (paper
+Table 2; docs/methods/drq.md lists them beside the DrQ paper's). Per-task values (action repeat,
+ground alpha) are named presets, not knowledge in someone's head. Every field is type- and
+range-checked (:func:`validate`) before a run writes or computes anything.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 # --------------------------------------------------------------------------------------------
-# Per-task presets (SPEC §4)
+# Per-task presets (paper Table 2; docs/envs.md)
 # --------------------------------------------------------------------------------------------
 
 #: The paper's six DMC tasks (Table 1), in the paper's order.
@@ -115,7 +116,7 @@ class EnvConfig:
 
 @dataclass(frozen=True)
 class AgentConfig:
-    """SAC from pixels with DrQ augmentation (SPEC §1, paper Table 2)."""
+    """SAC from pixels with DrQ augmentation (paper Table 2; docs/methods/drq.md)."""
 
     feature_dim: int = 50
     """Encoder output size (Linear -> LayerNorm -> tanh)."""

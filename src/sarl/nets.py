@@ -1,4 +1,4 @@
-"""Networks of the learner (SPEC §1): pixel encoder, squashed-Gaussian actor, twin-Q critic.
+"""Networks of the learner (docs/methods/drq.md): pixel encoder, squashed-Gaussian actor, twin-Q critic.
 
 Device-agnostic: nothing here calls ``.cuda()``; move modules with ``.to(device)``.
 """

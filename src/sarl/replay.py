@@ -93,7 +93,7 @@ class ReplayBuffer:
     """Ring buffer of uint8 frames with index-rebuilt frame stacks (see module docstring).
 
     Args:
-        capacity: number of slots (frames). 100,000 by default (SPEC §1).
+        capacity: number of slots (frames). 100,000 by default (the paper's setting, docs/methods/drq.md).
         obs_shape: ``(3 * frame_stack, H, W)`` of the stacked observations.
         action_dim: size of the action vector.
         frame_stack: S, frames per observation.

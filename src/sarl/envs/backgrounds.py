@@ -30,10 +30,10 @@ from sarl.envs.video import FRAMINGS, Video, fit_frames, fit_square
 Split = Literal["train", "unseen"]
 SPLITS: tuple[str, ...] = ("train", "unseen")
 
-#: The two DAVIS 2017 training videos of the paper (SPEC §4).
+#: The two DAVIS 2017 training videos of the paper (docs/envs.md).
 DAVIS_TRAIN_VIDEOS: tuple[str, ...] = ("bear", "bmx-bumps")
 
-#: The 30 DAVIS 2017 validation videos used as unseen evaluation backgrounds (SPEC §4).
+#: The 30 DAVIS 2017 validation videos used as unseen evaluation backgrounds (docs/envs.md).
 DAVIS_EVAL_VIDEOS: tuple[str, ...] = (
     "bike-packing", "blackswan", "bmx-trees", "breakdance", "camel", "car-roundabout",
     "car-shadow", "cows", "dance-twirl", "dog", "dogs-jump", "drift-chicane", "drift-straight",
