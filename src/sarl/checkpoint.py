@@ -34,7 +34,7 @@ from typing import Any
 
 import torch
 
-from sarl.rundir import atomic_path, write_atomic, write_json
+from sarl.files import atomic_path, write_atomic, write_json
 
 FORMAT_VERSION = 2
 STATE_NAME = "state.pt"

@@ -430,8 +430,9 @@ def check_fields(cls: type, values: dict[str, Any], section: str) -> dict[str, A
 
 
 def validate(cfg: TrainConfig) -> TrainConfig:
-    """``cfg`` with every field checked (types, ranges, choices, the method and its options);
-    raises ``ValueError`` naming the field, the value given and what is valid."""
+    """``cfg`` with every field checked (types, ranges, choices); raises ``ValueError`` naming the
+    field, the value given and what is valid. The method and its options are checked one layer
+    up, where the methods live (:func:`sarl.objectives.base.validate_config`)."""
     env = check_fields(EnvConfig, dataclasses.asdict(cfg.env), "env")
     agent = check_fields(AgentConfig, dataclasses.asdict(cfg.agent), "agent")
     top = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(TrainConfig)
@@ -440,7 +441,4 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     if agent["log_std_min"] >= agent["log_std_max"]:
         raise ValueError(f"agent.log_std_min={agent['log_std_min']} must be below "
                          f"agent.log_std_max={agent['log_std_max']}")
-    from sarl.objectives.base import check_method_options
-
-    check_method_options(top["method"], top["method_options"])
     return TrainConfig(env=EnvConfig(**env), agent=AgentConfig(**agent), **top)

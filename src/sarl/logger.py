@@ -47,7 +47,7 @@ class CSVLog:
         return len(rows) - len(keep)
 
     def _rewrite(self, rows: Iterable[dict[str, Any]], fields: list[str]) -> None:
-        from sarl.rundir import atomic_path
+        from sarl.files import atomic_path
 
         with atomic_path(self.path) as tmp, tmp.open("w", newline="") as f:
             w = csv.DictWriter(f, fields)
@@ -129,7 +129,7 @@ class WandbLog:
     """
 
     def __init__(self, run_dir: str | os.PathLike, config: dict[str, Any], project: str, name: str):
-        from sarl.rundir import write_atomic
+        from sarl.files import write_atomic
 
         try:
             import wandb

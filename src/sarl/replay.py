@@ -386,7 +386,7 @@ class ReplayBuffer:
         """
         from safetensors.numpy import save_file
 
-        from sarl.rundir import atomic_path
+        from sarl.files import atomic_path
 
         d = self.state_dict()
         d["has_next"] = d["has_next"].astype(np.uint8)

@@ -35,6 +35,7 @@ from typing import Any
 
 from sarl.checkpoint import CheckpointStore
 from sarl.config import TrainConfig, apply_overrides, default_config
+from sarl.objectives.base import validate_config
 from sarl.rundir import RunDir, resume_conflicts
 
 TrainFn = Callable[..., Any]
@@ -147,7 +148,7 @@ def plan_runs(
                 if frames is not None:
                     cfg = replace(cfg, frames=int(frames))
                 mine = [kv for m, kv in map(_split_set, sets) if m is None or m == method]
-                cfg = apply_overrides(cfg, [*defaults, *mine])
+                cfg = validate_config(apply_overrides(cfg, [*defaults, *mine]))
                 d = run_dir_for(runs_dir, task, method, int(seed))
                 specs.append(RunSpec(method=method, task=task, seed=int(seed), run_dir=str(d), cfg=cfg))
     return specs

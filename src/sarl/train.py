@@ -41,9 +41,9 @@ from sarl import rundir
 from sarl.agent import NonFiniteLossError, SACAgent, resolve_device
 from sarl.allocator import tune_allocator
 from sarl.checkpoint import CheckpointError, CheckpointStore, rng_state, set_rng_state
-from sarl.config import TrainConfig, validate
+from sarl.config import TrainConfig
 from sarl.logger import CSVLog, MetricMeans, TensorBoardLog
-from sarl.objectives.base import make_objective
+from sarl.objectives.base import make_objective, validate_config
 from sarl.replay import Batch, ReplayBuffer
 
 #: Exit status of ``sarl train`` stopped by SIGTERM/SIGINT after checkpointing (EX_TEMPFAIL:
@@ -259,7 +259,7 @@ class _Trainer:
     def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool):
         from sarl.envs import make_env
 
-        cfg = validate(cfg)
+        cfg = validate_config(cfg)
         self.cfg, self.run_dir = cfg, run_dir
         self.rd = rundir.RunDir(run_dir)
         self.rd.prepare(cfg, resume)

@@ -84,9 +84,10 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from sarl.envs import make_env  # noqa: F401  (fail early on a broken GL set-up)
+    from sarl.objectives.base import validate_config
     from sarl.train import EXIT_INTERRUPTED, RunInterrupted, train
 
-    cfg = config_from_args(args)
+    cfg = validate_config(config_from_args(args))
     run_dir = args.run_dir or Path("runs") / cfg.env.task / cfg.method / f"seed{cfg.seed}"
     try:
         summary = train(cfg, run_dir, resume=args.resume)

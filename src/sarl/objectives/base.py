@@ -20,6 +20,7 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
+from sarl.config import TrainConfig, check_fields, validate
 from sarl.optim import adam
 from sarl.replay import WINDOW_OBS, Batch
 
@@ -213,7 +214,6 @@ def check_method_options(method: str, options: dict[str, Any]) -> None:
     """Raise ``ValueError`` unless ``method`` exists and ``options`` are valid for it: known names,
     the right types and ranges (:func:`sarl.config.check_fields` over the method's ``Config``),
     and whatever the ``Config`` itself checks. Builds no networks."""
-    from sarl.config import check_fields
 
     _import_builtin()
     if method == "drq":
@@ -228,6 +228,15 @@ def check_method_options(method: str, options: dict[str, Any]) -> None:
     if unknown:
         raise ValueError(f"unknown option(s) {unknown} for method {method!r}; valid: {sorted(names)}")
     cls(**check_fields(cls, options, "method_options"))
+
+
+def validate_config(cfg: TrainConfig) -> TrainConfig:
+    """Every field of ``cfg`` checked (:func:`sarl.config.validate`), the method and its options
+    too (:func:`check_method_options`): what ``sarl train`` and ``sarl sweep`` run before they
+    write or compute anything."""
+    cfg = validate(cfg)
+    check_method_options(cfg.method, dict(cfg.method_options))
+    return cfg
 
 
 def _import_builtin() -> None:
