@@ -2,8 +2,9 @@
 
 One JSON line per (method, batch, path, device), where ``path`` is
 
-* ``naive``: fp32, NCHW, every network pass done separately (``share_encoder_passes=False``), as
-  the authors' code does -- the baseline of the same run;
+* ``naive``: fp32, NCHW, every network pass done separately, as the authors' code does
+  (``benchmarks/naive.py``: same losses and gradients, the authors' passes) -- the baseline of
+  the same run;
 * ``fp32``: exact fp32 with shared encoder passes;
 * ``fast``: bf16 autocast + channels_last + shared passes (CPUs with AMX, GPUs).
 
@@ -29,17 +30,21 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode, conv_flop_count, register_flop_formula
 
+from naive import build_naive_agent  # benchmarks/naive.py, beside this script
 from sarl.allocator import minor_faults, tune_allocator
 from sarl.config import AgentConfig, EnvConfig, TrainConfig, apply_overrides
 from sarl.envs import make_env
 from sarl.replay import ReplayBuffer
 from sarl.train import build_agent
 
+#: The AgentConfig settings of each path.
 PATHS = {
-    "naive": dict(precision="fp32", channels_last=False, share_encoder_passes=False),
-    "fp32": dict(precision="fp32", channels_last=False, share_encoder_passes=True),
-    "fast": dict(precision="bf16", channels_last=True, share_encoder_passes=True),
+    "naive": dict(precision="fp32", channels_last=False),
+    "fp32": dict(precision="fp32", channels_last=False),
+    "fast": dict(precision="bf16", channels_last=True),
 }
+#: The agent builder of each path: the library's learner (shared passes), or the naive baseline.
+BUILDERS = {"naive": build_naive_agent, "fp32": build_agent, "fast": build_agent}
 
 
 if hasattr(torch.ops.mkldnn, "_convolution_pointwise"):
@@ -99,7 +104,7 @@ def run_paths(method: str, batch: int, paths: list[str], device: torch.device, t
         cfg = apply_overrides(cfg, [s.split(":", 1)[1] for s in sets if s.startswith(method + ":")])
         envs[path] = make_env(env_cfg, "train", seed=0)
         torch.manual_seed(0)
-        agents[path] = build_agent(cfg, tuple(envs[path].obs_shape), envs[path].action_dim, device)
+        agents[path] = BUILDERS[path](cfg, tuple(envs[path].obs_shape), envs[path].action_dim, device)
     first = envs[paths[0]]
     buf = ReplayBuffer(prefill + len(paths) * (steps + 10) + 100, tuple(first.obs_shape), first.action_dim, 3,
                        seed=0)

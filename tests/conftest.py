@@ -3,10 +3,30 @@
 from __future__ import annotations
 
 import csv
+import functools
+import importlib.util
 import os
+import sys
 from pathlib import Path
+from types import ModuleType
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # the CI default; sarl.envs.rendering would probe the same
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+@functools.cache
+def benchmark_module(name: str) -> ModuleType:
+    """``benchmarks/<name>.py`` imported by path (the folder is not a package), under the name the
+    benchmark scripts import it by (``import naive``)."""
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:

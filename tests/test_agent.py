@@ -1,19 +1,22 @@
-"""The learner: augmentation, DrQ target, gradient isolation, save/load, NaN handling."""
+"""The learner: augmentation, DrQ target, gradient isolation, save/load, NaN handling, its config."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import pytest
 import torch
 import torch.nn.functional as F
 
+from conftest import benchmark_module
 from sarl.agent import NonFiniteLossError, SACAgent
 from sarl.augment import random_shift
 from sarl.checkpoint import load_checkpoint, save_checkpoint
-from sarl.config import AgentConfig
+from sarl.config import AgentConfig, TrainConfig, apply_overrides, to_dict, train_config_from_dict
 from sarl.replay import Batch
+from sarl.rundir import RunDir, resume_conflicts
 
 OBS = (9, 20, 20)
 A = 2
@@ -224,15 +227,22 @@ def test_bf16_fast_path_matches_fp32_losses():
 
 
 def test_naive_separate_passes_compute_the_same_update():
-    # std ~ 0 and alpha ~ 0 make the update deterministic given the augmentations.
+    # benchmarks/naive.py's baseline (one encoder pass per use, as the authors' code) against the
+    # learner's shared passes. std ~ 0 and alpha ~ 0 make the update deterministic given the
+    # augmentations.
+    naive_mod = benchmark_module("naive")
     kw = dict(hidden_dim=32, batch_size=8, num_filters=8, log_std_min=-30.0, log_std_max=-30.0)
     torch.manual_seed(6)
     shared = SACAgent(OBS, A, AgentConfig(**kw))
-    naive = SACAgent(OBS, A, AgentConfig(**kw, share_encoder_passes=False))
+    naive = naive_mod.NaiveSACAgent(OBS, A, AgentConfig(**kw))
     naive.load_full_state_dict(shared.full_state_dict())
-    for ag in (shared, naive):
+    passes: dict[str, list[int]] = {}
+    for name, ag in (("shared", shared), ("naive", naive)):
         with torch.no_grad():
             ag.log_alpha.fill_(-200.0)
+        rows = passes[name] = []
+        conv_maps = ag.encoder.conv_maps
+        ag.encoder.conv_maps = lambda x, f=conv_maps, rows=rows: rows.append(x.shape[0]) or f(x)
     b = make_batch()
     torch.manual_seed(9)
     ms = shared.update(b)
@@ -243,8 +253,29 @@ def test_naive_separate_passes_compute_the_same_update():
     for mod in ("encoder", "critic"):
         for ps, pn in zip(getattr(shared, mod).parameters(), getattr(naive, mod).parameters(), strict=True):
             torch.testing.assert_close(ps, pn, rtol=1e-4, atol=1e-5)
-    # The one intended difference: the naive path re-encodes obs for the actor AFTER the critic step
-    # (the authors' order); the shared path reuses the features of the critic's pass (DrQ-v2's).
+    # What differs is the passes of the online encoder: shared, one over the K next-observation
+    # augmentations (the policy's input for the target) and one over the M augmentations; naive,
+    # one per augmentation and, after the critic step, the actor's input twice (features and maps).
+    assert passes == {"shared": [2 * 8, 2 * 8], "naive": [8] * 6}
+    # The one intended difference in the numbers: the naive path re-encodes obs for the actor
+    # AFTER the critic step (the authors' order); the shared path reuses the features of the
+    # critic's pass (DrQ-v2's).
+
+
+def test_run_configs_written_with_the_removed_share_encoder_passes_field_still_load(tmp_path):
+    # Every config.json written before the field's removal holds share_encoder_passes (true unless
+    # a run asked for the naive path, now benchmarks/naive.py's): true is dropped, false refused.
+    cfg = TrainConfig(agent=SMALL, method="drq")
+    old = to_dict(cfg)
+    old["agent"]["share_encoder_passes"] = True
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    assert RunDir(tmp_path).read_config() == cfg
+    assert resume_conflicts(RunDir(tmp_path).read_config(), cfg) == []
+    old["agent"]["share_encoder_passes"] = False
+    with pytest.raises(ValueError, match="passes=False is no longer supported.*benchmarks/naive.py"):
+        train_config_from_dict(old)
+    with pytest.raises(ValueError, match="unknown field 'share_encoder_passes'"):
+        apply_overrides(cfg, ["agent.share_encoder_passes=true"])
 
 
 def test_channels_last_encoder_computes_the_nchw_numbers_and_gradients():

@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import benchmark_module
 from sarl.agent import SACAgent
 from sarl.config import AgentConfig, TrainConfig
 from sarl.objectives.base import UpdateContext, make_objective
+from sarl.objectives.cf import CFPredictor
 from sarl.replay import ReplayBuffer
 from sarl.train import build_agent
 
@@ -113,28 +115,50 @@ def test_every_method_runs_under_the_bf16_fast_path():
 
 @pytest.mark.parametrize("case", ["sar-paper", "sar-reference", "cresp"])
 def test_naive_path_gives_the_objective_the_same_loss_and_gradients(case):
-    # The naive baseline (UpdateContext.share_passes=False, set by share_encoder_passes=False)
-    # encodes every window slot and runs the CF predictor on concatenated (state, theta) pairs;
-    # loss and gradients must equal the shared path's on overlapping windows. Mean actions: with
-    # sampled ones the naive path draws one sample per occurrence of a slot, the shared one per slot.
+    # benchmarks/naive.py's objectives (SAR: every window slot encoded; SAR and CRESP: the CF
+    # predictor on concatenated (state, theta) pairs) against the library's, on overlapping
+    # windows: the same loss and the same gradients. Mean actions: with sampled ones the naive path
+    # draws one sample per occurrence of a slot, the shared one per slot.
+    naive_mod = benchmark_module("naive")
     method, options = CASES[case]
-    agent = _agent(method, {**options, "action_mode": "mean"} if method == "sar" else options)
-    agent.objective.bind({"actor": agent.actor})
+    options = {**options, "action_mode": "mean"} if method == "sar" else options
+    shared = _agent(method, options)
+    torch.manual_seed(0)
+    naive = naive_mod.NaiveSACAgent(OBS, A, TINY, naive_mod.make_naive_objective(method, options, OBS, A,
+                                                                                 TINY.feature_dim))
+    assert isinstance(naive.objective.predictor, naive_mod.NaiveCFPredictor)
+    assert type(shared.objective.predictor) is CFPredictor
+    # Under one seed both start from the same parameters, in the same state_dict layout.
+    sd_shared, sd_naive = shared.state_dict(), naive.state_dict()
+    assert list(sd_shared) == list(sd_naive)
+    assert all(torch.equal(sd_shared[k], sd_naive[k]) for k in sd_shared)
     batch = tiny_buffer().sample_sequences(TINY.batch_size, 5)
-    assert batch.seq_index.unique().numel() < batch.seq_index.numel()  # overlapping windows
-    params = [p for p in [*agent.objective.parameters(), *agent.encoder.parameters()] if p.requires_grad]
-    results = []
-    for share in (True, False):
+    b, t = batch.seq_index.shape
+    unique = batch.seq_index.unique().numel()
+    assert 4 * unique <= 3 * b * t  # a quarter of the slots or more repeat: the shared path deduplicates
+    results, passes = [], []
+    for agent in (shared, naive):
+        rows: list[int] = []
+        conv_maps = agent.encoder.conv_maps
+        agent.encoder.conv_maps = lambda x, f=conv_maps, rows=rows: rows.append(x.shape[0]) or f(x)
         ctx = UpdateContext(encoder=agent.encoder, target_encoder=agent.target_encoder, actor=agent.actor,
                             critic=agent.critic, augment=agent.augment, features=agent.encoder(batch.obs),
-                            obs_aug=batch.obs, step=0, discount=0.99, share_passes=share,
-                            policy_input=agent.policy_input)
+                            obs_aug=batch.obs, step=0, discount=0.99, policy_input=agent.policy_input)
         torch.manual_seed(3)
         loss, _ = agent.objective.loss(batch, ctx)
+        params = [p for p in [*agent.objective.parameters(), *agent.encoder.parameters(),
+                              *agent.actor.parameters()] if p.requires_grad]
         results.append((loss.detach(), torch.autograd.grad(loss, params, allow_unused=True)))
+        passes.append(rows)
     (ls, gs), (ln, gn) = results
     torch.testing.assert_close(ls, ln, rtol=1e-5, atol=1e-6)
-    for a, b in zip(gs, gn, strict=True):
-        assert (a is None) == (b is None)
+    assert sum(g is not None and bool(g.abs().sum() > 0) for g in gs) > 0
+    for a, g in zip(gs, gn, strict=True):
+        assert (a is None) == (g is None)
         if a is not None:
-            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+            torch.testing.assert_close(a, g, rtol=1e-4, atol=1e-6)
+    # The encoder passes: the features (and the copies past the first, encoded by the objective as
+    # this context has no features_all), then SAR's action recomputation, on each unique window
+    # slot (shared) or on all B*T of them (naive); CRESP recomputes nothing.
+    copies = [b] * getattr(shared.objective, "options", shared.objective.cfg).aux_copies
+    assert passes == ([copies + [unique], copies + [b * t]] if method == "sar" else [copies, copies])

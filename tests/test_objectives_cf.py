@@ -52,7 +52,7 @@ def test_sample_theta_shape_and_gradient_to_mu():
 
 
 @pytest.mark.parametrize("activation", ["swish", "relu"])
-def test_split_predictor_equals_naive_concat_mlp(activation):
+def test_split_predictor_equals_the_concat_mlp(activation):
     torch.manual_seed(0)
     pred = CFPredictor(state_dim=7, theta_dim=4, hidden_dim=32, depth=2, num_heads=3, activation=activation)
     with torch.no_grad():  # non-zero biases so the bias path is exercised too
@@ -60,16 +60,15 @@ def test_split_predictor_equals_naive_concat_mlp(activation):
             p.add_(0.1 * torch.randn_like(p))
     state, theta = torch.randn(5, 7), torch.randn(6, 4)
     c, s = pred(state, theta)
-    cn, sn = pred.forward_naive(state, theta)
     assert c.shape == s.shape == (5, 6, 3)
-    torch.testing.assert_close(c, cn, rtol=1e-5, atol=1e-6)
-    torch.testing.assert_close(s, sn, rtol=1e-5, atol=1e-6)
-    # The naive path, written out by hand: row (b, s) is MLP([state_b; theta_s]).
+    # The concat MLP, written out by hand: entry (b, s) is MLP([state_b; theta_s]), first layer
+    # the unsplit Linear.
     lin = pred.concat_linear()
-    x = torch.cat([state[2], theta[4]])
-    out = pred.rest(lin(x))
-    torch.testing.assert_close(c[2, 4], out[:3], rtol=1e-5, atol=1e-6)
-    torch.testing.assert_close(s[2, 4], out[3:], rtol=1e-5, atol=1e-6)
+    for b in range(5):
+        for k in range(6):
+            out = pred.rest(lin(torch.cat([state[b], theta[k]])))
+            torch.testing.assert_close(c[b, k], out[:3], rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(s[b, k], out[3:], rtol=1e-5, atol=1e-6)
 
 
 def test_split_predictor_init_is_one_orthogonal_matrix():

@@ -13,7 +13,6 @@ notes in docs/methods/*.md quote these tests.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import NamedTuple
 
@@ -23,6 +22,7 @@ import torch.nn.functional as F
 
 import sarl.objectives.cresp as cresp_mod
 import sarl.objectives.sar as sar_mod
+from conftest import benchmark_module
 from sarl.agent import SACAgent
 from sarl.config import AgentConfig
 from sarl.objectives.base import UpdateContext, make_objective
@@ -371,10 +371,11 @@ def test_second_copy_comes_from_the_agents_pass_or_is_encoded_once(monkeypatch):
 
 def test_agent_hands_its_augmented_copies_to_the_objective():
     cfg = AgentConfig(hidden_dim=16, num_filters=4, feature_dim=8, batch_size=6)
-    for share in (True, False):
+    naive = benchmark_module("naive")  # and so does benchmarks/naive.py's baseline agent
+    for make, agent_cls in ((make_objective, SACAgent), (naive.make_naive_objective, naive.NaiveSACAgent)):
         torch.manual_seed(0)
-        obj = make_objective("sar", {**SMALL, "variant": "reference"}, OBS, 2, cfg.feature_dim)
-        agent = SACAgent(OBS, 2, dataclasses.replace(cfg, share_encoder_passes=share), obj)
+        obj = make("sar", {**SMALL, "variant": "reference"}, OBS, 2, cfg.feature_dim)
+        agent = agent_cls(OBS, 2, cfg, obj)
         seen = {}
         orig = obj.loss
 

@@ -160,7 +160,7 @@ class SACAgent(nn.Module):
     @torch.no_grad()
     def encode(self, obs: torch.Tensor, target: bool = False) -> torch.Tensor:
         """``(N, C, H, W)`` uint8 -> ``(N, feature_dim)`` float32 with the online/target encoder
-        (no gradient: for acting, analysis and the naive path's actor features)."""
+        (no gradient: for acting and analysis)."""
         enc = self.target_encoder if target else self.encoder
         with self._autocast():
             h = enc(obs)
@@ -197,17 +197,8 @@ class SACAgent(nn.Module):
         target_q = self.target_q(batch.reward, batch.not_done, nxt)
 
         # --- critic loss over M augmentations; one encoder pass for all of them
-        b = batch.obs.shape[0]
-        actor_in = None
+        h_all, features, actor_in = self._critic_features(obs_aug)
         with self._autocast():
-            if cfg.share_encoder_passes:
-                maps = self.encoder.conv_maps(torch.cat(obs_aug))
-                h_all = self.encoder.head(maps).float()
-                features = h_all[:b]
-                actor_in = maps[:b].detach() if self.actor.reads_maps else None
-            else:  # naive baseline: one pass per use, as the authors' code
-                h_all = torch.cat([self.encoder(o).float() for o in obs_aug])
-                features = self.encoder(obs_aug[0]).float() if self.objective is not None else h_all[:b]
             q1, q2 = self.critic(h_all, batch.action.repeat(cfg.aug_m, 1))
         q1, q2 = q1.float().view(cfg.aug_m, -1), q2.float().view(cfg.aug_m, -1)
         critic_loss = (F.mse_loss(q1, target_q.expand_as(q1)) + F.mse_loss(q2, target_q.expand_as(q2)))
@@ -220,8 +211,8 @@ class SACAgent(nn.Module):
             ctx = UpdateContext(
                 encoder=self.encoder, target_encoder=self.target_encoder, actor=self.actor,
                 critic=self.critic, augment=self.augment, features=features, obs_aug=obs_aug[0],
-                step=self.num_updates, discount=cfg.discount, share_passes=cfg.share_encoder_passes,
-                policy_input=self.policy_input, features_all=h_all,
+                step=self.num_updates, discount=cfg.discount, policy_input=self.policy_input,
+                features_all=h_all,
             )
             with self._autocast():
                 aux_loss, aux_metrics = self.objective.loss(batch, ctx)
@@ -248,12 +239,7 @@ class SACAgent(nn.Module):
 
         # --- actor and temperature on detached features
         if self.num_updates % cfg.actor_update_freq == 0:
-            if cfg.share_encoder_passes:
-                h = features.detach()
-            else:  # naive path: its own passes
-                h = self.encode(obs_aug[0])
-                with torch.no_grad(), self._autocast():
-                    actor_in = self.encoder.conv_maps(obs_aug[0]) if self.actor.reads_maps else None
+            h, actor_in = self._actor_features(obs_aug[0], features, actor_in)
             metrics.update(self._update_actor(h, actor_in))
 
         if self.num_updates % cfg.critic_target_update_freq == 0:
@@ -267,9 +253,6 @@ class SACAgent(nn.Module):
         """DrQ target ``(B,)`` from K augmentations of the next observation stacked as ``(K*B, C, H, W)``:
         ``r + gamma * not_done * mean_k[min_i Qtarg_i(h'_k, a'_k) - alpha * log pi(a'_k | .)]``."""
         k = next_aug.shape[0] // reward.shape[0]
-        if k > 1 and not self.cfg.share_encoder_passes:  # naive baseline: one call per augmentation
-            parts = [self.target_q(reward, not_done, x) for x in next_aug.chunk(k)]
-            return torch.stack(parts).mean(0)
         with self._autocast():
             h_next_t = self.target_encoder(next_aug).float()
             a_next, logp_next, _ = self.actor.sample(self.policy_input(next_aug))
@@ -277,6 +260,33 @@ class SACAgent(nn.Module):
         tv = torch.min(tq1, tq2).float() - self.alpha.detach() * logp_next.float()
         tv = tv.view(k, -1).mean(0)
         return reward + self.cfg.discount * not_done * tv
+
+    def _critic_features(self, obs_aug: list[torch.Tensor]
+                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """The update's online-encoder pass: ONE pass over the M augmented batches ``obs_aug``
+        (each ``(B, C, H, W)`` uint8) feeds the critic, the objective and (detached) the actor.
+        (The benchmarks' naive baseline, ``NaiveSACAgent`` in benchmarks/naive.py, overrides this
+        and :meth:`_actor_features` with the authors' separate passes.)
+
+        Returns:
+            ``(h_all, features, actor_in)``: ``(M*B, feature_dim)`` float features with grad,
+            copy-major (the critic's input, ``UpdateContext.features_all``); ``features``, its
+            first ``B`` rows (copy 0: ``UpdateContext.features`` and the actor's critic input);
+            ``actor_in``, the detached conv maps of copy 0 when the actor reads maps, else ``None``.
+        """
+        b = obs_aug[0].shape[0]
+        with self._autocast():
+            maps = self.encoder.conv_maps(torch.cat(obs_aug))
+            h_all = self.encoder.head(maps).float()
+            actor_in = maps[:b].detach() if self.actor.reads_maps else None
+        return h_all, h_all[:b], actor_in
+
+    def _actor_features(self, obs0: torch.Tensor, features: torch.Tensor, actor_in: torch.Tensor | None
+                        ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """What the actor step reads, after the critic step: ``(h, actor_in)`` for
+        :meth:`_update_actor`. The features of the critic's own pass, detached (DrQ-v2's order;
+        ``obs0``, the first augmented batch they came from, is not encoded again)."""
+        return features.detach(), actor_in
 
     def _update_actor(self, h: torch.Tensor, actor_in: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Actor and temperature step. ``h``: detached encoder features (the critic's input);

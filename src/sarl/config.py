@@ -164,10 +164,6 @@ class AgentConfig:
     """``fp32`` is exact; ``bf16`` runs forward/backward under bf16 autocast (CPUs with AMX, GPUs)."""
     channels_last: bool = False
     """Use the channels_last memory format for the encoder (faster convolutions on CPU)."""
-    share_encoder_passes: bool = True
-    """Encode the M augmentations in one pass and reuse its features for the objective and the
-    actor (same values as separate passes). ``False`` is the naive path of the authors' code (one
-    pass per use), kept as the baseline of ``benchmarks/throughput.py``."""
 
 
 @dataclass(frozen=True)
@@ -233,13 +229,40 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
+#: AgentConfig fields that were removed, with the one value that still describes what the learner
+#: does and why any other is refused. Config files written before a removal hold the field
+#: (:func:`to_dict` writes every field): :func:`train_config_from_dict` drops it when it has that
+#: value, so old runs still load, report and resume.
+REMOVED_AGENT_FIELDS: dict[str, tuple[Any, str]] = {
+    "share_encoder_passes": (
+        True,
+        "the learner always shares its encoder passes; the naive one-pass-per-use baseline "
+        "(share_encoder_passes=false) is benchmarks/naive.py's, not a training option",
+    ),
+}
+
+
 def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
     """Inverse of :func:`to_dict` for :class:`TrainConfig`, validated (:func:`validate`);
-    unknown keys and bad values raise ``ValueError``."""
+    unknown keys and bad values raise ``ValueError``. A removed agent field written by an older
+    sarl is dropped when it holds the behaviour kept (:data:`REMOVED_AGENT_FIELDS`)."""
     d = dict(d)
     env = _build(EnvConfig, d.pop("env", {}), "env")
-    agent = _build(AgentConfig, d.pop("agent", {}), "agent")
+    agent = _build(AgentConfig, _drop_removed(d.pop("agent", {})), "agent")
     return validate(_build(TrainConfig, {**d, "env": env, "agent": agent}, "train"))
+
+
+def _drop_removed(agent: dict[str, Any]) -> dict[str, Any]:
+    """``agent`` without the :data:`REMOVED_AGENT_FIELDS` that hold their kept value; ``ValueError``
+    for one that holds another."""
+    agent = dict(agent)
+    for name, (kept, why) in REMOVED_AGENT_FIELDS.items():
+        if name in agent:
+            value = agent.pop(name)
+            if value != kept:
+                raise ValueError(f"agent.{name}={value!r} is no longer supported ({why}); only "
+                                 f"{kept!r} is accepted, from config files written before its removal")
+    return agent
 
 
 def _build(cls: type, values: dict[str, Any], where: str) -> Any:

@@ -43,10 +43,6 @@ class UpdateContext:
         policy_input: ``policy_input(obs)``: what ``actor`` reads from ``(N, C, H, W)`` uint8
             observations (the encoder's features, or its conv maps when the actor has its own
             projection); ``None`` means ``encoder``.
-        share_passes: ``False`` on the agent's naive baseline path
-            (``agent.share_encoder_passes=false``): an objective then does its work the plain way
-            the authors' code does (every window slot encoded, the predictor on concatenated
-            pairs). Same numbers either way; only the cost differs.
         features_all: ``(M*B, feature_dim)``, the encoder's features of all M augmented copies
             the critic loss saw, copy-major (rows ``m*B .. m*B + B - 1`` are copy ``m``; copy 0 is
             ``features``), with grad; ``None`` when the caller has only ``features``. Objectives
@@ -63,7 +59,6 @@ class UpdateContext:
     obs_aug: torch.Tensor
     step: int
     discount: float
-    share_passes: bool = True
     policy_input: Callable[[torch.Tensor], torch.Tensor] | None = None
     features_all: torch.Tensor | None = None
 

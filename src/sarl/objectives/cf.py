@@ -101,9 +101,9 @@ class CFPredictor(nn.Module):
     concatenation, evaluated for all ``B x S`` (state, frequency) pairs. The first Linear is split
     as ``W [s; theta] + b = (W_s s + b) + W_t theta``: the per-state part runs on ``B`` rows, the
     per-theta part on ``S`` rows, and a broadcast add gives the ``(B, S, hidden)`` pre-activation.
-    Same numbers as the naive concat MLP (see :meth:`forward_naive`), without the ``B x S`` first
-    layer. ``W`` is initialised as one orthogonal matrix and then split, so the initial
-    distribution equals the naive MLP's.
+    Same numbers as the concat MLP (:meth:`concat_linear` then ``rest`` on every pair), without
+    the ``B x S`` first layer. ``W`` is initialised as one orthogonal matrix and then split, so the
+    initial distribution equals the concat MLP's.
 
     Args:
         state_dim: size of the per-state input (e.g. ``feature_dim + T`` for SAR).
@@ -155,24 +155,14 @@ class CFPredictor(nn.Module):
         return torch.cat([self.state_fc.weight, self.theta_fc.weight], dim=1)
 
     def concat_linear(self) -> nn.Linear:
-        """The equivalent unsplit first Linear over ``[state; theta]`` (a copy, for tests/export)."""
+        """The equivalent unsplit first Linear over ``[state; theta]`` (a copy, for tests/export;
+        :meth:`concat_weight` is the differentiable weight)."""
         lin = nn.Linear(self.state_dim + self.theta_dim, self.state_fc.out_features)
         lin = lin.to(self.state_fc.weight.device, self.state_fc.weight.dtype)
         with torch.no_grad():
             lin.weight.copy_(self.concat_weight())
             lin.bias.copy_(self.state_fc.bias)
         return lin
-
-    def forward_naive(self, state_in: torch.Tensor, theta_in: torch.Tensor
-                      ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reference implementation and the naive baseline path: concatenate every (state, theta)
-        pair, ``(B, S, state+theta)``, then the unsplit MLP (``W = [W_s W_t]`` built from the same
-        parameters, so gradients reach them). Same result as :meth:`forward`; ``S`` times the
-        first-layer cost."""
-        b, s = state_in.shape[0], theta_in.shape[0]
-        x = torch.cat([state_in[:, None, :].expand(b, s, -1), theta_in[None, :, :].expand(b, s, -1)], -1)
-        out = self.rest(F.linear(x, self.concat_weight(), self.state_fc.bias))
-        return out[..., : self.num_heads], out[..., self.num_heads:]
 
 
 # ------------------------------------------------------------------------------------------ losses

@@ -132,8 +132,12 @@ class CRESP(Objective):
         self.weight = float(cfg.weight)
         t = cfg.seq_len
         self.theta_mu = nn.Parameter(torch.zeros(t), requires_grad=cfg.learn_mu)  # theta ~ N(mu, I_T)
-        self.predictor = CFPredictor(feature_dim + t * action_dim, t, cfg.hidden_dim, cfg.depth,
-                                     cfg.num_heads, cfg.activation)
+        self.predictor = self._make_predictor(feature_dim + t * action_dim, t)
+
+    def _make_predictor(self, state_dim: int, theta_dim: int) -> CFPredictor:
+        """The CF predictor ``G`` over ``(state_dim,)`` state and ``(theta_dim,)`` theta inputs."""
+        c = self.cfg
+        return CFPredictor(state_dim, theta_dim, c.hidden_dim, c.depth, c.num_heads, c.activation)
 
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer:
         """Adam over the predictor and, with ``learn_mu``, ``theta_mu`` (``cfg.lr`` or the learner's
@@ -157,9 +161,8 @@ class CRESP(Objective):
         with fp32(z):
             theta = sample_theta(c.num_theta, self.theta_mu, c.theta_std)  # (S, T)
             t_cos, t_sin = cf_target(theta, discounted(rewards, c.reward_discount), c.target_scale)
-        predict = self.predictor if ctx.share_passes else self.predictor.forward_naive
         acts = actions.flatten(1).repeat(c.aux_copies, 1).to(z.dtype)
-        p_cos, p_sin = predict(torch.cat([z, acts], -1), theta)  # (C*B, S, H)
+        p_cos, p_sin = self.predictor(torch.cat([z, acts], -1), theta)  # (C*B, S, H)
         with fp32(z):
             loss, parts = cresp_loss(p_cos.float(), p_sin.float(), t_cos, t_sin, cosine_loss=c.cosine_loss,
                                      temperature=c.temperature, top_k=c.top_k, head_select=c.head_select,

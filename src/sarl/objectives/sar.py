@@ -259,7 +259,7 @@ def recompute_actions(encoder: nn.Module, actor: nn.Module, seq_obs: torch.Tenso
         actor: has ``sample(h, deterministic) -> (action, log_prob, mean)`` (:class:`sarl.nets.Actor`).
         seq_obs: ``(B, T, C, H, W)`` uint8, un-augmented stored observations.
         seq_index: ``(B, T)`` int64 buffer slots (equal slots = equal observations); ``None``
-            encodes all ``B*T`` (the naive path).
+            encodes all ``B*T``.
         deterministic: use the mean action ``tanh(mu)`` instead of a sample.
 
     Returns:
@@ -393,8 +393,7 @@ class SAR(Objective):
 
         # Paper eq 5 / authors' code: current policy on the stored, un-augmented observations.
         actions = recompute_actions(ctx.policy_input or ctx.encoder, ctx.actor, batch.seq_obs,
-                                    batch.seq_index if ctx.share_passes else None,
-                                    deterministic=(o.action_mode == "mean"))
+                                    batch.seq_index, deterministic=(o.action_mode == "mean"))
         rewards = batch.seq_reward.float()
         if batch.seq_mask is not None:
             m = batch.seq_mask.to(actions.dtype)
@@ -407,9 +406,8 @@ class SAR(Objective):
         if o.target_detach:
             t_cos, t_sin = t_cos.detach(), t_sin.detach()
 
-        predict = self.predictor if ctx.share_passes else self.predictor.forward_naive
         state_in = self.state_input(z, rewards.repeat(o.aux_copies, 1))
-        p_cos, p_sin = predict(state_in, self.theta_embed(theta))  # (C*B, S, H)
+        p_cos, p_sin = self.predictor(state_in, self.theta_embed(theta))  # (C*B, S, H)
         with fp32(z):
             loss, parts = sar_loss(p_cos.float(), p_sin.float(), t_cos, t_sin, cosine_loss=o.cosine_loss,
                                    temperature=o.temperature, top_k=o.top_k, head_select=o.head_select,
