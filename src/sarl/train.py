@@ -398,6 +398,72 @@ class _Trainer:
         return self.agent.sample(self.replay).to(self.device)
 
     # -- main loop
+    def _act_and_step(self, obs: np.ndarray, metrics: MetricMeans) -> tuple[np.ndarray, Any]:
+        """One agent step: a random action during the seed steps, else the policy's with the
+        updates (the env steps meanwhile when overlapped); the transition goes to the buffer."""
+        if self.step < self.cfg.seed_steps:
+            action = self.action_rng.uniform(-1, 1, self.agent.action_dim).astype(np.float32)
+            res = self.env.step(action)
+        else:
+            action = self.agent.act(obs)
+            pending = self.env.step_async(action) if self.overlap else None
+            for _ in range(self.agent.cfg.updates_per_step):
+                metrics.add(self.agent.update(self.sample_batch()))
+            res = pending.result() if pending is not None else self.env.step(action)
+        self.replay.add(action, res.reward, res.obs, res.terminated)
+        self.step += 1
+        return action, res
+
+    def _log_episode(self, ep: _Episode, metrics: MetricMeans, t_start: float) -> None:
+        frame = self.step * self.action_repeat
+        row = {"frame": frame, "step": self.step, "episode": self.episode,
+               "episode_return": ep.ret, "episode_length": ep.length,
+               "fps": ep.length * self.action_repeat / max(time.time() - ep.start, 1e-9),
+               "wall_time": time.time() - t_start, **metrics.pop()}
+        self.train_log.write(row)
+        if self.tb is not None:
+            self.tb.write(row, frame)
+        if self.wandb is not None:
+            self.wandb.write(row, frame)
+        self.episode += 1
+
+    def _after_step(self, between_episodes: bool, bar: Any) -> None:
+        """Evaluate and checkpoint when due (checkpoints only between episodes)."""
+        cfg, frame, last = self.cfg, self.step * self.action_repeat, self.step == self.total_steps
+        if cfg.eval_episodes and (frame >= self.next_eval or last):
+            self.run_eval(bar)
+            while self.next_eval <= frame:
+                self.next_eval += cfg.eval_every_frames
+        if between_episodes and (frame >= self.next_ckpt or last or self._checkpoint_due_by_time()):
+            self.checkpoint()
+            while self.next_ckpt <= frame:
+                self.next_ckpt += cfg.checkpoint_every_frames
+
+    def _loop(self, bar: Any, t_start: float) -> None:
+        metrics = MetricMeans()
+        obs, ep = None, _Episode()
+        with _Signals() as signals:
+            while self.step < self.total_steps:
+                if signals.received is not None:
+                    self.checkpoint()
+                    raise RunInterrupted(self.run_dir, signals.received, self.step * self.action_repeat)
+                if obs is None:
+                    obs, ep = self.env.reset(), _Episode()
+                    self.replay.add_first(obs)
+                _, res = self._act_and_step(obs, metrics)
+                obs = res.obs
+                ep.ret, ep.length = ep.ret + res.reward, ep.length + 1
+                if bar is not None:
+                    bar.update(self.action_repeat)
+                if res.done:
+                    self._log_episode(ep, metrics, t_start)
+                    obs = None
+                self._after_step(obs is None, bar)
+            if obs is not None:
+                # Budget ended mid-episode: checkpoint anyway so eval/analysis can load the agent;
+                # a later resume with more frames restarts the episode.
+                self.checkpoint()
+
     def run(self) -> dict[str, Any]:
         cfg, ar = self.cfg, self.action_repeat
         bar = None
@@ -407,61 +473,9 @@ class _Trainer:
             bar = tqdm(total=self.total_steps * ar, initial=self.step * ar, unit="frame",
                        dynamic_ncols=True, desc=f"{cfg.method} {cfg.env.task} s{cfg.seed}")
         self._status("running")
-        metrics = MetricMeans()
         t_start, step_start = time.time(), self.step
-        obs, ep_return, ep_len, ep_start = None, 0.0, 0, time.time()
         try:
-            with _Signals() as signals:
-                while self.step < self.total_steps:
-                    if signals.received is not None:
-                        self.checkpoint()
-                        raise RunInterrupted(self.run_dir, signals.received, self.step * ar)
-                    if obs is None:
-                        obs = self.env.reset()
-                        self.replay.add_first(obs)
-                        ep_return, ep_len, ep_start = 0.0, 0, time.time()
-                    if self.step < cfg.seed_steps:
-                        action = self.action_rng.uniform(-1, 1, self.agent.action_dim).astype(np.float32)
-                        res = self.env.step(action)
-                    else:
-                        action = self.agent.act(obs)
-                        pending = self.env.step_async(action) if self.overlap else None
-                        for _ in range(self.agent.cfg.updates_per_step):
-                            metrics.add(self.agent.update(self.sample_batch()))
-                        res = pending.result() if pending is not None else self.env.step(action)
-                    self.replay.add(action, res.reward, res.obs, res.terminated)
-                    obs = res.obs
-                    ep_return += res.reward
-                    ep_len += 1
-                    self.step += 1
-                    frame = self.step * ar
-                    if bar is not None:
-                        bar.update(ar)
-                    if res.done:
-                        row = {"frame": frame, "step": self.step, "episode": self.episode,
-                               "episode_return": ep_return, "episode_length": ep_len,
-                               "fps": ep_len * ar / max(time.time() - ep_start, 1e-9),
-                               "wall_time": time.time() - t_start, **metrics.pop()}
-                        self.train_log.write(row)
-                        if self.tb is not None:
-                            self.tb.write(row, frame)
-                        if self.wandb is not None:
-                            self.wandb.write(row, frame)
-                        self.episode += 1
-                        obs = None
-                    if cfg.eval_episodes and (frame >= self.next_eval or self.step == self.total_steps):
-                        self.run_eval(bar)
-                        while self.next_eval <= frame:
-                            self.next_eval += cfg.eval_every_frames
-                    if obs is None and (frame >= self.next_ckpt or self.step == self.total_steps
-                                        or self._checkpoint_due_by_time()):
-                        self.checkpoint()
-                        while self.next_ckpt <= frame:
-                            self.next_ckpt += cfg.checkpoint_every_frames
-                if obs is not None:
-                    # Budget ended mid-episode: checkpoint anyway so eval/analysis can load the agent;
-                    # a later resume with more frames restarts the episode.
-                    self.checkpoint()
+            self._loop(bar, t_start)
         except RunInterrupted as e:
             self._status("interrupted", str(e))
             raise
@@ -472,14 +486,7 @@ class _Trainer:
             self._status("failed", f"{type(e).__name__}: {e}")
             raise
         finally:
-            if bar is not None:
-                bar.close()
-            if self.tb is not None:
-                self.tb.close()
-            if self.wandb is not None:
-                self.wandb.close()
-            for env in (self.env, *self.eval_envs.values()):
-                env.close()
+            self._close(bar)
         elapsed = time.time() - t_start
         self._status("finished")
         summary = {
@@ -489,6 +496,25 @@ class _Trainer:
         }
         self.rd.write_summary(summary)
         return summary
+
+    def _close(self, bar: Any) -> None:
+        if bar is not None:
+            bar.close()
+        if self.tb is not None:
+            self.tb.close()
+        if self.wandb is not None:
+            self.wandb.close()
+        for env in (self.env, *self.eval_envs.values()):
+            env.close()
+
+
+@dataclasses.dataclass
+class _Episode:
+    """The running episode's return, length and start time."""
+
+    ret: float = 0.0
+    length: int = 0
+    start: float = dataclasses.field(default_factory=time.time)
 
 
 def _json(obj: Any) -> str:
