@@ -23,6 +23,7 @@ import torch
 
 from sarl.allocator import minor_faults, tune_allocator
 from sarl.config import AgentConfig, TrainConfig, apply_overrides
+from sarl.logger import MetricMeans
 from sarl.objectives.cf import CFPredictor
 from sarl.replay import ReplayBuffer
 from sarl.train import build_agent
@@ -73,11 +74,13 @@ def predictor_floor(agent, batch: int, fast: bool) -> Callable[[], float] | None
 
 
 def time_methods(methods: list[str], batch: int, fast: bool, action_dim: int, reps: int, warmup: int,
-                 sets: list[str]) -> dict[str, dict]:
+                 sets: list[str], collect: bool = False) -> dict[str, dict]:
     """Median wall (and CPU) time of ``reps`` updates per method after ``warmup`` ones, the
     methods interleaved: round ``r`` runs one update of every method (the order rotating) and
     times each CF predictor's floor once, so every method sees the same machine (a shared VM
-    drifts by up to ~2x over minutes)."""
+    drifts by up to ~2x over minutes). With ``collect`` each round also times one update whose
+    metrics go into the trainer's per-row means (:class:`sarl.logger.MetricMeans`), so the cost
+    of collecting them is measured beside the bare update."""
     agents, floors = {}, {}
     buf = filled_buffer(action_dim)  # shared: its content does not change the cost
     for method in methods:
@@ -90,6 +93,8 @@ def time_methods(methods: list[str], batch: int, fast: bool, action_dim: int, re
         for _ in range(warmup):
             agents[method].update(agents[method].sample(buf))
     times = {m: [] for m in methods}
+    collected = {m: [] for m in methods}
+    means = {m: MetricMeans() for m in methods}
     cpu = {m: [] for m in methods}
     floor_ms = {m: [] for m in methods}
     faults = dict.fromkeys(methods, 0)
@@ -103,6 +108,11 @@ def time_methods(methods: list[str], batch: int, fast: bool, action_dim: int, re
             times[method].append(time.perf_counter() - t)
             cpu[method].append(time.process_time() - c)
             faults[method] += minor_faults() - f0
+            if collect:
+                b = agent.sample(buf)
+                t = time.perf_counter()
+                means[method].add(agent.update(b))
+                collected[method].append(time.perf_counter() - t)
             if floors[method] is not None:
                 floor_ms[method].append(floors[method]())
     return {m: {"ms_per_update": round(1000 * statistics.median(times[m]), 1),
@@ -111,7 +121,9 @@ def time_methods(methods: list[str], batch: int, fast: bool, action_dim: int, re
                 "minor_faults_per_update": int(faults[m] / reps),
                 "updates_per_step": agents[m].cfg.updates_per_step,
                 "predictor_matmul_floor_ms": (round(statistics.median(floor_ms[m]), 1)
-                                              if floor_ms[m] else None)}
+                                              if floor_ms[m] else None),
+                **({"ms_per_update_metrics_collected": round(1000 * statistics.median(collected[m]), 1)}
+                   if collect else {})}
             for m in methods}
 
 
@@ -126,6 +138,8 @@ def main() -> None:
     p.add_argument("--set", dest="sets", action="append", default=[],
                    help="METHOD:key=value override for one method, e.g. sar:method_options.variant=reference")
     p.add_argument("--no-malloc-tuning", action="store_true", help="keep glibc's default allocator settings")
+    p.add_argument("--collect-metrics", action="store_true",
+                   help="also time updates whose metrics are collected as the trainer does (per-row means)")
     args = p.parse_args()
     tuned = False if args.no_malloc_tuning else tune_allocator()
     machine = {"machine": platform.node(), "threads": torch.get_num_threads(), "malloc_tuned": tuned}
@@ -133,7 +147,7 @@ def main() -> None:
     for batch in args.batches:
         for prec in args.precisions:
             res = time_methods(methods, batch, prec == "fast", args.action_dim, args.reps, args.warmup,
-                               args.sets)
+                               args.sets, collect=args.collect_metrics)
             base = res["drq"]["ms_per_update"] if "drq" in res else None
             for method, r in res.items():
                 ratio = r["ms_per_update"] / base if base else None
