@@ -153,6 +153,7 @@ class ZeroPolicy:
 
 
 @pytest.mark.slow
+@pytest.mark.rendering
 def test_collect_and_render_on_real_env():
     from sarl.config import EnvConfig
     from sarl.envs import make_env
@@ -171,6 +172,7 @@ def test_collect_and_render_on_real_env():
 
 
 @pytest.mark.slow
+@pytest.mark.rendering
 def test_sarl_tsne_on_real_runs(tmp_path: Path):
     from sarl.config import EnvConfig, TrainConfig, apply_overrides
     from sarl.train import train

@@ -9,7 +9,7 @@ import pytest
 from sarl.config import PAPER_TASKS, AgentConfig, EnvConfig, TrainConfig
 from sarl.train import load_agent, train
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.rendering]
 
 METHODS = ["drq", "sar", "cresp", "curl", "dbc"]
 

@@ -267,6 +267,7 @@ def _real_train_available() -> str | None:
 
 
 @pytest.mark.slow
+@pytest.mark.rendering
 @pytest.mark.skipif(
     _real_train_available() is not None, reason=f"sarl.train/make_env: {_real_train_available()}"
 )
@@ -311,6 +312,7 @@ def test_sweep_with_real_train(tmp_path: Path):
 
 
 @pytest.mark.slow
+@pytest.mark.rendering
 def test_a_preempted_sweep_checkpoints_its_runs_and_the_next_sweep_resumes_them(tmp_path: Path):
     """SIGTERM to ``sarl sweep`` (a cluster's preemption) reaches every running run: each writes a
     checkpoint and stops (``interrupted``); the sweep exits 75; the same command resumes them."""

@@ -19,7 +19,7 @@ from sarl.cli import main as cli_main
 from sarl.config import EnvConfig
 from sarl.train import load_agent, train
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.rendering]
 
 def test_training_run_writes_a_complete_run_directory(tmp_path):
     run = tmp_path / "run"
