@@ -31,7 +31,13 @@ import torch.nn.functional as F
 
 from sarl.agent import SACAgent
 from sarl.config import TrainConfig
-from sarl.objectives.base import Objective, UpdateContext, check_method_options, make_objective
+from sarl.objectives.base import (
+    Objective,
+    UpdateContext,
+    check_method_options,
+    make_objective,
+    with_agent_overrides,
+)
 from sarl.objectives.cf import CFPredictor
 from sarl.objectives.cresp import CRESP
 from sarl.objectives.sar import SAR
@@ -132,11 +138,4 @@ def build_naive_agent(cfg: TrainConfig, obs_shape: tuple[int, int, int], action_
     from the same parameters as ``build_agent``'s agent."""
     objective = make_naive_objective(cfg.method, dict(cfg.method_options), obs_shape, action_dim,
                                      cfg.agent.feature_dim)
-    agent_cfg = cfg.agent
-    if objective is not None:
-        defaults = type(agent_cfg)()
-        over = {k: v for k, v in objective.agent_overrides().items()
-                if getattr(agent_cfg, k) == getattr(defaults, k)}
-        if over:
-            agent_cfg = dataclasses.replace(agent_cfg, **over)
-    return NaiveSACAgent(obs_shape, action_dim, agent_cfg, objective, device)
+    return NaiveSACAgent(obs_shape, action_dim, with_agent_overrides(cfg.agent, objective), objective, device)

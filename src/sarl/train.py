@@ -43,7 +43,7 @@ from sarl.allocator import tune_allocator
 from sarl.checkpoint import CheckpointError, CheckpointStore, rng_state, set_rng_state
 from sarl.config import TrainConfig
 from sarl.logger import CSVLog, MetricMeans, TensorBoardLog
-from sarl.objectives.base import make_objective, validate_config
+from sarl.objectives.base import make_objective, validate_config, with_agent_overrides
 from sarl.replay import Batch, ReplayBuffer
 
 #: Exit status of ``sarl train`` stopped by SIGTERM/SIGINT after checkpointing (EX_TEMPFAIL:
@@ -202,14 +202,7 @@ def build_agent(cfg: TrainConfig, obs_shape: tuple[int, int, int], action_dim: i
     """
     objective = make_objective(cfg.method, dict(cfg.method_options), obs_shape, action_dim,
                                cfg.agent.feature_dim)
-    agent_cfg = cfg.agent
-    if objective is not None:
-        defaults = type(agent_cfg)()
-        over = {k: v for k, v in objective.agent_overrides().items()
-                if getattr(agent_cfg, k) == getattr(defaults, k)}
-        if over:
-            agent_cfg = dataclasses.replace(agent_cfg, **over)
-    return SACAgent(obs_shape, action_dim, agent_cfg, objective, device)
+    return SACAgent(obs_shape, action_dim, with_agent_overrides(cfg.agent, objective), objective, device)
 
 
 def load_agent(run_dir: str | os.PathLike, device: str = "cpu") -> tuple[SACAgent, TrainConfig]:

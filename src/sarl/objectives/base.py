@@ -20,7 +20,7 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-from sarl.config import TrainConfig, check_fields, validate
+from sarl.config import AgentConfig, TrainConfig, check_fields, validate
 from sarl.optim import adam
 from sarl.replay import WINDOW_OBS, Batch
 
@@ -223,6 +223,17 @@ def check_method_options(method: str, options: dict[str, Any]) -> None:
     if unknown:
         raise ValueError(f"unknown option(s) {unknown} for method {method!r}; valid: {sorted(names)}")
     cls(**check_fields(cls, options, "method_options"))
+
+
+def with_agent_overrides(agent_cfg: AgentConfig, objective: Objective | None) -> AgentConfig:
+    """``agent_cfg`` with the objective's learner overrides (e.g. SAR ``reference``: two updates
+    per step) applied to the fields the user left at their defaults."""
+    if objective is None:
+        return agent_cfg
+    defaults = type(agent_cfg)()
+    over = {k: v for k, v in objective.agent_overrides().items()
+            if getattr(agent_cfg, k) == getattr(defaults, k)}
+    return dataclasses.replace(agent_cfg, **over) if over else agent_cfg
 
 
 def validate_config(cfg: TrainConfig) -> TrainConfig:
