@@ -1,0 +1,82 @@
+"""The run directory module: config diff, resume conflicts, status, records export."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from sarl.cli import main as cli_main
+from sarl.config import TrainConfig, apply_overrides
+from sarl.rundir import RunDir, config_diff, export_records, resume_conflicts
+
+
+def test_config_diff_names_nested_fields_and_method_options():
+    a = {"seed": 1, "agent": {"lr": 0.0005, "batch_size": 256}, "method_options": {"num_theta": 128}}
+    b = {"seed": 1, "agent": {"lr": 0.001, "batch_size": 256}, "method_options": {"num_theta": 256, "x": 1}}
+    assert config_diff(a, b) == ["agent.lr: 0.0005 -> 0.001", "method_options.num_theta: 128 -> 256",
+                                 "method_options.x: <unset> -> 1"]
+
+
+def test_resume_conflicts_ignore_exactly_the_resumable_fields():
+    base = TrainConfig()
+    ok = apply_overrides(base, ["frames=1000", "eval_episodes=3", "num_threads=1", "label=x",
+                                "checkpoint_every_minutes=1.5", "progress=false", "device=cpu"])
+    assert resume_conflicts(base, ok) == []
+    bad = apply_overrides(base, ["seed=2", "agent.precision=bf16", "method_options.num_theta=64"])
+    assert resume_conflicts(base, bad) == ["agent.precision: 'fp32' -> 'bf16'",
+                                           "method_options.num_theta: <unset> -> 64", "seed: 1 -> 2"]
+
+
+def test_status_round_trip_and_bad_state(tmp_path):
+    rd = RunDir(tmp_path / "r")
+    assert rd.read_status() is None and rd.is_empty()
+    rd.write_status("interrupted", frame=800, step=100, total_frames=1000, message="SIGTERM")
+    s = rd.read_status()
+    assert (s.state, s.frame, s.step, s.total_frames, s.message) == ("interrupted", 800, 100, 1000, "SIGTERM")
+    with pytest.raises(ValueError, match="unknown run state 'paused'"):
+        rd.write_status("paused", 0, 0, 0)
+    (tmp_path / "r" / "status.json").write_text("{not json")
+    assert rd.read_status() is None
+
+
+def _fake_run(root, name="cartpole-swingup/drq/seed1"):
+    rd = RunDir(root / name)
+    rd.prepare(TrainConfig(method="drq"), resume=False)
+    rd.append_meta({"command": ["sarl", "train", "--run-dir", str(rd.path)], "host": "box7",
+                    "platform": "Linux"}, resumed=False)
+    rd.write_summary({"run_dir": str(rd.path), "frames": 1000})
+    rd.write_status("finished", 1000, 125, 1000)
+    rd.eval_csv.write_text("frame,step,background,episode,return,length\n1000,125,train,0,5.0,125\n")
+    (rd.checkpoints / "ckpt-000000125").mkdir()
+    return rd
+
+
+def test_records_export_drops_checkpoints_and_machine_paths_and_never_overwrites(tmp_path):
+    runs = tmp_path / "runs"
+    rd = _fake_run(runs)
+    out = tmp_path / "results"
+    assert cli_main(["records", str(runs), "--out", str(out)]) == 0
+    dest = out / "cartpole-swingup" / "drq" / "seed1"
+    assert sorted(p.name for p in dest.iterdir()) == ["config.json", "eval.csv", "meta.json", "status.json",
+                                                      "summary.json"]
+    meta = json.loads((dest / "meta.json").read_text())
+    assert meta["command"] == ["sarl", "train", "--run-dir", "cartpole-swingup/drq/seed1"]
+    assert "host" not in meta and meta["platform"] == "Linux"
+    assert json.loads((dest / "summary.json").read_text())["run_dir"] == "cartpole-swingup/drq/seed1"
+    assert str(tmp_path) not in "".join(p.read_text() for p in dest.iterdir())
+    assert cli_main(["records", str(runs), "--out", str(out)]) == 0  # the same again: nothing to do
+    rd.eval_csv.write_text("frame,step,background,episode,return,length\n1000,125,train,0,6.0,125\n")
+    with pytest.raises(FileExistsError, match="differs"):
+        export_records(rd.path, dest, runs)
+    assert "5.0" in (dest / "eval.csv").read_text()  # the committed record is untouched
+
+
+def test_records_skip_unfinished_runs(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    rd = _fake_run(runs)
+    rd.write_status("running", 500, 62, 1000)
+    assert cli_main(["records", str(runs), "--out", str(tmp_path / "out")]) == 0
+    assert "skipped" in capsys.readouterr().out and not (tmp_path / "out").exists()
+    assert cli_main(["records", str(runs), "--out", str(tmp_path / "out"), "--all"]) == 0
+    assert (tmp_path / "out" / "cartpole-swingup" / "drq" / "seed1" / "eval.csv").exists()
