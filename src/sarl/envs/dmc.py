@@ -1,10 +1,13 @@
 """DeepMind Control suite tasks from pixels, over distracting natural-video backgrounds.
 
-:class:`DMCEnv` implements :class:`sarl.envs.base.PixelEnv`. One agent step runs
-``action_repeat`` dm_control steps (rewards summed) and renders ONCE at the end (dm_control's
-``pixels.Wrapper`` would render on every physics step). The frame is composited over the current
-background video frame (:mod:`sarl.envs.distract`) and pushed onto a stack of
-``frame_stack`` frames, channels first.
+:class:`DMCEnv` implements :class:`sarl.envs.base.PixelEnv` as
+``FrameStack(ActionRepeat(DMCSimulator))`` (:mod:`sarl.envs.wrappers`). :class:`DMCSimulator` is
+the task itself: one dm_control step per ``sim_step`` (no rendering), and once per agent step
+(``end_step``) the background video advances and the ONE render is composited over the current
+background video frame (:mod:`sarl.envs.distract`). So one agent step runs ``action_repeat``
+dm_control steps (rewards summed) and renders once at the end (dm_control's ``pixels.Wrapper``
+would render on every physics step); the frame is pushed onto a stack of ``frame_stack`` frames,
+channels first.
 
 Background playback follows the paper's code (the Distracting Control Suite inside an outer
 action repeat): each reset picks a start frame and a direction (+1/-1), the video moves
@@ -19,17 +22,16 @@ the physics of an episode.
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Any, Literal
 
 import numpy as np
 
 from sarl.config import EnvConfig, ground_alpha_for
 from sarl.envs.backgrounds import load_videos
-from sarl.envs.base import StepResult
 from sarl.envs.distract import CameraDistraction, ColorDistraction, Compositor
 from sarl.envs.rendering import DEBIAN_PACKAGES, ensure_gl_backend
 from sarl.envs.video import Video, advance
+from sarl.envs.wrappers import ActionRepeat, FrameStack, SimStep
 
 #: Physics (dm_control) steps per episode; the suite's tasks all last 1000 control steps.
 EPISODE_PHYSICS_STEPS = 1000
@@ -61,8 +63,28 @@ def valid_dmc_tasks() -> list[str]:
     return presets + rest
 
 
-class DMCEnv:
-    """A dm_control task seen from pixels, over a distracting background.
+def check_dmc_config(cfg: EnvConfig, split: str) -> None:
+    """Raise ``ValueError`` naming the first invalid setting of ``cfg`` (or ``split``) for a DMC env."""
+    if split not in ("train", "unseen"):
+        raise ValueError(f"split {split!r} is not valid; valid: ['train', 'unseen']")
+    if cfg.image_size < 8:
+        raise ValueError(f"image_size must be >= 8, got {cfg.image_size}")
+    if cfg.frame_stack < 1:
+        raise ValueError(f"frame_stack must be >= 1, got {cfg.frame_stack}")
+    if cfg.resolved_action_repeat < 1:
+        raise ValueError(f"action_repeat must be >= 1, got {cfg.resolved_action_repeat}")
+    if cfg.resolved_video_frames_per_step < 0:
+        raise ValueError(f"video_frames_per_step must be >= 0, got {cfg.video_frames_per_step}")
+    if cfg.video_direction not in ("random", "forward"):
+        raise ValueError(f"unknown video_direction {cfg.video_direction!r}; valid: ['random', 'forward']")
+    if cfg.backgrounds not in ("builtin", "davis", "folder", "none"):
+        raise ValueError(
+            f"unknown backgrounds {cfg.backgrounds!r}; valid: ['builtin', 'davis', 'folder', 'none']")
+
+
+class DMCEnv(FrameStack):
+    """A dm_control task seen from pixels, over a distracting background:
+    ``FrameStack(ActionRepeat(DMCSimulator(cfg, split, seed), action_repeat), frame_stack)``.
 
     Args:
         cfg: the environment config (task, image size, stack, repeat, backgrounds, ...).
@@ -72,28 +94,36 @@ class DMCEnv:
 
     Attributes:
         obs_shape: ``(3 * frame_stack, S, S)``.
-        action_dim: size of the action vector (actions are float32 in [-1, 1]).
         action_repeat: physics steps per agent step.
-        video_frames_per_step: background frames advanced per agent step.
-        task, domain, camera_id, split, ground_alpha: as resolved from ``cfg``.
+        frame_stack: frames per observation.
+        simulator: the :class:`DMCSimulator`. Its attributes and analysis hooks (``action_dim``,
+            ``physics``, ``render_stack``, ``rng_state``, ``last_info``, ``video_frames_per_step``,
+            ...) read through the wrappers: ``env.physics`` is ``env.simulator.physics``.
     """
 
     def __init__(self, cfg: EnvConfig, split: Literal["train", "unseen"] = "train", seed: int = 0) -> None:
-        if split not in ("train", "unseen"):
-            raise ValueError(f"split {split!r} is not valid; valid: ['train', 'unseen']")
-        if cfg.image_size < 8:
-            raise ValueError(f"image_size must be >= 8, got {cfg.image_size}")
-        if cfg.frame_stack < 1:
-            raise ValueError(f"frame_stack must be >= 1, got {cfg.frame_stack}")
-        if cfg.resolved_action_repeat < 1:
-            raise ValueError(f"action_repeat must be >= 1, got {cfg.resolved_action_repeat}")
-        if cfg.resolved_video_frames_per_step < 0:
-            raise ValueError(f"video_frames_per_step must be >= 0, got {cfg.video_frames_per_step}")
-        if cfg.video_direction not in ("random", "forward"):
-            raise ValueError(f"unknown video_direction {cfg.video_direction!r}; valid: ['random', 'forward']")
-        if cfg.backgrounds not in ("builtin", "davis", "folder", "none"):
-            raise ValueError(
-                f"unknown backgrounds {cfg.backgrounds!r}; valid: ['builtin', 'davis', 'folder', 'none']")
+        self.simulator = DMCSimulator(cfg, split, seed)  # checks cfg first
+        super().__init__(ActionRepeat(self.simulator, cfg.resolved_action_repeat), cfg.frame_stack)
+
+
+class DMCSimulator:
+    """A dm_control task and its distractions, one physics step at a time (a
+    :class:`~sarl.envs.wrappers.Simulator`; :class:`DMCEnv` wraps it).
+
+    Args:
+        cfg, split, seed: as for :class:`DMCEnv`.
+
+    Attributes:
+        frame_shape: ``(S, S, 3)``, the rendered frame.
+        action_dim: size of the action vector (actions are float32 in [-1, 1]).
+        frame_stack: stacked frames per observation (what :meth:`render_stack` renders).
+        video_frames_per_step: background frames advanced per agent step.
+        render_count: colour renders of agent steps and resets.
+        task, domain, camera_id, split, ground_alpha, physics, physics_seed: as resolved from ``cfg``.
+    """
+
+    def __init__(self, cfg: EnvConfig, split: Literal["train", "unseen"] = "train", seed: int = 0) -> None:
+        check_dmc_config(cfg, split)
         self.cfg = cfg
         self.task = cfg.task
         self.domain, task_name = split_task(cfg.task)
@@ -101,27 +131,33 @@ class DMCEnv:
         self.seed = int(seed)
         self.image_size = int(cfg.image_size)
         self.frame_stack = int(cfg.frame_stack)
-        self.action_repeat = int(cfg.resolved_action_repeat)
         alpha = cfg.ground_alpha if cfg.ground_alpha is not None else ground_alpha_for(cfg.task)
         self.ground_alpha = float(alpha)
         self.camera_id = camera_id_for(self.domain)
         self.video_frames_per_step = int(cfg.resolved_video_frames_per_step)
-        self.obs_shape: tuple[int, int, int] = (3 * self.frame_stack, self.image_size, self.image_size)
+        self.frame_shape: tuple[int, int, int] = (self.image_size, self.image_size, 3)
 
         # Videos first: a missing DAVIS folder should fail before the (slower) MuJoCo set-up.
         self._videos: list[Video] = load_videos(
             cfg.backgrounds, split, self.image_size, video_dir=cfg.video_dir,
             num_train_videos=cfg.num_train_videos, framing=cfg.video_framing)
 
+        physics_seed, self._bg_seed, self._distract_seed = self._split_seed(self.seed)
+        self.physics_seed = physics_seed  # the task's ``random`` (a plain suite.load with it matches)
+        self._load_task(task_name)
+        self.render_count = 0  # colour renders (one per reset and one per agent step)
+        self._init_streams()
+        self._closed = False
+
+    def _load_task(self, task_name: str) -> None:
+        """The dm_control task, its action bounds, the persistent camera and the distractions."""
         ensure_gl_backend()
         import mujoco
         from dm_control import suite
         from dm_control.mujoco import engine
 
         self._mujoco = mujoco
-        physics_seed, self._bg_seed, self._distract_seed = self._split_seed(self.seed)
-        self.physics_seed = physics_seed  # the task's ``random`` (a plain suite.load with it matches)
-        self._env = suite.load(self.domain, task_name, task_kwargs={"random": physics_seed})
+        self._env = suite.load(self.domain, task_name, task_kwargs={"random": self.physics_seed})
         self.physics = self._env.physics
         spec = self._env.action_spec()
         self.action_dim = int(spec.shape[0])
@@ -145,15 +181,10 @@ class DMCEnv:
                 f"({DEBIAN_PACKAGES['egl']}) or OSMesa ({DEBIAN_PACKAGES['osmesa']}) and/or set MUJOCO_GL"
             ) from exc
         self._compositor = Compositor(self.physics.model, self.ground_alpha)
-        self._color = ColorDistraction(self.physics.model, cfg.color_distraction)
+        self._color = ColorDistraction(self.physics.model, self.cfg.color_distraction)
         self._camera_distraction = CameraDistraction(
-            self.physics.model, self.camera_id, cfg.camera_distraction)
+            self.physics.model, self.camera_id, self.cfg.camera_distraction)
         self._backup_data = mujoco.MjData(self.physics.model.ptr)
-
-        self.render_count = 0  # colour renders (one per reset and one per agent step)
-        self._init_streams()
-        self._frames: deque[np.ndarray] = deque(maxlen=self.frame_stack)
-        self._closed = False
 
     # ----------------------------------------------------------------------------------------
     # Seeding
@@ -206,14 +237,14 @@ class DMCEnv:
         self._needs_reset = True
 
     # ----------------------------------------------------------------------------------------
-    # PixelEnv
+    # Simulator (sarl.envs.wrappers)
     # ----------------------------------------------------------------------------------------
 
     def reset(self) -> np.ndarray:
         """Start a new episode: pick its background video and start frame, draw distractions.
 
         Returns:
-            ``(3 * frame_stack, S, S)`` uint8, the first frame repeated ``frame_stack`` times.
+            ``(S, S, 3)`` uint8, the first frame.
         """
         self._check_open()
         self._episode += 1
@@ -229,23 +260,13 @@ class DMCEnv:
         self._env.reset()
         self._physics_steps = 0
         self._needs_reset = False
-        frame = self._render_frame()
-        self._frames.clear()
-        for _ in range(self.frame_stack):
-            self._frames.append(frame)
+        frame = self.render()
         self._last_info = self._info()
-        return self._obs()
+        return frame
 
-    def step(self, action: np.ndarray) -> StepResult:
-        """Apply ``action`` for ``action_repeat`` physics steps, render once.
-
-        Args:
-            action: ``(action_dim,)`` float in [-1, 1] (clipped to it).
-
-        Returns:
-            :class:`StepResult`; ``truncated`` at 1000 physics steps, ``terminated`` only where the
-            task itself ends the episode (no suite task of the paper does).
-        """
+    def begin_step(self, action: np.ndarray) -> np.ndarray:
+        """Check ``action`` (``(action_dim,)`` float in [-1, 1], clipped to it) and map it to the
+        task's bounds; returns the float64 command of this agent step's physics steps."""
         self._check_open()
         if self._needs_reset:
             raise RuntimeError("step() called before reset() or after the episode ended; call reset()")
@@ -257,25 +278,33 @@ class DMCEnv:
         a = np.clip(a, -1.0, 1.0)
         if not self._action_identity:
             a = self._action_lo + (a + 1.0) * 0.5 * (self._action_hi - self._action_lo)
-        reward = 0.0
-        ts = None
-        for _ in range(self.action_repeat):
-            ts = self._env.step(a)
-            reward += float(ts.reward or 0.0)
-            self._physics_steps += 1
-            if ts.last() or self._physics_steps >= EPISODE_PHYSICS_STEPS:
-                break
-        assert ts is not None
+        return a
+
+    def sim_step(self, command: np.ndarray) -> SimStep:
+        """One dm_control step, no rendering. ``truncated`` at 1000 physics steps, ``terminated``
+        only where the task itself ends the episode (no suite task of the paper does)."""
+        ts = self._env.step(command)
+        self._physics_steps += 1
         terminated = bool(ts.last() and ts.discount == 0.0)
         truncated = not terminated and (ts.last() or self._physics_steps >= EPISODE_PHYSICS_STEPS)
-        self._needs_reset = terminated or truncated
+        if terminated or truncated:
+            self._needs_reset = True
+        return SimStep(float(ts.reward or 0.0), terminated, truncated)
+
+    def end_step(self) -> tuple[np.ndarray, dict[str, Any]]:
+        """After the physics steps: the background video advances ``video_frames_per_step`` frames
+        (unless static), then the one render. Returns ``(frame, info)``."""
         if self.cfg.dynamic and self._video_index >= 0:  # static backgrounds keep the start frame
             n = self._videos[self._video_index].num_frames
             self._video_frame, self._video_direction = advance(
                 self._video_frame, self._video_direction, self.video_frames_per_step, n)
-        self._frames.append(self._render_frame())
+        frame = self.render()
         self._last_info = self._info()
-        return StepResult(self._obs(), reward, terminated, truncated, dict(self._last_info))
+        return frame, dict(self._last_info)
+
+    def render(self) -> np.ndarray:
+        """The current physics state over the current background frame, ``(S, S, 3)`` uint8."""
+        return self._render_frame()
 
     def close(self) -> None:
         """Free the rendering scene and the physics' GL contexts (idempotent)."""
@@ -307,9 +336,6 @@ class DMCEnv:
         if self._closed:
             raise RuntimeError("environment is closed")
 
-    def _obs(self) -> np.ndarray:
-        return np.concatenate(list(self._frames), axis=0)
-
     def _info(self) -> dict[str, Any]:
         if self._video_index < 0:
             return {"background": "none", "video_frame": -1}
@@ -318,7 +344,7 @@ class DMCEnv:
                 "video_direction": self._video_direction}
 
     def _render_frame(self, video_index: int | None = None, video_frame: int | None = None) -> np.ndarray:
-        """Render the current physics state over a background: ``(3, S, S)`` uint8."""
+        """Render the current physics state over a background: ``(S, S, 3)`` uint8."""
         self.render_count += 1
         # Camera.render returns a view of its reusable buffer: copy before the second pass.
         rgb = np.array(self._camera.render(), copy=True)
@@ -328,7 +354,7 @@ class DMCEnv:
             bg = video.frames[self._video_frame if video_frame is None else video_frame]
             seg = self._camera.render(segmentation=True)
             rgb = self._compositor.composite(rgb, seg, bg)
-        return np.ascontiguousarray(rgb.transpose(2, 0, 1))
+        return rgb
 
     # ----------------------------------------------------------------------------------------
     # Analysis hooks (t-SNE / invariance analysis)
@@ -408,7 +434,8 @@ class DMCEnv:
             for s, frame in zip(states, playback, strict=True):
                 self.physics.set_state(np.asarray(s, dtype=np.float64))
                 self.physics.forward()
-                frames.append(self._render_frame(video_index=video, video_frame=frame))
+                rgb = self._render_frame(video_index=video, video_frame=frame)
+                frames.append(np.ascontiguousarray(rgb.transpose(2, 0, 1)))
         finally:
             mj.mj_copyData(data, model, self._backup_data)
             self.render_count = count  # analysis renders are not agent-step renders
