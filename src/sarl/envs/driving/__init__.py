@@ -17,9 +17,15 @@ from __future__ import annotations
 import os
 from typing import Literal
 
-from ...config import EnvConfig
-from ..base import PixelEnv
-from .common import (
+# Set before any module of this package imports pygame (highway_sim through highway_env, panorama):
+# SDL must pick its video driver before pygame initialises; "dummy" would give black frames,
+# "offscreen" works headless. The support prompt is printed at import.
+os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+
+from ...config import EnvConfig  # noqa: E402
+from ..base import PixelEnv  # noqa: E402
+from .common import (  # noqa: E402
     DRIVING_ACTION_REPEAT,
     DRIVING_BATCH_SIZE,
     DRIVING_FRAMES,
