@@ -42,3 +42,23 @@ def records(run: Path, drop: tuple[str, ...] = ("fps", "wall_time")) -> dict[str
         rows = read_csv(Path(run) / name) if (Path(run) / name).exists() else []
         out[name] = [{k: v for k, v in r.items() if k not in drop} for r in rows]
     return out
+
+
+def rollout(env, actions) -> tuple[list, list[float], list[dict]]:
+    """Reset ``env`` and apply ``actions`` in order, stopping at an episode end.
+
+    Returns ``(observations, rewards, infos)``: ``observations[0]`` is the reset's observation and
+    ``infos[0]`` its info (``env.last_info`` where the env has one, else ``{}``); entry ``i + 1`` of
+    ``observations`` and ``infos`` and entry ``i`` of ``rewards`` are those of step ``i``.
+    """
+    obs = [env.reset()]
+    infos = [dict(getattr(env, "last_info", {}) or {})]
+    rewards = []
+    for a in actions:
+        r = env.step(a)
+        obs.append(r.obs)
+        rewards.append(r.reward)
+        infos.append(r.info)
+        if r.done:
+            break
+    return obs, rewards, infos
