@@ -1,7 +1,11 @@
 """Driving: the pure pieces (reward, stitching, metrics, episode ends, weather) on hand-made data,
 and the embedded highway-env stand-in end to end (shapes, crash, off road, horizon, stuck).
 
-Run: OMP_NUM_THREADS=1 .venv/bin/pytest tests/test_driving.py  (about 20 s on 2 cores)
+The stand-in tests render its cameras (pygame raster, numpy ray casting) and are marked
+``rendering``; frame stacking and the action repeat they share with DMC are tested in
+tests/test_wrappers.py.
+
+Run: OMP_NUM_THREADS=1 .venv/bin/pytest tests/test_driving.py  (a few seconds on 2 cores)
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ import math
 import numpy as np
 import pytest
 
+from conftest import rollout
 from sarl.config import EnvConfig
 from sarl.envs.base import PixelEnv, StepResult
 from sarl.envs.driving import make_driving_env
@@ -24,7 +29,6 @@ from sarl.envs.driving.common import (
     Control,
     DrivingLog,
     EpisodeLimits,
-    FrameStack,
     RewardTerms,
     Weather,
     WeatherSchedule,
@@ -40,6 +44,7 @@ from sarl.envs.driving.common import (
     stitch_views,
     update_stuck,
 )
+from sarl.envs.wrappers import ActionRepeat, FrameStack
 
 
 @pytest.fixture(autouse=True)
@@ -119,18 +124,6 @@ def test_stitching_order_and_shape() -> None:
         stitch_views(views[:4])
     with pytest.raises(ValueError, match="uint8"):
         stitch_views(views.astype(np.float32))
-
-
-def test_frame_stack_oldest_first() -> None:
-    fs = FrameStack(3, 2, 4)
-    frames = [np.full((2, 4, 3), v, np.uint8) for v in (1, 2, 3)]
-    obs = fs.reset(frames[0])
-    assert obs.shape == (9, 2, 4) and np.all(obs == 1)
-    fs.push(frames[1])
-    obs = fs.push(frames[2])
-    assert [int(obs[3 * i, 0, 0]) for i in range(3)] == [1, 2, 3]
-    with pytest.raises(ValueError):
-        fs.push(np.zeros((2, 5, 3), np.uint8))
 
 
 # --------------------------------------------------------------------------------------------
@@ -250,9 +243,14 @@ def _run_to_end(env, action, max_steps: int = 300) -> tuple[list[StepResult], St
     raise AssertionError(f"episode did not end within {max_steps} steps")
 
 
+@pytest.mark.rendering
 def test_make_driving_env_shapes_and_dtypes() -> None:
     env = make_driving_env(EnvConfig(task="driving"), "train", 0)
     assert isinstance(env, PixelEnv)
+    # The wrappers DMC uses too: FrameStack(ActionRepeat(HighwaySimulator)).
+    assert isinstance(env, FrameStack) and isinstance(env.env, ActionRepeat)
+    assert isinstance(env.simulator, highway.HighwaySimulator) and env.env.env is env.simulator
+    assert env.simulator.frame_shape == (84, 420, 3)
     assert env.obs_shape == (9, 84, 420) and env.action_dim == 2 and env.action_repeat == 4
     obs = env.reset()
     assert obs.shape == (9, 84, 420) and obs.dtype == np.uint8
@@ -283,6 +281,7 @@ def test_make_driving_env_rejects_bad_config() -> None:
         make_driving_env(EnvConfig(task="driving", num_train_videos=9), "train", 0)
 
 
+@pytest.mark.rendering
 def test_forced_crash_ends_episode_with_impulse() -> None:
     env = _env(num_vehicles=1)
     env.reset()
@@ -306,6 +305,7 @@ def test_forced_crash_ends_episode_with_impulse() -> None:
         env.step(np.zeros(2, np.float32))
 
 
+@pytest.mark.rendering
 def test_off_road_ends_episode() -> None:
     env = _env(num_vehicles=0)
     env.reset()
@@ -321,6 +321,7 @@ def test_off_road_ends_episode() -> None:
     assert last.info["episode_reward"] == pytest.approx(total)
 
 
+@pytest.mark.rendering
 def test_horizon_end_and_metrics() -> None:
     env = _env(num_vehicles=0, limits=EpisodeLimits(horizon=12))
     env.reset()
@@ -338,6 +339,7 @@ def test_horizon_end_and_metrics() -> None:
     assert not env.step(np.array([0.0, 0.6], np.float32)).done
 
 
+@pytest.mark.rendering
 def test_stuck_end_and_brakes_do_not_reverse() -> None:
     env = _env(num_vehicles=0, limits=EpisodeLimits(stuck_steps=8))
     env.reset()
@@ -356,6 +358,7 @@ def test_pedal_model() -> None:
     assert highway.pedal_acceleration(Control(0.0, 1.0, 0.0), highway.V_MAX) == pytest.approx(-0.15)
 
 
+@pytest.mark.rendering
 def test_distraction_splits_and_dynamics() -> None:
     assert not set(highway.TRAIN_SCENERIES) & set(highway.UNSEEN_SCENERIES)
     train = _env(num_vehicles=0)
@@ -384,22 +387,19 @@ def test_distraction_splits_and_dynamics() -> None:
     assert np.array_equal(a, b)
 
 
+@pytest.mark.rendering
 def test_same_seed_same_episode() -> None:
     acts = [np.array([math.sin(i / 3) * 0.2, 0.8], np.float32) for i in range(5)]
     runs = []
     for _ in range(2):
-        env = _env(seed=11, num_vehicles=4)
-        obs = [env.reset()]
-        rewards = []
-        for a in acts:
-            r = env.step(a)
-            obs.append(r.obs)
-            rewards.append(r.reward)
+        obs, rewards, _ = rollout(_env(seed=11, num_vehicles=4), acts)
         runs.append((obs, rewards))
+    assert len(runs[0][1]) == len(acts)
     assert runs[0][1] == runs[1][1]
     assert all(np.array_equal(x, y) for x, y in zip(runs[0][0], runs[1][0], strict=True))
 
 
+@pytest.mark.rendering
 def test_lane_keeping_driver_makes_progress() -> None:
     """A scripted driver on the simulator state keeps the road: the task's scale is sane."""
     env = _env(num_vehicles=0, limits=EpisodeLimits(horizon=200))
@@ -413,6 +413,7 @@ def test_lane_keeping_driver_makes_progress() -> None:
     assert m["distance"] > 80.0  # 10 s from rest towards 15 m/s
 
 
+@pytest.mark.rendering
 def test_cameras_see_a_car_in_the_right_view() -> None:
     """A car placed at each camera's bearing shows up in that camera's column block (and the sky
     is at the top): rays, stitching order and the car transform agree."""
@@ -421,14 +422,14 @@ def test_cameras_see_a_car_in_the_right_view() -> None:
     ego, other = env.sim.vehicle, env.sim.road.vehicles[1]
     far = ego.position + 500.0
     other.position = far.copy()
-    empty = env._render().astype(int)
+    empty = env.render().astype(int)
     w = env.image_size
     assert empty[0, :, 2].mean() > empty[0, :, 0].mean() + 20  # top row: blue sky
     for k, yaw in enumerate(CAMERA_YAWS_DEG):
         a = ego.heading + math.radians(yaw)  # positive yaw = to the right, as highway-env turns
         other.position = ego.position + 12.0 * np.array([math.cos(a), math.sin(a)])
         other.heading = a
-        diff = np.abs(env._render().astype(int) - empty).sum(axis=2) > 30
+        diff = np.abs(env.render().astype(int) - empty).sum(axis=2) > 30
         per_view = [int(diff[:, i * w : (i + 1) * w].sum()) for i in range(5)]
         assert int(np.argmax(per_view)) == k, (yaw, per_view)
         assert per_view[k] > 50

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from ..base import StepResult
+from ..wrappers import ActionRepeat, FrameStack, SimStep, check_wrapper_settings
 from .common import (
     CAMERA_FOV_DEG,
     CAMERA_PITCH_DEG,
@@ -48,16 +49,16 @@ from .common import (
     DrivingLog,
     EndCheck,
     EpisodeLimits,
-    FrameStack,
+    StepTotals,
     Weather,
     WeatherSchedule,
+    add_episode_metrics,
     carla_image_to_rgb,
     check_carla_versions,
     check_split,
     decode_action,
     driving_metrics,
     episode_end,
-    finish_step,
     no_server_message,
     pick_npc_spawns,
     reward_terms,
@@ -132,15 +133,25 @@ def same_direction_driving_lanes(wp: Any, carla: Any, limit: int = 12) -> int:
 _SERVERS: dict[tuple[str, int], dict[str, Any]] = {}
 
 
-class CarlaDrivingEnv:
-    """The paper's CARLA driving task as a :class:`~sarl.envs.base.PixelEnv`.
+class CarlaDrivingEnv(FrameStack):
+    """The paper's CARLA driving task as a :class:`~sarl.envs.base.PixelEnv`:
+    ``FrameStack(ActionRepeat(CarlaSimulator(...), action_repeat), frame_stack)``.
 
     Observation ``(3 * frame_stack, S, 5S)`` uint8, action float32 ``[steer, throttle_brake]`` in
     [-1, 1] (positive = throttle, negative = brake). One step = ``action_repeat`` ticks of 0.05 s,
     one observation (the cameras' images of the last tick), rewards summed.
-    """
 
-    action_dim = 2
+    Args:
+        frame_stack: frames per observation.
+        action_repeat: ticks per agent step.
+        split, seed, host, port, timeout_s, image_size, num_vehicles, limits, distractions, dynamic,
+            town, tm_port, strict_version, ego_blueprint, min_highway_lanes, weather_period: those
+            of :class:`CarlaSimulator`.
+
+    Attributes:
+        simulator: the :class:`CarlaSimulator`; its attributes (``world``, ``client``, ``map``,
+            ``limits``, ...) read through the wrappers.
+    """
 
     def __init__(
         self,
@@ -164,14 +175,87 @@ class CarlaDrivingEnv:
         min_highway_lanes: int = 3,
         weather_period: int = 250,
     ) -> None:
-        self.split = check_split(split)
+        check_split(split)
         if action_repeat < 1 or image_size < 8 or num_vehicles < 0:
             raise ValueError(
                 f"need action_repeat >= 1, image_size >= 8, num_vehicles >= 0; got {action_repeat}, "
                 f"{image_size}, {num_vehicles}"
             )
-        self.image_size, self.action_repeat, self.num_vehicles = image_size, action_repeat, num_vehicles
-        self.obs_shape = (3 * frame_stack, image_size, 5 * image_size)
+        check_wrapper_settings(action_repeat, frame_stack)  # before connecting to the server
+        self.simulator = CarlaSimulator(
+            split, seed, host=host, port=port, timeout_s=timeout_s, image_size=image_size,
+            num_vehicles=num_vehicles, limits=limits, distractions=distractions, dynamic=dynamic, town=town,
+            tm_port=tm_port, strict_version=strict_version, ego_blueprint=ego_blueprint,
+            min_highway_lanes=min_highway_lanes, weather_period=weather_period,
+        )
+        super().__init__(ActionRepeat(self.simulator, action_repeat), frame_stack)
+
+    def step(self, action: np.ndarray) -> StepResult:
+        """Apply ``[steer, throttle_brake]`` for ``action_repeat`` ticks (stops early at an end).
+
+        If another environment took the server during this episode (its ``reset``), no tick runs:
+        the episode ends as truncated with ``info["end_reason"] == "interrupted"`` and the
+        observation of the last step.
+        """
+        if self.simulator.interrupted:
+            return self.simulator.interrupted_result(self.obs())
+        return super().step(action)
+
+    def __enter__(self) -> CarlaDrivingEnv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class CarlaSimulator:
+    """The CARLA world of one environment, one synchronous tick at a time (a
+    :class:`~sarl.envs.wrappers.Simulator`; :class:`CarlaDrivingEnv` wraps it).
+
+    Args:
+        split: ``train`` or ``unseen`` weather keyframes (disjoint).
+        seed: seeds spawn points, traffic, colours, the weather sequences and the traffic manager.
+        host, port, timeout_s: the server and the timeout of each RPC, s.
+        image_size: each camera's side S; frames are ``(S, 5S, 3)``.
+        num_vehicles: autopilot cars.
+        limits: episode ends (:class:`~.common.EpisodeLimits`).
+        distractions: changing weather (``False``: clear noon throughout).
+        dynamic: the weather changes during an episode.
+        town: the map (Town04's highway loop is the paper's).
+        tm_port: the traffic manager's port.
+        strict_version: a client/server patch-release mismatch raises instead of warning.
+        ego_blueprint: the ego car.
+        min_highway_lanes: spawn points need this many driving lanes in their direction.
+        weather_period: ticks from one weather keyframe to the next.
+    """
+
+    action_dim = 2
+
+    def __init__(
+        self,
+        split: str = "train",
+        seed: int = 0,
+        *,
+        host: str = DEFAULT_CARLA_HOST,
+        port: int = DEFAULT_CARLA_PORT,
+        timeout_s: float = 10.0,
+        image_size: int = 84,
+        num_vehicles: int = 10,
+        limits: EpisodeLimits | None = None,
+        distractions: bool = True,
+        dynamic: bool = True,
+        town: str = "Town04",
+        tm_port: int = 8000,
+        strict_version: bool = False,
+        ego_blueprint: str = "vehicle.tesla.model3",
+        min_highway_lanes: int = 3,
+        weather_period: int = 250,
+    ) -> None:
+        self.split = check_split(split)
+        if image_size < 8 or num_vehicles < 0:
+            raise ValueError(f"need image_size >= 8, num_vehicles >= 0; got {image_size}, {num_vehicles}")
+        self.image_size, self.num_vehicles = image_size, num_vehicles
+        self.frame_shape = (image_size, 5 * image_size, 3)
         self.limits = limits or EpisodeLimits()
         self.timeout_s, self.tm_port, self.ego_blueprint = timeout_s, tm_port, ego_blueprint
         self._key = (host, int(port))
@@ -183,7 +267,6 @@ class CarlaDrivingEnv:
                 split, self._rng, dynamic=False, keyframes={"static": STATIC_WEATHER}
             )
         self._dynamic_weather = distractions and dynamic
-        self._frames = FrameStack(frame_stack, image_size, 5 * image_size)
         self._collisions = CollisionAccumulator()
         self._ego: Any = None
         self._cameras: list[Any] = []
@@ -193,7 +276,7 @@ class CarlaDrivingEnv:
         self._done = True
         self._interrupted = False
         self._closed = False
-        self._last_obs: np.ndarray | None = None
+        self._frame = 0
 
         self.carla = import_carla()
         self.client, self.server_version = connect(host, port, timeout_s, strict_version)
@@ -329,10 +412,15 @@ class CarlaDrivingEnv:
         if not self._done:
             self._interrupted = True
 
-    # -- PixelEnv -------------------------------------------------------------------------------
+    @property
+    def interrupted(self) -> bool:
+        """Another environment took the server during this environment's episode."""
+        return self._interrupted
+
+    # -- Simulator (sarl.envs.wrappers) ---------------------------------------------------------
 
     def reset(self) -> np.ndarray:
-        """New episode: respawn ego, cameras and traffic; new weather sequence. ``(3k, S, 5S)`` uint8."""
+        """New episode: respawn ego, cameras and traffic; new weather sequence. ``(S, 5S, 3)`` uint8."""
         if self._closed:
             raise RuntimeError("reset() on a closed CarlaDrivingEnv")
         active = self._record["active"]() if self._record["active"] is not None else None
@@ -350,63 +438,69 @@ class CarlaDrivingEnv:
         self._steps, self._stuck = 0, 0
         self._log = DrivingLog()
         self._done, self._interrupted = False, False
-        obs = self._frames.reset(self._images(frame))
-        self._last_obs = obs
-        return obs
+        self._frame = frame
+        return self.render()
 
-    def step(self, action: np.ndarray) -> StepResult:
-        """Apply ``[steer, throttle_brake]`` for ``action_repeat`` ticks (stops early at an end)."""
+    def begin_step(self, action: np.ndarray) -> tuple[Control, Any]:
+        """Decode ``[steer, throttle_brake]``: ``(control, carla.VehicleControl)`` for every tick."""
         if self._done and not self._interrupted:
             raise RuntimeError("step() on a finished episode: call reset() first")
-        if self._interrupted:
-            return self._interrupted_result()
-        carla = self.carla
         control = decode_action(action)
-        vc = to_vehicle_control(control, carla)
-        sums = {"progress": 0.0, "impulse_penalty": 0.0, "steer_penalty": 0.0}
-        reward, impulse_sum, frame = 0.0, 0.0, 0
-        end = EndCheck(False, False, None)
-        for _ in range(self.action_repeat):
-            self._ego.apply_control(vc)
-            if self._dynamic_weather:
-                self.world.set_weather(to_carla_weather(self._weather.at(self._steps), carla))
-            frame = self.world.tick(self.timeout_s)
-            self._steps += 1
-            impulse = self._collisions.pop_until(frame)
-            v = self._ego.get_velocity()
-            loc = self._ego.get_location()
-            lane = self.map.get_waypoint(loc, project_to_road=True, lane_type=carla.LaneType.Driving)
-            # u_highway: the nearest driving lane's direction (the car's own heading if none is near).
-            fwd = (lane.transform if lane is not None else self._ego.get_transform()).get_forward_vector()
-            on_lane = self.map.get_waypoint(loc, project_to_road=False, lane_type=carla.LaneType.Driving)
-            terms = reward_terms((v.x, v.y), (fwd.x, fwd.y), impulse, control.steer)
-            self._log.append(terms, control, impulse)
-            reward += terms.reward
-            impulse_sum += impulse
-            for k in sums:
-                sums[k] += getattr(terms, k)
-            speed = math.sqrt(v.x * v.x + v.y * v.y + v.z * v.z)
-            self._stuck = update_stuck(self._stuck, speed, self.limits)
-            end = episode_end(self._steps, impulse, on_lane is None, self._stuck, self.limits)
-            if end.done:
-                break
-        obs = self._frames.push(self._images(frame))
-        self._last_obs = obs
+        self._totals = StepTotals()
+        self._end = EndCheck(False, False, None)
+        return control, to_vehicle_control(control, self.carla)
+
+    def sim_step(self, command: tuple[Control, Any]) -> SimStep:
+        """One synchronous tick with the command (and this tick's weather): reward, episode end."""
+        carla = self.carla
+        control, vc = command
+        self._ego.apply_control(vc)
+        if self._dynamic_weather:
+            self.world.set_weather(to_carla_weather(self._weather.at(self._steps), carla))
+        frame = self.world.tick(self.timeout_s)
+        self._frame = frame
+        self._steps += 1
+        impulse = self._collisions.pop_until(frame)
+        v = self._ego.get_velocity()
+        loc = self._ego.get_location()
+        lane = self.map.get_waypoint(loc, project_to_road=True, lane_type=carla.LaneType.Driving)
+        # u_highway: the nearest driving lane's direction (the car's own heading if none is near).
+        fwd = (lane.transform if lane is not None else self._ego.get_transform()).get_forward_vector()
+        on_lane = self.map.get_waypoint(loc, project_to_road=False, lane_type=carla.LaneType.Driving)
+        terms = reward_terms((v.x, v.y), (fwd.x, fwd.y), impulse, control.steer)
+        self._log.append(terms, control, impulse)
+        self._totals.add(terms, impulse)
+        self._speed = math.sqrt(v.x * v.x + v.y * v.y + v.z * v.z)
+        self._stuck = update_stuck(self._stuck, self._speed, self.limits)
+        end = episode_end(self._steps, impulse, on_lane is None, self._stuck, self.limits)
+        self._end = end
+        if end.done:
+            self._done = True
+        return SimStep(terms.reward, end.terminated, end.truncated)
+
+    def end_step(self) -> tuple[np.ndarray, dict[str, Any]]:
+        """The cameras' images of the last tick and the step's info (episode metrics at an end)."""
+        frame = self.render()
+        end = self._end
         info: dict[str, Any] = {
             "backend": BACKEND_NAME,
-            "speed": speed,
-            "collision_impulse": impulse_sum,
-            "reward_terms": sums,
+            "speed": self._speed,
+            "collision_impulse": self._totals.impulse,
+            "reward_terms": self._totals.terms,
             "sim_steps": self._steps,
-            "frame": frame,
+            "frame": self._frame,
             "weather": self._weather.label(self._steps),
             "end_reason": end.reason,
         }
-        if end.done:
-            self._done = True
-        return finish_step(obs, reward, end, self._log, info)
+        return frame, add_episode_metrics(info, end, self._log)
 
-    def _interrupted_result(self) -> StepResult:
+    def render(self) -> np.ndarray:
+        """The five cameras' images of the last tick, stitched: ``(S, 5S, 3)`` uint8."""
+        return self._images(self._frame)
+
+    def interrupted_result(self, obs: np.ndarray) -> StepResult:
+        """The step that ends an interrupted episode (no tick): truncated, reward 0, ``obs`` (the
+        last observation), ``info["end_reason"] == "interrupted"`` and the metrics so far."""
         self._done, self._interrupted = True, False
         info: dict[str, Any] = {
             "backend": BACKEND_NAME,
@@ -417,8 +511,7 @@ class CarlaDrivingEnv:
             m = driving_metrics(self._log, None)
             info["episode_metrics"] = m.episode_metrics()
             info["episode_reward"] = m.episode_reward
-        assert self._last_obs is not None
-        return StepResult(obs=self._last_obs, reward=0.0, terminated=False, truncated=True, info=info)
+        return StepResult(obs=obs, reward=0.0, terminated=False, truncated=True, info=info)
 
     def _images(self, frame: int) -> np.ndarray:
         """The five cameras' images of ``frame``, stitched: ``(S, 5S, 3)`` uint8."""
@@ -463,7 +556,7 @@ class CarlaDrivingEnv:
                         warnings.warn(f"CARLA: restoring settings failed: {e}", RuntimeWarning, stacklevel=2)
                     _SERVERS.pop(self._key, None)
 
-    def __enter__(self) -> CarlaDrivingEnv:
+    def __enter__(self) -> CarlaSimulator:
         return self
 
     def __exit__(self, *exc: object) -> None:

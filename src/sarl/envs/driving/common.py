@@ -16,15 +16,12 @@ import math
 import os
 import re
 import warnings
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
-
-from sarl.envs.base import StepResult
 
 # --------------------------------------------------------------------------------------------
 # The paper's constants (sar-paper.tex Table 3 and "Task Setting"; SPEC §4 Driving)
@@ -206,7 +203,7 @@ def contact_impulse(
 
 
 # --------------------------------------------------------------------------------------------
-# Cameras: stitching and frame stacking
+# Cameras: stitching (frame stacking is sarl.envs.wrappers.FrameStack, shared with DMC)
 # --------------------------------------------------------------------------------------------
 
 
@@ -235,40 +232,6 @@ def tile_views(views: np.ndarray) -> np.ndarray:
     n, h, w, c = views.shape
     # (n, H, W, C) -> (H, n, W, C) -> (H, nW, C): view k lands in column block k.
     return np.ascontiguousarray(views.transpose(1, 0, 2, 3).reshape(h, n * w, c))
-
-
-class FrameStack:
-    """The last ``k`` RGB frames, stacked channels-first.
-
-    ``reset(frame)`` fills the stack with ``frame``; ``push(frame)`` drops the oldest. Frames are
-    ``(H, W, 3)`` uint8; :meth:`obs` is ``(3k, H, W)`` uint8 with the OLDEST frame first.
-    """
-
-    def __init__(self, k: int, height: int, width: int) -> None:
-        if k < 1:
-            raise ValueError(f"frame_stack must be >= 1, got {k}")
-        self.k, self.shape = k, (height, width, 3)
-        self._frames: deque[np.ndarray] = deque(maxlen=k)
-
-    def _check(self, frame: np.ndarray) -> np.ndarray:
-        if frame.shape != self.shape or frame.dtype != np.uint8:
-            raise ValueError(f"frame must be {self.shape} uint8, got {frame.shape} {frame.dtype}")
-        return frame.transpose(2, 0, 1)
-
-    def reset(self, frame: np.ndarray) -> np.ndarray:
-        f = self._check(frame)
-        self._frames.clear()
-        self._frames.extend([f] * self.k)
-        return self.obs()
-
-    def push(self, frame: np.ndarray) -> np.ndarray:
-        self._frames.append(self._check(frame))
-        return self.obs()
-
-    def obs(self) -> np.ndarray:
-        if not self._frames:
-            raise RuntimeError("FrameStack.obs() before reset()")
-        return np.ascontiguousarray(np.concatenate(list(self._frames), axis=0))
 
 
 # --------------------------------------------------------------------------------------------
@@ -427,16 +390,29 @@ def driving_metrics(log: DrivingLog, end_reason: EndReason | None) -> DrivingMet
     )
 
 
-def finish_step(obs: np.ndarray, reward: float, end: EndCheck, log: DrivingLog,
-                info: dict) -> StepResult:
-    """The :class:`~sarl.envs.base.StepResult` of one driving step (both backends); at an
-    episode end ``info`` gets ``episode_metrics`` (the Table 4 metrics) and ``episode_reward``."""
+class StepTotals:
+    """What one agent step's info sums over its simulator steps (both backends): the collision
+    impulse (N s) and the three reward terms (``info["collision_impulse"]``, ``info["reward_terms"]``)."""
+
+    def __init__(self) -> None:
+        self.impulse = 0.0
+        self.terms = {"progress": 0.0, "impulse_penalty": 0.0, "steer_penalty": 0.0}
+
+    def add(self, terms: RewardTerms, impulse: float) -> None:
+        """Add one simulator step."""
+        self.impulse += impulse
+        for k in self.terms:
+            self.terms[k] += getattr(terms, k)
+
+
+def add_episode_metrics(info: dict, end: EndCheck, log: DrivingLog) -> dict:
+    """At an episode end (``end.done``) add ``episode_metrics`` (the Table 4 metrics) and
+    ``episode_reward`` to the step's ``info`` (both backends); returns ``info``."""
     if end.done:
         m = driving_metrics(log, end.reason)
         info["episode_metrics"] = m.episode_metrics()
         info["episode_reward"] = m.episode_reward
-    return StepResult(obs=obs, reward=float(reward), terminated=end.terminated, truncated=end.truncated,
-                      info=info)
+    return info
 
 
 # --------------------------------------------------------------------------------------------

@@ -26,19 +26,21 @@ from typing import Any
 
 import numpy as np
 
-from ..base import StepResult
+from ..wrappers import ActionRepeat, FrameStack, SimStep, check_wrapper_settings
 from .common import (
     DRIVING_ACTION_REPEAT,
     SIM_DT,
     STATIC_WEATHER,
+    Control,
     DrivingLog,
+    EndCheck,
     EpisodeLimits,
-    FrameStack,
+    StepTotals,
     WeatherSchedule,
+    add_episode_metrics,
     check_split,
     decode_action,
     episode_end,
-    finish_step,
     reward_terms,
     update_stuck,
 )
@@ -61,6 +63,7 @@ __all__ = [
     "UNSEEN_SCENERIES",
     "V_MAX",
     "HighwayDrivingEnv",
+    "HighwaySimulator",
     "RingHighway",
     "lane_keeping_action",
     "pedal_acceleration",
@@ -70,15 +73,24 @@ __all__ = [
 BACKEND_NAME = "highway-standin"
 
 
-class HighwayDrivingEnv:
-    """The driving stand-in as a :class:`~sarl.envs.base.PixelEnv` (NOT CARLA; see module doc).
+class HighwayDrivingEnv(FrameStack):
+    """The driving stand-in as a :class:`~sarl.envs.base.PixelEnv` (NOT CARLA; see module doc):
+    ``FrameStack(ActionRepeat(HighwaySimulator(...), action_repeat), frame_stack)``.
 
     Observation ``(3 * frame_stack, S, 5S)`` uint8 (S = ``image_size``), action float32
     ``[steer, throttle_brake]`` in [-1, 1]. One step = ``action_repeat`` simulator steps of 0.05 s
     with one render at the end; the reward is the paper's, summed over those steps.
-    """
 
-    action_dim = 2
+    Args:
+        split, seed, image_size, num_vehicles, limits, distractions, dynamic, num_train_sceneries,
+            ring, weather_period: those of :class:`HighwaySimulator`.
+        frame_stack: frames per observation.
+        action_repeat: simulator steps per agent step.
+
+    Attributes:
+        simulator: the :class:`HighwaySimulator`; its attributes (``sim``, ``scenery``,
+            ``limits``, ``image_size``, ...) read through the wrappers.
+    """
 
     def __init__(
         self,
@@ -96,9 +108,54 @@ class HighwayDrivingEnv:
         ring: RingHighway | None = None,
         weather_period: int = 250,
     ) -> None:
+        check_split(split)
+        check_wrapper_settings(action_repeat, frame_stack)
+        self.simulator = HighwaySimulator(
+            split, seed, image_size=image_size, num_vehicles=num_vehicles, limits=limits,
+            distractions=distractions, dynamic=dynamic, num_train_sceneries=num_train_sceneries, ring=ring,
+            weather_period=weather_period,
+        )
+        super().__init__(ActionRepeat(self.simulator, action_repeat), frame_stack)
+
+    def render_frame(self) -> np.ndarray:
+        """The current stitched frame, ``(S, 5S, 3)`` uint8 (the newest frame of the stack)."""
+        return self.latest_frame()
+
+
+class HighwaySimulator:
+    """The stand-in's simulation, distractions and cameras, one simulator step at a time (a
+    :class:`~sarl.envs.wrappers.Simulator`; :class:`HighwayDrivingEnv` wraps it).
+
+    Args:
+        split: ``train`` or ``unseen`` distraction sets (disjoint).
+        seed: seeds traffic, weather sequences, scenery order, car colours and the rain.
+        image_size: each camera's side S; frames are ``(S, 5S, 3)``.
+        num_vehicles: other cars on the ring.
+        limits: episode ends (:class:`~.common.EpisodeLimits`).
+        distractions: sceneries and changing weather (``False``: a plain scenery at clear noon).
+        dynamic: distractions change during an episode.
+        num_train_sceneries: training sceneries (1-3).
+        ring: the road (:class:`~.highway_sim.RingHighway`).
+        weather_period: simulator steps from one weather keyframe to the next.
+    """
+
+    action_dim = 2
+
+    def __init__(
+        self,
+        split: str = "train",
+        seed: int = 0,
+        *,
+        image_size: int = 84,
+        num_vehicles: int = 10,
+        limits: EpisodeLimits | None = None,
+        distractions: bool = True,
+        dynamic: bool = True,
+        num_train_sceneries: int = 2,
+        ring: RingHighway | None = None,
+        weather_period: int = 250,
+    ) -> None:
         self.split = check_split(split)
-        if action_repeat < 1:
-            raise ValueError(f"action_repeat must be >= 1, got {action_repeat}")
         if num_vehicles < 0:
             raise ValueError(f"num_vehicles must be >= 0, got {num_vehicles}")
         if not 1 <= num_train_sceneries <= len(TRAIN_SCENERIES):
@@ -106,14 +163,14 @@ class HighwayDrivingEnv:
                 f"num_train_sceneries (env.num_train_videos) must be in 1..{len(TRAIN_SCENERIES)} "
                 f"for driving, got {num_train_sceneries}"
             )
-        self.image_size, self.action_repeat = image_size, action_repeat
-        self.obs_shape = (3 * frame_stack, image_size, 5 * image_size)
+        self.image_size = image_size
+        self.frame_shape = (image_size, 5 * image_size, 3)
         self.limits = limits or EpisodeLimits()
         self.distractions = distractions
         self._seed = seed
         self._rng = np.random.default_rng(seed)
         self._sim = RingSim(config={"other_vehicles": num_vehicles, "ring": ring or RingHighway()})
-        self._sim.enable_auto_render = False  # no viewer is ever drawn (SPEC §6)
+        self._sim.enable_auto_render = False  # no viewer is ever drawn
         self._raster = track_raster(self._sim.config["ring"])
         self._renderer = PanoramaRenderer(image_size, self._raster, np.random.default_rng(seed + 7_919))
         if distractions:
@@ -126,13 +183,10 @@ class HighwayDrivingEnv:
             )
         self._sceneries = [make_scenery(n) for n in names]
         self.dynamic = dynamic and distractions  # no distractions: nothing moves but traffic
-        self._frames = FrameStack(frame_stack, image_size, 5 * image_size)
         self._episode = -1
         self._done = True
         self._needs_seed = True
         self._colors: dict[int, int] = {}
-
-    # -- PixelEnv -------------------------------------------------------------------------------
 
     @property
     def sim(self) -> RingSim:
@@ -141,10 +195,13 @@ class HighwayDrivingEnv:
 
     @property
     def scenery(self) -> str:
+        """The current episode's scenery."""
         return self._scenery.name
 
+    # -- Simulator (sarl.envs.wrappers) ---------------------------------------------------------
+
     def reset(self) -> np.ndarray:
-        """New episode: new traffic, the next scenery, a new weather sequence. ``(3k, S, 5S)`` uint8."""
+        """New episode: new traffic, the next scenery, a new weather sequence. ``(S, 5S, 3)`` uint8."""
         if self._needs_seed:
             self._sim.reset(seed=self._seed)
             self._needs_seed = False
@@ -166,80 +223,62 @@ class HighwayDrivingEnv:
         self._crashed_before = False
         self._log = DrivingLog()
         self._done = False
-        return self._frames.reset(self._render())
+        return self.render()
 
-    def step(self, action: np.ndarray) -> StepResult:
-        """Apply ``[steer, throttle_brake]`` for ``action_repeat`` simulator steps (stops early at an end)."""
+    def begin_step(self, action: np.ndarray) -> Control:
+        """Decode ``[steer, throttle_brake]`` for this agent step's simulator steps."""
         if self._done:
             raise RuntimeError("step() on a finished episode: call reset() first")
-        control = decode_action(action)
+        self._totals = StepTotals()
+        self._end = EndCheck(False, False, None)
+        return decode_action(action)
+
+    def sim_step(self, control: Control) -> SimStep:
+        """One simulator step of 0.05 s with ``control``: traffic, reward, episode end; no render."""
         ego = self._sim.vehicle
-        sums = {"progress": 0.0, "impulse_penalty": 0.0, "steer_penalty": 0.0}
-        reward, impulse_sum = 0.0, 0.0
-        end = None
-        for _ in range(self.action_repeat):
-            # ContinuousAction's linear map cannot say "negative pedal = brake to a stop", so the
-            # command goes to the vehicle directly; road.act() keeps it (Vehicle.act(None) is a no-op).
-            ego.act(
-                {
-                    "acceleration": pedal_acceleration(control, ego.speed),
-                    "steering": control.steer * MAX_STEER_RAD,
-                }
-            )
-            self._sim.road.act()
-            self._sim.road.step(SIM_DT)
-            self._steps += 1
-            impulse = self._new_contact_impulse()
-            terms = reward_terms(ego_velocity(ego), lane_direction(ego), impulse, control.steer)
-            self._log.append(terms, control, impulse)
-            reward += terms.reward
-            impulse_sum += impulse
-            for k in sums:
-                sums[k] += getattr(terms, k)
-            self._stuck = update_stuck(self._stuck, ego.speed, self.limits)
-            self._advance_wind()
-            end = episode_end(
-                self._steps, impulse, not ego.on_road, self._stuck, self.limits, crashed=bool(ego.crashed)
-            )
-            if end.done:
-                break
-        assert end is not None
-        obs = self._frames.push(self._render())
+        # ContinuousAction's linear map cannot say "negative pedal = brake to a stop", so the
+        # command goes to the vehicle directly; road.act() keeps it (Vehicle.act(None) is a no-op).
+        ego.act(
+            {
+                "acceleration": pedal_acceleration(control, ego.speed),
+                "steering": control.steer * MAX_STEER_RAD,
+            }
+        )
+        self._sim.road.act()
+        self._sim.road.step(SIM_DT)
+        self._steps += 1
+        impulse = self._new_contact_impulse()
+        terms = reward_terms(ego_velocity(ego), lane_direction(ego), impulse, control.steer)
+        self._log.append(terms, control, impulse)
+        self._totals.add(terms, impulse)
+        self._stuck = update_stuck(self._stuck, ego.speed, self.limits)
+        self._advance_wind()
+        end = episode_end(
+            self._steps, impulse, not ego.on_road, self._stuck, self.limits, crashed=bool(ego.crashed)
+        )
+        self._end = end
+        if end.done:
+            self._done = True
+        return SimStep(terms.reward, end.terminated, end.truncated)
+
+    def end_step(self) -> tuple[np.ndarray, dict[str, Any]]:
+        """The one render of the agent step and its info (with the episode metrics at an end)."""
+        frame = self.render()
+        end = self._end
         info: dict[str, Any] = {
             "backend": BACKEND_NAME,
-            "speed": float(ego.speed),
-            "collision_impulse": impulse_sum,
-            "reward_terms": sums,
+            "speed": float(self._sim.vehicle.speed),
+            "collision_impulse": self._totals.impulse,
+            "reward_terms": self._totals.terms,
             "sim_steps": self._steps,
             "scenery": self._scenery.name,
             "weather": self._weather.label(self._steps),
             "end_reason": end.reason,
         }
-        if end.done:
-            self._done = True
-        return finish_step(obs, reward, end, self._log, info)
+        return frame, add_episode_metrics(info, end, self._log)
 
-    def close(self) -> None:
-        self._sim.close()
-
-    # -- internals ------------------------------------------------------------------------------
-
-    def _new_contact_impulse(self) -> float:
-        """Derived impulse (N s) of a contact that began this step, 0 otherwise."""
-        ego = self._sim.vehicle
-        if not ego.crashed or self._crashed_before:
-            return 0.0
-        self._crashed_before = True
-        return crash_impulse(ego, self._sim.road)
-
-    def _advance_wind(self) -> None:
-        if not self.dynamic:  # one still picture of the distractions per episode
-            return
-        w = self._weather.at(self._steps)
-        speed = 2.0 + 18.0 * w.wind_intensity / 100.0  # m/s at cloud height
-        self._cloud_offset = self._cloud_offset + self._wind_dir * speed * SIM_DT
-
-    def _render(self) -> np.ndarray:
+    def render(self) -> np.ndarray:
+        """The five cameras' view of the current state, stitched: ``(S, 5S, 3)`` uint8."""
         ego = self._sim.vehicle
         others = []
         for v in self._sim.road.vehicles:
@@ -259,9 +298,26 @@ class HighwayDrivingEnv:
             self._rng,
         )
 
-    def render_frame(self) -> np.ndarray:
-        """The current stitched frame, ``(S, 5S, 3)`` uint8 (the newest frame of the stack)."""
-        return self._frames.obs()[-3:].transpose(1, 2, 0).copy()
+    def close(self) -> None:
+        """Close the highway-env environment."""
+        self._sim.close()
+
+    # -- internals ------------------------------------------------------------------------------
+
+    def _new_contact_impulse(self) -> float:
+        """Derived impulse (N s) of a contact that began this step, 0 otherwise."""
+        ego = self._sim.vehicle
+        if not ego.crashed or self._crashed_before:
+            return 0.0
+        self._crashed_before = True
+        return crash_impulse(ego, self._sim.road)
+
+    def _advance_wind(self) -> None:
+        if not self.dynamic:  # one still picture of the distractions per episode
+            return
+        w = self._weather.at(self._steps)
+        speed = 2.0 + 18.0 * w.wind_intensity / 100.0  # m/s at cloud height
+        self._cloud_offset = self._cloud_offset + self._wind_dir * speed * SIM_DT
 
 
 def lane_keeping_action(env: HighwayDrivingEnv, target_speed: float = 15.0) -> np.ndarray:
