@@ -1,23 +1,27 @@
 """Distracted DMC environments: compositing, stacking, action repeat, seeding, hooks, gym adapter.
 
-Real MuJoCo rendering throughout (EGL/OSMesa chosen by sarl.envs.rendering); small images and few
-steps keep this fast on a 2-core machine.
+Real MuJoCo rendering throughout (EGL/OSMesa chosen by sarl.envs.rendering; conftest.py sets the
+MUJOCO_GL default); small images and few steps keep this fast on a 2-core machine. The wrappers
+themselves are tested without rendering in tests/test_wrappers.py.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # the CI default; sarl.envs.rendering would probe the same
+import numpy as np
+import pytest
 
-import dataclasses  # noqa: E402
+from conftest import rollout
+from sarl.config import EnvConfig
+from sarl.envs import make_env, rendering
+from sarl.envs.base import PixelEnv
+from sarl.envs.dmc import DMCEnv, DMCSimulator
+from sarl.envs.wrappers import ActionRepeat, FrameStack
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-
-from sarl.config import EnvConfig  # noqa: E402
-from sarl.envs import make_env, rendering  # noqa: E402
-from sarl.envs.dmc import DMCEnv  # noqa: E402
+# Every test here builds a MuJoCo rendering context (even the task-name check probes the backend).
+pytestmark = pytest.mark.rendering
 
 SIZE = 64
 
@@ -107,6 +111,11 @@ def test_ground_alpha_presets_and_override():
 
 def test_frame_stack_shifts_one_frame_per_step():
     env = make_env(_cfg(frame_stack=3), "train", seed=0)
+    # The shared wrappers around the task: FrameStack(ActionRepeat(DMCSimulator)), hooks read through.
+    assert isinstance(env, DMCEnv) and isinstance(env, FrameStack) and isinstance(env, PixelEnv)
+    assert isinstance(env.env, ActionRepeat) and env.env.env is env.simulator
+    assert isinstance(env.simulator, DMCSimulator) and env.simulator.frame_shape == (SIZE, SIZE, 3)
+    assert env.physics is env.simulator.physics and env.action_dim == env.simulator.action_dim == 1
     obs = env.reset()
     assert obs.shape == env.obs_shape == (9, SIZE, SIZE) and obs.dtype == np.uint8
     np.testing.assert_array_equal(obs[0:3], obs[3:6])
@@ -190,12 +199,7 @@ def test_action_validation():
 
 
 def _rollout(env, n: int = 4):
-    obs = [env.reset()]
-    infos = [env.last_info]
-    for a in _actions(env, n):
-        r = env.step(a)
-        obs.append(r.obs)
-        infos.append(r.info)
+    obs, _, infos = rollout(env, _actions(env, n))
     return np.stack(obs), infos
 
 
