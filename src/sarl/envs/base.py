@@ -2,7 +2,8 @@
 
 A :class:`PixelEnv` returns stacked uint8 frames, channels first: ``(3 * frame_stack, H, W)``.
 Actions are float32 in ``[-1, 1]^action_dim``. One ``step`` = ``action_repeat`` simulator steps
-with ONE render (at the end) and the rewards summed.
+with ONE render (at the end) and the rewards summed. Every sarl environment is a simulator inside
+the same two wrappers, ``FrameStack(ActionRepeat(simulator))`` (:mod:`sarl.envs.wrappers`).
 """
 
 from __future__ import annotations
