@@ -66,8 +66,7 @@ class Simulator(Protocol):
     frame_shape: tuple[int, int, int]
 
     def reset(self) -> np.ndarray:
-        """Start a new episode; returns its first frame, ``frame_shape`` uint8 (a new array: the
-        frame stack keeps it)."""
+        """Start a new episode; returns its first frame, ``frame_shape`` uint8."""
         ...
 
     def begin_step(self, action: np.ndarray) -> Any:
@@ -81,7 +80,7 @@ class Simulator(Protocol):
 
     def end_step(self) -> tuple[np.ndarray, dict[str, Any]]:
         """Finish the agent step: whatever happens once per agent step, the ONE render, and the
-        step's info. Returns ``(frame, info)``, the frame a new ``frame_shape`` uint8 array."""
+        step's info. Returns ``(frame, info)``, the frame ``frame_shape`` uint8."""
         ...
 
     def close(self) -> None:
