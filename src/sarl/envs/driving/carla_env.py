@@ -1,6 +1,6 @@
 """CARLA adapter for the paper's driving task (needs a running CARLA 0.9.16 server).
 
-The setup follows the paper (sar-paper.tex, "CARLA Task"/"Task Setting", Table 3) and SPEC §4:
+The setup follows the paper ("CARLA Task"/"Task Setting", Table 3; docs/driving.md):
 Town04's highway loop; five RGB cameras on the roof (60 degree fov each, yaw -120/-60/0/60/120,
 ``image_size`` square, stitched to ``S x 5S``); synchronous mode at 0.05 s per tick; 10 autopilot
 cars driven by the traffic manager (synchronous too); weather that changes every tick

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 # --------------------------------------------------------------------------------------------
-# The paper's constants (sar-paper.tex Table 3 and "Task Setting"; SPEC §4 Driving)
+# The paper's constants (its Table 3 and "Task Setting"; docs/driving.md)
 # --------------------------------------------------------------------------------------------
 
 #: Simulator time step in seconds (CARLA ``fixed_delta_seconds``; the stand-in integrates with it).
