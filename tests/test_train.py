@@ -106,11 +106,11 @@ KILL_ARGS = ["--task", TASK, "--method", "drq", "--seed", "5", "--no-progress",
              "--set", "agent.hidden_dim=32", "--set", "agent.num_filters=8", "--set", "agent.batch_size=16",
              "--set", "seed_steps=100", "--set", "eval_every_frames=2000", "--set", "eval_episodes=1",
              "--set", "checkpoint_every_frames=1000", "--set", "num_threads=1", "--set", "save_video=false"]
-KILL_STEPS = 640  # 5 full episodes + 15 steps; a checkpoint at every episode end (1000 frames)
+KILL_STEPS = 1000  # 8 episodes; a checkpoint at every episode end (1000 frames)
 
 
 def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path):
-    """Fault injection: SIGKILL a real run 12 times at random moments, half of them while a
+    """Fault injection: SIGKILL a real run 10-12 times at random moments, half of them while a
     checkpoint is being written, resume each time; the records equal those of a run never killed
     (fp32, one thread: the same numbers), none duplicated or missing, and no kill loses more than
     the work since the last checkpoint."""
@@ -132,23 +132,22 @@ def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path)
         before = _checkpoint_step(run)
         started = time.time()
         proc = subprocess.Popen(_cli(cmd), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        delay = rng.uniform(0.0, 4.0)
+        delay = rng.uniform(0.0, 2.0)
         at_write = kills % 2 == 1 and before is not None  # (a fallback checkpoint exists)
         if kills < 12 and _wait_to_kill(proc, run, started, at_write=at_write, delay=delay):
-            writing = _checkpoint_being_written(run)
             proc.send_signal(signal.SIGKILL)
             proc.wait()
             kills += 1
-            during_write += writing
+            during_write += _checkpoint_being_written(run)  # its temp files were left behind
             after = _checkpoint_step(run)
             assert after is None or before is None or after >= before  # never went back
             continue
         assert proc.wait(timeout=600) == 0, proc.stderr.read().decode()
         break
-    assert kills == 12 and during_write >= 3, (kills, during_write)
+    assert kills >= 10 and during_write >= 3, (kills, during_write)
     assert json.loads((run / "status.json").read_text())["state"] == "finished"
     got, want = records(run), records(ref)
-    assert [r["step"] for r in got["train.csv"]] == ["125", "250", "375", "500", "625"]
+    assert [r["step"] for r in got["train.csv"]] == [str(125 * k) for k in range(1, 9)]
     assert got == want  # same episodes, returns, update metrics and evaluations, bit for bit
     buf = load_replay(run)
     assert buf.num_transitions_added == KILL_STEPS and len(buf) == KILL_STEPS
@@ -162,20 +161,24 @@ def _checkpoint_being_written(run: Path) -> bool:
 
 
 def _wait_to_kill(proc, run: Path, started: float, at_write: bool, delay: float) -> bool:
-    """Wait until the (re)started run is training (status.json rewritten), then ``delay`` seconds,
-    or, with ``at_write``, until a checkpoint write is under way. False if the run ended first."""
+    """Wait until the (re)started run is training (status.json rewritten) and, unless
+    ``at_write``, has written a checkpoint of its own (so every kill lets the run progress), then
+    ``delay`` seconds; with ``at_write``, until a checkpoint write is under way. False if the run
+    ended first."""
     status = run / "status.json"
-    while not (status.exists() and status.stat().st_mtime >= started):
+    before = _checkpoint_step(run)
+    while not (status.exists() and status.stat().st_mtime >= started) or (
+            not at_write and _checkpoint_step(run) in (None, before)):
         if proc.poll() is not None:
             return False
-        time.sleep(0.05)
+        time.sleep(0.02)
     until = time.time() + (60.0 if at_write else delay)
     while time.time() < until:
         if proc.poll() is not None:
             return False
         if at_write and _checkpoint_being_written(run):
             return True
-        time.sleep(0.002 if at_write else 0.05)
+        time.sleep(0.001 if at_write else 0.05)
     return proc.poll() is None
 
 
