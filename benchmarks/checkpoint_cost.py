@@ -73,12 +73,21 @@ def main() -> None:
             whole_s = time.perf_counter() - t0
             whole_b = (root / "whole.safetensors").stat().st_size + (root / "whole_state.pt").stat().st_size
             machine = {"cpu": platform.processor() or platform.machine(), "threads": torch.get_num_threads()}
-            print(json.dumps({
-                "transitions": n, "interval": args.interval, "checkpoint_s": round(seconds, 3),
-                "checkpoint_bytes": written, "whole_buffer_s": round(whole_s, 3),
-                "whole_buffer_bytes": whole_b, "checkpoints_folder_bytes": store.bytes_on_disk(),
-                "machine": machine,
-            }), flush=True)
+            print(
+                json.dumps(
+                    {
+                        "transitions": n,
+                        "interval": args.interval,
+                        "checkpoint_s": round(seconds, 3),
+                        "checkpoint_bytes": written,
+                        "whole_buffer_s": round(whole_s, 3),
+                        "whole_buffer_bytes": whole_b,
+                        "checkpoints_folder_bytes": store.bytes_on_disk(),
+                        "machine": machine,
+                    }
+                ),
+                flush=True,
+            )
     finally:
         if args.dir is None:
             shutil.rmtree(root, ignore_errors=True)

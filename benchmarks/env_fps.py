@@ -105,7 +105,7 @@ def bench(task: str, steps: int, size: int, chunk: int, seed: int) -> dict:
     for start in range(0, steps, chunk):
         for name, loop in loops.items():
             t0, c0 = time.perf_counter(), time.process_time()
-            for a in actions[start:start + chunk]:
+            for a in actions[start : start + chunk]:
                 if loop.step(a):
                     spent[name] += time.perf_counter() - t0
                     cpu[name] += time.process_time() - c0
@@ -140,9 +140,13 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
     backend = ensure_gl_backend()
-    machine = {"cpus": os.cpu_count(), "cpu": platform.processor() or platform.machine(),
-               "gl_backend": backend, "gl_renderer": _gl_renderer(),
-               "omp_threads": os.environ.get("OMP_NUM_THREADS")}
+    machine = {
+        "cpus": os.cpu_count(),
+        "cpu": platform.processor() or platform.machine(),
+        "gl_backend": backend,
+        "gl_renderer": _gl_renderer(),
+        "omp_threads": os.environ.get("OMP_NUM_THREADS"),
+    }
     for task in args.tasks:
         row = bench(task, args.steps, args.image_size, args.chunk, args.seed)
         row["machine"] = machine

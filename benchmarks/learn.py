@@ -56,31 +56,60 @@ def main() -> None:
     p.add_argument("--fast", action="store_true", help="bf16 autocast + channels_last")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--runs-dir", type=Path, default=None)
-    p.add_argument("--set", dest="sets", action="append", default=[],
-                   help="key=value for every run, or METHOD:key=value for one method's runs")
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        help="key=value for every run, or METHOD:key=value for one method's runs",
+    )
     p.add_argument("--random-episodes", type=int, default=5)
     args = p.parse_args()
 
     runs_dir = args.runs_dir or Path(tempfile.mkdtemp(prefix="sarl-learn-"))
-    machine = {"machine": platform.node(), "cpu_threads": args.threads or torch.get_num_threads(),
-               "device": "cuda" if torch.cuda.is_available() else "cpu"}
+    machine = {
+        "machine": platform.node(),
+        "cpu_threads": args.threads or torch.get_num_threads(),
+        "device": "cuda" if torch.cuda.is_available() else "cpu",
+    }
     env_cfg = EnvConfig(task=args.task)
     if args.random_episodes:
         rand = {s: random_policy_returns(env_cfg, s, args.random_episodes, 1234) for s in ("train", "unseen")}
-        print(json.dumps({"bench": "learn", "method": "random", "task": args.task,
-                          **{f"{s}_return": float(np.mean(v)) for s, v in rand.items()}, **machine}),
-              flush=True)
+        print(
+            json.dumps(
+                {
+                    "bench": "learn",
+                    "method": "random",
+                    "task": args.task,
+                    **{f"{s}_return": float(np.mean(v)) for s, v in rand.items()},
+                    **machine,
+                }
+            ),
+            flush=True,
+        )
     for method in args.methods:
         for seed in args.seeds:
             cfg = TrainConfig(
-                env=env_cfg, method=method, seed=seed, frames=args.frames,
-                agent=AgentConfig(batch_size=args.batch_size,
-                                  precision="bf16" if args.fast else "fp32", channels_last=args.fast),
-                eval_every_frames=args.eval_every, eval_episodes=args.eval_episodes,
-                checkpoint_every_frames=10**9, save_video=False, num_threads=args.threads,
+                env=env_cfg,
+                method=method,
+                seed=seed,
+                frames=args.frames,
+                agent=AgentConfig(
+                    batch_size=args.batch_size,
+                    precision="bf16" if args.fast else "fp32",
+                    channels_last=args.fast,
+                ),
+                eval_every_frames=args.eval_every,
+                eval_episodes=args.eval_episodes,
+                checkpoint_every_frames=10**9,
+                save_video=False,
+                num_threads=args.threads,
             )
-            mine = [kv.split(":", 1)[1] if ":" in kv.split("=", 1)[0] else kv for kv in args.sets
-                    if ":" not in kv.split("=", 1)[0] or kv.startswith(method + ":")]
+            mine = [
+                kv.split(":", 1)[1] if ":" in kv.split("=", 1)[0] else kv
+                for kv in args.sets
+                if ":" not in kv.split("=", 1)[0] or kv.startswith(method + ":")
+            ]
             cfg = apply_overrides(cfg, mine)
             run_dir = runs_dir / args.task / method / f"seed{seed}"
             t0 = time.time()
@@ -91,10 +120,18 @@ def main() -> None:
             with RunDir(run_dir).eval_csv.open() as f:
                 for row in csv.DictReader(f):
                     evals[row["background"]].setdefault(int(row["frame"]), []).append(float(row["return"]))
-            out = {"bench": "learn", "method": method, "task": args.task, "seed": seed,
-                   "frames": summary["frames"], "batch_size": args.batch_size, "fast": args.fast,
-                   "wall_s": round(time.time() - t0, 1), "fps": round(summary["fps"], 1),
-                   "run_dir": str(run_dir)}
+            out = {
+                "bench": "learn",
+                "method": method,
+                "task": args.task,
+                "seed": seed,
+                "frames": summary["frames"],
+                "batch_size": args.batch_size,
+                "fast": args.fast,
+                "wall_s": round(time.time() - t0, 1),
+                "fps": round(summary["fps"], 1),
+                "run_dir": str(run_dir),
+            }
             for bg, by_frame in evals.items():
                 means = {f: float(np.mean(v)) for f, v in sorted(by_frame.items())}
                 out[f"{bg}_return"] = means[max(means)]

@@ -56,7 +56,7 @@ class NaiveCFPredictor(CFPredictor):
         b, s = state_in.shape[0], theta_in.shape[0]
         x = torch.cat([state_in[:, None, :].expand(b, s, -1), theta_in[None, :, :].expand(b, s, -1)], -1)
         out = self.rest(F.linear(x, self.concat_weight(), self.state_fc.bias))
-        return out[..., : self.num_heads], out[..., self.num_heads:]
+        return out[..., : self.num_heads], out[..., self.num_heads :]
 
 
 class NaiveSAR(SAR):
@@ -85,8 +85,9 @@ class NaiveCRESP(CRESP):
 NAIVE_OBJECTIVES: dict[str, type[Objective]] = {"sar": NaiveSAR, "cresp": NaiveCRESP}
 
 
-def make_naive_objective(method: str, options: dict[str, Any], obs_shape: tuple[int, ...], action_dim: int,
-                         feature_dim: int) -> Objective | None:
+def make_naive_objective(
+    method: str, options: dict[str, Any], obs_shape: tuple[int, ...], action_dim: int, feature_dim: int
+) -> Objective | None:
     """As :func:`sarl.objectives.base.make_objective`, with :data:`NAIVE_OBJECTIVES` in place of
     the library's SAR and CRESP. Consumes the same random numbers, so under one seed it starts
     from the same parameters as the library's objective."""
@@ -102,8 +103,9 @@ class NaiveSACAgent(SACAgent):
     Give it a naive objective (:func:`make_naive_objective`) for the objective's work to be naive
     too; :func:`build_naive_agent` does both."""
 
-    def _critic_features(self, obs_aug: list[torch.Tensor]
-                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    def _critic_features(
+        self, obs_aug: list[torch.Tensor]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """One encoder call per augmentation, and with an objective one more on the first
         augmentation for the objective's features (no conv maps kept for the actor)."""
         b = obs_aug[0].shape[0]
@@ -112,8 +114,9 @@ class NaiveSACAgent(SACAgent):
             features = self.encoder(obs_aug[0]).float() if self.objective is not None else h_all[:b]
         return h_all, features, None
 
-    def _actor_features(self, obs0: torch.Tensor, features: torch.Tensor, actor_in: torch.Tensor | None
-                        ) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def _actor_features(
+        self, obs0: torch.Tensor, features: torch.Tensor, actor_in: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``obs0`` encoded again, after the critic step (and its conv maps once more when the
         actor reads maps)."""
         h = self.encode(obs0)
@@ -131,11 +134,13 @@ class NaiveSACAgent(SACAgent):
         return torch.stack([one(reward, not_done, x) for x in next_aug.chunk(k)]).mean(0)
 
 
-def build_naive_agent(cfg: TrainConfig, obs_shape: tuple[int, int, int], action_dim: int,
-                      device: torch.device) -> NaiveSACAgent:
+def build_naive_agent(
+    cfg: TrainConfig, obs_shape: tuple[int, int, int], action_dim: int, device: torch.device
+) -> NaiveSACAgent:
     """As :func:`sarl.train.build_agent` (the method's agent overrides included), naive: a
     :class:`NaiveSACAgent` with :func:`make_naive_objective`'s objective. Under one seed it starts
     from the same parameters as ``build_agent``'s agent."""
-    objective = make_naive_objective(cfg.method, dict(cfg.method_options), obs_shape, action_dim,
-                                     cfg.agent.feature_dim)
+    objective = make_naive_objective(
+        cfg.method, dict(cfg.method_options), obs_shape, action_dim, cfg.agent.feature_dim
+    )
     return NaiveSACAgent(obs_shape, action_dim, with_agent_overrides(cfg.agent, objective), objective, device)

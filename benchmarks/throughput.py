@@ -88,8 +88,17 @@ def env_step(env, buf: ReplayBuffer, action: np.ndarray) -> np.ndarray:
     return obs
 
 
-def run_paths(method: str, batch: int, paths: list[str], device: torch.device, task: str, steps: int,
-              prefill: int, rounds: int, sets: list[str]) -> dict[str, dict]:
+def run_paths(
+    method: str,
+    batch: int,
+    paths: list[str],
+    device: torch.device,
+    task: str,
+    steps: int,
+    prefill: int,
+    rounds: int,
+    sets: list[str],
+) -> dict[str, dict]:
     """Measure every path of ``paths`` for one (method, batch), interleaved.
 
     One agent and one environment per path, one replay buffer filled with ``prefill`` random steps
@@ -106,8 +115,9 @@ def run_paths(method: str, batch: int, paths: list[str], device: torch.device, t
         torch.manual_seed(0)
         agents[path] = BUILDERS[path](cfg, tuple(envs[path].obs_shape), envs[path].action_dim, device)
     first = envs[paths[0]]
-    buf = ReplayBuffer(prefill + len(paths) * (steps + 10) + 100, tuple(first.obs_shape), first.action_dim, 3,
-                       seed=0)
+    buf = ReplayBuffer(
+        prefill + len(paths) * (steps + 10) + 100, tuple(first.obs_shape), first.action_dim, 3, seed=0
+    )
     rng = np.random.default_rng(0)
     o = first.reset()
     buf.add_first(o)
@@ -167,12 +177,15 @@ def run_paths(method: str, batch: int, paths: list[str], device: torch.device, t
         gflop = gflops[path]
         peak = statistics.median(peaks["bf16" if PATHS[path]["precision"] == "bf16" else "fp32"])
         out[path] = {
-            "update_ms": round(1000 * t_update, 1), "updates_per_s": round(1 / t_update, 3),
+            "update_ms": round(1000 * t_update, 1),
+            "updates_per_s": round(1 / t_update, 3),
             "updates_per_step": agents[path].cfg.updates_per_step,
             "frames_per_s": round(steps * envs[path].action_repeat / e2e[path], 2),
-            "step_s": round(e2e[path] / steps, 3), "update_gflop": round(gflop, 1),
+            "step_s": round(e2e[path] / steps, 3),
+            "update_gflop": round(gflop, 1),
             "achieved_tflops": round(gflop / 1e3 / t_update, 3),
-            "peak_tflops": round(peak / 1e12, 3), "share_of_peak": round(gflop * 1e9 / t_update / peak, 3),
+            "peak_tflops": round(peak / 1e12, 3),
+            "share_of_peak": round(gflop * 1e9 / t_update / peak, 3),
             "minor_faults_per_update": int(faults[path] / rounds),
         }
     return out
@@ -188,19 +201,29 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=5, help="end-to-end training steps timed per path")
     p.add_argument("--rounds", type=int, default=5, help="timed updates per path (interleaved)")
     p.add_argument("--prefill", type=int, default=300)
-    p.add_argument("--set", dest="sets", action="append", default=[],
-                   help="METHOD:key=value, e.g. sar:method_options.variant=reference")
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        help="METHOD:key=value, e.g. sar:method_options.variant=reference",
+    )
     p.add_argument("--no-malloc-tuning", action="store_true")
     args = p.parse_args()
     tuned = False if args.no_malloc_tuning else tune_allocator()
     device = torch.device(args.device)
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu"
-    machine = {"device": str(device), "device_name": name, "threads": torch.get_num_threads(),
-               "malloc_tuned": tuned}
+    machine = {
+        "device": str(device),
+        "device_name": name,
+        "threads": torch.get_num_threads(),
+        "malloc_tuned": tuned,
+    }
     for method in args.methods:
         for batch in args.batches:
-            res = run_paths(method, batch, args.paths, device, args.task, args.steps, args.prefill,
-                            args.rounds, args.sets)
+            res = run_paths(
+                method, batch, args.paths, device, args.task, args.steps, args.prefill, args.rounds, args.sets
+            )
             rss = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2)
             base = res.get("naive")
             for path in args.paths:
@@ -208,8 +231,21 @@ def main() -> None:
                 if base is not None:
                     r["speedup_frames_vs_naive"] = round(r["frames_per_s"] / base["frames_per_s"], 2)
                     r["speedup_update_vs_naive"] = round(base["update_ms"] / r["update_ms"], 2)
-                print(json.dumps({"bench": "throughput", "method": method, "batch": batch, "path": path,
-                                  "task": args.task, **r, "process_peak_rss_gb": rss, **machine}), flush=True)
+                print(
+                    json.dumps(
+                        {
+                            "bench": "throughput",
+                            "method": method,
+                            "batch": batch,
+                            "path": path,
+                            "task": args.task,
+                            **r,
+                            "process_peak_rss_gb": rss,
+                            **machine,
+                        }
+                    ),
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

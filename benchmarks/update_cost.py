@@ -31,8 +31,9 @@ from sarl.train import build_agent
 OBS_SHAPE = (9, 84, 84)
 
 
-def filled_buffer(action_dim: int, transitions: int = 5000, episode: int = 125,
-                  seed: int = 0) -> ReplayBuffer:
+def filled_buffer(
+    action_dim: int, transitions: int = 5000, episode: int = 125, seed: int = 0
+) -> ReplayBuffer:
     """A buffer holding ``transitions`` random transitions in episodes of ``episode`` steps."""
     rng = np.random.default_rng(seed)
     buf = ReplayBuffer(transitions + transitions // episode + 1, OBS_SHAPE, action_dim, 3, seed=seed)
@@ -73,8 +74,16 @@ def predictor_floor(agent, batch: int, fast: bool) -> Callable[[], float] | None
     return three
 
 
-def time_methods(methods: list[str], batch: int, fast: bool, action_dim: int, reps: int, warmup: int,
-                 sets: list[str], collect: bool = False) -> dict[str, dict]:
+def time_methods(
+    methods: list[str],
+    batch: int,
+    fast: bool,
+    action_dim: int,
+    reps: int,
+    warmup: int,
+    sets: list[str],
+    collect: bool = False,
+) -> dict[str, dict]:
     """Median wall (and CPU) time of ``reps`` updates per method after ``warmup`` ones, the
     methods interleaved: round ``r`` runs one update of every method (the order rotating) and
     times each CF predictor's floor once, so every method sees the same machine (a shared VM
@@ -84,8 +93,10 @@ def time_methods(methods: list[str], batch: int, fast: bool, action_dim: int, re
     agents, floors = {}, {}
     buf = filled_buffer(action_dim)  # shared: its content does not change the cost
     for method in methods:
-        cfg = TrainConfig(method=method, agent=AgentConfig(
-            batch_size=batch, precision="bf16" if fast else "fp32", channels_last=fast))
+        cfg = TrainConfig(
+            method=method,
+            agent=AgentConfig(batch_size=batch, precision="bf16" if fast else "fp32", channels_last=fast),
+        )
         cfg = apply_overrides(cfg, [s.split(":", 1)[1] for s in sets if s.startswith(method + ":")])
         torch.manual_seed(0)
         agents[method] = build_agent(cfg, OBS_SHAPE, action_dim, torch.device("cpu"))
@@ -115,16 +126,22 @@ def time_methods(methods: list[str], batch: int, fast: bool, action_dim: int, re
                 collected[method].append(time.perf_counter() - t)
             if floors[method] is not None:
                 floor_ms[method].append(floors[method]())
-    return {m: {"ms_per_update": round(1000 * statistics.median(times[m]), 1),
-                # CPU time of all threads: not inflated when the VM's host steals cycles
-                "cpu_ms_per_update": round(1000 * statistics.median(cpu[m]), 1),
-                "minor_faults_per_update": int(faults[m] / reps),
-                "updates_per_step": agents[m].cfg.updates_per_step,
-                "predictor_matmul_floor_ms": (round(statistics.median(floor_ms[m]), 1)
-                                              if floor_ms[m] else None),
-                **({"ms_per_update_metrics_collected": round(1000 * statistics.median(collected[m]), 1)}
-                   if collect else {})}
-            for m in methods}
+    return {
+        m: {
+            "ms_per_update": round(1000 * statistics.median(times[m]), 1),
+            # CPU time of all threads: not inflated when the VM's host steals cycles
+            "cpu_ms_per_update": round(1000 * statistics.median(cpu[m]), 1),
+            "minor_faults_per_update": int(faults[m] / reps),
+            "updates_per_step": agents[m].cfg.updates_per_step,
+            "predictor_matmul_floor_ms": (round(statistics.median(floor_ms[m]), 1) if floor_ms[m] else None),
+            **(
+                {"ms_per_update_metrics_collected": round(1000 * statistics.median(collected[m]), 1)}
+                if collect
+                else {}
+            ),
+        }
+        for m in methods
+    }
 
 
 def main() -> None:
@@ -135,19 +152,35 @@ def main() -> None:
     p.add_argument("--action-dim", type=int, default=6, help="6 = cheetah-run / hopper; 1 = cartpole")
     p.add_argument("--reps", type=int, default=5)
     p.add_argument("--warmup", type=int, default=2)
-    p.add_argument("--set", dest="sets", action="append", default=[],
-                   help="METHOD:key=value override for one method, e.g. sar:method_options.variant=reference")
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        help="METHOD:key=value override for one method, e.g. sar:method_options.variant=reference",
+    )
     p.add_argument("--no-malloc-tuning", action="store_true", help="keep glibc's default allocator settings")
-    p.add_argument("--collect-metrics", action="store_true",
-                   help="also time updates whose metrics are collected as the trainer does (per-row means)")
+    p.add_argument(
+        "--collect-metrics",
+        action="store_true",
+        help="also time updates whose metrics are collected as the trainer does (per-row means)",
+    )
     args = p.parse_args()
     tuned = False if args.no_malloc_tuning else tune_allocator()
     machine = {"machine": platform.node(), "threads": torch.get_num_threads(), "malloc_tuned": tuned}
     methods = ["drq", *[m for m in args.methods if m != "drq"]] if "drq" in args.methods else args.methods
     for batch in args.batches:
         for prec in args.precisions:
-            res = time_methods(methods, batch, prec == "fast", args.action_dim, args.reps, args.warmup,
-                               args.sets, collect=args.collect_metrics)
+            res = time_methods(
+                methods,
+                batch,
+                prec == "fast",
+                args.action_dim,
+                args.reps,
+                args.warmup,
+                args.sets,
+                collect=args.collect_metrics,
+            )
             base = res["drq"]["ms_per_update"] if "drq" in res else None
             for method, r in res.items():
                 ratio = r["ms_per_update"] / base if base else None
@@ -155,12 +188,21 @@ def main() -> None:
                 # The lowest ratio an exact implementation could reach here: DrQ + the predictor's
                 # matmuls, everything else of the method free.
                 floor_ratio = (base + floor) / base if base and floor else None
-                print(json.dumps({"bench": "update_cost", "method": method, "batch": batch,
-                                  "precision": prec, **r,
-                                  "ratio_to_drq": round(ratio, 2) if ratio else None,
-                                  "floor_ratio_to_drq": round(floor_ratio, 2) if floor_ratio else None,
-                                  **machine}),
-                      flush=True)
+                print(
+                    json.dumps(
+                        {
+                            "bench": "update_cost",
+                            "method": method,
+                            "batch": batch,
+                            "precision": prec,
+                            **r,
+                            "ratio_to_drq": round(ratio, 2) if ratio else None,
+                            "floor_ratio_to_drq": round(floor_ratio, 2) if floor_ratio else None,
+                            **machine,
+                        }
+                    ),
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

@@ -32,8 +32,14 @@ class MyEncoder(nn.Module):
     def __init__(self):
         super().__init__()
         self.net = nn.Sequential(
-            nn.Conv2d(9, 8, 3, stride=2), nn.ReLU(), nn.Conv2d(8, 8, 3, stride=2), nn.ReLU(), nn.Flatten(),
-            nn.LazyLinear(FEATURE_DIM), nn.LayerNorm(FEATURE_DIM), nn.Tanh(),
+            nn.Conv2d(9, 8, 3, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(8, 8, 3, stride=2),
+            nn.ReLU(),
+            nn.Flatten(),
+            nn.LazyLinear(FEATURE_DIM),
+            nn.LayerNorm(FEATURE_DIM),
+            nn.Tanh(),
         )
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -70,8 +76,12 @@ def fill_buffer(buf: ReplayBuffer, rng: np.random.Generator, episodes: int = 3, 
     for _ in range(episodes):
         buf.add_first(rng.integers(0, 256, OBS_SHAPE, dtype=np.uint8))
         for k in range(length):
-            buf.add(rng.uniform(-1, 1, ACTION_DIM), float(rng.uniform()),
-                    rng.integers(0, 256, OBS_SHAPE, dtype=np.uint8), terminated=(k == length - 1))
+            buf.add(
+                rng.uniform(-1, 1, ACTION_DIM),
+                float(rng.uniform()),
+                rng.integers(0, 256, OBS_SHAPE, dtype=np.uint8),
+                terminated=(k == length - 1),
+            )
 
 
 def main(num_updates: int = 3, batch_size: int = 8, seed: int = 0) -> list[dict[str, float]]:
@@ -102,9 +112,17 @@ def main(num_updates: int = 3, batch_size: int = 8, seed: int = 0) -> list[dict[
         rl_loss = F.mse_loss(critic(features, batch.action), target)
 
         # 4. SAR's loss on the same features.
-        ctx = UpdateContext(encoder=encoder, target_encoder=encoder, actor=policy, critic=critic,
-                            augment=lambda x: random_shift(x, 4), features=features, obs_aug=obs_aug,
-                            step=step, discount=0.99)
+        ctx = UpdateContext(
+            encoder=encoder,
+            target_encoder=encoder,
+            actor=policy,
+            critic=critic,
+            augment=lambda x: random_shift(x, 4),
+            features=features,
+            obs_aug=obs_aug,
+            step=step,
+            discount=0.99,
+        )
         aux_loss, metrics = sar.loss(batch, ctx)
 
         # 5. One backward; step your optimizer and SAR's.

@@ -18,8 +18,9 @@ from sarl.config import PAPER_TASKS, EnvConfig
 from sarl.envs import make_env
 
 
-def agent_view(task: str, split: str, seed: int, steps: int, image_size: int, episode: int = 0
-               ) -> tuple[np.ndarray, str]:
+def agent_view(
+    task: str, split: str, seed: int, steps: int, image_size: int, episode: int = 0
+) -> tuple[np.ndarray, str]:
     """A frame of episode ``episode`` of ``task`` after ``steps`` random actions: ``(S, S, 3)`` uint8,
     and the background's name."""
     env = make_env(EnvConfig(task=task, image_size=image_size), split, seed)  # type: ignore[arg-type]
@@ -62,8 +63,12 @@ def main() -> None:
             draw.text((x, y + 13), f"{'train' if split == 'train' else 'unseen'}: {bg}", fill=(90, 90, 90))
             big = Image.fromarray(frame).resize((s, s), Image.Resampling.NEAREST)
             sheet.paste(big, (x, y + label_h - 2))
-    draw.text((pad, 4), "sarl DMC tasks, 84x84 agent view (upscaled): top row a training background, "
-              "bottom row an unseen evaluation background (builtin videos)", fill=(0, 0, 0))
+    draw.text(
+        (pad, 4),
+        "sarl DMC tasks, 84x84 agent view (upscaled): top row a training background, "
+        "bottom row an unseen evaluation background (builtin videos)",
+        fill=(0, 0, 0),
+    )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     sheet.save(out, optimize=True)

@@ -4,5 +4,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export MUJOCO_GL=${MUJOCO_GL:-egl} SDL_VIDEODRIVER=${SDL_VIDEODRIVER:-offscreen} RAY_AUTH_MODE=disabled
-.venv/bin/python -m ruff check src tests benchmarks
+.venv/bin/python -m ruff check src tests benchmarks examples scripts
+.venv/bin/python -m ruff format --check src tests benchmarks examples scripts
 exec .venv/bin/python -m pytest "$@"

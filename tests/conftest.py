@@ -22,9 +22,19 @@ TASK = "cartpole-swingup"  # action repeat 8: an episode is 125 agent steps
 def tiny_cfg(**kw) -> TrainConfig:
     """A real 130-step DrQ run on cartpole-swingup (100 random steps, 30 updates, one
     evaluation at the end), overridable field by field."""
-    base = dict(env=EnvConfig(task=TASK), agent=TINY_AGENT, method="drq", seed=3, frames=8 * 130,
-                seed_steps=100, eval_every_frames=8 * 130, eval_episodes=1,
-                checkpoint_every_frames=1000, progress=False, num_threads=1)
+    base = dict(
+        env=EnvConfig(task=TASK),
+        agent=TINY_AGENT,
+        method="drq",
+        seed=3,
+        frames=8 * 130,
+        seed_steps=100,
+        eval_every_frames=8 * 130,
+        eval_episodes=1,
+        checkpoint_every_frames=1000,
+        progress=False,
+        num_threads=1,
+    )
     base.update(kw)
     return TrainConfig(**base)
 

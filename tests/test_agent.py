@@ -41,7 +41,7 @@ def test_random_shift_equals_replicate_pad_and_crop():
     out = random_shift(x, 4, shifts=shifts)
     padded = F.pad(x.float(), (4, 4, 4, 4), mode="replicate")
     for n, (dy, dx) in enumerate(shifts.tolist()):
-        crop = padded[n, :, 4 + dy: 4 + dy + 7, 4 + dx: 4 + dx + 9]
+        crop = padded[n, :, 4 + dy : 4 + dy + 7, 4 + dx : 4 + dx + 9]
         assert torch.equal(out[n].float(), crop)
     assert out.dtype == torch.uint8
     # random offsets stay within the pad: every output row/col exists in the padded image.
@@ -214,8 +214,9 @@ def test_nan_loss_raises_and_applies_nothing():
 def test_bf16_fast_path_matches_fp32_losses():
     torch.manual_seed(5)
     exact = SACAgent(OBS, A, SMALL)
-    fast = SACAgent(OBS, A, AgentConfig(hidden_dim=32, batch_size=8, num_filters=8, precision="bf16",
-                                        channels_last=True))
+    fast = SACAgent(
+        OBS, A, AgentConfig(hidden_dim=32, batch_size=8, num_filters=8, precision="bf16", channels_last=True)
+    )
     fast.load_full_state_dict(exact.full_state_dict())
     b = make_batch()
     torch.manual_seed(8)

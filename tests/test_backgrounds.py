@@ -125,7 +125,7 @@ def test_framing_stretches_or_crops_a_wide_frame():
     canvas = builtin.generate_builtin(spec, SIZE, builtin.BUILTIN_NUM_FRAMES)
     crop = B.load_videos("builtin", "train", SIZE, framing="crop")[0].frames
     left = (canvas.shape[2] - SIZE) // 2
-    np.testing.assert_array_equal(crop[5], canvas[5][:, left:left + SIZE])
+    np.testing.assert_array_equal(crop[5], canvas[5][:, left : left + SIZE])
     stretch = B.load_videos("builtin", "train", SIZE, framing="stretch")[0].frames
     assert stretch.shape == crop.shape and np.any(stretch[5] != crop[5])
 

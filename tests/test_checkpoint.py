@@ -54,8 +54,10 @@ def test_each_checkpoint_writes_only_the_new_slots_and_restores_the_whole_buffer
     fill(buf, 20, start=30)  # 22 more slots
     store.save(payload(50), 50, buf)
     chunks = chunk_files(store)
-    assert [c.name for c in chunks] == ["chunk-000000000000-000000000033.safetensors",
-                                        "chunk-000000000033-000000000055.safetensors"]
+    assert [c.name for c in chunks] == [
+        "chunk-000000000000-000000000033.safetensors",
+        "chunk-000000000033-000000000055.safetensors",
+    ]
     back = new_buf()
     loaded = store.load(replay=back)
     assert loaded.path.name == "ckpt-000000050" and loaded.skipped == []
@@ -76,18 +78,30 @@ def test_the_ring_wraps_and_old_chunks_are_pruned(tmp_path):
     # Only the chunks the two kept checkpoints need remain (their last 50 slots each: [82, 132)
     # and [60, 110)), so disk use stays near two buffers however long the run.
     names = [c.name for c in chunk_files(store)]
-    assert names == ["chunk-000000000044-000000000066.safetensors",
-                     "chunk-000000000066-000000000088.safetensors",
-                     "chunk-000000000088-000000000110.safetensors",
-                     "chunk-000000000110-000000000132.safetensors"]
+    assert names == [
+        "chunk-000000000044-000000000066.safetensors",
+        "chunk-000000000066-000000000088.safetensors",
+        "chunk-000000000088-000000000110.safetensors",
+        "chunk-000000000110-000000000132.safetensors",
+    ]
     back = new_buf(capacity=50)
     store.load(replay=back)
     same_buffer(buf, back)
     assert back.frames[131 % 50, 0, 0, 0] == 131 % 251
 
 
-@pytest.mark.parametrize("damage", ["truncate_state", "flip_state", "delete_manifest", "truncate_chunk",
-                                    "flip_chunk", "delete_chunk", "wrong_shape_chunk"])
+@pytest.mark.parametrize(
+    "damage",
+    [
+        "truncate_state",
+        "flip_state",
+        "delete_manifest",
+        "truncate_chunk",
+        "flip_chunk",
+        "delete_chunk",
+        "wrong_shape_chunk",
+    ],
+)
 def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(tmp_path, damage):
     store = CheckpointStore(tmp_path / "ck")
     buf = new_buf()

@@ -228,7 +228,8 @@ def test_background_schedule_and_info():
         assert r.info["background"] == info0["background"]
         # The video plays on action_repeat frames per agent step (bouncing at the ends).
         assert r.info["video_frame"] == _frame_after(
-            info0["video_frame"], info0["video_direction"], 1, env, env._video_index)
+            info0["video_frame"], info0["video_direction"], 1, env, env._video_index
+        )
         assert r.info["video_frame"] != info0["video_frame"]
     assert names == [env.video_names[i % 2] for i in range(4)]  # alternate episode by episode
     unseen = make_env(_cfg(), "unseen", seed=2)
@@ -266,8 +267,9 @@ def test_render_stack_does_not_disturb_episode_and_matches_rollout():
         infos.append(ra.info)
         np.testing.assert_array_equal(ra.obs, rb.obs)
     oldest = infos[0]  # the video frame and direction of the oldest frame in the current stack
-    again = a.render_stack(states, video=a._video_index, start_frame=oldest["video_frame"],
-                           direction=oldest["video_direction"])
+    again = a.render_stack(
+        states, video=a._video_index, start_frame=oldest["video_frame"], direction=oldest["video_direction"]
+    )
     np.testing.assert_array_equal(again, obs[-1])  # re-rendering reproduces the observation
     other = a.render_stack(states, video=1 - a._video_index, start_frame=0)
     assert other.shape == a.obs_shape and np.any(other != again)
@@ -324,8 +326,14 @@ def test_unknown_task_lists_valid_tasks():
         make_env(_cfg("cartpole-flip"), "train", seed=0)
     msg = str(err.value)
     assert "cartpole-flip" in msg
-    for name in ("cartpole-swingup", "finger-spin", "walker-walk", "humanoid-run", "quadruped-walk",
-                 "driving"):
+    for name in (
+        "cartpole-swingup",
+        "finger-spin",
+        "walker-walk",
+        "humanoid-run",
+        "quadruped-walk",
+        "driving",
+    ):
         assert name in msg
     with pytest.raises(ValueError, match="split"):
         make_env(_cfg(), "test", seed=0)  # type: ignore[arg-type]

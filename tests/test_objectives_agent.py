@@ -36,8 +36,12 @@ def tiny_buffer(seed: int = 0) -> ReplayBuffer:
     for length in (9, 4, 12):
         buf.add_first(rng.integers(0, 256, OBS, dtype=np.uint8))
         for k in range(length):
-            buf.add(rng.uniform(-1, 1, A), float(rng.uniform()), rng.integers(0, 256, OBS, dtype=np.uint8),
-                    terminated=(k == length - 1))
+            buf.add(
+                rng.uniform(-1, 1, A),
+                float(rng.uniform()),
+                rng.integers(0, 256, OBS, dtype=np.uint8),
+                terminated=(k == length - 1),
+            )
     return buf
 
 
@@ -65,8 +69,10 @@ def test_one_update_with_each_method(case):
     keys = [k for k in metrics if k.startswith(f"aux/{method}/")]
     assert f"aux/{method}/loss" in keys and len(keys) > 1
     assert all(math.isfinite(v) for v in metrics.values())
-    assert all(not torch.equal(a, p) for a, p in zip(own, [p for p in agent.objective.parameters()
-                                                             if p.requires_grad], strict=True))
+    assert all(
+        not torch.equal(a, p)
+        for a, p in zip(own, [p for p in agent.objective.parameters() if p.requires_grad], strict=True)
+    )
     assert any(not torch.equal(a, p) for a, p in zip(enc, agent.encoder.parameters(), strict=True))
     metrics = agent.update(batch)  # second update (no actor step): still finite
     assert all(math.isfinite(v) for v in metrics.values())
@@ -124,8 +130,9 @@ def test_naive_path_gives_the_objective_the_same_loss_and_gradients(case):
     options = {**options, "action_mode": "mean"} if method == "sar" else options
     shared = _agent(method, options)
     torch.manual_seed(0)
-    naive = naive_mod.NaiveSACAgent(OBS, A, TINY, naive_mod.make_naive_objective(method, options, OBS, A,
-                                                                                 TINY.feature_dim))
+    naive = naive_mod.NaiveSACAgent(
+        OBS, A, TINY, naive_mod.make_naive_objective(method, options, OBS, A, TINY.feature_dim)
+    )
     assert isinstance(naive.objective.predictor, naive_mod.NaiveCFPredictor)
     assert type(shared.objective.predictor) is CFPredictor
     # Under one seed both start from the same parameters, in the same state_dict layout.
@@ -141,13 +148,25 @@ def test_naive_path_gives_the_objective_the_same_loss_and_gradients(case):
         rows: list[int] = []
         conv_maps = agent.encoder.conv_maps
         agent.encoder.conv_maps = lambda x, f=conv_maps, rows=rows: rows.append(x.shape[0]) or f(x)
-        ctx = UpdateContext(encoder=agent.encoder, target_encoder=agent.target_encoder, actor=agent.actor,
-                            critic=agent.critic, augment=agent.augment, features=agent.encoder(batch.obs),
-                            obs_aug=batch.obs, step=0, discount=0.99, policy_input=agent.policy_input)
+        ctx = UpdateContext(
+            encoder=agent.encoder,
+            target_encoder=agent.target_encoder,
+            actor=agent.actor,
+            critic=agent.critic,
+            augment=agent.augment,
+            features=agent.encoder(batch.obs),
+            obs_aug=batch.obs,
+            step=0,
+            discount=0.99,
+            policy_input=agent.policy_input,
+        )
         torch.manual_seed(3)
         loss, _ = agent.objective.loss(batch, ctx)
-        params = [p for p in [*agent.objective.parameters(), *agent.encoder.parameters(),
-                              *agent.actor.parameters()] if p.requires_grad]
+        params = [
+            p
+            for p in [*agent.objective.parameters(), *agent.encoder.parameters(), *agent.actor.parameters()]
+            if p.requires_grad
+        ]
         results.append((loss.detach(), torch.autograd.grad(loss, params, allow_unused=True)))
         passes.append(rows)
     (ls, gs), (ln, gn) = results

@@ -31,9 +31,13 @@ def test_cf_target_is_cos_sin_of_inner_product_for_a_hand_made_sequence():
     # T = 2 steps, |A| = 2: a^s = (a_t, a_{t+1}) = ((0.5, -1), (0.25, 0)), flattened step-major.
     a_seq = torch.tensor([[[0.5, -1.0], [0.25, 0.0]]])
     x = a_seq.flatten(1)
-    theta = torch.tensor([[1.0, 1.0, 0.0, 0.0],   # <theta, a> = 0.5 - 1 = -0.5
-                          [0.0, 0.0, 2.0, 0.0],   # = 2 * 0.25 = 0.5
-                          [1.0, 0.0, 0.0, 3.0]])  # = 0.5
+    theta = torch.tensor(
+        [
+            [1.0, 1.0, 0.0, 0.0],  # <theta, a> = 0.5 - 1 = -0.5
+            [0.0, 0.0, 2.0, 0.0],  # = 2 * 0.25 = 0.5
+            [1.0, 0.0, 0.0, 3.0],
+        ]
+    )  # = 0.5
     c, s = cf_target(theta, x)
     assert c.shape == s.shape == (1, 3)
     torch.testing.assert_close(c, torch.tensor([[math.cos(-0.5), math.cos(0.5), math.cos(0.5)]]))
@@ -143,8 +147,9 @@ def test_loss_on_the_best_heads_only():
 def test_two_copies_by_hand_joint_and_per_copy():
     # Two heads predicting constants, zero targets, 2 states x 1 frequency, 2 copies:
     # copy 0 heads (1, 3) -> per-head MSE (cos) 1, 9; copy 1 heads (2, 0) -> 4, 0.
-    pc = torch.cat([torch.ones(2, 1, 2) * torch.tensor([1.0, 3.0]),
-                    torch.ones(2, 1, 2) * torch.tensor([2.0, 0.0])])
+    pc = torch.cat(
+        [torch.ones(2, 1, 2) * torch.tensor([1.0, 3.0]), torch.ones(2, 1, 2) * torch.tensor([2.0, 0.0])]
+    )
     zeros = torch.zeros(2, 1)
     kw = {"cosine_loss": "none", "top_k": 1, "copies": 2}
     # joint: per head 1 + 4 = 5 and 9 + 0 = 9 -> keeps head 0: 5. per copy: min(1, 9) + min(4, 0) = 1.
@@ -165,8 +170,9 @@ def test_two_copies_infonce_mean_or_sum_of_the_copies():
     loss, parts = cf_loss(two_c, two_s, pc, ps, cosine_loss="infonce", copies=2, infonce_copies="mean")
     assert float(parts["infonce"]) == pytest.approx((good + bad) / 2, rel=1e-5)
     assert float(parts["infonce_acc"]) == pytest.approx(0.5)
-    _, parts = cf_loss(two_c, two_s, pc, ps, cosine_loss="infonce", copies=2, infonce_copies="sum",
-                       copy_heads="per_copy")
+    _, parts = cf_loss(
+        two_c, two_s, pc, ps, cosine_loss="infonce", copies=2, infonce_copies="sum", copy_heads="per_copy"
+    )
     assert float(parts["infonce"]) == pytest.approx(good + bad, rel=1e-5)
     assert float(parts["mse"]) == pytest.approx(0.0 + 2.0)  # copy 1: (0-1)^2 and (1-0)^2 per part
 

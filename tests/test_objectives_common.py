@@ -33,8 +33,13 @@ class World:
     critic_target: Critic
 
     def modules(self) -> dict[str, torch.nn.Module]:
-        return {"encoder": self.encoder, "target_encoder": self.target_encoder, "actor": self.actor,
-                "critic": self.critic, "critic_target": self.critic_target}
+        return {
+            "encoder": self.encoder,
+            "target_encoder": self.target_encoder,
+            "actor": self.actor,
+            "critic": self.critic,
+            "critic_target": self.critic_target,
+        }
 
 
 def make_world(seed: int = 0) -> World:
@@ -82,9 +87,15 @@ def shift(obs: torch.Tensor) -> torch.Tensor:
 def make_ctx(world: World, batch: Batch, augment=shift, step: int = 0) -> UpdateContext:
     obs_aug = augment(batch.obs)
     return UpdateContext(
-        encoder=world.encoder, target_encoder=world.target_encoder, actor=world.actor,
-        critic=world.critic, augment=augment, features=world.encoder(obs_aug), obs_aug=obs_aug,
-        step=step, discount=0.99,
+        encoder=world.encoder,
+        target_encoder=world.target_encoder,
+        actor=world.actor,
+        critic=world.critic,
+        augment=augment,
+        features=world.encoder(obs_aug),
+        obs_aug=obs_aug,
+        step=step,
+        discount=0.99,
     )
 
 

@@ -89,8 +89,11 @@ def test_gradients_reach_encoder_and_predictor_only():
 
 def test_code_options_heads_and_infonce():
     w = make_world()
-    obj = build("cresp", {**SMALL, "num_heads": 7, "top_k": 5, "cosine_loss": "infonce",
-                          "target_scale": math.pi / 2}, w)
+    obj = build(
+        "cresp",
+        {**SMALL, "num_heads": 7, "top_k": 5, "cosine_loss": "infonce", "target_scale": math.pi / 2},
+        w,
+    )
     batch = make_batch()
     loss, m = obj.loss(batch, make_ctx(w, batch))
     assert torch.isfinite(loss) and {"mse", "infonce", "infonce_acc"} <= set(m)

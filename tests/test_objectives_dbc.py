@@ -22,8 +22,9 @@ PERM = torch.tensor([1, 0])
 
 def test_w2_between_diagonal_gaussians():
     # (mu diff)^2 = (9, 0), (sigma diff)^2 = (0, 16): per dim sqrt(9), sqrt(16); total sqrt(25).
-    torch.testing.assert_close(gaussian_w2(MU[:1], SIG[:1], MU[1:], SIG[1:], elementwise=True),
-                               torch.tensor([[3.0, 4.0]]))
+    torch.testing.assert_close(
+        gaussian_w2(MU[:1], SIG[:1], MU[1:], SIG[1:], elementwise=True), torch.tensor([[3.0, 4.0]])
+    )
     torch.testing.assert_close(gaussian_w2(MU[:1], SIG[:1], MU[1:], SIG[1:]), torch.tensor([5.0]))
 
 

@@ -10,9 +10,14 @@ from sarl.replay import Batch
 
 
 def _transitions(b: int = 4) -> Batch:
-    return Batch(obs=torch.zeros(b, 9, 16, 16, dtype=torch.uint8), action=torch.zeros(b, 2),
-                 reward=torch.zeros(b), not_done=torch.ones(b),
-                 next_obs=torch.zeros(b, 9, 16, 16, dtype=torch.uint8), index=torch.arange(b))
+    return Batch(
+        obs=torch.zeros(b, 9, 16, 16, dtype=torch.uint8),
+        action=torch.zeros(b, 2),
+        reward=torch.zeros(b),
+        not_done=torch.ones(b),
+        next_obs=torch.zeros(b, 9, 16, 16, dtype=torch.uint8),
+        index=torch.arange(b),
+    )
 
 
 @pytest.mark.parametrize("method", ["sar", "cresp"])

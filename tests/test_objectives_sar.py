@@ -57,8 +57,10 @@ def test_options_are_defined_once_as_config_fields():
     assert isinstance(r, SARConfig) and SAROptions is SARConfig
     assert r.resolved() is r  # already concrete: resolving again is the identity
     assert all(getattr(r, n) is not None for n in fields if n not in ("lr", "projection_dim"))
-    assert SARConfig(head_rank="loss", aux_copies=3).resolved() == SARConfig(head_rank="loss", aux_copies=3,
-                                                                           variant="paper").resolved()
+    assert (
+        SARConfig(head_rank="loss", aux_copies=3).resolved()
+        == SARConfig(head_rank="loss", aux_copies=3, variant="paper").resolved()
+    )
 
 
 def test_explicit_options_override_the_variant():
@@ -72,17 +74,20 @@ def test_explicit_options_override_the_variant():
     assert SARConfig(theta_mode="projected", projection_dim=3).resolved().projection_dim == 3
 
 
-@pytest.mark.parametrize("bad, match", [
-    ({"variant": "authors"}, "variant"),
-    ({"theta_mode": "flat"}, "theta_mode"),
-    ({"projection_dim": 4}, "projection_dim"),
-    ({"num_heads": 2, "top_k": 3}, "top_k"),
-    ({"cosine_loss": "l2"}, "cosine_loss"),
-    ({"reward_discount": 1.5}, "reward_discount"),
-    ({"head_rank": "entropy"}, "head_rank"),
-    ({"aux_copies": 0}, "aux_copies"),
-    ({"action_mode": "greedy"}, "action_mode"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ({"variant": "authors"}, "variant"),
+        ({"theta_mode": "flat"}, "theta_mode"),
+        ({"projection_dim": 4}, "projection_dim"),
+        ({"num_heads": 2, "top_k": 3}, "top_k"),
+        ({"cosine_loss": "l2"}, "cosine_loss"),
+        ({"reward_discount": 1.5}, "reward_discount"),
+        ({"head_rank": "entropy"}, "head_rank"),
+        ({"aux_copies": 0}, "aux_copies"),
+        ({"action_mode": "greedy"}, "action_mode"),
+    ],
+)
 def test_bad_options_fail_at_construction(bad, match):
     with pytest.raises(ValueError, match=match):
         SARConfig(**bad)

@@ -37,15 +37,25 @@ def test_example_contract_sar_gradient_reaches_the_users_encoder_not_policy():
     torch.manual_seed(0)
     enc, policy = mod.MyEncoder(), mod.MyPolicy()
     enc(torch.zeros(1, *mod.OBS_SHAPE, dtype=torch.uint8))
-    sar = make_objective("sar", {"hidden_dim": 16, "num_theta": 8}, mod.OBS_SHAPE, mod.ACTION_DIM,
-                         mod.FEATURE_DIM)
+    sar = make_objective(
+        "sar", {"hidden_dim": 16, "num_theta": 8}, mod.OBS_SHAPE, mod.ACTION_DIM, mod.FEATURE_DIM
+    )
     sar.bind({"encoder": enc, "actor": policy})
     buf = ReplayBuffer(200, mod.OBS_SHAPE, mod.ACTION_DIM)
     mod.fill_buffer(buf, np.random.default_rng(0), episodes=2, length=8)
     batch = buf.sample_sequences(4, sar.seq_len)
     feats = enc(batch.obs)
-    ctx = UpdateContext(encoder=enc, target_encoder=enc, actor=policy, critic=policy, augment=lambda x: x,
-                        features=feats, obs_aug=batch.obs, step=0, discount=0.99)
+    ctx = UpdateContext(
+        encoder=enc,
+        target_encoder=enc,
+        actor=policy,
+        critic=policy,
+        augment=lambda x: x,
+        features=feats,
+        obs_aug=batch.obs,
+        step=0,
+        discount=0.99,
+    )
     loss, _ = sar.loss(batch, ctx)
     loss.backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())

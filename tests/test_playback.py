@@ -88,7 +88,9 @@ def test_each_preset_moves_action_repeat_frames_per_step_and_bounces(task, video
             assert codes == {CODES[episode % 2]}  # training alternates its two videos
             start = seen[0][1]
             frames = [f for _, f in seen[1:]]
-            fits = [d for d in (-1, 1) if frames == dcs_frames(start, d, steps * ar, NUM_FRAMES)[ar - 1::ar]]
+            fits = [
+                d for d in (-1, 1) if frames == dcs_frames(start, d, steps * ar, NUM_FRAMES)[ar - 1 :: ar]
+            ]
             assert fits, (task, start, frames)
             directions.update(fits)
             starts.add(start)
@@ -111,9 +113,15 @@ def test_hand_written_bounce_and_options(video_dir):
         for _ in range(3):
             seen = [f for _, f in play(env, 6)]
             # Hand-computed for 7 frames: ... 5, 6, 6, 5, 4, ... (the last frame twice at the turn).
-            expected = {0: [0, 2, 4, 6, 5, 3, 1], 1: [1, 3, 5, 6, 4, 2, 0], 2: [2, 4, 6, 5, 3, 1, 1],
-                        3: [3, 5, 6, 4, 2, 0, 2], 4: [4, 6, 5, 3, 1, 1, 3], 5: [5, 6, 4, 2, 0, 2, 4],
-                        6: [6, 5, 3, 1, 1, 3, 5]}
+            expected = {
+                0: [0, 2, 4, 6, 5, 3, 1],
+                1: [1, 3, 5, 6, 4, 2, 0],
+                2: [2, 4, 6, 5, 3, 1, 1],
+                3: [3, 5, 6, 4, 2, 0, 2],
+                4: [4, 6, 5, 3, 1, 1, 3],
+                5: [5, 6, 4, 2, 0, 2, 4],
+                6: [6, 5, 3, 1, 1, 3, 5],
+            }
             assert seen == expected[seen[0]]
     finally:
         env.close()

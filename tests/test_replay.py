@@ -45,11 +45,21 @@ class Recorder:
             self.g += 1
             new_ids = ids[1:] + [nxt_id]
             done = terminate and t == length - 1
-            self.buf.add(np.array([cur, -cur], dtype=np.float32), cur + 0.5,
-                         np.concatenate([frame(i) for i in new_ids]), done)
-            self.truth[cur] = {"obs": list(ids), "next": list(new_ids), "action": cur,
-                               "reward": cur + 0.5, "not_done": 0.0 if done else 1.0, "t": t,
-                               "len": length}
+            self.buf.add(
+                np.array([cur, -cur], dtype=np.float32),
+                cur + 0.5,
+                np.concatenate([frame(i) for i in new_ids]),
+                done,
+            )
+            self.truth[cur] = {
+                "obs": list(ids),
+                "next": list(new_ids),
+                "action": cur,
+                "reward": cur + 0.5,
+                "not_done": 0.0 if done else 1.0,
+                "t": t,
+                "len": length,
+            }
             ids = new_ids
 
 
@@ -69,8 +79,11 @@ def test_stacks_and_transitions_are_exact_across_episode_ends():
         assert b.reward[i].item() == tr["reward"]
         assert b.not_done[i].item() == tr["not_done"]
     # The first observation of an episode is its first frame repeated, as the environment gives.
-    firsts = {frame_ids(b.obs[i].numpy())[-1] for i in range(512)
-              if rec.truth[frame_ids(b.obs[i].numpy())[-1]]["t"] == 0}
+    firsts = {
+        frame_ids(b.obs[i].numpy())[-1]
+        for i in range(512)
+        if rec.truth[frame_ids(b.obs[i].numpy())[-1]]["t"] == 0
+    }
     for g in firsts:
         assert rec.truth[g]["obs"] == [g, g, g]
     # Every transition is sampled (uniformity is not exact, but 512 draws over 17 hit all).

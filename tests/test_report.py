@@ -161,9 +161,7 @@ def test_aggregates_use_rliable_on_the_common_seed_matrix(runs_dir: Path):
     # the report's numbers are rliable's on the same matrix, with the same seed
     for m in ("sar", "drq"):
         np.random.seed(4)  # noqa: NPY002 (rliable draws from the global RNG)
-        point, ci = rly.get_interval_estimates(
-            {m: agg[m].matrix.scores}, aggregates._aggregates, reps=300
-        )
+        point, ci = rly.get_interval_estimates({m: agg[m].matrix.scores}, aggregates._aggregates, reps=300)
         for i, k in enumerate(aggregates.METRICS):
             e = agg[m].metrics[k]
             assert (e.point, e.lo, e.hi) == (point[m][i], ci[m][0, i], ci[m][1, i])

@@ -14,18 +14,34 @@ from sarl.rundir import RunDir, config_diff, export_records, resume_conflicts
 def test_config_diff_names_nested_fields_and_method_options():
     a = {"seed": 1, "agent": {"lr": 0.0005, "batch_size": 256}, "method_options": {"num_theta": 128}}
     b = {"seed": 1, "agent": {"lr": 0.001, "batch_size": 256}, "method_options": {"num_theta": 256, "x": 1}}
-    assert config_diff(a, b) == ["agent.lr: 0.0005 -> 0.001", "method_options.num_theta: 128 -> 256",
-                                 "method_options.x: <unset> -> 1"]
+    assert config_diff(a, b) == [
+        "agent.lr: 0.0005 -> 0.001",
+        "method_options.num_theta: 128 -> 256",
+        "method_options.x: <unset> -> 1",
+    ]
 
 
 def test_resume_conflicts_ignore_exactly_the_resumable_fields():
     base = TrainConfig()
-    ok = apply_overrides(base, ["frames=1000", "eval_episodes=3", "num_threads=1", "label=x",
-                                "checkpoint_every_minutes=1.5", "progress=false", "device=cpu"])
+    ok = apply_overrides(
+        base,
+        [
+            "frames=1000",
+            "eval_episodes=3",
+            "num_threads=1",
+            "label=x",
+            "checkpoint_every_minutes=1.5",
+            "progress=false",
+            "device=cpu",
+        ],
+    )
     assert resume_conflicts(base, ok) == []
     bad = apply_overrides(base, ["seed=2", "agent.precision=bf16", "method_options.num_theta=64"])
-    assert resume_conflicts(base, bad) == ["agent.precision: 'fp32' -> 'bf16'",
-                                           "method_options.num_theta: <unset> -> 64", "seed: 1 -> 2"]
+    assert resume_conflicts(base, bad) == [
+        "agent.precision: 'fp32' -> 'bf16'",
+        "method_options.num_theta: <unset> -> 64",
+        "seed: 1 -> 2",
+    ]
 
 
 def test_status_round_trip_and_bad_state(tmp_path):
@@ -43,8 +59,10 @@ def test_status_round_trip_and_bad_state(tmp_path):
 def _fake_run(root, name="cartpole-swingup/drq/seed1"):
     rd = RunDir(root / name)
     rd.prepare(TrainConfig(method="drq"), resume=False)
-    rd.append_meta({"command": ["sarl", "train", "--run-dir", str(rd.path)], "host": "box7",
-                    "platform": "Linux"}, resumed=False)
+    rd.append_meta(
+        {"command": ["sarl", "train", "--run-dir", str(rd.path)], "host": "box7", "platform": "Linux"},
+        resumed=False,
+    )
     rd.write_summary({"run_dir": str(rd.path), "frames": 1000})
     rd.write_status("finished", 1000, 125, 1000)
     rd.eval_csv.write_text("frame,step,background,episode,return,length\n1000,125,train,0,5.0,125\n")
@@ -58,8 +76,13 @@ def test_records_export_drops_checkpoints_and_machine_paths_and_never_overwrites
     out = tmp_path / "results"
     assert cli_main(["records", str(runs), "--out", str(out)]) == 0
     dest = out / "cartpole-swingup" / "drq" / "seed1"
-    assert sorted(p.name for p in dest.iterdir()) == ["config.json", "eval.csv", "meta.json", "status.json",
-                                                      "summary.json"]
+    assert sorted(p.name for p in dest.iterdir()) == [
+        "config.json",
+        "eval.csv",
+        "meta.json",
+        "status.json",
+        "summary.json",
+    ]
     meta = json.loads((dest / "meta.json").read_text())
     assert meta["command"] == ["sarl", "train", "--run-dir", "cartpole-swingup/drq/seed1"]
     assert "host" not in meta and meta["platform"] == "Linux"

@@ -66,8 +66,16 @@ def fake_train(cfg, run_dir, resume: bool = False) -> dict:
     fails = run_dir.parent / f".fails-seed{cfg.seed}"
     for frame in range(start + EVAL_EVERY, total + 1, EVAL_EVERY):
         for bg in ("train", "unseen"):
-            log.write({"frame": frame, "step": frame // ar, "background": bg, "episode": 0,
-                       "return": 10 * cfg.seed + frame / 1000, "length": 1000 // ar})
+            log.write(
+                {
+                    "frame": frame,
+                    "step": frame // ar,
+                    "background": bg,
+                    "episode": 0,
+                    "return": 10 * cfg.seed + frame / 1000,
+                    "length": 1000 // ar,
+                }
+            )
         store.save({"counters": {"frame": frame}}, frame // ar)
         failed = int(fails.read_text()) if fails.exists() else 0
         if plan.exists() and failed < int(plan.read_text()):
@@ -116,8 +124,9 @@ def test_plan_runs_and_seed_parsing(tmp_path: Path):
     )[0]
     assert s.cfg.progress is True and s.cfg.num_threads == 1 and s.cfg.frames == 500_000
     # METHOD:key=value applies to that method only
-    s1, s2 = sweep.plan_runs(["sar", "drq"], ["cheetah-run"], [1], tmp_path,
-                             sets=["sar:method_options.num_theta=16"])
+    s1, s2 = sweep.plan_runs(
+        ["sar", "drq"], ["cheetah-run"], [1], tmp_path, sets=["sar:method_options.num_theta=16"]
+    )
     assert s1.cfg.method_options == {"num_theta": 16} and s2.cfg.method_options == {}
     with pytest.raises(ValueError, match="unknown field"):
         sweep.plan_runs(["sar"], ["cheetah-run"], [1], tmp_path, sets=["agent.nope=1"])
@@ -324,11 +333,42 @@ def test_a_preempted_sweep_checkpoints_its_runs_and_the_next_sweep_resumes_them(
     from conftest import load_replay
 
     runs = tmp_path / "runs"
-    cmd = [sys.executable, "-m", "sarl.cli", "sweep", "--methods", "drq", "--tasks", "cartpole-swingup",
-           "--seeds", "1", "2", "--frames", str(8 * 400), "--workers", "2", "--runs-dir", str(runs),
-           "--no-progress", "--set", "agent.hidden_dim=32", "--set", "agent.num_filters=8",
-           "--set", "agent.batch_size=16", "--set", "seed_steps=100", "--set", "eval_episodes=1",
-           "--set", "eval_every_frames=100000", "--set", "save_video=false", "--set", "num_threads=1"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sarl.cli",
+        "sweep",
+        "--methods",
+        "drq",
+        "--tasks",
+        "cartpole-swingup",
+        "--seeds",
+        "1",
+        "2",
+        "--frames",
+        str(8 * 400),
+        "--workers",
+        "2",
+        "--runs-dir",
+        str(runs),
+        "--no-progress",
+        "--set",
+        "agent.hidden_dim=32",
+        "--set",
+        "agent.num_filters=8",
+        "--set",
+        "agent.batch_size=16",
+        "--set",
+        "seed_steps=100",
+        "--set",
+        "eval_episodes=1",
+        "--set",
+        "eval_every_frames=100000",
+        "--set",
+        "save_video=false",
+        "--set",
+        "num_threads=1",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     dirs = [runs / "cartpole-swingup" / "drq" / f"seed{s}" for s in (1, 2)]

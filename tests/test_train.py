@@ -21,6 +21,7 @@ from sarl.train import load_agent, train
 
 pytestmark = [pytest.mark.slow, pytest.mark.rendering]
 
+
 def test_training_run_writes_a_complete_run_directory(tmp_path):
     run = tmp_path / "run"
     summary = train(tiny_cfg(), run)
@@ -69,8 +70,13 @@ def test_clean_runs_evaluate_once_and_checkpoint_by_wall_time(tmp_path, monkeypa
 
     monkeypatch.setattr(train_mod._Trainer, "checkpoint", spy)
     run = tmp_path / "clean"
-    cfg = tiny_cfg(env=EnvConfig(task=TASK, backgrounds="none"), eval_episodes=2, save_video=False,
-                   checkpoint_every_frames=10**9, checkpoint_every_minutes=0.0)
+    cfg = tiny_cfg(
+        env=EnvConfig(task=TASK, backgrounds="none"),
+        eval_episodes=2,
+        save_video=False,
+        checkpoint_every_frames=10**9,
+        checkpoint_every_minutes=0.0,
+    )
     train(cfg, run)
     ev = read_csv(run / "eval.csv")
     # backgrounds="none": both sets would be the same images, so one "clean" evaluation.
@@ -102,10 +108,33 @@ def _cli(args: list[str]) -> list[str]:
     return [sys.executable, "-m", "sarl.cli", *args]
 
 
-KILL_ARGS = ["--task", TASK, "--method", "drq", "--seed", "5", "--no-progress",
-             "--set", "agent.hidden_dim=32", "--set", "agent.num_filters=8", "--set", "agent.batch_size=16",
-             "--set", "seed_steps=100", "--set", "eval_every_frames=2000", "--set", "eval_episodes=1",
-             "--set", "checkpoint_every_frames=1000", "--set", "num_threads=1", "--set", "save_video=false"]
+KILL_ARGS = [
+    "--task",
+    TASK,
+    "--method",
+    "drq",
+    "--seed",
+    "5",
+    "--no-progress",
+    "--set",
+    "agent.hidden_dim=32",
+    "--set",
+    "agent.num_filters=8",
+    "--set",
+    "agent.batch_size=16",
+    "--set",
+    "seed_steps=100",
+    "--set",
+    "eval_every_frames=2000",
+    "--set",
+    "eval_episodes=1",
+    "--set",
+    "checkpoint_every_frames=1000",
+    "--set",
+    "num_threads=1",
+    "--set",
+    "save_video=false",
+]
 KILL_STEPS = 1000  # 8 episodes; a checkpoint at every episode end (1000 frames)
 
 
@@ -119,16 +148,24 @@ def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path)
     ref = tmp_path / "unkilled"
     frames = ["--frames", str(8 * KILL_STEPS)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    subprocess.run(_cli(["train", *KILL_ARGS, *frames, "--run-dir", str(ref)]), env=env, check=True,
-                   capture_output=True, timeout=600)
+    subprocess.run(
+        _cli(["train", *KILL_ARGS, *frames, "--run-dir", str(ref)]),
+        env=env,
+        check=True,
+        capture_output=True,
+        timeout=600,
+    )
     run = tmp_path / "killed"
     rng = random.Random(0)
     kills = during_write = 0
     while True:
         # Killed before its config.json existed, the run directory is still empty: start it again.
         new = not (run / "config.json").exists()
-        cmd = ["train", *KILL_ARGS, *frames, "--run-dir", str(run)] if new else \
-            ["train", "--resume", "--run-dir", str(run), "--no-progress"]
+        cmd = (
+            ["train", *KILL_ARGS, *frames, "--run-dir", str(run)]
+            if new
+            else ["train", "--resume", "--run-dir", str(run), "--no-progress"]
+        )
         before = _checkpoint_step(run)
         started = time.time()
         proc = subprocess.Popen(_cli(cmd), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -168,7 +205,8 @@ def _wait_to_kill(proc, run: Path, started: float, at_write: bool, delay: float)
     status = run / "status.json"
     before = _checkpoint_step(run)
     while not (status.exists() and status.stat().st_mtime >= started) or (
-            not at_write and _checkpoint_step(run) in (None, before)):
+        not at_write and _checkpoint_step(run) in (None, before)
+    ):
         if proc.poll() is not None:
             return False
         time.sleep(0.02)
@@ -192,8 +230,12 @@ def _checkpoint_step(run: Path) -> int | None:
 def test_sigterm_and_sigint_checkpoint_and_exit_interrupted(tmp_path, sig):
     run = tmp_path / "run"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(_cli(["train", *KILL_ARGS, "--frames", str(8 * 400), "--run-dir", str(run)]),
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        _cli(["train", *KILL_ARGS, "--frames", str(8 * 400), "--run-dir", str(run)]),
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     deadline = time.time() + 240
     while time.time() < deadline and not (run / "train.csv").exists():  # mid-run: past episode 0
         assert proc.poll() is None, proc.stderr.read().decode()
@@ -205,8 +247,13 @@ def test_sigterm_and_sigint_checkpoint_and_exit_interrupted(tmp_path, sig):
     assert status["state"] == "interrupted" and "--resume" in status["message"]
     step = latest_payload(run)["counters"]["step"]
     assert step == status["step"] and step >= 125  # a checkpoint where the run stood
-    rc = subprocess.run(_cli(["train", "--resume", "--run-dir", str(run), "--no-progress"]), env=env,
-                        capture_output=True, text=True, timeout=600)
+    rc = subprocess.run(
+        _cli(["train", "--resume", "--run-dir", str(run), "--no-progress"]),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert rc.returncode == 0, rc.stderr
     status = json.loads((run / "status.json").read_text())
     assert status["state"] == "finished" and status["step"] == 400
@@ -218,10 +265,32 @@ def test_sigterm_and_sigint_checkpoint_and_exit_interrupted(tmp_path, sig):
 def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_checkpoint(tmp_path, capsys):
     run = tmp_path / "run"
     # lr=1e30: one Adam step blows the weights up, the next loss overflows to inf/NaN.
-    args = ["train", "--task", TASK, "--method", "drq", "--run-dir", str(run), "--frames", "2000",
-            "--no-progress", "--set", "agent.hidden_dim=32", "--set", "agent.num_filters=8",
-            "--set", "agent.batch_size=16", "--set", "agent.lr=1e30", "--set", "seed_steps=125",
-            "--set", "checkpoint_every_frames=1000", "--set", "num_threads=1"]
+    args = [
+        "train",
+        "--task",
+        TASK,
+        "--method",
+        "drq",
+        "--run-dir",
+        str(run),
+        "--frames",
+        "2000",
+        "--no-progress",
+        "--set",
+        "agent.hidden_dim=32",
+        "--set",
+        "agent.num_filters=8",
+        "--set",
+        "agent.batch_size=16",
+        "--set",
+        "agent.lr=1e30",
+        "--set",
+        "seed_steps=125",
+        "--set",
+        "checkpoint_every_frames=1000",
+        "--set",
+        "num_threads=1",
+    ]
     assert cli_main(args) == 2
     err = capsys.readouterr().err
     assert "non-finite loss" in err
@@ -247,15 +316,15 @@ def test_bad_input_gives_clear_errors(tmp_path, capsys):
     assert cli_main(["train", "--set", "agent.batchsize=3", "--run-dir", str(tmp_path / "c")]) == 2
     assert "batchsize" in capsys.readouterr().err
     # Types and ranges are checked before anything is written.
-    for bad, said in (("agent.batch_size=abc", "agent.batch_size='abc' must be an integer"),
-                      ("agent.batch_size=-5", "agent.batch_size=-5 is out of range: valid values lie in "
-                                              "[1, inf]"),
-                      ("agent.discount=1.5", "agent.discount=1.5 is out of range"),
-                      ("agent.precision=fp16", "agent.precision='fp16' is not valid; valid: "
-                                               "['fp32', 'bf16']"),
-                      ("save_video=1", "save_video=1 must be a boolean"),
-                      ("method_options.num_theta=0", "method_options.num_theta=0 is out of range"),
-                      ("method_options.variant=ref", "method_options.variant='ref' is not valid")):
+    for bad, said in (
+        ("agent.batch_size=abc", "agent.batch_size='abc' must be an integer"),
+        ("agent.batch_size=-5", "agent.batch_size=-5 is out of range: valid values lie in [1, inf]"),
+        ("agent.discount=1.5", "agent.discount=1.5 is out of range"),
+        ("agent.precision=fp16", "agent.precision='fp16' is not valid; valid: ['fp32', 'bf16']"),
+        ("save_video=1", "save_video=1 must be a boolean"),
+        ("method_options.num_theta=0", "method_options.num_theta=0 is out of range"),
+        ("method_options.variant=ref", "method_options.variant='ref' is not valid"),
+    ):
         assert cli_main(["train", "--set", bad, "--run-dir", str(tmp_path / "d")]) == 2
         assert said in capsys.readouterr().err, bad
         assert not (tmp_path / "d").exists()
@@ -264,16 +333,32 @@ def test_bad_input_gives_clear_errors(tmp_path, capsys):
 def test_resume_flags_that_change_the_experiment_are_refused(tmp_path, capsys):
     run = tmp_path / "run"
     train(tiny_cfg(frames=8 * 101, eval_every_frames=10**9), run)
-    for flags, said in ((["--method", "sar"], "the run trains 'drq'"),
-                        (["--seed", "9"], "seed: 3 -> 9"),
-                        (["--fast"], "agent.precision: 'fp32' -> 'bf16'"),
-                        (["--backgrounds", "none"], "env.backgrounds: 'builtin' -> 'none'"),
-                        (["--set", "agent.lr=0.001"], "agent.lr: 0.0005 -> 0.001")):
+    for flags, said in (
+        (["--method", "sar"], "the run trains 'drq'"),
+        (["--seed", "9"], "seed: 3 -> 9"),
+        (["--fast"], "agent.precision: 'fp32' -> 'bf16'"),
+        (["--backgrounds", "none"], "env.backgrounds: 'builtin' -> 'none'"),
+        (["--set", "agent.lr=0.001"], "agent.lr: 0.0005 -> 0.001"),
+    ):
         assert cli_main(["train", "--resume", "--run-dir", str(run), *flags]) == 2
         assert said in capsys.readouterr().err, flags
     # Resumable fields may change (here: more frames, another eval cadence).
-    assert cli_main(["train", "--resume", "--run-dir", str(run), "--frames", str(8 * 105), "--no-progress",
-                     "--set", "eval_episodes=1"]) == 0
+    assert (
+        cli_main(
+            [
+                "train",
+                "--resume",
+                "--run-dir",
+                str(run),
+                "--frames",
+                str(8 * 105),
+                "--no-progress",
+                "--set",
+                "eval_episodes=1",
+            ]
+        )
+        == 0
+    )
 
 
 def test_eval_command_on_a_corrupt_checkpoint(tmp_path, capsys):
@@ -305,8 +390,17 @@ def test_driving_run_logs_the_table4_metrics_and_report_reads_them(tmp_path):
     cfg = default_config("driving", "drq", seed=2)
     import dataclasses
 
-    cfg = dataclasses.replace(cfg, agent=TINY_AGENT, frames=4 * 30, seed_steps=20, eval_every_frames=10**9,
-                              eval_episodes=1, progress=False, num_threads=1, save_video=False)
+    cfg = dataclasses.replace(
+        cfg,
+        agent=TINY_AGENT,
+        frames=4 * 30,
+        seed_steps=20,
+        eval_every_frames=10**9,
+        eval_episodes=1,
+        progress=False,
+        num_threads=1,
+        save_video=False,
+    )
     assert cfg.env.resolved_action_repeat == 4 and default_config("driving").agent.batch_size == 128
     run = tmp_path / "runs" / "driving" / "drq" / "seed2"
     train(cfg, run)

@@ -25,8 +25,8 @@ def wandb_records(path: Path) -> list:
         if left < 7:  # block trailer: padding
             pos += left
             continue
-        _crc, length, kind = struct.unpack("<IHB", data[pos:pos + 7])
-        chunk = data[pos + 7:pos + 7 + length]
+        _crc, length, kind = struct.unpack("<IHB", data[pos : pos + 7])
+        chunk = data[pos + 7 : pos + 7 + length]
         pos += 7 + length
         if kind == 0 and length == 0:
             continue
@@ -60,8 +60,11 @@ def test_wandb_offline_run_logs_metrics_config_and_videos(tmp_path, monkeypatch)
         if r.WhichOneof("record_type") == "config":
             config.update({i.key: json.loads(i.value_json) for i in r.config.update})
     assert config["seed"] == 3 and config["agent"]["batch_size"] == 16 and config["method"] == "drq"
-    history = [{("/".join(i.nested_key) or i.key): i.value_json for i in r.history.item}
-               for r in records if r.WhichOneof("record_type") == "history"]
+    history = [
+        {("/".join(i.nested_key) or i.key): i.value_json for i in r.history.item}
+        for r in records
+        if r.WhichOneof("record_type") == "history"
+    ]
     assert "history" in kinds and history
     train_rows = [h for h in history if "train/critic_loss" in h]
     import csv

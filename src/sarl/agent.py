@@ -78,8 +78,14 @@ class SACAgent(nn.Module):
         device: where the networks live.
     """
 
-    def __init__(self, obs_shape: tuple[int, int, int], action_dim: int, cfg: AgentConfig,
-                 objective: Objective | None = None, device: torch.device | str = "cpu"):
+    def __init__(
+        self,
+        obs_shape: tuple[int, int, int],
+        action_dim: int,
+        cfg: AgentConfig,
+        objective: Objective | None = None,
+        device: torch.device | str = "cpu",
+    ):
         super().__init__()
         self.cfg = cfg
         self.obs_shape = tuple(obs_shape)
@@ -89,8 +95,9 @@ class SACAgent(nn.Module):
             raise ValueError(f"unknown actor_head {cfg.actor_head!r}; valid: ['shared', 'own']")
         self.encoder = Encoder(self.obs_shape, cfg.feature_dim, cfg.num_filters)
         own = self.encoder.repr_dim if cfg.actor_head == "own" else None
-        self.actor = Actor(cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.log_std_min, cfg.log_std_max,
-                           repr_dim=own)
+        self.actor = Actor(
+            cfg.feature_dim, action_dim, cfg.hidden_dim, cfg.log_std_min, cfg.log_std_max, repr_dim=own
+        )
         self.critic = Critic(cfg.feature_dim, action_dim, cfg.hidden_dim)
         self.target_encoder = copy.deepcopy(self.encoder)
         self.critic_target = copy.deepcopy(self.critic)
@@ -105,10 +112,15 @@ class SACAgent(nn.Module):
                 enc.to(memory_format=torch.channels_last)
                 enc.channels_last = True
         if objective is not None:
-            objective.bind({
-                "encoder": self.encoder, "target_encoder": self.target_encoder, "actor": self.actor,
-                "critic": self.critic, "critic_target": self.critic_target,
-            })
+            objective.bind(
+                {
+                    "encoder": self.encoder,
+                    "target_encoder": self.target_encoder,
+                    "actor": self.actor,
+                    "critic": self.critic,
+                    "critic_target": self.critic_target,
+                }
+            )
         self.critic_opt = adam([*self.encoder.parameters(), *self.critic.parameters()], lr=cfg.lr)
         self.actor_opt = adam(self.actor.parameters(), lr=cfg.lr)
         self.alpha_opt = adam([self.log_alpha], lr=cfg.alpha_lr, betas=(cfg.alpha_beta1, 0.999))
@@ -201,7 +213,7 @@ class SACAgent(nn.Module):
         with self._autocast():
             q1, q2 = self.critic(h_all, batch.action.repeat(cfg.aug_m, 1))
         q1, q2 = q1.float().view(cfg.aug_m, -1), q2.float().view(cfg.aug_m, -1)
-        critic_loss = (F.mse_loss(q1, target_q.expand_as(q1)) + F.mse_loss(q2, target_q.expand_as(q2)))
+        critic_loss = F.mse_loss(q1, target_q.expand_as(q1)) + F.mse_loss(q2, target_q.expand_as(q2))
         total = critic_loss
         metrics["train/critic_loss"] = critic_loss
         metrics["train/q"] = q1.mean()
@@ -209,9 +221,16 @@ class SACAgent(nn.Module):
         aux_loss = None
         if self.objective is not None:
             ctx = UpdateContext(
-                encoder=self.encoder, target_encoder=self.target_encoder, actor=self.actor,
-                critic=self.critic, augment=self.augment, features=features, obs_aug=obs_aug[0],
-                step=self.num_updates, discount=cfg.discount, policy_input=self.policy_input,
+                encoder=self.encoder,
+                target_encoder=self.target_encoder,
+                actor=self.actor,
+                critic=self.critic,
+                augment=self.augment,
+                features=features,
+                obs_aug=obs_aug[0],
+                step=self.num_updates,
+                discount=cfg.discount,
+                policy_input=self.policy_input,
                 features_all=h_all,
             )
             with self._autocast():
@@ -261,8 +280,9 @@ class SACAgent(nn.Module):
         tv = tv.view(k, -1).mean(0)
         return reward + self.cfg.discount * not_done * tv
 
-    def _critic_features(self, obs_aug: list[torch.Tensor]
-                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    def _critic_features(
+        self, obs_aug: list[torch.Tensor]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """The update's online-encoder pass: ONE pass over the M augmented batches ``obs_aug``
         (each ``(B, C, H, W)`` uint8) feeds the critic, the objective and (detached) the actor.
         (The benchmarks' naive baseline, ``NaiveSACAgent`` in benchmarks/naive.py, overrides this
@@ -281,8 +301,9 @@ class SACAgent(nn.Module):
             actor_in = maps[:b].detach() if self.actor.reads_maps else None
         return h_all, h_all[:b], actor_in
 
-    def _actor_features(self, obs0: torch.Tensor, features: torch.Tensor, actor_in: torch.Tensor | None
-                        ) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def _actor_features(
+        self, obs0: torch.Tensor, features: torch.Tensor, actor_in: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """What the actor step reads, after the critic step: ``(h, actor_in)`` for
         :meth:`_update_actor`. The features of the critic's own pass, detached (DrQ-v2's order;
         ``obs0``, the first augmented batch they came from, is not encoded again)."""
@@ -299,8 +320,10 @@ class SACAgent(nn.Module):
         q = torch.min(q1, q2).float()
         actor_loss = (self.alpha.detach() * logp - q).mean()
         alpha_loss = (self.alpha * (-logp - self.target_entropy).detach()).mean()
-        _check_finite({"train/actor_loss": actor_loss, "train/alpha_loss": alpha_loss},
-                      ("train/actor_loss", "train/alpha_loss"))
+        _check_finite(
+            {"train/actor_loss": actor_loss, "train/alpha_loss": alpha_loss},
+            ("train/actor_loss", "train/alpha_loss"),
+        )
         # Gradient w.r.t. the actor's parameters ONLY: encoder and critic get nothing from this loss.
         actor_params = [p for p in self.actor.parameters() if p.requires_grad]
         grads = torch.autograd.grad(actor_loss, actor_params)
@@ -311,8 +334,12 @@ class SACAgent(nn.Module):
         self.alpha_opt.zero_grad(set_to_none=True)
         alpha_loss.backward()
         self.alpha_opt.step()
-        return {"train/actor_loss": actor_loss.detach(), "train/alpha_loss": alpha_loss.detach(),
-                "train/alpha": self.alpha.detach(), "train/entropy": -logp.mean().detach()}
+        return {
+            "train/actor_loss": actor_loss.detach(),
+            "train/alpha_loss": alpha_loss.detach(),
+            "train/alpha": self.alpha.detach(),
+            "train/entropy": -logp.mean().detach(),
+        }
 
     # ------------------------------------------------------------------ state
     def optimizers(self) -> Iterator[tuple[str, torch.optim.Optimizer]]:
@@ -337,8 +364,10 @@ class SACAgent(nn.Module):
         opts = dict(self.optimizers())
         missing = set(opts) ^ set(state["optimizers"])
         if missing:
-            raise ValueError(f"checkpoint optimizers {sorted(state['optimizers'])} do not match "
-                             f"this agent's {sorted(opts)} (different method?)")
+            raise ValueError(
+                f"checkpoint optimizers {sorted(state['optimizers'])} do not match "
+                f"this agent's {sorted(opts)} (different method?)"
+            )
         for name, opt in opts.items():
             opt.load_state_dict(state["optimizers"][name])
         self.num_updates = int(state["num_updates"])

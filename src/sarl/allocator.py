@@ -37,9 +37,11 @@ def tune_allocator() -> bool:
     except (OSError, AttributeError):  # not glibc (musl, macOS)
         return False
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
-    ok = (mallopt(_M_MMAP_MAX, 0) == 1
-          and mallopt(_M_TRIM_THRESHOLD, 2**31 - 1) == 1
-          and mallopt(_M_TOP_PAD, 1 << 30) == 1)
+    ok = (
+        mallopt(_M_MMAP_MAX, 0) == 1
+        and mallopt(_M_TRIM_THRESHOLD, 2**31 - 1) == 1
+        and mallopt(_M_TOP_PAD, 1 << 30) == 1
+    )
     _applied = ok
     return ok
 

@@ -11,8 +11,12 @@ from __future__ import annotations
 import torch
 
 
-def random_shift(x: torch.Tensor, pad: int = 4, generator: torch.Generator | None = None,
-                 shifts: torch.Tensor | None = None) -> torch.Tensor:
+def random_shift(
+    x: torch.Tensor,
+    pad: int = 4,
+    generator: torch.Generator | None = None,
+    shifts: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Randomly shift each image of ``x`` by up to ``pad`` pixels, replicating the border.
 
     Args:

@@ -189,8 +189,11 @@ class CheckpointStore:
             start = max(0, end - replay.capacity)
             prev = self._newest_manifest()
             have = [c for c in (prev or {}).get("chunks", []) if c["end"] > start]
-            if not all((self.replay_dir / c["name"]).is_file()
-                       and (self.replay_dir / c["name"]).stat().st_size == c["bytes"] for c in have):
+            if not all(
+                (self.replay_dir / c["name"]).is_file()
+                and (self.replay_dir / c["name"]).stat().st_size == c["bytes"]
+                for c in have
+            ):
                 have = []  # an inherited chunk is gone or cut short: write the whole buffer again
             done = max((c["end"] for c in have), default=start)
             if done < end:
@@ -199,17 +202,27 @@ class CheckpointStore:
                 path = self.replay_dir / name
                 with atomic_path(path) as tmp_chunk:
                     save_file(replay.export_slots(done, end), str(tmp_chunk))
-                have.append({"name": name, "start": done, "end": end, "bytes": path.stat().st_size,
-                             "sha256": _sha256(path)})
+                have.append(
+                    {
+                        "name": name,
+                        "start": done,
+                        "end": end,
+                        "bytes": path.stat().st_size,
+                        "sha256": _sha256(path),
+                    }
+                )
             chunks = have
         tmp = self.root / f"ckpt-{step:09d}.tmp"
         try:
             tmp.mkdir()
             save_checkpoint(tmp / STATE_NAME, {**payload, "replay_state": replay_state})
-            manifest = {"format_version": FORMAT_VERSION, "step": step,
-                        "state": {"bytes": (tmp / STATE_NAME).stat().st_size,
-                                  "sha256": _sha256(tmp / STATE_NAME)},
-                        "replay": replay_state is not None, "chunks": chunks}
+            manifest = {
+                "format_version": FORMAT_VERSION,
+                "step": step,
+                "state": {"bytes": (tmp / STATE_NAME).stat().st_size, "sha256": _sha256(tmp / STATE_NAME)},
+                "replay": replay_state is not None,
+                "chunks": chunks,
+            }
             write_json(tmp / MANIFEST_NAME, manifest)
             _fsync_dir(tmp)
             os.replace(tmp, final)
@@ -237,7 +250,7 @@ class CheckpointStore:
 
     def _prune(self) -> None:
         kept = self.checkpoints()[: self.keep]
-        for old in self.checkpoints()[self.keep:]:
+        for old in self.checkpoints()[self.keep :]:
             shutil.rmtree(old, ignore_errors=True)
         needed: set[str] = set()
         for c in kept:
@@ -272,9 +285,13 @@ class CheckpointStore:
                 raise ValueError(f"{path} does not match its checksum (damaged)")
         return manifest
 
-    def load(self, map_location: str | torch.device = "cpu", replay: Any | None = None,
-             check: Callable[[dict[str, Any]], None] | None = None,
-             warn: Callable[[str], None] | None = None) -> Loaded:
+    def load(
+        self,
+        map_location: str | torch.device = "cpu",
+        replay: Any | None = None,
+        check: Callable[[dict[str, Any]], None] | None = None,
+        warn: Callable[[str], None] | None = None,
+    ) -> Loaded:
         """The newest checkpoint that verifies and loads, falling back to older ones.
 
         Args:

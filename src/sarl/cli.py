@@ -27,9 +27,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         prog="sarl", description="Distraction-robust RL from pixels: SAR and its baselines."
     )
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS,
-                        help="show everything, including the known third-party noise sarl filters "
-                             "(sarl.quiet.KNOWN_NOISE)")
+    common.add_argument(
+        "--verbose",
+        action="store_true",
+        default=argparse.SUPPRESS,
+        help="show everything, including the known third-party noise sarl filters (sarl.quiet.KNOWN_NOISE)",
+    )
     parser.add_argument("--verbose", action="store_true", help="(also accepted after the command)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_) in COMMANDS.items():

@@ -226,8 +226,14 @@ def default_config(task: str, method: str = "sar", seed: int = 1) -> TrainConfig
     CARLA settings (Table 3: action repeat 4, batch 128, 100 seed steps, 400,000 frames) for
     ``driving``. ``sarl train`` and ``sarl sweep`` both start from this."""
     if task == "driving":
-        return TrainConfig(env=EnvConfig(task=task, action_repeat=4), agent=AgentConfig(batch_size=128),
-                           method=method, seed=seed, seed_steps=100, frames=400_000)
+        return TrainConfig(
+            env=EnvConfig(task=task, action_repeat=4),
+            agent=AgentConfig(batch_size=128),
+            method=method,
+            seed=seed,
+            seed_steps=100,
+            frames=400_000,
+        )
     return TrainConfig(env=EnvConfig(task=task), method=method, seed=seed)
 
 
@@ -267,8 +273,10 @@ def _drop_removed(agent: dict[str, Any]) -> dict[str, Any]:
         if name in agent:
             value = agent.pop(name)
             if value != kept:
-                raise ValueError(f"agent.{name}={value!r} is no longer supported ({why}); only "
-                                 f"{kept!r} is accepted, from config files written before its removal")
+                raise ValueError(
+                    f"agent.{name}={value!r} is no longer supported ({why}); only "
+                    f"{kept!r} is accepted, from config files written before its removal"
+                )
     return agent
 
 
@@ -276,9 +284,7 @@ def _build(cls: type, values: dict[str, Any], where: str) -> Any:
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(values) - names)
     if unknown:
-        raise ValueError(
-            f"unknown {where} config field(s) {unknown}; valid fields: {sorted(names)}"
-        )
+        raise ValueError(f"unknown {where} config field(s) {unknown}; valid fields: {sorted(names)}")
     return cls(**values)
 
 
@@ -305,9 +311,7 @@ def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
                 raise ValueError(f"override {item!r}: {p!r} is not a config section")
             node = node[p]
         if parts[0] != "method_options" and parts[-1] not in node:
-            raise ValueError(
-                f"override {item!r}: unknown field {parts[-1]!r}; valid: {sorted(node)}"
-            )
+            raise ValueError(f"override {item!r}: unknown field {parts[-1]!r}; valid: {sorted(node)}")
         node[parts[-1]] = value
     return train_config_from_dict(d)
 
@@ -390,8 +394,13 @@ def check_value(where: str, value: Any, hint: Any) -> Any:
                 return check_value(where, value, a)
             except ValueError as e:
                 errors.append(str(e))
-        raise ValueError(errors[0] if len(errors) == 1 else f"{where}={value!r}: " + "; or ".join(
-            e.split(": ", 1)[-1] for e in errors) + (" (or null)" if type(None) in args else ""))
+        raise ValueError(
+            errors[0]
+            if len(errors) == 1
+            else f"{where}={value!r}: "
+            + "; or ".join(e.split(": ", 1)[-1] for e in errors)
+            + (" (or null)" if type(None) in args else "")
+        )
     if origin is typing.Literal:
         choices = typing.get_args(hint)
         if value not in choices or isinstance(value, bool) != any(isinstance(c, bool) for c in choices):
@@ -428,7 +437,8 @@ def check_range(where: str, value: Any, bounds: tuple[float | None, float | None
         return
     lo, hi, lo_open, hi_open = bounds
     bad = (lo is not None and (value <= lo if lo_open else value < lo)) or (
-        hi is not None and (value >= hi if hi_open else value > hi))
+        hi is not None and (value >= hi if hi_open else value > hi)
+    )
     if bad:
         left = "(" if lo_open else "["
         right = ")" if hi_open else "]"
@@ -458,10 +468,14 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     up, where the methods live (:func:`sarl.objectives.base.validate_config`)."""
     env = check_fields(EnvConfig, dataclasses.asdict(cfg.env), "env")
     agent = check_fields(AgentConfig, dataclasses.asdict(cfg.agent), "agent")
-    top = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(TrainConfig)
-           if f.name not in ("env", "agent")}
+    top = {
+        f.name: getattr(cfg, f.name)
+        for f in dataclasses.fields(TrainConfig)
+        if f.name not in ("env", "agent")
+    }
     top = check_fields(TrainConfig, top, "")
     if agent["log_std_min"] >= agent["log_std_max"]:
-        raise ValueError(f"agent.log_std_min={agent['log_std_min']} must be below "
-                         f"agent.log_std_max={agent['log_std_max']}")
+        raise ValueError(
+            f"agent.log_std_min={agent['log_std_min']} must be below agent.log_std_max={agent['log_std_max']}"
+        )
     return TrainConfig(env=EnvConfig(**env), agent=AgentConfig(**agent), **top)

@@ -142,25 +142,37 @@ class WandbLog:
         run_id = id_file.read_text().strip() if id_file.exists() else secrets.token_hex(4)
         write_atomic(id_file, run_id + "\n")
         self.mode = os.environ.get("WANDB_MODE") or ("online" if _wandb_reachable() else "offline")
-        self.run = wandb.init(project=project, name=name, id=run_id, resume="allow", dir=str(run_dir),
-                              config=config, mode=self.mode, settings=wandb.Settings(silent=True))
+        self.run = wandb.init(
+            project=project,
+            name=name,
+            id=run_id,
+            resume="allow",
+            dir=str(run_dir),
+            config=config,
+            mode=self.mode,
+            settings=wandb.Settings(silent=True),
+        )
 
     def write(self, row: dict[str, Any], frame: int) -> None:
         """Log the numeric values of a train.csv row at step ``frame``."""
         self.run.log({k: v for k, v in row.items() if _numeric(v)}, step=frame)
 
-    def write_eval(self, background: str, rows: list[dict[str, Any]], frame: int,
-                   video: str | os.PathLike | None = None) -> None:
+    def write_eval(
+        self, background: str, rows: list[dict[str, Any]], frame: int, video: str | os.PathLike | None = None
+    ) -> None:
         """Log one evaluation on ``background``: mean/std return, the episodes (eval.csv rows) and
         the video."""
         import numpy as np
 
         returns = [float(r["return"]) for r in rows]
-        data: dict[str, Any] = {f"eval/{background}/return": float(np.mean(returns)),
-                                f"eval/{background}/return_std": float(np.std(returns))}
+        data: dict[str, Any] = {
+            f"eval/{background}/return": float(np.mean(returns)),
+            f"eval/{background}/return_std": float(np.std(returns)),
+        }
         cols = sorted({k for r in rows for k in r})
         data[f"eval/{background}/episodes"] = self._wandb.Table(
-            columns=cols, data=[[r.get(c) for c in cols] for r in rows])
+            columns=cols, data=[[r.get(c) for c in cols] for r in rows]
+        )
         if video is not None and Path(video).exists():
             data[f"eval/{background}/video"] = self._wandb.Video(str(video), format="mp4")
         self.run.log(data, step=frame)

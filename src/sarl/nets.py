@@ -52,10 +52,14 @@ class Encoder(nn.Module):
         # The ReLU modules define the architecture (and the state_dict keys); the forward pass
         # applies them through _conv_relu, in place or fused with the conv.
         self.convs = nn.Sequential(
-            nn.Conv2d(c, num_filters, 3, stride=2), nn.ReLU(inplace=True),
-            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(inplace=True),
-            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(inplace=True),
-            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(inplace=True),
+            nn.Conv2d(c, num_filters, 3, stride=2),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1),
+            nn.ReLU(inplace=True),
         )
         oh, ow = conv_output_hw((h, w))
         self.repr_dim = num_filters * oh * ow
@@ -77,9 +81,15 @@ class Encoder(nn.Module):
             x = x.contiguous(memory_format=torch.channels_last)
         # No gradient needed (target encoder, acting, action recomputation): on CPU the fast path
         # runs conv and ReLU as one oneDNN op (same numbers, one pass over the output less).
-        fused = (self.channels_last and dev == "cpu" and torch.backends.mkldnn.is_available()
-                 and not (torch.is_grad_enabled()
-                          and (obs.requires_grad or any(p.requires_grad for p in self.convs.parameters()))))
+        fused = (
+            self.channels_last
+            and dev == "cpu"
+            and torch.backends.mkldnn.is_available()
+            and not (
+                torch.is_grad_enabled()
+                and (obs.requires_grad or any(p.requires_grad for p in self.convs.parameters()))
+            )
+        )
         for i, conv in enumerate(self.convs[0::2]):
             weight = conv.weight * (1.0 / 255.0) if i == 0 else conv.weight
             x = _conv_relu(x, weight, conv.bias, conv.stride, fused)
@@ -127,14 +137,16 @@ class Projection(nn.Module):
         return project(maps, self.fc, self.ln)
 
 
-def _conv_relu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
-               stride: tuple[int, int], fused: bool) -> torch.Tensor:
+def _conv_relu(
+    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: tuple[int, int], fused: bool
+) -> torch.Tensor:
     """``relu(conv2d(x, weight, bias, stride))`` (no padding); ``fused``: as one oneDNN op
     (CPU, no autograd; autocast does not reach it, so weight and bias are cast to ``x``'s dtype)."""
     if fused:
         b = bias.to(x.dtype) if bias is not None else None
         return torch.ops.mkldnn._convolution_pointwise(
-            x, weight.to(x.dtype), b, [0, 0], list(stride), [1, 1], 1, "relu", [], "")
+            x, weight.to(x.dtype), b, [0, 0], list(stride), [1, 1], 1, "relu", [], ""
+        )
     # In place: conv backward needs the conv's input, not its output.
     return F.relu(F.conv2d(x, weight, bias, stride), inplace=True)
 
@@ -162,8 +174,15 @@ class Actor(nn.Module):
     SAR authors' code give the actor its own Linear + LayerNorm on the shared convolutions).
     """
 
-    def __init__(self, feature_dim: int, action_dim: int, hidden_dim: int = 1024,
-                 log_std_min: float = -5.0, log_std_max: float = 2.0, repr_dim: int | None = None):
+    def __init__(
+        self,
+        feature_dim: int,
+        action_dim: int,
+        hidden_dim: int = 1024,
+        log_std_min: float = -5.0,
+        log_std_max: float = 2.0,
+        repr_dim: int | None = None,
+    ):
         super().__init__()
         self.action_dim = action_dim
         self.log_std_min = log_std_min
@@ -185,8 +204,9 @@ class Actor(nn.Module):
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (log_std + 1)
         return mu, log_std
 
-    def sample(self, h: torch.Tensor, deterministic: bool = False
-               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def sample(
+        self, h: torch.Tensor, deterministic: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Returns ``(action, log_prob, mean_action)``: ``(N, A)``, ``(N, 1)``, ``(N, A)``.
 
         ``action = tanh(mu + std * eps)``; ``log_prob`` includes the tanh change of variables.

@@ -7,8 +7,9 @@ from collections.abc import Iterable
 import torch
 
 
-def adam(params: Iterable[torch.nn.Parameter], lr: float,
-         betas: tuple[float, float] = (0.9, 0.999)) -> torch.optim.Adam:
+def adam(
+    params: Iterable[torch.nn.Parameter], lr: float, betas: tuple[float, float] = (0.9, 0.999)
+) -> torch.optim.Adam:
     """``torch.optim.Adam(params, lr, betas)``, with ``fused=True`` when every parameter is a
     floating-point tensor on CPU or CUDA (one kernel over all tensors instead of a chain of
     element-wise ops per step: ~6x faster on this project's CPU for the learner's ~5M critic

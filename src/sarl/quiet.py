@@ -18,8 +18,11 @@ from collections.abc import Iterator
 #: ``settotalmass`` compiler attribute, which MuJoCo 3.3+ deprecates; dm_control passes MuJoCo's
 #: warning to absl logging once per model compile, i.e. for every cheetah env built.
 KNOWN_NOISE: tuple[tuple[str, str, str], ...] = (
-    ("absl", "compiler attribute 'settotalmass' is deprecated",
-     "dm_control's cheetah model; harmless, printed for every env built"),
+    (
+        "absl",
+        "compiler attribute 'settotalmass' is deprecated",
+        "dm_control's cheetah model; harmless, printed for every env built",
+    ),
 )
 
 ENV_VAR = "SARL_VERBOSE"

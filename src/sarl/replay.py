@@ -146,9 +146,7 @@ class ReplayBuffer:
 
     def _newest_frame(self, obs: np.ndarray) -> np.ndarray:
         if obs.shape != self.obs_shape or obs.dtype != np.uint8:
-            raise ValueError(
-                f"observation must be uint8 {self.obs_shape}, got {obs.dtype} {obs.shape}"
-            )
+            raise ValueError(f"observation must be uint8 {self.obs_shape}, got {obs.dtype} {obs.shape}")
         return obs[-self.frame_shape[0] :]
 
     def add_first(self, obs: np.ndarray) -> None:
@@ -236,8 +234,9 @@ class ReplayBuffer:
         k = self._sample_starts(batch_size, 1)
         return self._batch(k, None)
 
-    def sample_sequences(self, batch_size: int, seq_len: int, partial: bool = False,
-                         window_obs: Collection[str] = WINDOW_OBS) -> Batch:
+    def sample_sequences(
+        self, batch_size: int, seq_len: int, partial: bool = False, window_obs: Collection[str] = WINDOW_OBS
+    ) -> Batch:
         """``batch_size`` windows of ``seq_len`` transitions that never cross an episode end.
 
         With ``partial=False`` (default) every window lies wholly inside one episode and
@@ -273,8 +272,7 @@ class ReplayBuffer:
             slots = (k[:, None] + np.minimum(steps, last)) % cap
         return self._batch(k, slots, mask, window_obs)
 
-    def sample_for(self, batch_size: int, seq_len: int,
-                   window_obs: Collection[str] = WINDOW_OBS) -> Batch:
+    def sample_for(self, batch_size: int, seq_len: int, window_obs: Collection[str] = WINDOW_OBS) -> Batch:
         """What a learner with an objective needing ``seq_len``-step windows samples:
         :meth:`sample` when ``seq_len == 1``, else :meth:`sample_sequences` (full windows, with
         the ``window_obs`` stacks)."""
@@ -282,8 +280,13 @@ class ReplayBuffer:
             return self.sample_sequences(batch_size, seq_len, window_obs=window_obs)
         return self.sample(batch_size)
 
-    def _batch(self, k: np.ndarray, slots: np.ndarray | None, mask: np.ndarray | None = None,
-               window_obs: Collection[str] = WINDOW_OBS) -> Batch:
+    def _batch(
+        self,
+        k: np.ndarray,
+        slots: np.ndarray | None,
+        mask: np.ndarray | None = None,
+        window_obs: Collection[str] = WINDOW_OBS,
+    ) -> Batch:
         nxt = (k + 1) % self.capacity
         b = Batch(
             obs=torch.from_numpy(self.stacked(k)),
@@ -319,8 +322,10 @@ class ReplayBuffer:
         """The arrays of the slots written ``start <= g < end`` (at most ``capacity`` of them), in
         write order: what an incremental checkpoint stores. ``has_next`` comes as uint8."""
         if not 0 <= start <= end <= self._total_slots or end - start > self.capacity:
-            raise ValueError(f"slots [{start}, {end}) are not among the last {self.capacity} of the "
-                             f"{self._total_slots} written")
+            raise ValueError(
+                f"slots [{start}, {end}) are not among the last {self.capacity} of the "
+                f"{self._total_slots} written"
+            )
         idx = np.arange(start, end) % self.capacity
         d = {name: getattr(self, name)[idx] for name in self._ARRAYS}
         d["has_next"] = d["has_next"].astype(np.uint8)
@@ -332,16 +337,23 @@ class ReplayBuffer:
         n = end - start
         if n < 0 or n > self.capacity:
             raise ValueError(f"{where}: slot range [{start}, {end}) is not 0..{self.capacity} slots")
-        want = {"frames": ((n, *self.frame_shape), np.uint8), "actions": ((n, self.action_dim), np.float32),
-                "rewards": ((n,), np.float32), "not_done": ((n,), np.float32), "episode": ((n,), np.int64),
-                "t": ((n,), np.int64), "has_next": ((n,), np.uint8)}
+        want = {
+            "frames": ((n, *self.frame_shape), np.uint8),
+            "actions": ((n, self.action_dim), np.float32),
+            "rewards": ((n,), np.float32),
+            "not_done": ((n,), np.float32),
+            "episode": ((n,), np.int64),
+            "t": ((n,), np.int64),
+            "has_next": ((n,), np.uint8),
+        }
         for name, (shape, dtype) in want.items():
             arr = arrays.get(name)
             if arr is None:
                 raise ValueError(f"{where} lacks the array {name!r}")
             if arr.shape != shape or arr.dtype != dtype:
                 raise ValueError(
-                    f"{where}: {name} is {arr.dtype} {arr.shape}, expected {np.dtype(dtype)} {shape}")
+                    f"{where}: {name} is {arr.dtype} {arr.shape}, expected {np.dtype(dtype)} {shape}"
+                )
         idx = np.arange(start, end) % self.capacity
         for name in self._ARRAYS:
             arr = arrays[name]
@@ -349,19 +361,28 @@ class ReplayBuffer:
 
     def counters_state(self) -> dict[str, Any]:
         """Counters, shapes and the sampling RNG (JSON-ready): the rest of the buffer's state."""
-        return {"cursor": self._cursor, "last": self._last, "episode_id": self._episode_id,
-                "slots_written": self._total_slots, "transitions": self.num_transitions_added,
-                "capacity": self.capacity, "frame_stack": self.frame_stack,
-                "frame_shape": list(self.frame_shape), "action_dim": self.action_dim,
-                "rng": _rng_to_str(self.rng)}
+        return {
+            "cursor": self._cursor,
+            "last": self._last,
+            "episode_id": self._episode_id,
+            "slots_written": self._total_slots,
+            "transitions": self.num_transitions_added,
+            "capacity": self.capacity,
+            "frame_stack": self.frame_stack,
+            "frame_shape": list(self.frame_shape),
+            "action_dim": self.action_dim,
+            "rng": _rng_to_str(self.rng),
+        }
 
     def load_counters_state(self, d: dict[str, Any]) -> None:
         """Inverse of :meth:`counters_state`; the shapes must match this buffer's."""
         mine = (self.capacity, self.frame_stack, list(self.frame_shape), self.action_dim)
         theirs = (d["capacity"], d["frame_stack"], list(d["frame_shape"]), d["action_dim"])
         if mine != theirs:
-            raise ValueError(f"replay state has capacity, frame_stack, frame shape, action dim {theirs}; "
-                             f"this buffer has {mine}")
+            raise ValueError(
+                f"replay state has capacity, frame_stack, frame shape, action dim {theirs}; "
+                f"this buffer has {mine}"
+            )
         self._cursor, self._last, self._episode_id = int(d["cursor"]), int(d["last"]), int(d["episode_id"])
         self._total_slots, self.num_transitions_added = int(d["slots_written"]), int(d["transitions"])
         self.rng = _rng_from_str(d["rng"])
@@ -373,8 +394,15 @@ class ReplayBuffer:
         n = self.num_slots
         d = {name: getattr(self, name)[:n] for name in self._ARRAYS}
         d["counters"] = np.array(
-            [self._cursor, self._last, self._episode_id, self._total_slots,
-             self.num_transitions_added, self.capacity, self.frame_stack],
+            [
+                self._cursor,
+                self._last,
+                self._episode_id,
+                self._total_slots,
+                self.num_transitions_added,
+                self.capacity,
+                self.frame_stack,
+            ],
             dtype=np.int64,
         )
         return d
@@ -422,8 +450,9 @@ class ReplayBuffer:
             getattr(self, name)[:n] = arr.astype(bool) if name == "has_next" else arr
         self.episode[n:] = -1  # slots past the saved ones hold nothing
         self.has_next[n:] = False
-        (self._cursor, self._last, self._episode_id, self._total_slots,
-         self.num_transitions_added) = (int(x) for x in counters[:5])
+        (self._cursor, self._last, self._episode_id, self._total_slots, self.num_transitions_added) = (
+            int(x) for x in counters[:5]
+        )
         if "rng" in meta:
             self.rng = _rng_from_str(meta["rng"])
 

@@ -33,8 +33,18 @@ from typing import Any
 from sarl.config import TrainConfig, to_dict, train_config_from_dict
 from sarl.files import atomic_path, write_atomic, write_json
 
-__all__ = ["RunDir", "Status", "atomic_path", "config_diff", "export_records", "find_runs", "read_json",
-           "resume_conflicts", "write_atomic", "write_json"]
+__all__ = [
+    "RunDir",
+    "Status",
+    "atomic_path",
+    "config_diff",
+    "export_records",
+    "find_runs",
+    "read_json",
+    "resume_conflicts",
+    "write_atomic",
+    "write_json",
+]
 
 CONFIG = "config.json"
 META = "meta.json"
@@ -195,19 +205,31 @@ class RunDir:
             return None
         if not isinstance(d, dict):
             return None
-        return Status(state=str(d.get("state", "unknown")), frame=int(d.get("frame", -1)),
-                      step=int(d.get("step", -1)), total_frames=int(d.get("total_frames", -1)),
-                      message=str(d.get("message", "")), time=str(d.get("time", "")))
+        return Status(
+            state=str(d.get("state", "unknown")),
+            frame=int(d.get("frame", -1)),
+            step=int(d.get("step", -1)),
+            total_frames=int(d.get("total_frames", -1)),
+            message=str(d.get("message", "")),
+            time=str(d.get("time", "")),
+        )
 
     def write_status(self, state: str, frame: int, step: int, total_frames: int, message: str = "") -> None:
         import datetime as _dt
 
         if state not in STATES:
             raise ValueError(f"unknown run state {state!r}; valid: {list(STATES)}")
-        write_json(self.path / STATUS, {
-            "state": state, "frame": frame, "step": step, "total_frames": total_frames, "message": message,
-            "time": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        })
+        write_json(
+            self.path / STATUS,
+            {
+                "state": state,
+                "frame": frame,
+                "step": step,
+                "total_frames": total_frames,
+                "message": message,
+                "time": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            },
+        )
 
     # -- meta, summary
     def append_meta(self, meta: dict[str, Any], resumed: bool) -> None:
@@ -258,12 +280,14 @@ class RunDir:
                 raise ValueError(
                     f"cannot resume {self.path} with a different experiment: {'; '.join(diff)} "
                     f"(stored -> asked). A resume may change only {', '.join(RESUMABLE_FIELDS)}; "
-                    "start a new run directory for a different experiment")
+                    "start a new run directory for a different experiment"
+                )
             return
         if not self.is_empty():
             raise FileExistsError(
                 f"run directory {self.path} already exists and is not empty; pass --resume to continue it "
-                f"or choose another --run-dir (sarl never overwrites a run)")
+                f"or choose another --run-dir (sarl never overwrites a run)"
+            )
         # config.json first: from here on the directory is a run that --resume can continue.
         self.path.mkdir(parents=True, exist_ok=True)
         for p in self.path.iterdir():  # temp files of an earlier attempt killed at this point
@@ -342,5 +366,17 @@ def find_runs(root: str | os.PathLike) -> list[Path]:
 
 def names() -> Iterable[str]:
     """Every file and folder name of a run directory (for docs and tests)."""
-    return (CONFIG, META, STATUS, SUMMARY, TRAIN_CSV, EVAL_CSV, CHECKPOINTS, VIDEOS, EVALS, INVARIANCE,
-            TENSORBOARD, WANDB)
+    return (
+        CONFIG,
+        META,
+        STATUS,
+        SUMMARY,
+        TRAIN_CSV,
+        EVAL_CSV,
+        CHECKPOINTS,
+        VIDEOS,
+        EVALS,
+        INVARIANCE,
+        TENSORBOARD,
+        WANDB,
+    )

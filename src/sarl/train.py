@@ -56,8 +56,10 @@ class RunInterrupted(Exception):
 
     def __init__(self, run_dir: Path, signum: int, frame: int):
         self.run_dir, self.signum, self.frame = run_dir, signum, frame
-        super().__init__(f"{signal.Signals(signum).name} at frame {frame}: checkpoint written, "
-                         f"continue with: sarl train --resume --run-dir {run_dir}")
+        super().__init__(
+            f"{signal.Signals(signum).name} at frame {frame}: checkpoint written, "
+            f"continue with: sarl train --resume --run-dir {run_dir}"
+        )
 
     def __reduce__(self) -> tuple:  # picklable across processes (sweep workers)
         return type(self), (self.run_dir, self.signum, self.frame)
@@ -66,10 +68,18 @@ class RunInterrupted(Exception):
 def _git_revision() -> dict[str, Any]:
     here = Path(__file__).resolve().parent
     try:
-        rev = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10).stdout.strip() != ""
+        rev = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
+        ).stdout.strip()
+        dirty = (
+            subprocess.run(
+                ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                capture_output=True,
+                text=True,
+                timeout=10,
+            ).stdout.strip()
+            != ""
+        )
     except (OSError, subprocess.SubprocessError):
         rev, dirty = "", False
     return {"revision": rev or "unknown", "dirty": dirty}
@@ -103,8 +113,9 @@ def _meta(device: torch.device) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------- evaluation
-def evaluate(agent: SACAgent, env: Any, episodes: int, video_path: Path | None = None,
-             progress: Any = None) -> list[dict[str, Any]]:
+def evaluate(
+    agent: SACAgent, env: Any, episodes: int, video_path: Path | None = None, progress: Any = None
+) -> list[dict[str, Any]]:
     """Run ``episodes`` deterministic episodes; returns one dict per episode.
 
     Each dict has ``return``, ``length``, ``video`` (the background video or driving scenery the
@@ -188,20 +199,24 @@ def eval_envs(cfg: TrainConfig) -> dict[str, Any]:
 
     if cfg.env.backgrounds == "none":
         return {"clean": make_env(cfg.env, "train", seed=cfg.seed + 10_000)}
-    return {"train": make_env(cfg.env, "train", seed=cfg.seed + 10_000),
-            "unseen": make_env(cfg.env, "unseen", seed=cfg.seed + 20_000)}
+    return {
+        "train": make_env(cfg.env, "train", seed=cfg.seed + 10_000),
+        "unseen": make_env(cfg.env, "unseen", seed=cfg.seed + 20_000),
+    }
 
 
 # ---------------------------------------------------------------------------------- building
-def build_agent(cfg: TrainConfig, obs_shape: tuple[int, int, int], action_dim: int,
-                device: torch.device) -> SACAgent:
+def build_agent(
+    cfg: TrainConfig, obs_shape: tuple[int, int, int], action_dim: int, device: torch.device
+) -> SACAgent:
     """The agent for ``cfg`` with the method's objective and its agent overrides applied.
 
     A method's overrides (e.g. SAR ``reference``: two updates per step) apply unless the user set
     that field away from the default explicitly.
     """
-    objective = make_objective(cfg.method, dict(cfg.method_options), obs_shape, action_dim,
-                               cfg.agent.feature_dim)
+    objective = make_objective(
+        cfg.method, dict(cfg.method_options), obs_shape, action_dim, cfg.agent.feature_dim
+    )
     return SACAgent(obs_shape, action_dim, with_agent_overrides(cfg.agent, objective), objective, device)
 
 
@@ -270,8 +285,9 @@ class _Trainer:
         self.action_repeat = self.env.action_repeat
         obs_shape, action_dim = tuple(self.env.obs_shape), int(self.env.action_dim)
         self.agent = build_agent(cfg, obs_shape, action_dim, self.device)
-        self.replay = ReplayBuffer(cfg.replay_capacity, obs_shape, action_dim, cfg.env.frame_stack,
-                                   seed=cfg.seed)
+        self.replay = ReplayBuffer(
+            cfg.replay_capacity, obs_shape, action_dim, cfg.env.frame_stack, seed=cfg.seed
+        )
         self.action_rng = np.random.default_rng(cfg.seed + 1)
         self.total_steps = cfg.frames // self.action_repeat
         self.step = 0
@@ -313,8 +329,12 @@ class _Trainer:
         streams = {k: e.rng_state() for k, e in self._envs().items() if hasattr(e, "rng_state")}
         return {
             "agent": self.agent.full_state_dict(),
-            "counters": {"step": self.step, "episode": self.episode, "next_eval": self.next_eval,
-                         "next_ckpt": self.next_ckpt},
+            "counters": {
+                "step": self.step,
+                "episode": self.episode,
+                "next_eval": self.next_eval,
+                "next_ckpt": self.next_ckpt,
+            },
             "rng": rng_state(),
             "action_rng": _json(self.action_rng.bit_generator.state),
             "env_streams": _json(streams),
@@ -338,11 +358,14 @@ class _Trainer:
             print(f"sarl: {msg}; using the previous checkpoint", file=sys.stderr)
 
         try:
-            loaded = self.store.load(map_location=self.device, replay=self.replay, check=self._check_payload,
-                                     warn=warn)
+            loaded = self.store.load(
+                map_location=self.device, replay=self.replay, check=self._check_payload, warn=warn
+            )
         except CheckpointError as e:
-            raise CheckpointError(f"{e}. The run cannot continue from its checkpoints; restore "
-                                  f"{self.rd.checkpoints} from a backup or start a new run directory") from e
+            raise CheckpointError(
+                f"{e}. The run cannot continue from its checkpoints; restore "
+                f"{self.rd.checkpoints} from a backup or start a new run directory"
+            ) from e
         state = loaded.payload
         self.agent.load_full_state_dict(state["agent"])
         c = state["counters"]
@@ -357,12 +380,18 @@ class _Trainer:
         self.last_eval = dict(state.get("last_eval", {}))
         self.train_log.truncate_after(self.step)
         self.eval_log.truncate_after(self.step)
-        self.restored_from = loaded.path.name + (f" (skipped damaged: {'; '.join(loaded.skipped)})"
-                                                 if loaded.skipped else "")
+        self.restored_from = loaded.path.name + (
+            f" (skipped damaged: {'; '.join(loaded.skipped)})" if loaded.skipped else ""
+        )
 
     def _status(self, state: str, message: str = "") -> None:
-        self.rd.write_status(state, frame=self.step * self.action_repeat, step=self.step,
-                             total_frames=self.total_steps * self.action_repeat, message=message)
+        self.rd.write_status(
+            state,
+            frame=self.step * self.action_repeat,
+            step=self.step,
+            total_frames=self.total_steps * self.action_repeat,
+            message=message,
+        )
 
     def _checkpoint_due_by_time(self) -> bool:
         minutes = self.cfg.checkpoint_every_minutes
@@ -409,10 +438,16 @@ class _Trainer:
 
     def _log_episode(self, ep: _Episode, metrics: MetricMeans, t_start: float) -> None:
         frame = self.step * self.action_repeat
-        row = {"frame": frame, "step": self.step, "episode": self.episode,
-               "episode_return": ep.ret, "episode_length": ep.length,
-               "fps": ep.length * self.action_repeat / max(time.time() - ep.start, 1e-9),
-               "wall_time": time.time() - t_start, **metrics.pop()}
+        row = {
+            "frame": frame,
+            "step": self.step,
+            "episode": self.episode,
+            "episode_return": ep.ret,
+            "episode_length": ep.length,
+            "fps": ep.length * self.action_repeat / max(time.time() - ep.start, 1e-9),
+            "wall_time": time.time() - t_start,
+            **metrics.pop(),
+        }
         self.train_log.write(row)
         if self.tb is not None:
             self.tb.write(row, frame)
@@ -463,8 +498,13 @@ class _Trainer:
         if cfg.progress:
             from tqdm.auto import tqdm
 
-            bar = tqdm(total=self.total_steps * ar, initial=self.step * ar, unit="frame",
-                       dynamic_ncols=True, desc=f"{cfg.method} {cfg.env.task} s{cfg.seed}")
+            bar = tqdm(
+                total=self.total_steps * ar,
+                initial=self.step * ar,
+                unit="frame",
+                dynamic_ncols=True,
+                desc=f"{cfg.method} {cfg.env.task} s{cfg.seed}",
+            )
         self._status("running")
         t_start, step_start = time.time(), self.step
         try:
@@ -483,9 +523,13 @@ class _Trainer:
         elapsed = time.time() - t_start
         self._status("finished")
         summary = {
-            "run_dir": str(self.run_dir), "frames": self.step * ar, "steps": self.step,
-            "episodes": self.episode, "updates": self.agent.num_updates,
-            "fps": (self.step - step_start) * ar / max(elapsed, 1e-9), "eval": dict(self.last_eval),
+            "run_dir": str(self.run_dir),
+            "frames": self.step * ar,
+            "steps": self.step,
+            "episodes": self.episode,
+            "updates": self.agent.num_updates,
+            "fps": (self.step - step_start) * ar / max(elapsed, 1e-9),
+            "eval": dict(self.last_eval),
         }
         self.rd.write_summary(summary)
         return summary

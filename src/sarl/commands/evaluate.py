@@ -40,9 +40,16 @@ def run(args: argparse.Namespace) -> int:
     finally:
         env.close()
     returns = [r["return"] for r in rows]
-    result = {"run_dir": str(args.run_dir), "backgrounds": args.backgrounds, "episodes": rows,
-              "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)),
-              "updates": agent.num_updates, "seed": seed, "video": str(video) if video else None}
+    result = {
+        "run_dir": str(args.run_dir),
+        "backgrounds": args.backgrounds,
+        "episodes": rows,
+        "mean_return": float(np.mean(returns)),
+        "std_return": float(np.std(returns)),
+        "updates": agent.num_updates,
+        "seed": seed,
+        "video": str(video) if video else None,
+    }
     write_json(out_dir / f"{args.backgrounds}_{stamp}.json", result)
     print(json.dumps({k: v for k, v in result.items() if k != "episodes"}))
     return 0

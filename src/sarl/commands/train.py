@@ -11,26 +11,41 @@ from sarl.config import EnvConfig, TrainConfig, apply_overrides, default_config
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``sarl train``."""
-    p.add_argument("--task", default=None, help=f"dm_control task (domain-task) or 'driving' "
-                                                f"(default {EnvConfig.task})")
-    p.add_argument("--method", default=None,
-                   help=f"sar | drq | curl | cresp | dbc (default {TrainConfig.method})")
+    p.add_argument(
+        "--task", default=None, help=f"dm_control task (domain-task) or 'driving' (default {EnvConfig.task})"
+    )
+    p.add_argument(
+        "--method", default=None, help=f"sar | drq | curl | cresp | dbc (default {TrainConfig.method})"
+    )
     p.add_argument("--variant", default=None, help="SAR variant: paper (default) or reference")
     p.add_argument("--seed", type=int, default=None, help=f"default {TrainConfig.seed}")
     p.add_argument("--frames", type=int, default=None, help="environment frames (default 500000)")
     p.add_argument("--backgrounds", default=None, help="builtin | davis | folder | none")
     p.add_argument("--video-dir", default=None, help="DAVIS root or video folder")
     p.add_argument("--device", default=None, help="auto | cpu | cuda | cuda:N")
-    p.add_argument("--fast", action="store_true",
-                   help="CPU/GPU fast path: bf16 autocast + channels_last (fp32 is the exact default)")
-    p.add_argument("--run-dir", type=Path, default=None,
-                   help="run directory (default runs/<task>/<method>/seed<seed>)")
-    p.add_argument("--resume", action="store_true",
-                   help="continue the run in --run-dir from its checkpoint (other flags must agree with "
-                        "its config, except those docs/run_directory.md lists as resumable)")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
-                   help="override any config field, e.g. agent.batch_size=128, eval_episodes=5, "
-                        "method_options.num_theta=128 (repeatable)")
+    p.add_argument(
+        "--fast",
+        action="store_true",
+        help="CPU/GPU fast path: bf16 autocast + channels_last (fp32 is the exact default)",
+    )
+    p.add_argument(
+        "--run-dir", type=Path, default=None, help="run directory (default runs/<task>/<method>/seed<seed>)"
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --run-dir from its checkpoint (other flags must agree with "
+        "its config, except those docs/run_directory.md lists as resumable)",
+    )
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override any config field, e.g. agent.batch_size=128, eval_episodes=5, "
+        "method_options.num_theta=128 (repeatable)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -50,7 +65,7 @@ def _flag_sets(args: argparse.Namespace) -> list[str]:
     if args.device is not None:
         sets.append(f"device={json.dumps(args.device)}")
     if args.fast:
-        sets += ["agent.precision=\"bf16\"", "agent.channels_last=true"]
+        sets += ['agent.precision="bf16"', "agent.channels_last=true"]
     if args.no_progress:
         sets.append("progress=false")
     return sets
@@ -67,14 +82,19 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
 
         cfg = RunDir(args.run_dir).read_config()
         if args.task is not None and args.task != cfg.env.task:
-            raise ValueError(f"cannot resume {args.run_dir} with --task {args.task}: the run trains "
-                             f"{cfg.env.task!r}")
+            raise ValueError(
+                f"cannot resume {args.run_dir} with --task {args.task}: the run trains {cfg.env.task!r}"
+            )
         if args.method is not None and args.method != cfg.method:
-            raise ValueError(f"cannot resume {args.run_dir} with --method {args.method}: the run trains "
-                             f"{cfg.method!r}")
+            raise ValueError(
+                f"cannot resume {args.run_dir} with --method {args.method}: the run trains {cfg.method!r}"
+            )
         return apply_overrides(cfg, _flag_sets(args) + list(args.sets))
-    cfg = default_config(args.task or EnvConfig.task, args.method or TrainConfig.method,
-                         TrainConfig.seed if args.seed is None else args.seed)
+    cfg = default_config(
+        args.task or EnvConfig.task,
+        args.method or TrainConfig.method,
+        TrainConfig.seed if args.seed is None else args.seed,
+    )
     return apply_overrides(cfg, _flag_sets(args) + list(args.sets))
 
 

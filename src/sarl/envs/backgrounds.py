@@ -51,8 +51,16 @@ FOLDER_MAX_FRAMES = 300
 VIDEO_EXTENSIONS: tuple[str, ...] = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 IMAGE_EXTENSIONS: tuple[str, ...] = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
 
-def load_videos(source: str, split: Split, image_size: int, *, video_dir: str | None = None,
-                num_train_videos: int = 2, framing: str = "stretch") -> list[Video]:
+
+def load_videos(
+    source: str,
+    split: Split,
+    image_size: int,
+    *,
+    video_dir: str | None = None,
+    num_train_videos: int = 2,
+    framing: str = "stretch",
+) -> list[Video]:
     """The background videos of ``split`` from ``source`` (frames load lazily).
 
     Args:
@@ -156,7 +164,8 @@ def davis_root(video_dir: str | None) -> Path:
     path = Path(root).expanduser()
     if not path.is_dir():
         raise FileNotFoundError(
-            f"DAVIS root {path} does not exist (expected <root>/JPEGImages/480p/<video>/*.jpg)")
+            f"DAVIS root {path} does not exist (expected <root>/JPEGImages/480p/<video>/*.jpg)"
+        )
     jpeg = path / "JPEGImages" / "480p"
     if not jpeg.is_dir():
         raise FileNotFoundError(
@@ -204,8 +213,9 @@ def davis_video_names(video_dir: str | None, split: Split, num_train_videos: int
     return names
 
 
-def davis_videos(video_dir: str | None, split: Split, image_size: int,
-                 num_train_videos: int = 2, framing: str = "stretch") -> list[Video]:
+def davis_videos(
+    video_dir: str | None, split: Split, image_size: int, num_train_videos: int = 2, framing: str = "stretch"
+) -> list[Video]:
     """The DAVIS 2017 videos of ``split`` (see :func:`davis_video_names`), every frame in order."""
     names = davis_video_names(video_dir, split, num_train_videos)
     jpeg = davis_root(video_dir) / "JPEGImages" / "480p"
@@ -213,8 +223,9 @@ def davis_videos(video_dir: str | None, split: Split, image_size: int,
     for name in names:
         folder = jpeg / name
         key = ("davis", str(folder.resolve()), image_size, framing)
-        videos.append(Video(name, (f"davis:{name}",), key,
-                            partial(_read_frame_folder, folder, image_size, framing)))
+        videos.append(
+            Video(name, (f"davis:{name}",), key, partial(_read_frame_folder, folder, image_size, framing))
+        )
     return videos
 
 
@@ -239,8 +250,9 @@ def folder_entries(video_dir: str | None) -> list[Path]:
     return entries
 
 
-def folder_videos(video_dir: str | None, split: Split, image_size: int,
-                  num_train_videos: int = 2, framing: str = "stretch") -> list[Video]:
+def folder_videos(
+    video_dir: str | None, split: Split, image_size: int, num_train_videos: int = 2, framing: str = "stretch"
+) -> list[Video]:
     """Videos of a folder: sorted, the first ``num_train_videos`` train, the rest evaluate."""
     entries = folder_entries(video_dir)
     if len(entries) < num_train_videos + 1:
@@ -264,8 +276,9 @@ def folder_videos(video_dir: str | None, split: Split, image_size: int,
 # ============================================================================================
 
 
-def builtin_videos(split: Split, image_size: int, num_train_videos: int = 2,
-                   framing: str = "stretch") -> list[Video]:
+def builtin_videos(
+    split: Split, image_size: int, num_train_videos: int = 2, framing: str = "stretch"
+) -> list[Video]:
     """Built-in videos of ``split``: the first ``num_train_videos`` training ones, or all 30
     evaluation ones (generated on their 16:9 canvas, then fitted to the square by ``framing``)."""
     pool = builtin.BUILTIN_TRAIN
@@ -283,5 +296,7 @@ def builtin_videos(split: Split, image_size: int, num_train_videos: int = 2,
     def load(spec: builtin.BuiltinSpec) -> np.ndarray:
         return fit_frames(builtin.generate_builtin(spec, image_size, n), image_size, framing)
 
-    return [Video(f"builtin/{s.name}", s.sources, ("builtin", s.name, image_size, framing, n),
-                  partial(load, s)) for s in specs]
+    return [
+        Video(f"builtin/{s.name}", s.sources, ("builtin", s.name, image_size, framing, n), partial(load, s))
+        for s in specs
+    ]

@@ -120,8 +120,9 @@ class BuiltinSpec:
     sprite: str | None = None
 
 
-def _still(name: str, split: str, stills: tuple[str, ...], motion: str,
-           sprite: str | None = None) -> BuiltinSpec:
+def _still(
+    name: str, split: str, stills: tuple[str, ...], motion: str, sprite: str | None = None
+) -> BuiltinSpec:
     srcs = stills + ((sprite,) if sprite else ())
     return BuiltinSpec(name, split, "still", tuple(f"still:{s}" for s in srcs), motion, sprite)
 
@@ -242,8 +243,9 @@ def _smooth_noise(rng: np.random.Generator, n: int, knots: int = 6) -> np.ndarra
     return k[i] * (1 - f) + k[i + 1] * f
 
 
-def _camera_path(motion: str, rng: np.random.Generator, n: int, shape: tuple[int, int]
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _camera_path(
+    motion: str, rng: np.random.Generator, n: int, shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per-frame virtual camera over a still: centre (cx, cy) px, visible side px, angle rad, shot id."""
     h, w = shape
     short = min(h, w)
@@ -296,8 +298,9 @@ def _camera_path(motion: str, rng: np.random.Generator, n: int, shape: tuple[int
             sel = shot == s
             k = int(sel.sum())
             z = rng.uniform(0.35, 0.8) * short
-            c = np.array([rng.uniform(z / 2, max(z / 2, w - z / 2)),
-                          rng.uniform(z / 2, max(z / 2, h - z / 2))])
+            c = np.array(
+                [rng.uniform(z / 2, max(z / 2, w - z / 2)), rng.uniform(z / 2, max(z / 2, h - z / 2))]
+            )
             v = rng.normal(0, 0.15 * z, 2)
             tt = np.linspace(0, 1, k)
             side[sel] = z * (1 + rng.uniform(-0.15, 0.15) * tt)
@@ -347,8 +350,9 @@ def _animate_stills(spec: BuiltinSpec, rng: np.random.Generator, h: int, w: int,
     return frames
 
 
-def _sprite_track(name: str, rng: np.random.Generator, h: int, w: int, n: int
-                  ) -> Callable[[int, np.ndarray], np.ndarray]:
+def _sprite_track(
+    name: str, rng: np.random.Generator, h: int, w: int, n: int
+) -> Callable[[int, np.ndarray], np.ndarray]:
     """A moving, slowly turning foreground object (an RGBA still) composited over each frame."""
     px = max(8, int(h * rng.uniform(0.3, 0.45)))
     rgb, alpha = _load_still(name, 2 * px)
@@ -413,8 +417,10 @@ def _plasma(rng: np.random.Generator, h: int, w: int, n: int) -> np.ndarray:
     radial_f = rng.uniform(2.0, 6.0) * 2 * math.pi
     frames = np.empty((n, h, w, 3), dtype=np.float32)
     for i, t in enumerate(np.linspace(0, 1, n)):
-        v = sum(np.sin(freq[j] * (x * math.cos(theta[j]) + y * math.sin(theta[j])) + speed[j] * t + phase[j])
-                for j in range(k))
+        v = sum(
+            np.sin(freq[j] * (x * math.cos(theta[j]) + y * math.sin(theta[j])) + speed[j] * t + phase[j])
+            for j in range(k)
+        )
         ccx = aspect * (0.5 + 0.4 * math.sin(2 * math.pi * t + phase[0]))
         ccy = 0.5 + 0.4 * math.cos(2 * math.pi * t)
         v = v + np.sin(radial_f * np.hypot(x - ccx, y - ccy) - 4 * math.pi * t)
@@ -458,8 +464,10 @@ def _clouds(rng: np.random.Generator, h: int, w: int, n: int) -> np.ndarray:
     frames = np.empty((n, h, w, 3), dtype=np.float32)
     for i, t in enumerate(np.linspace(0, 1, n)):
         xx, yy = x + drift[0] * t, y + drift[1] * t
-        v = sum(amp[j] * np.cos(2 * math.pi * (kx[j] * xx + ky[j] * yy) + phase[j] + omega[j] * t)
-                for j in range(modes))
+        v = sum(
+            amp[j] * np.cos(2 * math.pi * (kx[j] * xx + ky[j] * yy) + phase[j] + omega[j] * t)
+            for j in range(modes)
+        )
         frames[i] = pal(v / amp.sum() * 2.0 + 0.2 * t)
     return frames
 
@@ -473,8 +481,13 @@ def _ripples(rng: np.random.Generator, h: int, w: int, n: int) -> np.ndarray:
     f = rng.uniform(4.0, 10.0, 3) * 2 * math.pi
     frames = np.empty((n, h, w, 3), dtype=np.float32)
     for i, t in enumerate(np.linspace(0, 1, n)):
-        v = sum(np.sin(f[j] * np.hypot(x - src[j, 0] - vel[j, 0] * t, y - src[j, 1] - vel[j, 1] * t)
-                       - 6 * math.pi * t) for j in range(3))
+        v = sum(
+            np.sin(
+                f[j] * np.hypot(x - src[j, 0] - vel[j, 0] * t, y - src[j, 1] - vel[j, 1] * t)
+                - 6 * math.pi * t
+            )
+            for j in range(3)
+        )
         frames[i] = pal(v / 6.0 + 0.5)
     return frames
 

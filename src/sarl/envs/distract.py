@@ -139,8 +139,10 @@ class ColorDistraction:
         self.restore()
         if self.scale == 0.0:
             return
-        for ids, base, field in ((self._mat_ids, self._mat_rgba0, "mat_rgba"),
-                                 (self._geom_ids, self._geom_rgba0, "geom_rgba")):
+        for ids, base, field in (
+            (self._mat_ids, self._mat_rgba0, "mat_rgba"),
+            (self._geom_ids, self._geom_rgba0, "geom_rgba"),
+        ):
             if len(ids) == 0:
                 continue
             new = base.copy()
@@ -150,11 +152,13 @@ class ColorDistraction:
 
 def _quat_to_mat(q: np.ndarray) -> np.ndarray:
     w, x, y, z = q / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _mat_to_quat(m: np.ndarray) -> np.ndarray:
@@ -180,11 +184,13 @@ def _axis_rot(axis: np.ndarray, angle: float) -> np.ndarray:
     axis = axis / np.linalg.norm(axis)
     x, y, z = axis
     c, s, C = math.cos(angle), math.sin(angle), 1 - math.cos(angle)
-    return np.array([
-        [c + x * x * C, x * y * C - z * s, x * z * C + y * s],
-        [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
-        [z * x * C - y * s, z * y * C + x * s, c + z * z * C],
-    ])
+    return np.array(
+        [
+            [c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+            [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+            [z * x * C - y * s, z * y * C + x * s, c + z * z * C],
+        ]
+    )
 
 
 class CameraDistraction:
@@ -215,8 +221,10 @@ class CameraDistraction:
         self._model = model
         self._cam = int(camera_id)
         self._mode = int(model.cam_mode[self._cam])
-        self._saved = {f: np.array(getattr(model, f)[self._cam], copy=True)
-                       for f in ("cam_pos", "cam_quat", "cam_pos0", "cam_mat0")}
+        self._saved = {
+            f: np.array(getattr(model, f)[self._cam], copy=True)
+            for f in ("cam_pos", "cam_quat", "cam_pos0", "cam_mat0")
+        }
 
     def restore(self) -> None:
         """Put the original camera pose back."""
@@ -243,9 +251,11 @@ class CameraDistraction:
         forward, right = -rot[:, 2], rot[:, 0]
         dist = max(float(np.linalg.norm(pos)), 1e-3)
         pivot = pos + forward * dist
+
         def turned(pitch: float) -> tuple[np.ndarray, np.ndarray]:
-            turn = (_axis_rot(np.array([0.0, 0.0, 1.0]), yaw) @ _axis_rot(right, pitch)
-                    @ _axis_rot(forward, roll))
+            turn = (
+                _axis_rot(np.array([0.0, 0.0, 1.0]), yaw) @ _axis_rot(right, pitch) @ _axis_rot(forward, roll)
+            )
             return turn, pivot + turn @ (pos - pivot) * zoom
 
         turn, new_pos = turned(pitch)

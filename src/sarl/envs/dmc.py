@@ -79,7 +79,8 @@ def check_dmc_config(cfg: EnvConfig, split: str) -> None:
         raise ValueError(f"unknown video_direction {cfg.video_direction!r}; valid: ['random', 'forward']")
     if cfg.backgrounds not in ("builtin", "davis", "folder", "none"):
         raise ValueError(
-            f"unknown backgrounds {cfg.backgrounds!r}; valid: ['builtin', 'davis', 'folder', 'none']")
+            f"unknown backgrounds {cfg.backgrounds!r}; valid: ['builtin', 'davis', 'folder', 'none']"
+        )
 
 
 class DMCEnv(FrameStack):
@@ -139,8 +140,13 @@ class DMCSimulator:
 
         # Videos first: a missing DAVIS folder should fail before the (slower) MuJoCo set-up.
         self._videos: list[Video] = load_videos(
-            cfg.backgrounds, split, self.image_size, video_dir=cfg.video_dir,
-            num_train_videos=cfg.num_train_videos, framing=cfg.video_framing)
+            cfg.backgrounds,
+            split,
+            self.image_size,
+            video_dir=cfg.video_dir,
+            num_train_videos=cfg.num_train_videos,
+            framing=cfg.video_framing,
+        )
 
         physics_seed, self._bg_seed, self._distract_seed = self._split_seed(self.seed)
         self.physics_seed = physics_seed  # the task's ``random`` (a plain suite.load with it matches)
@@ -183,7 +189,8 @@ class DMCSimulator:
         self._compositor = Compositor(self.physics.model, self.ground_alpha)
         self._color = ColorDistraction(self.physics.model, self.cfg.color_distraction)
         self._camera_distraction = CameraDistraction(
-            self.physics.model, self.camera_id, self.cfg.camera_distraction)
+            self.physics.model, self.camera_id, self.cfg.camera_distraction
+        )
         self._backup_data = mujoco.MjData(self.physics.model.ptr)
 
     # ----------------------------------------------------------------------------------------
@@ -223,9 +230,12 @@ class DMCSimulator:
         episodes and restored with :meth:`set_rng_state` makes the following episodes the ones
         the original env would have played (same initial states, videos, start frames)."""
         kind, keys, pos, has_gauss, gauss = self._env.task.random.get_state()
-        return {"task": [kind, keys.tolist(), int(pos), int(has_gauss), float(gauss)],
-                "background": self._bg_rng.bit_generator.state,
-                "distraction": self._distract_rng.bit_generator.state, "episode": self._episode}
+        return {
+            "task": [kind, keys.tolist(), int(pos), int(has_gauss), float(gauss)],
+            "background": self._bg_rng.bit_generator.state,
+            "distraction": self._distract_rng.bit_generator.state,
+            "episode": self._episode,
+        }
 
     def set_rng_state(self, state: dict[str, Any]) -> None:
         """Inverse of :meth:`rng_state` (the next :meth:`reset` starts the next episode)."""
@@ -297,7 +307,8 @@ class DMCSimulator:
         if self.cfg.dynamic and self._video_index >= 0:  # static backgrounds keep the start frame
             n = self._videos[self._video_index].num_frames
             self._video_frame, self._video_direction = advance(
-                self._video_frame, self._video_direction, self.video_frames_per_step, n)
+                self._video_frame, self._video_direction, self.video_frames_per_step, n
+            )
         frame = self.render()
         self._last_info = self._info()
         return frame, dict(self._last_info)
@@ -340,8 +351,11 @@ class DMCSimulator:
         if self._video_index < 0:
             return {"background": "none", "video_frame": -1}
         video = self._videos[self._video_index]
-        return {"background": video.name, "video_frame": self._video_frame,
-                "video_direction": self._video_direction}
+        return {
+            "background": video.name,
+            "video_frame": self._video_frame,
+            "video_direction": self._video_direction,
+        }
 
     def _render_frame(self, video_index: int | None = None, video_frame: int | None = None) -> np.ndarray:
         """Render the current physics state over a background: ``(S, S, 3)`` uint8."""
@@ -384,8 +398,9 @@ class DMCSimulator:
         d = self.physics.data
         return np.concatenate([np.asarray(d.qpos), np.asarray(d.qvel)]).astype(np.float64)
 
-    def render_stack(self, states: list[np.ndarray], video: int, start_frame: int,
-                     direction: int = 1) -> np.ndarray:
+    def render_stack(
+        self, states: list[np.ndarray], video: int, start_frame: int, direction: int = 1
+    ) -> np.ndarray:
         """Render physics states over background ``video`` as one stacked observation.
 
         Frame ``k`` shows ``states[k]`` over the video frame an episode would show ``k`` agent
@@ -408,8 +423,10 @@ class DMCSimulator:
         if len(states) != self.frame_stack:
             raise ValueError(f"render_stack needs {self.frame_stack} states (frame_stack), got {len(states)}")
         if not (video == -1 or 0 <= video < len(self._videos)):
-            raise ValueError(f"video index {video} out of range: this split has {len(self._videos)} videos "
-                             f"{self.video_names} (-1 = no background)")
+            raise ValueError(
+                f"video index {video} out of range: this split has {len(self._videos)} videos "
+                f"{self.video_names} (-1 = no background)"
+            )
         size = self.physics.get_state().shape
         for s in states:
             if np.shape(s) != size:

@@ -38,8 +38,9 @@ class SarlGymEnv(gymnasium.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(int(env.action_dim),), dtype=np.float32)
         self._obs: np.ndarray | None = None
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode; ``seed`` restarts the env's random streams. Returns ``(obs, info)``."""
         super().reset(seed=seed)
         if seed is not None:
@@ -50,8 +51,10 @@ class SarlGymEnv(gymnasium.Env):
                 self.env.close()
                 self.env = self._factory(int(seed))
             else:
-                raise ValueError(f"{type(self.env).__name__} cannot be reseeded: it has no reseed() method "
-                                 "and SarlGymEnv got no env_factory")
+                raise ValueError(
+                    f"{type(self.env).__name__} cannot be reseeded: it has no reseed() method "
+                    "and SarlGymEnv got no env_factory"
+                )
         self._obs = self.env.reset()
         info = dict(getattr(self.env, "last_info", {}) or {})
         return self._obs, info

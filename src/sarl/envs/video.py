@@ -108,8 +108,9 @@ class Video:
             train and evaluation sets are disjoint.
     """
 
-    def __init__(self, name: str, sources: tuple[str, ...], key: tuple[Any, ...],
-                 loader: Callable[[], np.ndarray]) -> None:
+    def __init__(
+        self, name: str, sources: tuple[str, ...], key: tuple[Any, ...], loader: Callable[[], np.ndarray]
+    ) -> None:
         self.name = name
         self.sources = sources
         self._key = key

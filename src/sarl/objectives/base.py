@@ -150,12 +150,13 @@ def augmented_copies(ctx: UpdateContext, obs: torch.Tensor, copies: int) -> torc
     b = z.shape[0]
     extra = ctx.features_all
     if extra is not None and (extra.ndim != 2 or extra.shape[0] % b != 0 or extra.shape[1] != z.shape[1]):
-        raise ValueError(f"ctx.features_all must be (M*B, F) = (M*{b}, {z.shape[1]}), "
-                         f"got {tuple(extra.shape)}")
+        raise ValueError(
+            f"ctx.features_all must be (M*B, F) = (M*{b}, {z.shape[1]}), got {tuple(extra.shape)}"
+        )
     have = 0 if extra is None else extra.shape[0] // b
     parts = [z]
     for c in range(1, copies):
-        parts.append(extra[c * b:(c + 1) * b] if c < have else ctx.encoder(ctx.augment(obs)).to(z.dtype))
+        parts.append(extra[c * b : (c + 1) * b] if c < have else ctx.encoder(ctx.augment(obs)).to(z.dtype))
     return torch.cat(parts)
 
 
@@ -198,9 +199,7 @@ def make_objective(
     names = {f.name for f in dataclasses.fields(cls.Config)}
     unknown = sorted(set(options) - names)
     if unknown:
-        raise ValueError(
-            f"unknown option(s) {unknown} for method {method!r}; valid: {sorted(names)}"
-        )
+        raise ValueError(f"unknown option(s) {unknown} for method {method!r}; valid: {sorted(names)}")
     cfg = cls.Config(**options)
     return cls(cfg, obs_shape, action_dim, feature_dim)
 
@@ -231,8 +230,9 @@ def with_agent_overrides(agent_cfg: AgentConfig, objective: Objective | None) ->
     if objective is None:
         return agent_cfg
     defaults = type(agent_cfg)()
-    over = {k: v for k, v in objective.agent_overrides().items()
-            if getattr(agent_cfg, k) == getattr(defaults, k)}
+    over = {
+        k: v for k, v in objective.agent_overrides().items() if getattr(agent_cfg, k) == getattr(defaults, k)
+    }
     return dataclasses.replace(agent_cfg, **over) if over else agent_cfg
 
 

@@ -60,8 +60,9 @@ def discounted(seq: torch.Tensor, discount: float) -> torch.Tensor:
     return seq * powers
 
 
-def sample_theta(num: int, mu: torch.Tensor, std: float = 1.0,
-                 generator: torch.Generator | None = None) -> torch.Tensor:
+def sample_theta(
+    num: int, mu: torch.Tensor, std: float = 1.0, generator: torch.Generator | None = None
+) -> torch.Tensor:
     """``num`` frequency vectors ``theta ~ N(mu, std^2 I)`` (reparametrised: gradients reach ``mu``).
 
     Args:
@@ -118,8 +119,15 @@ class CFPredictor(nn.Module):
     Linear's first H outputs are the cos parts, the next H the sin parts.
     """
 
-    def __init__(self, state_dim: int, theta_dim: int, hidden_dim: int = 1024, depth: int = 2,
-                 num_heads: int = 1, activation: Activation = "swish"):
+    def __init__(
+        self,
+        state_dim: int,
+        theta_dim: int,
+        hidden_dim: int = 1024,
+        depth: int = 2,
+        num_heads: int = 1,
+        activation: Activation = "swish",
+    ):
         super().__init__()
         if depth < 1:
             raise ValueError(f"predictor depth must be >= 1 hidden layer, got {depth}")
@@ -147,7 +155,7 @@ class CFPredictor(nn.Module):
         hs = self.state_fc(state_in)  # (B, hidden), once per state
         ht = self.theta_fc(theta_in)  # (S, hidden), once per frequency
         out = self.rest(hs[:, None, :] + ht[None, :, :])  # (B, S, 2H)
-        return out[..., : self.num_heads], out[..., self.num_heads:]
+        return out[..., : self.num_heads], out[..., self.num_heads :]
 
     def concat_weight(self) -> torch.Tensor:
         """``W = [W_s W_t]``, ``(hidden, state_dim + theta_dim)``, built from the parameters
@@ -170,8 +178,9 @@ def _heads(pred: torch.Tensor) -> torch.Tensor:
     return pred[..., None] if pred.ndim == 2 else pred
 
 
-def per_head_mse(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor,
-                 target_sin: torch.Tensor) -> torch.Tensor:
+def per_head_mse(
+    pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor, target_sin: torch.Tensor
+) -> torch.Tensor:
     """``MSE(G_cos, Y_cos) + MSE(G_sin, Y_sin)`` per head, means over states and frequencies
     (paper eq 11).
 
@@ -205,8 +214,13 @@ def per_head_cosine(pred_cos: torch.Tensor, target_cos: torch.Tensor, eps: float
     return 1.0 - sim.mean(0)
 
 
-def _infonce_logits(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor,
-                    target_sin: torch.Tensor, temperature: float) -> torch.Tensor:
+def _infonce_logits(
+    pred_cos: torch.Tensor,
+    pred_sin: torch.Tensor,
+    target_cos: torch.Tensor,
+    target_sin: torch.Tensor,
+    temperature: float,
+) -> torch.Tensor:
     """``(H, B, B)`` logits ``cos_sim(G_b, Y_b') / temperature`` on the ``[cos; sin]`` vectors."""
     pc, ps = _heads(pred_cos), _heads(pred_sin)
     pred = F.normalize(torch.cat([pc, ps], dim=1), dim=1, eps=1e-8).permute(2, 0, 1)  # (H, B, 2S)
@@ -228,9 +242,13 @@ def _infonce_terms(logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, to
     return ce.mean(1), acc.detach(), sur
 
 
-def per_head_infonce(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor,
-                     target_sin: torch.Tensor, temperature: float = 0.1
-                     ) -> tuple[torch.Tensor, torch.Tensor]:
+def per_head_infonce(
+    pred_cos: torch.Tensor,
+    pred_sin: torch.Tensor,
+    target_cos: torch.Tensor,
+    target_sin: torch.Tensor,
+    temperature: float = 0.1,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The authors' "CL" term per head: InfoNCE over the batch on CF vectors.
 
     Each state's prediction and target are flattened to ``2S``-vectors ``[cos; sin]``; logits are
@@ -250,8 +268,13 @@ def per_head_infonce(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos:
     return ce, acc
 
 
-def per_head_infonce_surrogate(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor,
-                               target_sin: torch.Tensor, temperature: float = 0.1) -> torch.Tensor:
+def per_head_infonce_surrogate(
+    pred_cos: torch.Tensor,
+    pred_sin: torch.Tensor,
+    target_cos: torch.Tensor,
+    target_sin: torch.Tensor,
+    temperature: float = 0.1,
+) -> torch.Tensor:
     """The value the authors' InfoNCE returns, per head (detached): with ``p = softmax(logits)`` per
     row, ``mean_b sum_b' logit_bb' (p_bb' - [b' = b])``, i.e. the cross-entropy minus the mean
     softmax entropy of the rows. Its gradient equals the cross-entropy's, its value does not: the
@@ -266,8 +289,9 @@ def per_head_infonce_surrogate(pred_cos: torch.Tensor, pred_sin: torch.Tensor, t
     return _infonce_terms(_infonce_logits(pred_cos, pred_sin, target_cos, target_sin, temperature))[2]
 
 
-def select_heads(values: torch.Tensor, k: int, mode: HeadSelect = "min",
-                 rank_by: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def select_heads(
+    values: torch.Tensor, k: int, mode: HeadSelect = "min", rank_by: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Sum of the ``k`` per-head losses with the smallest (``min``, "best") or largest (``max``)
     ranking values, ranked on detached values (authors' code: 7 heads, loss on the 5 best).
 
@@ -291,8 +315,14 @@ def select_heads(values: torch.Tensor, k: int, mode: HeadSelect = "min",
     return values[idx].sum(), idx
 
 
-def _select_over_copies(values: torch.Tensor, rank: torch.Tensor, k: int, mode: HeadSelect,
-                        copy_heads: CopyHeads, reduce: CopyReduce) -> tuple[torch.Tensor, torch.Tensor]:
+def _select_over_copies(
+    values: torch.Tensor,
+    rank: torch.Tensor,
+    k: int,
+    mode: HeadSelect,
+    copy_heads: CopyHeads,
+    reduce: CopyReduce,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-copy per-head values ``(C, H)`` -> the selected total and the chosen heads ``(C', k)``.
 
     ``joint``: the copies' values are combined per head (``reduce``: sum or mean), the heads are
@@ -307,11 +337,21 @@ def _select_over_copies(values: torch.Tensor, rank: torch.Tensor, k: int, mode: 
     return combine(torch.stack([t for t, _ in chosen])), torch.stack([i for _, i in chosen])
 
 
-def cf_loss(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor,
-            target_sin: torch.Tensor, *, cosine_loss: CosineLoss = "cosine", temperature: float = 0.1,
-            top_k: int | None = None, head_select: HeadSelect = "min", head_rank: HeadRank = "loss",
-            copies: int = 1, copy_heads: CopyHeads = "joint", infonce_copies: CopyReduce = "mean"
-            ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def cf_loss(
+    pred_cos: torch.Tensor,
+    pred_sin: torch.Tensor,
+    target_cos: torch.Tensor,
+    target_sin: torch.Tensor,
+    *,
+    cosine_loss: CosineLoss = "cosine",
+    temperature: float = 0.1,
+    top_k: int | None = None,
+    head_select: HeadSelect = "min",
+    head_rank: HeadRank = "loss",
+    copies: int = 1,
+    copy_heads: CopyHeads = "joint",
+    infonce_copies: CopyReduce = "mean",
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """``L = sum_{k chosen heads} MSE_h + sum_{k chosen heads} C_h`` with ``C`` the cosine term
     (paper eq 12), the authors' InfoNCE, or nothing. Each term chooses its heads on its own values
     (as the authors' code ranks MSE and InfoNCE separately); the InfoNCE heads are ranked on the
@@ -349,8 +389,10 @@ def cf_loss(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Te
     if head_rank not in ("loss", "surrogate"):
         raise ValueError(f"head_rank must be 'loss' or 'surrogate', got {head_rank!r}")
     if copy_heads not in ("joint", "per_copy") or infonce_copies not in ("sum", "mean"):
-        raise ValueError(f"copy_heads must be 'joint' or 'per_copy' (got {copy_heads!r}) and "
-                         f"infonce_copies 'sum' or 'mean' (got {infonce_copies!r})")
+        raise ValueError(
+            f"copy_heads must be 'joint' or 'per_copy' (got {copy_heads!r}) and "
+            f"infonce_copies 'sum' or 'mean' (got {infonce_copies!r})"
+        )
     pc, ps = _heads(pred_cos), _heads(pred_sin)
     b = target_cos.shape[0]
     if copies < 1 or pc.shape[0] != copies * b:
@@ -371,8 +413,10 @@ def cf_loss(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Te
         parts["cs"] = cs.detach()
         loss = loss + cs
     elif cosine_loss == "infonce":
-        terms = [_infonce_terms(_infonce_logits(c, s, target_cos, target_sin, temperature))
-                 for c, s in zip(pcs, pss, strict=True)]
+        terms = [
+            _infonce_terms(_infonce_logits(c, s, target_cos, target_sin, temperature))
+            for c, s in zip(pcs, pss, strict=True)
+        ]
         nce_c, acc_c, sur_c = (torch.stack(t) for t in zip(*terms, strict=True))  # each (C, H)
         rank = nce_c if head_rank == "loss" else sur_c
         nce, idx = _select_over_copies(nce_c, rank, k, head_select, copy_heads, infonce_copies)

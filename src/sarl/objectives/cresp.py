@@ -86,18 +86,27 @@ class CRESPConfig:
             raise ValueError(f"CRESP option top_k={self.top_k} must be in [1, num_heads={self.num_heads}]")
         if self.cosine_loss not in ("none", "infonce"):
             raise ValueError(
-                f"CRESP option cosine_loss must be 'none' or 'infonce', got {self.cosine_loss!r}")
+                f"CRESP option cosine_loss must be 'none' or 'infonce', got {self.cosine_loss!r}"
+            )
         if self.activation not in ("swish", "relu") or self.head_select not in ("min", "max"):
             raise ValueError("CRESP options: activation is 'swish'|'relu', head_select is 'min'|'max'")
         if self.head_rank not in ("loss", "surrogate"):
             raise ValueError(f"CRESP option head_rank must be 'loss' or 'surrogate', got {self.head_rank!r}")
 
 
-def cresp_loss(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor,
-               target_sin: torch.Tensor, *, cosine_loss: Literal["none", "infonce"] = "none",
-               temperature: float = 0.1, top_k: int | None = None, head_select: HeadSelect = "min",
-               head_rank: HeadRank = "surrogate", copies: int = 1
-               ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def cresp_loss(
+    pred_cos: torch.Tensor,
+    pred_sin: torch.Tensor,
+    target_cos: torch.Tensor,
+    target_sin: torch.Tensor,
+    *,
+    cosine_loss: Literal["none", "infonce"] = "none",
+    temperature: float = 0.1,
+    top_k: int | None = None,
+    head_select: HeadSelect = "min",
+    head_rank: HeadRank = "surrogate",
+    copies: int = 1,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """CRESP's loss: ``MSE(G_cos, Y_cos) + MSE(G_sin, Y_sin)`` (its paper), optionally with the
     best-``top_k``-heads selection, InfoNCE term and two copies of its code.
 
@@ -111,9 +120,20 @@ def cresp_loss(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch
     Returns:
         ``(loss, parts)`` as :func:`sarl.objectives.cf.cf_loss`.
     """
-    return cf_loss(pred_cos, pred_sin, target_cos, target_sin, cosine_loss=cosine_loss,
-                   temperature=temperature, top_k=top_k, head_select=head_select, head_rank=head_rank,
-                   copies=copies, copy_heads="per_copy", infonce_copies="sum")
+    return cf_loss(
+        pred_cos,
+        pred_sin,
+        target_cos,
+        target_sin,
+        cosine_loss=cosine_loss,
+        temperature=temperature,
+        top_k=top_k,
+        head_select=head_select,
+        head_rank=head_rank,
+        copies=copies,
+        copy_heads="per_copy",
+        infonce_copies="sum",
+    )
 
 
 @register
@@ -164,7 +184,16 @@ class CRESP(Objective):
         acts = actions.flatten(1).repeat(c.aux_copies, 1).to(z.dtype)
         p_cos, p_sin = self.predictor(torch.cat([z, acts], -1), theta)  # (C*B, S, H)
         with fp32(z):
-            loss, parts = cresp_loss(p_cos.float(), p_sin.float(), t_cos, t_sin, cosine_loss=c.cosine_loss,
-                                     temperature=c.temperature, top_k=c.top_k, head_select=c.head_select,
-                                     head_rank=c.head_rank, copies=c.aux_copies)
+            loss, parts = cresp_loss(
+                p_cos.float(),
+                p_sin.float(),
+                t_cos,
+                t_sin,
+                cosine_loss=c.cosine_loss,
+                temperature=c.temperature,
+                top_k=c.top_k,
+                head_select=c.head_select,
+                head_rank=c.head_rank,
+                copies=c.aux_copies,
+            )
         return loss, {k: v.detach() for k, v in parts.items()}

@@ -54,8 +54,9 @@ def curl_logits(query: torch.Tensor, key: torch.Tensor, w: torch.Tensor) -> torc
     return logits - logits.max(dim=1, keepdim=True).values
 
 
-def curl_loss(query: torch.Tensor, key: torch.Tensor, w: torch.Tensor
-              ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def curl_loss(
+    query: torch.Tensor, key: torch.Tensor, w: torch.Tensor
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """CURL's InfoNCE: ``CE(curl_logits(q, k, W), arange(B))``.
 
     Args:

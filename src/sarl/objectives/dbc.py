@@ -72,14 +72,20 @@ class DBCConfig:
             raise ValueError(f"DBC option distance must be 'code' or 'paper', got {self.distance!r}")
         if self.next_encoder not in ("online", "target"):
             raise ValueError(
-                f"DBC option next_encoder must be 'online' or 'target', got {self.next_encoder!r}")
+                f"DBC option next_encoder must be 'online' or 'target', got {self.next_encoder!r}"
+            )
         if not 0 < self.min_sigma <= self.max_sigma:
             raise ValueError("DBC options need 0 < min_sigma <= max_sigma")
 
 
 # ------------------------------------------------------------------------------------ pure pieces
-def gaussian_w2(mu1: torch.Tensor, sigma1: torch.Tensor, mu2: torch.Tensor, sigma2: torch.Tensor,
-                elementwise: bool = False) -> torch.Tensor:
+def gaussian_w2(
+    mu1: torch.Tensor,
+    sigma1: torch.Tensor,
+    mu2: torch.Tensor,
+    sigma2: torch.Tensor,
+    elementwise: bool = False,
+) -> torch.Tensor:
     """2-Wasserstein distance between diagonal Gaussians ``N(mu1, sigma1^2)`` and ``N(mu2, sigma2^2)``.
 
     Args:
@@ -94,9 +100,15 @@ def gaussian_w2(mu1: torch.Tensor, sigma1: torch.Tensor, mu2: torch.Tensor, sigm
     return sq.sqrt() if elementwise else sq.sum(-1).sqrt()
 
 
-def bisim_loss(z: torch.Tensor, reward: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor,
-               perm: torch.Tensor, discount: float, distance: Distance = "code"
-               ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def bisim_loss(
+    z: torch.Tensor,
+    reward: torch.Tensor,
+    mu: torch.Tensor,
+    sigma: torch.Tensor,
+    perm: torch.Tensor,
+    discount: float,
+    distance: Distance = "code",
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """DBC's bisimulation loss between each state ``i`` and its partner ``perm[i]``.
 
     Args:
@@ -149,8 +161,14 @@ class ProbabilisticTransition(nn.Module):
     ``forward(z, a)``: ``(B, Z)``, ``(B, A)`` float -> ``(mu, sigma)`` each ``(B, Z)``.
     """
 
-    def __init__(self, feature_dim: int, action_dim: int, width: int = 512,
-                 min_sigma: float = 1e-4, max_sigma: float = 10.0):
+    def __init__(
+        self,
+        feature_dim: int,
+        action_dim: int,
+        width: int = 512,
+        min_sigma: float = 1e-4,
+        max_sigma: float = 10.0,
+    ):
         super().__init__()
         self.fc = nn.Linear(feature_dim + action_dim, width)
         self.ln = nn.LayerNorm(width)
@@ -175,10 +193,13 @@ class DBC(Objective):
     def __init__(self, cfg: DBCConfig, obs_shape: tuple[int, ...], action_dim: int, feature_dim: int):
         super().__init__(cfg, obs_shape, action_dim, feature_dim)
         self.weight = float(cfg.weight)
-        self.transition = ProbabilisticTransition(feature_dim, action_dim, cfg.transition_width,
-                                                  cfg.min_sigma, cfg.max_sigma)
+        self.transition = ProbabilisticTransition(
+            feature_dim, action_dim, cfg.transition_width, cfg.min_sigma, cfg.max_sigma
+        )
         self.reward_decoder = nn.Sequential(
-            nn.Linear(feature_dim, cfg.reward_width), nn.LayerNorm(cfg.reward_width), nn.ReLU(),
+            nn.Linear(feature_dim, cfg.reward_width),
+            nn.LayerNorm(cfg.reward_width),
+            nn.ReLU(),
             nn.Linear(cfg.reward_width, 1),
         )
         self.reward_decoder.apply(weight_init)
@@ -206,7 +227,11 @@ class DBC(Objective):
             gamma = ctx.discount if c.discount is None else c.discount
             l_bisim, parts = bisim_loss(z32, r, mu, sigma, perm, gamma, c.distance)
             loss = c.bisim_coef * l_bisim + l_trans + l_reward
-        metrics = {"bisim": l_bisim.detach(), "transition_nll": l_trans.detach(),
-                   "reward_mse": l_reward.detach(), "sigma_mean": sigma.detach().mean()}
+        metrics = {
+            "bisim": l_bisim.detach(),
+            "transition_nll": l_trans.detach(),
+            "reward_mse": l_reward.detach(),
+            "sigma_mean": sigma.detach().mean(),
+        }
         metrics.update({k: v.detach() for k, v in parts.items()})
         return loss, metrics

@@ -153,15 +153,19 @@ class SARConfig:
             v = getattr(self, name)
             if v is not None and v not in choices:
                 raise ValueError(f"SAR option {name}={v!r} is not one of {list(choices)}")
-        vals = {k: (getattr(self, k) if getattr(self, k) is not None else v)
-                for k, v in VARIANTS[self.variant].items()}
+        vals = {
+            k: (getattr(self, k) if getattr(self, k) is not None else v)
+            for k, v in VARIANTS[self.variant].items()
+        }
         if self.top_k is None and self.num_heads is not None:
             vals["top_k"] = self.num_heads
         if vals["theta_mode"] == "projected":
             vals["projection_dim"] = self.projection_dim if self.projection_dim is not None else 5
         elif self.projection_dim is not None:
-            raise ValueError("SAR option projection_dim is set but theta_mode is 'per_coordinate'; "
-                             "set theta_mode='projected' or drop projection_dim")
+            raise ValueError(
+                "SAR option projection_dim is set but theta_mode is 'per_coordinate'; "
+                "set theta_mode='projected' or drop projection_dim"
+            )
         else:
             vals["projection_dim"] = None
         if all(getattr(self, k) == v for k, v in vals.items()):
@@ -195,9 +199,15 @@ VARIANTS: dict[str, dict[str, Any]] = {
 
 
 def _validate(o: SARConfig) -> None:
-    positive = {"seq_len": o.seq_len, "num_theta": o.num_theta, "hidden_dim": o.hidden_dim,
-                "depth": o.depth, "num_heads": o.num_heads, "updates_per_step": o.updates_per_step,
-                "aux_copies": o.aux_copies}
+    positive = {
+        "seq_len": o.seq_len,
+        "num_theta": o.num_theta,
+        "hidden_dim": o.hidden_dim,
+        "depth": o.depth,
+        "num_heads": o.num_heads,
+        "updates_per_step": o.updates_per_step,
+        "aux_copies": o.aux_copies,
+    }
     for k, v in positive.items():
         if int(v) != v or v < 1:
             raise ValueError(f"SAR option {k} must be a positive integer, got {v!r}")
@@ -212,10 +222,19 @@ def _validate(o: SARConfig) -> None:
 
 
 # ------------------------------------------------------------------------------------ pure pieces
-def sar_loss(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.Tensor,
-             target_sin: torch.Tensor, *, cosine_loss: SARCosine = "cosine", temperature: float = 0.1,
-             top_k: int | None = None, head_select: HeadSelect = "min", head_rank: HeadRank = "loss",
-             copies: int = 1) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def sar_loss(
+    pred_cos: torch.Tensor,
+    pred_sin: torch.Tensor,
+    target_cos: torch.Tensor,
+    target_sin: torch.Tensor,
+    *,
+    cosine_loss: SARCosine = "cosine",
+    temperature: float = 0.1,
+    top_k: int | None = None,
+    head_select: HeadSelect = "min",
+    head_rank: HeadRank = "loss",
+    copies: int = 1,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """SAR's loss: ``MSE(G_cos, Y_cos) + MSE(G_sin, Y_sin) + L_CS`` (paper eqs 11-12), or the
     authors' form (best ``top_k`` of H heads, InfoNCE instead of the cosine term, two copies).
 
@@ -234,14 +253,30 @@ def sar_loss(pred_cos: torch.Tensor, pred_sin: torch.Tensor, target_cos: torch.T
     Returns:
         ``(loss, parts)`` as :func:`sarl.objectives.cf.cf_loss`.
     """
-    return cf_loss(pred_cos, pred_sin, target_cos, target_sin, cosine_loss=cosine_loss,
-                   temperature=temperature, top_k=top_k, head_select=head_select, head_rank=head_rank,
-                   copies=copies, copy_heads="joint", infonce_copies="mean")
+    return cf_loss(
+        pred_cos,
+        pred_sin,
+        target_cos,
+        target_sin,
+        cosine_loss=cosine_loss,
+        temperature=temperature,
+        top_k=top_k,
+        head_select=head_select,
+        head_rank=head_rank,
+        copies=copies,
+        copy_heads="joint",
+        infonce_copies="mean",
+    )
 
 
 @torch.no_grad()
-def recompute_actions(encoder: nn.Module, actor: nn.Module, seq_obs: torch.Tensor,
-                      seq_index: torch.Tensor | None = None, deterministic: bool = False) -> torch.Tensor:
+def recompute_actions(
+    encoder: nn.Module,
+    actor: nn.Module,
+    seq_obs: torch.Tensor,
+    seq_index: torch.Tensor | None = None,
+    deterministic: bool = False,
+) -> torch.Tensor:
     """The current policy's actions on stored observations (paper eq 5), without gradient.
 
     Overlapping windows share buffer slots. When at least a quarter of the ``B*T`` slots are
@@ -341,8 +376,9 @@ class SAR(Objective):
     def _actor_first_layer(self) -> nn.Linear:
         actor = self._bound.get("actor")
         if actor is None:
-            raise RuntimeError("SAR with aux_trains_actor_trunk=True needs bind({'actor': actor, ...}) "
-                               "before use")
+            raise RuntimeError(
+                "SAR with aux_trains_actor_trunk=True needs bind({'actor': actor, ...}) before use"
+            )
         first = actor.trunk[0]
         if not isinstance(first, nn.Linear):
             raise TypeError(f"actor.trunk[0] must be an nn.Linear, got {type(first).__name__}")
@@ -387,13 +423,19 @@ class SAR(Objective):
         o = self.options
         require_windows(batch, self.seq_len, "SAR", "seq_obs", "seq_reward")
         if ctx.features.shape[0] != batch.seq_obs.shape[0]:
-            raise ValueError(f"ctx.features has {ctx.features.shape[0]} rows for a batch of "
-                             f"{batch.seq_obs.shape[0]}")
+            raise ValueError(
+                f"ctx.features has {ctx.features.shape[0]} rows for a batch of {batch.seq_obs.shape[0]}"
+            )
         z = augmented_copies(ctx, batch.obs, o.aux_copies)  # (C*B, F), copy-major
 
         # Paper eq 5 / authors' code: current policy on the stored, un-augmented observations.
-        actions = recompute_actions(ctx.policy_input or ctx.encoder, ctx.actor, batch.seq_obs,
-                                    batch.seq_index, deterministic=(o.action_mode == "mean"))
+        actions = recompute_actions(
+            ctx.policy_input or ctx.encoder,
+            ctx.actor,
+            batch.seq_obs,
+            batch.seq_index,
+            deterministic=(o.action_mode == "mean"),
+        )
         rewards = batch.seq_reward.float()
         if batch.seq_mask is not None:
             m = batch.seq_mask.to(actions.dtype)
@@ -409,9 +451,18 @@ class SAR(Objective):
         state_in = self.state_input(z, rewards.repeat(o.aux_copies, 1))
         p_cos, p_sin = self.predictor(state_in, self.theta_embed(theta))  # (C*B, S, H)
         with fp32(z):
-            loss, parts = sar_loss(p_cos.float(), p_sin.float(), t_cos, t_sin, cosine_loss=o.cosine_loss,
-                                   temperature=o.temperature, top_k=o.top_k, head_select=o.head_select,
-                                   head_rank=o.head_rank, copies=o.aux_copies)
+            loss, parts = sar_loss(
+                p_cos.float(),
+                p_sin.float(),
+                t_cos,
+                t_sin,
+                cosine_loss=o.cosine_loss,
+                temperature=o.temperature,
+                top_k=o.top_k,
+                head_select=o.head_select,
+                head_rank=o.head_rank,
+                copies=o.aux_copies,
+            )
         metrics = {k: v.detach() for k, v in parts.items()}
         metrics["target_cos_mean"] = t_cos.detach().mean()
         if o.learn_mu:

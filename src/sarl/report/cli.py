@@ -334,8 +334,12 @@ def _aggregates_section(ctx: _Context) -> list[Block]:
         blocks.append(Paragraph(f"Tasks: {', '.join(tasks)}."))
         for which, agg in aggs.items():
             rows = [
-                [m, *[_fmt_ci(e.point, e.lo, e.hi, 3) for e in (a.metrics[k] for k in METRICS)],
-                 str(len(a.matrix.seeds)), str(a.runs)]
+                [
+                    m,
+                    *[_fmt_ci(e.point, e.lo, e.hi, 3) for e in (a.metrics[k] for k in METRICS)],
+                    str(len(a.matrix.seeds)),
+                    str(a.runs),
+                ]
                 for m, a in agg.items()
             ]
             header = ["Method", *[f"{METRIC_NAMES[k]} ({which})" for k in METRICS], "Seeds", "Runs"]

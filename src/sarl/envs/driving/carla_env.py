@@ -183,10 +183,22 @@ class CarlaDrivingEnv(FrameStack):
             )
         check_wrapper_settings(action_repeat, frame_stack)  # before connecting to the server
         self.simulator = CarlaSimulator(
-            split, seed, host=host, port=port, timeout_s=timeout_s, image_size=image_size,
-            num_vehicles=num_vehicles, limits=limits, distractions=distractions, dynamic=dynamic, town=town,
-            tm_port=tm_port, strict_version=strict_version, ego_blueprint=ego_blueprint,
-            min_highway_lanes=min_highway_lanes, weather_period=weather_period,
+            split,
+            seed,
+            host=host,
+            port=port,
+            timeout_s=timeout_s,
+            image_size=image_size,
+            num_vehicles=num_vehicles,
+            limits=limits,
+            distractions=distractions,
+            dynamic=dynamic,
+            town=town,
+            tm_port=tm_port,
+            strict_version=strict_version,
+            ego_blueprint=ego_blueprint,
+            min_highway_lanes=min_highway_lanes,
+            weather_period=weather_period,
         )
         super().__init__(ActionRepeat(self.simulator, action_repeat), frame_stack)
 

@@ -111,8 +111,15 @@ class HighwayDrivingEnv(FrameStack):
         check_split(split)
         check_wrapper_settings(action_repeat, frame_stack)
         self.simulator = HighwaySimulator(
-            split, seed, image_size=image_size, num_vehicles=num_vehicles, limits=limits,
-            distractions=distractions, dynamic=dynamic, num_train_sceneries=num_train_sceneries, ring=ring,
+            split,
+            seed,
+            image_size=image_size,
+            num_vehicles=num_vehicles,
+            limits=limits,
+            distractions=distractions,
+            dynamic=dynamic,
+            num_train_sceneries=num_train_sceneries,
+            ring=ring,
             weather_period=weather_period,
         )
         super().__init__(ActionRepeat(self.simulator, action_repeat), frame_stack)

@@ -170,7 +170,6 @@ class RingSim(RacetrackEnvOval):
             self.road.vehicles.append(car)
 
 
-
 # --------------------------------------------------------------------------------------------
 # What the reward and the episode ends read from the simulation
 # --------------------------------------------------------------------------------------------

@@ -113,6 +113,7 @@ def track_raster(ring: RingHighway) -> TrackRaster:
     """The (cached, read-only) raster of ``ring``: drawing it takes a few hundred ms."""
     return TrackRaster(ring.network())
 
+
 # --------------------------------------------------------------------------------------------
 # The five pseudo-cameras
 # --------------------------------------------------------------------------------------------
