@@ -218,7 +218,7 @@ class SACAgent(nn.Module):
         metrics["train/critic_loss"] = critic_loss
         metrics["train/q"] = q1.mean()
 
-        aux_loss = None
+        ctx = None
         if self.objective is not None:
             ctx = UpdateContext(
                 encoder=self.encoder,
@@ -233,27 +233,9 @@ class SACAgent(nn.Module):
                 policy_input=self.policy_input,
                 features_all=h_all,
             )
-            with self._autocast():
-                aux_loss, aux_metrics = self.objective.loss(batch, ctx)
-            aux_loss = aux_loss.float()
-            total = total + self.objective.weight * aux_loss
-            name = self.objective.name
-            metrics[f"aux/{name}/loss"] = aux_loss
-            for k, v in aux_metrics.items():
-                metrics[f"aux/{name}/{k}"] = v
-
-        loss_keys = ["train/critic_loss"]
-        if aux_loss is not None:
-            loss_keys.append(f"aux/{self.objective.name}/loss")
-        _check_finite(metrics, tuple(loss_keys))
-        self.critic_opt.zero_grad(set_to_none=True)
-        if self.objective_opt is not None:
-            self.objective_opt.zero_grad(set_to_none=True)
-        total.backward()
-        self.critic_opt.step()
-        if self.objective_opt is not None:
-            self.objective_opt.step()
-        if self.objective is not None:
+            total = total + self.objective.weight * self._objective_loss(batch, ctx, metrics)
+        self._step_critic_and_objective(total, metrics)
+        if ctx is not None:
             self.objective.after_update(ctx)
 
         # --- actor and temperature on detached features
@@ -266,6 +248,34 @@ class SACAgent(nn.Module):
             soft_update(self.target_encoder, self.encoder, cfg.encoder_tau)
         self.num_updates += 1
         return {k: torch.as_tensor(v).detach().float() for k, v in metrics.items()}
+
+    def _objective_loss(
+        self, batch: Batch, ctx: UpdateContext, metrics: dict[str, torch.Tensor]
+    ) -> torch.Tensor:
+        """The objective's loss on the update's features; its metrics go into ``metrics`` as
+        ``aux/<name>/...``."""
+        with self._autocast():
+            aux_loss, aux_metrics = self.objective.loss(batch, ctx)
+        aux_loss = aux_loss.float()
+        name = self.objective.name
+        metrics[f"aux/{name}/loss"] = aux_loss
+        for k, v in aux_metrics.items():
+            metrics[f"aux/{name}/{k}"] = v
+        return aux_loss
+
+    def _step_critic_and_objective(self, total: torch.Tensor, metrics: dict[str, torch.Tensor]) -> None:
+        """Check the losses are finite, then one backward and the critic's and objective's steps."""
+        loss_keys = ["train/critic_loss"]
+        if self.objective is not None:
+            loss_keys.append(f"aux/{self.objective.name}/loss")
+        _check_finite(metrics, tuple(loss_keys))
+        self.critic_opt.zero_grad(set_to_none=True)
+        if self.objective_opt is not None:
+            self.objective_opt.zero_grad(set_to_none=True)
+        total.backward()
+        self.critic_opt.step()
+        if self.objective_opt is not None:
+            self.objective_opt.step()
 
     @torch.no_grad()
     def target_q(self, reward: torch.Tensor, not_done: torch.Tensor, next_aug: torch.Tensor) -> torch.Tensor:

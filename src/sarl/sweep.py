@@ -380,6 +380,32 @@ def _import_ray():
     return ray, tune
 
 
+def _tune_progress(tune: Any, bar: Any, done: dict[int, tuple[str, int]]) -> type:
+    """A Tune callback class that advances ``bar`` and records each trial's end in ``done``."""
+
+    class _Bar(tune.Callback):
+        def _end(self, trial: Any, state: str) -> None:
+            i = int(trial.config["index"])
+            if i not in done:
+                bar.update(1)
+            done[i] = (state, int(getattr(trial, "num_failures", 0)))
+            bar.set_postfix(
+                {
+                    "ok": sum(v == "ok" for v, _ in done.values()),
+                    "error": sum(v == "error" for v, _ in done.values()),
+                },
+                refresh=False,
+            )
+
+        def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+            self._end(trial, "ok")
+
+        def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+            self._end(trial, "error")
+
+    return _Bar
+
+
 def _run_ray(
     specs: Sequence[RunSpec],
     train_fn: TrainFn,
@@ -406,26 +432,7 @@ def _run_ray(
     try:
         bar = _progress(len(specs), progress)
         done: dict[int, tuple[str, int]] = {}  # spec index -> (ok | error, failures Tune saw)
-
-        class _Bar(tune.Callback):
-            def _end(self, trial: Any, state: str) -> None:
-                i = int(trial.config["index"])
-                if i not in done:
-                    bar.update(1)
-                done[i] = (state, int(getattr(trial, "num_failures", 0)))
-                bar.set_postfix(
-                    {
-                        "ok": sum(v == "ok" for v, _ in done.values()),
-                        "error": sum(v == "error" for v, _ in done.values()),
-                    },
-                    refresh=False,
-                )
-
-            def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-                self._end(trial, "ok")
-
-            def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-                self._end(trial, "error")
+        _Bar = _tune_progress(tune, bar, done)
 
         trainable = tune.with_resources(
             tune.with_parameters(_ray_trainable, specs=list(specs), train_fn=train_fn),
@@ -452,6 +459,14 @@ def _run_ray(
     finally:
         if started:
             ray.shutdown()
+    return _ray_outcomes(specs, results, done)
+
+
+def _ray_outcomes(
+    specs: Sequence[RunSpec], results: Any, done: dict[int, tuple[str, int]]
+) -> list[RunOutcome]:
+    """One outcome per spec from Tune's results, the run directories' status and the failures the
+    callback counted."""
     outcomes: list[RunOutcome] = []
     by_index: dict[int, Any] = {}
     for r in results:
@@ -489,6 +504,25 @@ def _run_ray(
             )
         )
     return outcomes
+
+
+def _settle(specs: Sequence[RunSpec]) -> tuple[dict[int, RunOutcome], list[int], dict[int, str]]:
+    """Finished, conflicting and blocked runs are settled here, so no worker or trial starts for
+    them (execute_run decides again under the run's lock, so a run finished meanwhile is still
+    skipped). Returns the settled outcomes, the indices still to run and every run's first action."""
+    settled: dict[int, RunOutcome] = {}
+    todo: list[int] = []
+    first_action: dict[int, str] = {}
+    for i, spec in enumerate(specs):
+        action, msg = decide(spec)
+        first_action[i] = action
+        if action == "skip":
+            settled[i] = RunOutcome(spec, "skip", "skipped", frame=_status(Path(spec.run_dir))[1])
+        elif action in ("conflict", "blocked"):
+            settled[i] = RunOutcome(spec, action, action, message=msg)
+        else:
+            todo.append(i)
+    return settled, todo, first_action
 
 
 def run_sweep(
@@ -542,20 +576,7 @@ def run_sweep(
         threads = max(1, int(cpus_per_trial))
     specs = plan_runs(methods, tasks, seeds, runs_dir, frames, sets, threads_per_run=threads)
     runs_dir.mkdir(parents=True, exist_ok=True)
-    # Settle finished / conflicting / blocked runs here: no worker or trial is started for them.
-    # (execute_run decides again under the run's lock, so a run finished meanwhile is still skipped.)
-    settled: dict[int, RunOutcome] = {}
-    todo: list[int] = []
-    first_action: dict[int, str] = {}
-    for i, spec in enumerate(specs):
-        action, msg = decide(spec)
-        first_action[i] = action
-        if action == "skip":
-            settled[i] = RunOutcome(spec, "skip", "skipped", frame=_status(Path(spec.run_dir))[1])
-        elif action in ("conflict", "blocked"):
-            settled[i] = RunOutcome(spec, action, action, message=msg)
-        else:
-            todo.append(i)
+    settled, todo, first_action = _settle(specs)
     pending = [specs[i] for i in todo]
     ran: list[RunOutcome] = []
     if pending and engine == "local":
