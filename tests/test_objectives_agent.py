@@ -5,20 +5,16 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import numpy as np
 import pytest
 import torch
 
-from conftest import benchmark_module
+from conftest import OBS, A, benchmark_module, tiny_buffer
 from sarl.agent import SACAgent
 from sarl.config import AgentConfig, TrainConfig
 from sarl.objectives.base import UpdateContext, make_objective
 from sarl.objectives.cf import CFPredictor
-from sarl.replay import ReplayBuffer
 from sarl.train import build_agent
 
-OBS = (9, 16, 16)
-A = 2
 TINY = AgentConfig(hidden_dim=16, num_filters=4, feature_dim=8, batch_size=6)
 CASES = {
     "sar-paper": ("sar", {"hidden_dim": 16, "num_theta": 8}),
@@ -27,22 +23,6 @@ CASES = {
     "curl": ("curl", {}),
     "dbc": ("dbc", {"transition_width": 16, "reward_width": 16}),
 }
-
-
-def tiny_buffer(seed: int = 0) -> ReplayBuffer:
-    """Three episodes of 9, 4 and 12 transitions (the 4-transition one holds no 5-step window)."""
-    rng = np.random.default_rng(seed)
-    buf = ReplayBuffer(200, OBS, A, frame_stack=3, seed=seed)
-    for length in (9, 4, 12):
-        buf.add_first(rng.integers(0, 256, OBS, dtype=np.uint8))
-        for k in range(length):
-            buf.add(
-                rng.uniform(-1, 1, A),
-                float(rng.uniform()),
-                rng.integers(0, 256, OBS, dtype=np.uint8),
-                terminated=(k == length - 1),
-            )
-    return buf
 
 
 def _agent(method: str, options: dict) -> SACAgent:

@@ -7,9 +7,7 @@ import math
 import pytest
 import torch
 
-from sarl.objectives.cf import cf_target, discounted
-from sarl.objectives.cresp import CRESPConfig, cresp_loss
-from test_objectives_common import (
+from conftest import (
     FEAT,
     A,
     T,
@@ -20,6 +18,8 @@ from test_objectives_common import (
     make_ctx,
     make_world,
 )
+from sarl.objectives.cf import cf_target, discounted
+from sarl.objectives.cresp import CRESPConfig, cresp_loss
 
 SMALL = {"hidden_dim": 16, "num_theta": 8}
 

@@ -7,8 +7,8 @@ import math
 import pytest
 import torch
 
+from conftest import FEAT, build, grads_all_nonzero, make_batch, make_ctx, make_world
 from sarl.objectives.curl import curl_logits, curl_loss
-from test_objectives_common import FEAT, build, grads_all_nonzero, make_batch, make_ctx, make_world
 
 
 def test_logits_by_hand():

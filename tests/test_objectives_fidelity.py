@@ -22,14 +22,12 @@ import torch.nn.functional as F
 
 import sarl.objectives.cresp as cresp_mod
 import sarl.objectives.sar as sar_mod
-from conftest import benchmark_module
+from conftest import OBS, World, benchmark_module, build, make_batch, make_world, tiny_buffer
 from sarl.agent import SACAgent
 from sarl.config import AgentConfig
 from sarl.objectives.base import UpdateContext, make_objective
 from sarl.objectives.cf import cf_loss, per_head_infonce, per_head_infonce_surrogate, select_heads
 from sarl.objectives.curl import curl_logits
-from test_objectives_agent import OBS, tiny_buffer
-from test_objectives_common import World, build, make_batch, make_world
 
 B6 = 6  # states per batch: enough rows for the InfoNCE rankings to differ
 SMALL = {"hidden_dim": 16, "num_theta": 8}

@@ -8,9 +8,7 @@ import math
 import pytest
 import torch
 
-from sarl.objectives.base import make_objective
-from sarl.objectives.sar import VARIANTS, SARConfig, SAROptions, recompute_actions, sar_loss
-from test_objectives_common import (
+from conftest import (
     FEAT,
     OBS,
     A,
@@ -23,6 +21,8 @@ from test_objectives_common import (
     make_ctx,
     make_world,
 )
+from sarl.objectives.base import make_objective
+from sarl.objectives.sar import VARIANTS, SARConfig, SAROptions, recompute_actions, sar_loss
 
 SMALL = {"hidden_dim": 16, "num_theta": 8}
 

@@ -17,7 +17,7 @@ pytestmark = pytest.mark.ray
 
 def test_ray_engine_runs_retries_and_skips(tmp_path: Path, monkeypatch):
     pytest.importorskip("ray")
-    from test_sweep import calls, fake_train, inject_failures
+    from conftest import calls, fake_train, inject_failures
 
     # Ray workers import the train function by module name: let them find tests/ (the local Ray
     # instance started by run_sweep inherits this environment).
