@@ -346,6 +346,7 @@ class _Trainer:
     def checkpoint(self) -> None:
         self.last_ckpt_time = time.monotonic()
         self.store.save(self._payload(), self.step, self.replay)
+        self._status("running")  # status.json follows the run: the frame of its newest checkpoint
 
     def _check_payload(self, state: dict[str, Any]) -> None:
         theirs = (list(state["obs_shape"]), int(state["action_dim"]))
