@@ -22,6 +22,7 @@ from sarl.config import EnvConfig, TrainConfig, to_dict
 from sarl.report import aggregates, tables
 from sarl.report import cli as report_cli
 from sarl.report.cli import write_files
+from sarl.report.html import to_markdown
 
 FRAMES = (1000, 2000, 3000)
 DRIVING = ("distance", "reached_horizon", "mean_abs_steer", "mean_brake", "crash_intensity")
@@ -411,3 +412,43 @@ def test_report_default_out_and_partial_runs(runs_dir: Path):
     assert report(str(runs_dir), "--bootstrap-reps", "20") == 0
     md = (runs_dir / "report" / "report.md").read_text()
     assert "| cartpole-swingup | curl | 1 | running 1 |" in md
+
+
+def test_wall_time_sums_the_processes_of_a_resumed_run(tmp_path: Path):
+    run = write_run(tmp_path, "cartpole-swingup", "drq", 1, {"unseen": [1, 2, 3], "train": [1, 2, 3]})
+    # the first process wrote rows until 30 s, died, and its resume restarted the clock at 0
+    with open(run / "train.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frame", "step", "episode", "episode_return", "episode_length", "fps", "wall_time"])
+        for i, wall in enumerate([10.0, 20.0, 30.0, 4.0, 14.0, 7.0, 9.0]):
+            w.writerow([1000 * (i + 1), 125 * (i + 1), i, 1.0, 125, 100.0, wall])
+    assert tables.read_wall_time(run / "train.csv") == pytest.approx(30.0 + 14.0 + 9.0)
+    (run / "meta.json").write_text(
+        json.dumps(
+            {
+                "git": {"revision": "a" * 40, "dirty": False},
+                "device": "cpu",
+                "cpu": "Test CPU",
+                "torch_threads": 1,
+                "resumed": [{"git": {"revision": "a" * 40}}, {"git": {"revision": "b" * 40, "dirty": True}}],
+            }
+        )
+    )
+    r = tables.load_run(run)
+    assert r.wall_time == pytest.approx(53.0) and r.meta["cpu"] == "Test CPU"
+    md = to_markdown(report_cli.build_report([r], "runs", reps=20))
+    # frames 3000 in 53 s; 3 processes; the revisions in order, each once
+    row = "| cartpole-swingup | drq | 1 | 3000 | 0.01 h | 56.6 | cpu: Test CPU, 1 thread(s) | 3 | "
+    row += "aaaaaaa, bbbbbbb+dirty |"
+    assert row in md
+
+
+def test_wall_time_without_records(tmp_path: Path):
+    assert tables.read_wall_time(tmp_path / "train.csv") is None
+    (tmp_path / "train.csv").write_text("frame,wall_time\n1000,\n")
+    assert tables.read_wall_time(tmp_path / "train.csv") is None
+    run = write_run(tmp_path, "cartpole-swingup", "drq", 1, {"unseen": [1, 2, 3]})
+    r = tables.load_run(run)
+    assert r.wall_time is None and r.meta == {}
+    md = to_markdown(report_cli.build_report([r], "runs", reps=20))
+    assert "| cartpole-swingup | drq | 1 | 3000 | — | — | — | 1 | — |" in md

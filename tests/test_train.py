@@ -31,6 +31,7 @@ def test_training_run_writes_a_complete_run_directory(tmp_path):
     assert cfg["env"]["task"] == TASK and cfg["agent"]["batch_size"] == 16
     meta = json.loads((run / "meta.json").read_text())
     assert "revision" in meta["git"] and meta["packages"]["torch"].startswith("2.13")
+    assert meta["cpu"] and meta["cpu_count"] == os.cpu_count() and meta["torch_threads"] >= 1
     train_rows = read_csv(run / "train.csv")
     assert [int(r["episode"]) for r in train_rows] == [0]  # one full episode of 125 steps
     assert int(train_rows[0]["frame"]) == 8 * int(train_rows[0]["step"]) == 1000

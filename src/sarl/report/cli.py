@@ -189,6 +189,7 @@ def build_report(
     blocks = _header_section(ctx, runs_dir, warnings)
     for section in (
         _inventory_section,
+        _cost_section,
         _scores_section,
         _curves_section,
         _decay_section,
@@ -245,6 +246,57 @@ def _inventory_section(ctx: _Context) -> list[Block]:
             )
     header = ["Task", "Method", "Seeds", "States", "Frames reached / budget", "Evaluated on"]
     return [Heading("Runs", 2), Table(header, rows)]
+
+
+def _revisions(meta: dict) -> str:
+    """The git revisions (short) of the process that started a run and of each resume."""
+    out: list[str] = []
+    for m in (meta, *(meta.get("resumed") or [])):
+        git = m.get("git") or {}
+        rev = str(git.get("revision") or "?")[:7] + ("+dirty" if git.get("dirty") else "")
+        if rev not in out:
+            out.append(rev)
+    return ", ".join(out) if meta else "—"
+
+
+def _machine(meta: dict) -> str:
+    """Device, its model where known, and torch's threads."""
+    if not meta:
+        return "—"
+    model = meta.get("cuda_device") or meta.get("cpu") or meta.get("platform") or "?"
+    threads = meta.get("torch_threads")
+    return f"{meta.get('device', '?')}: {model}" + (f", {threads} thread(s)" if threads else "")
+
+
+def _cost_section(ctx: _Context) -> list[Block]:
+    rows = []
+    groups = group_runs(ctx.runs)
+    for t in ctx.tasks:
+        for m in ctx.methods:
+            for r in groups.get((t, m), []):
+                wall = r.wall_time
+                rows.append(
+                    [
+                        t,
+                        m,
+                        str(r.seed),
+                        str(r.frame),
+                        "—" if wall is None else f"{wall / 3600:.2f} h",
+                        "—" if not wall else f"{r.frame / wall:.1f}",
+                        _machine(r.meta),
+                        str(1 + len(r.meta.get("resumed") or [])),
+                        _revisions(r.meta),
+                    ]
+                )
+    if not rows:
+        return []
+    header = ["Task", "Method", "Seed", "Frames", "Wall time", "Frames/s", "Machine", "Processes", "Revision"]
+    note = Paragraph(
+        "Wall time: training and evaluation as train.csv records it, summed over the processes of "
+        "a resumed run (what a killed process did after its last checkpoint is not counted); "
+        "frames/s = frames reached / wall time. Machine and revision from meta.json."
+    )
+    return [Heading("Cost", 2), note, Table(header, rows)]
 
 
 def _scores_section(ctx: _Context) -> list[Block]:

@@ -119,6 +119,10 @@ class Run:
     is_driving: bool
     invariance: dict[str, Any] | None = None
     """Contents of ``RUN_DIR/invariance.json`` when ``sarl tsne`` wrote one."""
+    wall_time: float | None = None
+    """Seconds of training the records hold (:func:`read_wall_time`); ``None`` without train.csv."""
+    meta: dict[str, Any] = field(default_factory=dict)
+    """``meta.json`` (revision, device, threads, platform, resumes); empty without one."""
 
     @property
     def key(self) -> tuple[str, str]:
@@ -159,6 +163,31 @@ def _to_float(v: str | None) -> float:
         if low in ("true", "false"):
             return 1.0 if low == "true" else 0.0
         return float("nan")
+
+
+def read_wall_time(path: Path) -> float | None:
+    """Seconds of training recorded in ``train.csv``, summed over the run's processes.
+
+    ``wall_time`` counts from the start of the process that wrote the row and starts again from
+    0 after a resume, whose rows follow the checkpoint's; so the total is the sum of the last
+    ``wall_time`` of each stretch where it keeps growing. The time a killed process spent after
+    its last checkpoint is not in the records and not counted. ``None`` when the file or the
+    column is missing or holds no number.
+    """
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            values = [_to_float(row.get("wall_time")) for row in csv.DictReader(f)]
+    except OSError:
+        return None
+    values = [v for v in values if math.isfinite(v)]
+    if not values:
+        return None
+    total, prev = 0.0, values[0]
+    for v in values[1:]:
+        if v < prev:  # a new process
+            total += prev
+        prev = v
+    return total + prev
 
 
 def read_eval_csv(path: Path) -> dict[str, EvalCurve]:
@@ -227,6 +256,13 @@ def load_run(path: str | os.PathLike) -> Run:
             invariance = _read_json(inv_path)
         except (OSError, json.JSONDecodeError):
             invariance = None
+    meta: dict[str, Any] = {}
+    if (path / rundir.META).exists():
+        try:
+            loaded = _read_json(path / rundir.META)
+            meta = loaded if isinstance(loaded, dict) else {}
+        except (OSError, json.JSONDecodeError):
+            meta = {}
     is_driving = env.get("task") == "driving" and any(
         all(c in curve.metrics for c in DRIVING_COLUMNS) for curve in evals.values()
     )
@@ -242,6 +278,8 @@ def load_run(path: str | os.PathLike) -> Run:
         evals=evals,
         is_driving=is_driving,
         invariance=invariance,
+        wall_time=read_wall_time(path / rundir.TRAIN_CSV),
+        meta=meta,
     )
 
 
