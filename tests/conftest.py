@@ -29,6 +29,21 @@ TINY_AGENT = AgentConfig(hidden_dim=32, num_filters=8, batch_size=16)
 TASK = "cartpole-swingup"  # action repeat 8: an episode is 125 agent steps
 
 
+def tiny_sets(**fields: object) -> list[str]:
+    """``--set`` arguments for the CLI: :data:`TINY_AGENT`'s sizes, then ``fields`` (dots as
+    ``__``: ``agent__lr=1e30`` -> ``--set agent.lr=1e30``)."""
+    values = {
+        "agent.hidden_dim": TINY_AGENT.hidden_dim,
+        "agent.num_filters": TINY_AGENT.num_filters,
+        "agent.batch_size": TINY_AGENT.batch_size,
+        **{k.replace("__", "."): v for k, v in fields.items()},
+    }
+    out: list[str] = []
+    for k, v in values.items():
+        out += ["--set", f"{k}={str(v).lower() if isinstance(v, bool) else v}"]
+    return out
+
+
 def tiny_cfg(**kw) -> TrainConfig:
     """A real 130-step DrQ run on cartpole-swingup (100 random steps, 30 updates, one
     evaluation at the end), overridable field by field."""

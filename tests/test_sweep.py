@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import calls, fake_train, inject_failures
+from conftest import calls, fake_train, inject_failures, tiny_sets
 from sarl import sweep
 from sarl.checkpoint import CheckpointStore
 from sarl.report import cli as report_cli
@@ -276,22 +276,9 @@ def test_a_preempted_sweep_checkpoints_its_runs_and_the_next_sweep_resumes_them(
         "--runs-dir",
         str(runs),
         "--no-progress",
-        "--set",
-        "agent.hidden_dim=32",
-        "--set",
-        "agent.num_filters=8",
-        "--set",
-        "agent.batch_size=16",
-        "--set",
-        "seed_steps=100",
-        "--set",
-        "eval_episodes=1",
-        "--set",
-        "eval_every_frames=100000",
-        "--set",
-        "save_video=false",
-        "--set",
-        "num_threads=1",
+        *tiny_sets(
+            seed_steps=100, eval_episodes=1, eval_every_frames=100_000, save_video=False, num_threads=1
+        ),
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

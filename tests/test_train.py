@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from conftest import TASK, TINY_AGENT, latest_payload, load_replay, read_csv, records, tiny_cfg
+from conftest import TASK, TINY_AGENT, latest_payload, load_replay, read_csv, records, tiny_cfg, tiny_sets
 from sarl.cli import main as cli_main
 from sarl.config import EnvConfig
 from sarl.train import load_agent, train
@@ -117,24 +117,14 @@ KILL_ARGS = [
     "--seed",
     "5",
     "--no-progress",
-    "--set",
-    "agent.hidden_dim=32",
-    "--set",
-    "agent.num_filters=8",
-    "--set",
-    "agent.batch_size=16",
-    "--set",
-    "seed_steps=100",
-    "--set",
-    "eval_every_frames=2000",
-    "--set",
-    "eval_episodes=1",
-    "--set",
-    "checkpoint_every_frames=1000",
-    "--set",
-    "num_threads=1",
-    "--set",
-    "save_video=false",
+    *tiny_sets(
+        seed_steps=100,
+        eval_every_frames=2000,
+        eval_episodes=1,
+        checkpoint_every_frames=1000,
+        num_threads=1,
+        save_video=False,
+    ),
 ]
 KILL_STEPS = 1000  # 8 episodes; a checkpoint at every episode end (1000 frames)
 
@@ -277,20 +267,7 @@ def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_checkpoint(tmp_p
         "--frames",
         "2000",
         "--no-progress",
-        "--set",
-        "agent.hidden_dim=32",
-        "--set",
-        "agent.num_filters=8",
-        "--set",
-        "agent.batch_size=16",
-        "--set",
-        "agent.lr=1e30",
-        "--set",
-        "seed_steps=125",
-        "--set",
-        "checkpoint_every_frames=1000",
-        "--set",
-        "num_threads=1",
+        *tiny_sets(agent__lr=1e30, seed_steps=125, checkpoint_every_frames=1000, num_threads=1),
     ]
     assert cli_main(args) == 2
     err = capsys.readouterr().err
