@@ -96,6 +96,7 @@ def test_the_ring_wraps_and_old_chunks_are_pruned(tmp_path):
         "truncate_state",
         "flip_state",
         "delete_manifest",
+        "garbled_manifest",
         "truncate_chunk",
         "flip_chunk",
         "delete_chunk",
@@ -123,6 +124,10 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(tmp_path, damage
         (newest / "state.pt").write_bytes(bytes(data))
     elif damage == "delete_manifest":
         (newest / "manifest.json").unlink()
+    elif damage == "garbled_manifest":  # valid JSON, a field of the wrong type
+        m = json.loads((newest / "manifest.json").read_text())
+        m["state"]["bytes"] = None
+        (newest / "manifest.json").write_text(json.dumps(m))
     elif damage == "truncate_chunk":
         chunk.write_bytes(chunk.read_bytes()[:100])
     elif damage == "flip_chunk":
@@ -148,12 +153,31 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(tmp_path, damage
         (newest / "manifest.json").write_text(json.dumps(m))
     warnings = []
     back = new_buf()
-    loaded = store.load(replay=back, warn=warnings.append)
+    loaded = CheckpointStore(tmp_path / "ck").load(replay=back, warn=warnings.append)
     assert loaded.path.name == "ckpt-000000030"  # the previous checkpoint: one interval lost
     assert len(loaded.skipped) == 1 and "ckpt-000000050" in loaded.skipped[0]
-    assert len(warnings) == 1 and "damaged" in warnings[0]
+    assert len(warnings) == 1 and "cannot be used" in warnings[0]
     assert loaded.payload["counters"]["step"] == 30
     same_buffer(kept, back)
+    assert newest.exists()  # a plain load (eval, analysis) changes nothing on disk
+
+    # The run goes on from step 30 (a new process, as a resume): the damaged checkpoint is moved
+    # aside, and the checkpoints after it (one at a step below the damaged one's) inherit only
+    # from what was loaded, so the next resume restores exactly the continued buffer.
+    resumed = CheckpointStore(tmp_path / "ck")
+    back = new_buf()
+    warnings = []
+    assert resumed.load(replay=back, warn=warnings.append, set_aside=True).path.name == "ckpt-000000030"
+    assert not newest.exists() and (store.root / "ckpt-000000050.damaged").is_dir()
+    assert "moved the unusable ckpt-000000050 aside" in warnings[-1]
+    fill(back, 10, start=30)
+    resumed.save(payload(40), 40, back)
+    fill(back, 20, start=40)
+    resumed.save(payload(60), 60, back)
+    assert [c.name for c in resumed.checkpoints()] == ["ckpt-000000060", "ckpt-000000040"]
+    again = new_buf()
+    assert CheckpointStore(tmp_path / "ck").load(replay=again).path.name == "ckpt-000000060"
+    same_buffer(back, again)
 
 
 def test_extra_files_are_ignored_and_no_usable_checkpoint_is_a_clear_error(tmp_path):

@@ -52,3 +52,42 @@ def test_csv_grows_its_header_and_truncates_by_step(tmp_path):
     rows = log.rows()
     assert [r["b"] for r in rows] == ["", "3"] and rows[0]["a"] == "0.5"
     assert log.truncate_after(1) == 1 and [r["step"] for r in log.rows()] == ["1"]
+
+
+def test_a_line_torn_by_a_kill_is_cut_on_repair_and_the_next_row_starts_its_own_line(tmp_path):
+    path = tmp_path / "train.csv"
+    log = CSVLog(path)
+    for step in (1, 2, 3):
+        log.write({"step": step, "a": step / 4})
+    whole = path.read_bytes()
+    assert whole.endswith(b"\n") and whole.count(b"\n") == 4  # header + 3 rows, one line each
+    path.write_bytes(whole + b"4,1.")  # the process died in the middle of row 4
+    log = CSVLog(path)
+    assert log.repair() and path.read_bytes() == whole
+    assert not log.repair()  # nothing more to cut
+    log.write({"step": 4, "a": 1.0})
+    assert [(r["step"], r["a"]) for r in log.rows()] == [
+        ("1", "0.25"),
+        ("2", "0.5"),
+        ("3", "0.75"),
+        ("4", "1.0"),
+    ]
+    # A short or over-long line (written by hand, or by an older sarl) is dropped on truncation.
+    path.write_bytes(path.read_bytes() + b"5\n6,1.5,7\nx,2\n")
+    assert log.truncate_after(10) == 3 and [r["step"] for r in log.rows()] == ["1", "2", "3", "4"]
+
+
+def test_atomic_writes_get_the_mode_of_a_plain_open(tmp_path):
+    import os
+    import stat
+
+    from sarl.files import FILE_MODE, UMASK, atomic_path, write_atomic
+
+    plain = tmp_path / "plain"
+    plain.write_text("x")
+    write_atomic(tmp_path / "a", "x")
+    with atomic_path(tmp_path / "b.mp4") as tmp:
+        tmp.write_bytes(b"x")
+    for p in (tmp_path / "a", tmp_path / "b.mp4"):
+        assert stat.S_IMODE(os.stat(p).st_mode) == stat.S_IMODE(os.stat(plain).st_mode) == FILE_MODE
+    assert FILE_MODE == 0o666 & ~UMASK

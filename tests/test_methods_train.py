@@ -55,3 +55,8 @@ def test_sar_reference_variant_trains_two_updates_per_step(tmp_path):
     )
     summary = train(cfg, tmp_path / "run")
     assert summary["updates"] == 2 * (24 - 16)
+    # config.json keeps what was asked; meta.json says what the method changed in the learner
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    meta = json.loads((tmp_path / "run" / "meta.json").read_text())
+    assert saved["agent"]["updates_per_step"] == 1
+    assert meta["method_agent_overrides"] == ["updates_per_step: 1 -> 2"]

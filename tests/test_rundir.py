@@ -33,12 +33,16 @@ def test_resume_conflicts_ignore_exactly_the_resumable_fields():
             "checkpoint_every_minutes=1.5",
             "progress=false",
             "device=cpu",
+            "env.video_dir=/mnt/davis",
         ],
     )
     assert resume_conflicts(base, ok) == []
-    bad = apply_overrides(base, ["seed=2", "agent.precision=bf16", "method_options.num_theta=64"])
+    bad = apply_overrides(
+        base, ["seed=2", "agent.precision=bf16", "method_options.num_theta=64", "env.backgrounds=davis"]
+    )
     assert resume_conflicts(base, bad) == [
         "agent.precision: 'fp32' -> 'bf16'",
+        "env.backgrounds: 'builtin' -> 'davis'",
         "method_options.num_theta: <unset> -> 64",
         "seed: 1 -> 2",
     ]

@@ -105,6 +105,26 @@ def test_resume_with_a_different_config_is_refused(tmp_path):
         train(tiny_cfg(seed=4, eval_every_frames=10**9), run, resume=True)
 
 
+def test_a_run_that_cannot_build_its_environment_leaves_no_directory(tmp_path):
+    run = tmp_path / "run"
+    cfg = tiny_cfg(env=EnvConfig(task=TASK, backgrounds="davis", video_dir=str(tmp_path / "no-davis")))
+    with pytest.raises((FileNotFoundError, ValueError), match="no-davis"):
+        train(cfg, run)
+    assert not run.exists()  # fix the flag and start again: nothing to clean up
+
+
+def test_resuming_a_finished_run_keeps_its_summary_and_the_wall_time_adds_up(tmp_path):
+    run = tmp_path / "run"
+    cfg = tiny_cfg(save_video=False)
+    first = train(cfg, run)
+    rows = read_csv(run / "train.csv")
+    assert 0 < float(rows[-1]["wall_time"]) <= first["wall_time"]
+    assert latest_payload(run)["counters"]["wall_time"] == pytest.approx(first["wall_time"], abs=5.0)
+    again = train(dataclasses.replace(cfg, label="relabelled"), run, resume=True)  # nothing to train
+    assert again == first and json.loads((run / "summary.json").read_text()) == first
+    assert json.loads((run / "status.json").read_text())["state"] == "finished"
+
+
 def _cli(args: list[str]) -> list[str]:
     return [sys.executable, "-m", "sarl.cli", *args]
 
@@ -176,6 +196,8 @@ def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path)
     assert json.loads((run / "status.json").read_text())["state"] == "finished"
     got, want = records(run), records(ref)
     assert [r["step"] for r in got["train.csv"]] == [str(125 * k) for k in range(1, 9)]
+    walls = [float(r["wall_time"]) for r in read_csv(run / "train.csv")]
+    assert walls == sorted(walls) and walls[0] > 0  # the clock went on across every resume
     assert got == want  # same episodes, returns, update metrics and evaluations, bit for bit
     buf = load_replay(run)
     assert buf.num_transitions_added == KILL_STEPS and len(buf) == KILL_STEPS

@@ -14,8 +14,14 @@ A checkpoint writes only the replay slots stored since the last one (one chunk),
 does not grow with the run. It is written into ``ckpt-<step>.tmp/`` and renamed once complete;
 a crash at any moment leaves the previous checkpoints as they were. Loading verifies sizes and
 checksums of everything it reads: a damaged newest checkpoint is reported and the previous one
-is used (one interval of work lost, not the run). ``state.pt`` loads with
-``torch.load(weights_only=True)``; chunks are safetensors files (no pickle anywhere).
+is used (one interval of work lost, not the run); a training resume then moves the damaged one
+aside (``ckpt-<step>.damaged``, kept for inspection, never listed or pruned as a checkpoint), so
+the next save cannot inherit from it. A save inherits replay chunks only from the checkpoint this
+store restored or last wrote (checked when it was read or written), never from whatever is newest
+on disk. The kept checkpoints share the older chunks: the fallback covers a damaged or cut newest
+``state.pt``, manifest or chunk (an interrupted write, a copy cut short), not damage to a chunk
+both need. ``state.pt`` loads with ``torch.load(weights_only=True)``; chunks are safetensors files
+(no pickle anywhere).
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from typing import Any
 import torch
 
 from sarl.files import atomic_path, write_atomic, write_json
+from sarl.files import fsync_dir as _fsync_dir
 
 FORMAT_VERSION = 2
 STATE_NAME = "state.pt"
@@ -44,6 +51,8 @@ REPLAY_DIR = "replay"
 KEEP = 2
 
 _CKPT_RE = re.compile(r"^ckpt-(\d{9})$")
+#: Suffix of a checkpoint folder a training resume found unusable and moved aside.
+DAMAGED_SUFFIX = ".damaged"
 _CHUNK_RE = re.compile(r"^chunk-(\d{12})-(\d{12})\.safetensors$")
 
 
@@ -116,14 +125,6 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 # ---------------------------------------------------------------------------------- the store
 @dataclass(frozen=True)
 class Loaded:
@@ -147,6 +148,8 @@ class CheckpointStore:
             raise ValueError(f"keep must be >= 1, got {keep}")
         self.root = Path(root)
         self.keep = keep
+        self._base: dict[str, Any] | None = None
+        """Manifest of the checkpoint this store restored or last wrote: what a save inherits."""
 
     # -- what is there
     def checkpoints(self) -> list[Path]:
@@ -179,16 +182,17 @@ class CheckpointStore:
         self.root.mkdir(parents=True, exist_ok=True)
         self._remove_temps()
         final = self.root / f"ckpt-{step:09d}"
-        if final.exists():  # already saved at this step (e.g. the budget ended at a checkpoint)
-            return final
+        if final.exists():
+            if self._base is not None and self._base["step"] == step:
+                return final  # this store wrote it (e.g. the budget ended at a checkpoint)
+            self._set_aside(final)  # not ours: never let an unverified folder stand for this step
         chunks: list[dict[str, Any]] = []
         replay_state = None
         if replay is not None:
             replay_state = replay.counters_state()
             end = replay.slots_written
             start = max(0, end - replay.capacity)
-            prev = self._newest_manifest()
-            have = [c for c in (prev or {}).get("chunks", []) if c["end"] > start]
+            have = [c for c in (self._base or {}).get("chunks", []) if c["end"] > start]
             if not all(
                 (self.replay_dir / c["name"]).is_file()
                 and (self.replay_dir / c["name"]).stat().st_size == c["bytes"]
@@ -202,6 +206,7 @@ class CheckpointStore:
                 path = self.replay_dir / name
                 with atomic_path(path) as tmp_chunk:
                     save_file(replay.export_slots(done, end), str(tmp_chunk))
+                _fsync_dir(self.replay_dir)  # the chunk's name is durable before a manifest names it
                 have.append(
                     {
                         "name": name,
@@ -230,16 +235,19 @@ class CheckpointStore:
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
+        self._base = manifest
         self._prune()
         return final
 
-    def _newest_manifest(self) -> dict[str, Any] | None:
-        for c in self.checkpoints():
-            try:
-                return json.loads((c / MANIFEST_NAME).read_text())
-            except (OSError, ValueError):
-                continue
-        return None
+    def _set_aside(self, ckpt: Path) -> Path:
+        """Rename an unusable checkpoint folder to ``<name>.damaged`` (``.damaged-2``... if taken)."""
+        dest, n = ckpt.with_name(ckpt.name + DAMAGED_SUFFIX), 1
+        while dest.exists():
+            n += 1
+            dest = ckpt.with_name(f"{ckpt.name}{DAMAGED_SUFFIX}-{n}")
+        os.replace(ckpt, dest)
+        _fsync_dir(self.root)
+        return dest
 
     def _remove_temps(self) -> None:
         for p in self.root.glob("ckpt-*.tmp"):
@@ -264,25 +272,34 @@ class CheckpointStore:
                     p.unlink(missing_ok=True)
 
     # -- reading
-    def verify(self, ckpt: Path) -> dict[str, Any]:
-        """The manifest of ``ckpt`` after checking that ``state.pt`` and every chunk it lists exist
-        with the recorded size and sha256 (``ValueError`` saying what is wrong otherwise)."""
+    def verify(self, ckpt: Path, chunks: bool = True) -> dict[str, Any]:
+        """The manifest of ``ckpt`` after checking that ``state.pt`` (and, with ``chunks``, every
+        replay chunk it lists) exists with the recorded size and sha256 (``ValueError`` saying
+        what is wrong otherwise)."""
         try:
             manifest = json.loads((ckpt / MANIFEST_NAME).read_text())
         except (OSError, ValueError) as e:
             raise ValueError(f"{ckpt / MANIFEST_NAME} is missing or corrupt ({e})") from e
-        if manifest.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{ckpt} is not a checkpoint of format {FORMAT_VERSION}")
-        files = [(ckpt / STATE_NAME, manifest["state"])]
-        files += [(self.replay_dir / c["name"], c) for c in manifest["chunks"]]
-        for path, rec in files:
-            if not path.is_file():
-                raise ValueError(f"{path} is missing")
-            size = path.stat().st_size
-            if size != rec["bytes"]:
-                raise ValueError(f"{path} has {size} bytes, the manifest says {rec['bytes']} (cut short?)")
-            if _sha256(path) != rec["sha256"]:
-                raise ValueError(f"{path} does not match its checksum (damaged)")
+        if not isinstance(manifest, dict) or manifest.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"{ckpt / MANIFEST_NAME} is not a manifest of format {FORMAT_VERSION}")
+        try:
+            files = [(ckpt / STATE_NAME, manifest["state"])]
+            if chunks:
+                files += [(self.replay_dir / c["name"], c) for c in manifest["chunks"]]
+            for path, rec in files:
+                if not path.is_file():
+                    raise ValueError(f"{path} is missing")
+                size = path.stat().st_size
+                if size != int(rec["bytes"]):
+                    raise ValueError(
+                        f"{path} has {size} bytes, the manifest says {rec['bytes']} (cut short?)"
+                    )
+                if _sha256(path) != rec["sha256"]:
+                    raise ValueError(f"{path} does not match its checksum (damaged)")
+        except (KeyError, TypeError) as e:
+            raise ValueError(
+                f"{ckpt / MANIFEST_NAME} lacks or garbles a field ({type(e).__name__}: {e})"
+            ) from e
         return manifest
 
     def load(
@@ -291,33 +308,46 @@ class CheckpointStore:
         replay: Any | None = None,
         check: Callable[[dict[str, Any]], None] | None = None,
         warn: Callable[[str], None] | None = None,
+        set_aside: bool = False,
     ) -> Loaded:
         """The newest checkpoint that verifies and loads, falling back to older ones.
 
         Args:
             map_location: where tensors go.
-            replay: a fresh :class:`sarl.replay.ReplayBuffer` to fill from the chunks (or None).
+            replay: a fresh :class:`sarl.replay.ReplayBuffer` to fill from the chunks (or None:
+                the chunks are neither read nor hashed).
             check: raises ``ValueError`` if a payload does not fit the run (e.g. shapes).
-            warn: called with a message for every checkpoint skipped as damaged.
+            warn: called with a message for every checkpoint skipped.
+            set_aside: when an older checkpoint loads, rename the newer unusable ones to
+                ``<name>.damaged`` (a training resume: the run goes on from the older one and
+                must neither inherit from nor be confused by them). Nothing is renamed when
+                none loads.
 
         Raises:
             CheckpointError: none is usable (every reason is in the message).
         """
-        reasons = []
+        reasons, skipped = [], []
         for ckpt in self.checkpoints():
             try:
-                manifest = self.verify(ckpt)
+                manifest = self.verify(ckpt, chunks=replay is not None)
                 payload = load_checkpoint(ckpt / STATE_NAME, map_location=map_location)
                 if check is not None:
                     check(payload)
                 if replay is not None:
                     self._load_replay(manifest, payload, replay)
-            except (ValueError, KeyError, OSError) as e:
-                reason = f"{ckpt.name}: {e}"
-                reasons.append(reason)
+            except (ValueError, KeyError, TypeError, OSError) as e:
+                reasons.append(f"{ckpt.name}: {e}")
+                skipped.append(ckpt)
                 if warn is not None:
-                    warn(f"checkpoint {ckpt} is damaged and was skipped: {e}")
+                    warn(f"checkpoint {ckpt} cannot be used ({e}); trying the previous one")
                 continue
+            if set_aside:
+                for bad in skipped:
+                    moved = self._set_aside(bad)
+                    if warn is not None:
+                        warn(f"moved the unusable {bad.name} aside to {moved.name}")
+            if replay is not None:
+                self._base = manifest
             return Loaded(payload, ckpt, reasons)
         where = "; ".join(reasons) if reasons else f"no checkpoint in {self.root}"
         raise CheckpointError(f"no usable checkpoint in {self.root}: {where}")
@@ -347,7 +377,10 @@ class CheckpointStore:
                 raise ValueError(f"replay chunk {path} is corrupt: {e}") from e
             replay.import_slots(int(c["start"]), int(c["end"]), arrays, where=str(path))
         if replay.num_transitions_added != int(state["transitions"]):
-            raise ValueError("replay counters do not match")
+            raise ValueError(
+                f"the replay chunks hold {replay.num_transitions_added} transitions, the checkpoint's "
+                f"counters say {int(state['transitions'])}"
+            )
 
     def latest_state(self, map_location: str | torch.device = "cpu") -> dict[str, Any]:
         """The newest usable checkpoint's payload, without the replay buffer (for evaluation and

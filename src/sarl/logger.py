@@ -4,6 +4,7 @@ TensorBoard and Weights & Biases."""
 from __future__ import annotations
 
 import csv
+import io
 import os
 import secrets
 from collections.abc import Iterable
@@ -30,18 +31,38 @@ class CSVLog:
             return list(csv.DictReader(f))
 
     def write(self, row: dict[str, Any]) -> None:
-        """Append ``row`` (values formatted with ``repr`` for floats' full precision)."""
+        """Append ``row`` (values formatted with ``repr`` for floats' full precision) with one
+        ``write`` call, so a kill leaves at most a torn last line (see :meth:`repair`)."""
         new = [k for k in row if k not in self.fields]
         if new:
             self._rewrite(self.rows(), self.fields + new)
+        buf = io.StringIO()
+        csv.DictWriter(buf, self.fields).writerow({k: _fmt(v) for k, v in row.items()})
         with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, self.fields).writerow({k: _fmt(v) for k, v in row.items()})
+            f.write(buf.getvalue())
             f.flush()
 
+    def repair(self) -> bool:
+        """Cut a torn last line (a process killed in the middle of :meth:`write`: the file does
+        not end in a newline), so the next row starts on its own line. For the run's writer on
+        resume only, never for a reader of a live run. Returns whether anything was cut."""
+        if not self.path.exists() or self.path.stat().st_size == 0:
+            return False
+        data = self.path.read_bytes()
+        if data.endswith(b"\n"):
+            return False
+        from sarl.files import write_atomic
+
+        write_atomic(self.path, data[: data.rfind(b"\n") + 1])
+        if self.path.stat().st_size == 0:
+            self.fields = []
+        return True
+
     def truncate_after(self, step: int) -> int:
-        """Drop rows whose ``step`` column exceeds ``step`` (used on resume). Returns rows dropped."""
+        """Drop rows whose ``step`` column exceeds ``step`` and rows that are not complete (used
+        on resume, after :meth:`repair`). Returns rows dropped."""
         rows = self.rows()
-        keep = [r for r in rows if r.get("step", "") == "" or int(float(r["step"])) <= step]
+        keep = [r for r in rows if _complete(r) and int(float(r.get("step") or 0)) <= step]
         if len(keep) != len(rows):
             self._rewrite(keep, self.fields)
         return len(rows) - len(keep)
@@ -87,6 +108,17 @@ class MetricMeans:
 
     def __len__(self) -> int:
         return len(self._sums)
+
+
+def _complete(row: dict[str | None, Any]) -> bool:
+    """A row with every header cell (no ``None`` from a short line), no extra cells, a numeric step."""
+    if None in row or any(v is None for v in row.values()):
+        return False
+    try:
+        float(row.get("step") or 0)
+    except ValueError:
+        return False
+    return True
 
 
 def _fmt(v: Any) -> Any:

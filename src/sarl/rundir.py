@@ -63,11 +63,13 @@ WANDB = "wandb"
 STATES: tuple[str, ...] = ("running", "finished", "failed", "interrupted")
 
 #: Config fields a resume may change: they do not change the experiment, only how long it runs,
-#: how it is watched, where it computes and how often it saves. Every other field (task, method,
+#: how it is watched, where it computes, how often it saves and where its videos are mounted
+#: (``env.video_dir``: sarl does not compare the videos' content). Every other field (task, method,
 #: method options, seed, backgrounds, learner, ...) must match the stored config.
 RESUMABLE_FIELDS: tuple[str, ...] = (
     "frames", "eval_every_frames", "eval_episodes", "save_video", "device", "num_threads", "progress",
     "tensorboard", "wandb", "wandb_project", "checkpoint_every_frames", "checkpoint_every_minutes", "label",
+    "env.video_dir",
 )  # fmt: skip
 
 
@@ -114,8 +116,11 @@ def resume_conflicts(stored: TrainConfig, asked: TrainConfig) -> list[str]:
     resume may not make (every field but :data:`RESUMABLE_FIELDS`)."""
     a, b = to_dict(stored), to_dict(asked)
     for k in RESUMABLE_FIELDS:
-        a.pop(k, None)
-        b.pop(k, None)
+        *sections, name = k.split(".")
+        for d in (a, b):
+            for sec in sections:
+                d = d.get(sec) or {}
+            d.pop(name, None)
     return config_diff(a, b)
 
 
@@ -264,8 +269,8 @@ class RunDir:
         return self.path / INVARIANCE
 
     # -- creating / resuming
-    def prepare(self, cfg: TrainConfig, resume: bool) -> None:
-        """Create a new run directory, or check that ``cfg`` may resume the one there.
+    def check(self, cfg: TrainConfig, resume: bool) -> None:
+        """What :meth:`prepare` refuses, checked without writing anything.
 
         Raises:
             FileExistsError: ``resume`` is False and the directory holds anything (sarl never
@@ -282,12 +287,18 @@ class RunDir:
                     f"(stored -> asked). A resume may change only {', '.join(RESUMABLE_FIELDS)}; "
                     "start a new run directory for a different experiment"
                 )
-            return
-        if not self.is_empty():
+        elif not self.is_empty():
             raise FileExistsError(
                 f"run directory {self.path} already exists and is not empty; pass --resume to continue it "
                 f"or choose another --run-dir (sarl never overwrites a run)"
             )
+
+    def prepare(self, cfg: TrainConfig, resume: bool) -> None:
+        """Create a new run directory, or check that ``cfg`` may resume the one there (raises as
+        :meth:`check`)."""
+        self.check(cfg, resume)
+        if resume:
+            return
         # config.json first: from here on the directory is a run that --resume can continue.
         self.path.mkdir(parents=True, exist_ok=True)
         for p in self.path.iterdir():  # temp files of an earlier attempt killed at this point

@@ -284,18 +284,36 @@ class _Trainer:
         cfg = validate_config(cfg)
         self.cfg, self.run_dir = cfg, run_dir
         self.rd = rundir.RunDir(run_dir)
-        self.rd.prepare(cfg, resume)
+        self.rd.check(cfg, resume)  # refuse before building anything; write nothing yet
         tune_allocator()
         if cfg.num_threads:
             torch.set_num_threads(cfg.num_threads)
         self.device = resolve_device(cfg.device)
         _seed_everything(cfg.seed)
+        # The environments before the directory: a bad video folder or task fails here and
+        # leaves no half-made run behind.
         self.overlap = cfg.overlap_env == "on" or (cfg.overlap_env == "auto" and self.device.type == "cuda")
         if self.overlap:
             self.env = EnvThread(lambda: make_env(cfg.env, "train", seed=cfg.seed))
         else:
             self.env = make_env(cfg.env, "train", seed=cfg.seed)
-        self.eval_envs = eval_envs(cfg)
+        self.eval_envs: dict[str, Any] = {}
+        try:
+            self.eval_envs = eval_envs(cfg)
+        except BaseException:
+            self._close_envs()
+            raise
+        self.rd.prepare(cfg, resume)
+        try:
+            self._init_run(cfg, resume)
+        except BaseException as e:
+            self._close_envs()
+            before = self.rd.read_status()
+            at = (before.frame, before.step, before.total_frames) if before else (0, 0, cfg.frames)
+            self.rd.write_status("failed", *at, f"could not start: {type(e).__name__}: {e}")
+            raise
+
+    def _init_run(self, cfg: TrainConfig, resume: bool) -> None:
         self.action_repeat = self.env.action_repeat
         obs_shape, action_dim = tuple(self.env.obs_shape), int(self.env.action_dim)
         self.agent = build_agent(cfg, obs_shape, action_dim, self.device)
@@ -309,11 +327,15 @@ class _Trainer:
         self.next_eval = cfg.eval_every_frames
         self.next_ckpt = cfg.checkpoint_every_frames
         self.last_ckpt_time = time.monotonic()
+        self.wall_base, self.t_start = 0.0, time.time()
         self.last_eval: dict[str, float] = {}
         self.train_log = CSVLog(self.rd.train_csv)
         self.eval_log = CSVLog(self.rd.eval_csv)
         self.store = CheckpointStore(self.rd.checkpoints)
         self.restored_from: str | None = None
+        if resume:
+            self.train_log.repair()  # a line torn by a kill in the middle of a write
+            self.eval_log.repair()
         if resume and self.store.has_checkpoint():
             self._restore()
         elif resume:
@@ -324,6 +346,9 @@ class _Trainer:
         meta = _meta(self.device)
         if self.restored_from is not None:
             meta["checkpoint"] = self.restored_from
+        overrides = rundir.config_diff(dataclasses.asdict(cfg.agent), dataclasses.asdict(self.agent.cfg))
+        if overrides:  # what the method changed in the learner (config.json keeps what was asked)
+            meta["method_agent_overrides"] = overrides
         self.rd.append_meta(meta, resumed=resume)
         self.tb = TensorBoardLog(self.rd / rundir.TENSORBOARD) if cfg.tensorboard else None
         self.wandb = None
@@ -331,8 +356,8 @@ class _Trainer:
             from sarl.config import to_dict
             from sarl.logger import WandbLog
 
-            name = "/".join(run_dir.absolute().parts[-3:])
-            self.wandb = WandbLog(run_dir, to_dict(cfg), cfg.wandb_project, name)
+            name = "/".join(self.run_dir.absolute().parts[-3:])
+            self.wandb = WandbLog(self.run_dir, to_dict(cfg), cfg.wandb_project, name)
 
     # -- persistence
     def _envs(self) -> dict[str, Any]:
@@ -348,6 +373,7 @@ class _Trainer:
                 "episode": self.episode,
                 "next_eval": self.next_eval,
                 "next_ckpt": self.next_ckpt,
+                "wall_time": self._wall(),
             },
             "rng": rng_state(),
             "action_rng": _json(self.action_rng.bit_generator.state),
@@ -356,6 +382,10 @@ class _Trainer:
             "action_dim": self.agent.action_dim,
             "last_eval": dict(self.last_eval),
         }
+
+    def _wall(self) -> float:
+        """Seconds of training so far, over every process of the run (kept in checkpoints)."""
+        return self.wall_base + time.time() - self.t_start
 
     def checkpoint(self) -> None:
         self.last_ckpt_time = time.monotonic()
@@ -370,11 +400,15 @@ class _Trainer:
 
     def _restore(self) -> None:
         def warn(msg: str) -> None:
-            print(f"sarl: {msg}; using the previous checkpoint", file=sys.stderr)
+            print(f"sarl: {msg}", file=sys.stderr)
 
         try:
             loaded = self.store.load(
-                map_location=self.device, replay=self.replay, check=self._check_payload, warn=warn
+                map_location=self.device,
+                replay=self.replay,
+                check=self._check_payload,
+                warn=warn,
+                set_aside=True,
             )
         except CheckpointError as e:
             raise CheckpointError(
@@ -386,6 +420,7 @@ class _Trainer:
         c = state["counters"]
         self.step, self.episode = int(c["step"]), int(c["episode"])
         self.next_eval, self.next_ckpt = int(c["next_eval"]), int(c["next_ckpt"])
+        self.wall_base = float(c.get("wall_time", 0.0))  # checkpoints before 2026-12-15 lack it
         set_rng_state(state["rng"])
         self.action_rng.bit_generator.state = _unjson(state["action_rng"])
         streams = _unjson(state.get("env_streams", "{}"))
@@ -396,7 +431,7 @@ class _Trainer:
         self.train_log.truncate_after(self.step)
         self.eval_log.truncate_after(self.step)
         self.restored_from = loaded.path.name + (
-            f" (skipped damaged: {'; '.join(loaded.skipped)})" if loaded.skipped else ""
+            f" (skipped, moved aside as .damaged: {'; '.join(loaded.skipped)})" if loaded.skipped else ""
         )
 
     def _status(self, state: str, message: str = "") -> None:
@@ -451,7 +486,7 @@ class _Trainer:
         self.step += 1
         return action, res
 
-    def _log_episode(self, ep: _Episode, metrics: MetricMeans, t_start: float) -> None:
+    def _log_episode(self, ep: _Episode, metrics: MetricMeans) -> None:
         frame = self.step * self.action_repeat
         row = {
             "frame": frame,
@@ -460,7 +495,7 @@ class _Trainer:
             "episode_return": ep.ret,
             "episode_length": ep.length,
             "fps": ep.length * self.action_repeat / max(time.time() - ep.start, 1e-9),
-            "wall_time": time.time() - t_start,
+            "wall_time": self._wall(),
             **metrics.pop(),
         }
         self.train_log.write(row)
@@ -482,7 +517,7 @@ class _Trainer:
             while self.next_ckpt <= frame:
                 self.next_ckpt += cfg.checkpoint_every_frames
 
-    def _loop(self, bar: Any, t_start: float) -> None:
+    def _loop(self, bar: Any) -> None:
         metrics = MetricMeans()
         obs, ep = None, _Episode()
         with _Signals() as signals:
@@ -499,7 +534,7 @@ class _Trainer:
                 if bar is not None:
                     bar.update(self.action_repeat)
                 if res.done:
-                    self._log_episode(ep, metrics, t_start)
+                    self._log_episode(ep, metrics)
                     obs = None
                 self._after_step(obs is None, bar)
             if obs is not None:
@@ -521,9 +556,9 @@ class _Trainer:
                 desc=f"{cfg.method} {cfg.env.task} s{cfg.seed}",
             )
         self._status("running")
-        t_start, step_start = time.time(), self.step
+        self.t_start, step_start = time.time(), self.step
         try:
-            self._loop(bar, t_start)
+            self._loop(bar)
         except RunInterrupted as e:
             self._status("interrupted", str(e))
             raise
@@ -535,8 +570,11 @@ class _Trainer:
             raise
         finally:
             self._close(bar)
-        elapsed = time.time() - t_start
+        elapsed = time.time() - self.t_start
         self._status("finished")
+        old = self.rd.path / rundir.SUMMARY
+        if self.step == step_start and old.exists():
+            return rundir.read_json(old)  # nothing ran (a finished run resumed): keep its summary
         summary = {
             "run_dir": str(self.run_dir),
             "frames": self.step * ar,
@@ -544,6 +582,7 @@ class _Trainer:
             "episodes": self.episode,
             "updates": self.agent.num_updates,
             "fps": (self.step - step_start) * ar / max(elapsed, 1e-9),
+            "wall_time": self._wall(),
             "eval": dict(self.last_eval),
         }
         self.rd.write_summary(summary)
@@ -556,6 +595,9 @@ class _Trainer:
             self.tb.close()
         if self.wandb is not None:
             self.wandb.close()
+        self._close_envs()
+
+    def _close_envs(self) -> None:
         for env in (self.env, *self.eval_envs.values()):
             env.close()
 

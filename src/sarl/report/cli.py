@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 import sarl
+from sarl.files import DIR_MODE
 from sarl.report import plots, stats
 from sarl.report.aggregates import (
     DMC_MAX_RETURN,
@@ -292,8 +293,8 @@ def _cost_section(ctx: _Context) -> list[Block]:
         return []
     header = ["Task", "Method", "Seed", "Frames", "Wall time", "Frames/s", "Machine", "Processes", "Revision"]
     note = Paragraph(
-        "Wall time: training and evaluation as train.csv records it, summed over the processes of "
-        "a resumed run (what a killed process did after its last checkpoint is not counted); "
+        "Wall time: training and evaluation over every process of a resumed run, from summary.json "
+        "and train.csv (what a killed process did after its last checkpoint is not counted); "
         "frames/s = frames reached / wall time. Machine and revision from meta.json."
     )
     return [Heading("Cost", 2), note, Table(header, rows)]
@@ -591,6 +592,7 @@ def write_files(out: Path, files: dict[str, bytes], force: bool = False) -> None
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
+        os.chmod(tmp, DIR_MODE)  # mkdtemp makes it 0700; the report folder is for others to read
         for name, data in files.items():
             (tmp / name).write_bytes(data)
         if not out.exists():

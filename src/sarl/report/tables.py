@@ -168,10 +168,12 @@ def _to_float(v: str | None) -> float:
 def read_wall_time(path: Path) -> float | None:
     """Seconds of training recorded in ``train.csv``, summed over the run's processes.
 
-    ``wall_time`` counts from the start of the process that wrote the row and starts again from
-    0 after a resume, whose rows follow the checkpoint's; so the total is the sum of the last
-    ``wall_time`` of each stretch where it keeps growing. The time a killed process spent after
-    its last checkpoint is not in the records and not counted. ``None`` when the file or the
+    Since 2026-12-15 ``wall_time`` goes on across resumes (the checkpoint keeps it) and the last
+    row holds the total. Before, it counted from the start of the process that wrote the row and
+    started again from 0 after a resume; for those records the total is the sum of the last
+    ``wall_time`` of each stretch where it keeps growing (a stretch whose first row is above the
+    previous stretch's last is then missed). The time a killed process spent after its last
+    checkpoint is not in the records and not counted. ``None`` when the file or the
     column is missing or holds no number.
     """
     try:
@@ -188,6 +190,18 @@ def read_wall_time(path: Path) -> float | None:
             total += prev
         prev = v
     return total + prev
+
+
+def _wall_time(run: Path) -> float | None:
+    """The larger of summary.json's ``wall_time`` (which includes the final evaluation) and
+    train.csv's (:func:`read_wall_time`; current while a resumed run goes on)."""
+    times = [read_wall_time(run / rundir.TRAIN_CSV)]
+    try:
+        times.append(float(_read_json(run / rundir.SUMMARY)["wall_time"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    times = [t for t in times if t is not None and math.isfinite(t)]
+    return max(times) if times else None
 
 
 def read_eval_csv(path: Path) -> dict[str, EvalCurve]:
@@ -278,7 +292,7 @@ def load_run(path: str | os.PathLike) -> Run:
         evals=evals,
         is_driving=is_driving,
         invariance=invariance,
-        wall_time=read_wall_time(path / rundir.TRAIN_CSV),
+        wall_time=_wall_time(path),
         meta=meta,
     )
 
