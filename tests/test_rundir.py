@@ -107,3 +107,24 @@ def test_records_skip_unfinished_runs(tmp_path, capsys):
     assert "skipped" in capsys.readouterr().out and not (tmp_path / "out").exists()
     assert cli_main(["records", str(runs), "--out", str(tmp_path / "out"), "--all"]) == 0
     assert (tmp_path / "out" / "cartpole-swingup" / "drq" / "seed1" / "eval.csv").exists()
+
+
+def test_the_cli_prints_setup_errors_as_one_line_and_keeps_the_traceback_of_faults(
+    tmp_path, monkeypatch, capsys
+):
+    import sarl.commands.records as records_cmd
+    from sarl.errors import SetupError
+
+    def missing_gl(args):
+        raise SetupError("no headless OpenGL backend works; apt-get install libegl1")
+
+    monkeypatch.setattr(records_cmd, "run", missing_gl)
+    assert cli_main(["records", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    assert "sarl records: error: no headless OpenGL backend works" in capsys.readouterr().err
+
+    def fault(args):
+        raise RuntimeError("CUDA out of memory")  # torch's errors are RuntimeErrors: not bad input
+
+    monkeypatch.setattr(records_cmd, "run", fault)
+    with pytest.raises(RuntimeError, match="out of memory"):
+        cli_main(["records", str(tmp_path), "--out", str(tmp_path / "o")])

@@ -10,6 +10,8 @@ import argparse
 import importlib
 import sys
 
+from sarl.errors import SetupError
+
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("sarl.commands.train", "train an agent; writes a run directory"),
@@ -56,8 +58,10 @@ def main(argv: list[str] | None = None) -> int:
     mod = importlib.import_module(args._module)
     try:
         return int(mod.run(args) or 0)
-    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as e:
-        # Bad input: one clear line, no traceback (set SARL_DEBUG=1 for the traceback).
+    except (ValueError, FileNotFoundError, FileExistsError, SetupError) as e:
+        # Bad input or a missing piece of the machine: one clear line, no traceback (set
+        # SARL_DEBUG=1 for it). Any other error (a RuntimeError from torch, e.g. out of memory)
+        # is a fault and keeps its traceback.
         import os
 
         if os.environ.get("SARL_DEBUG"):

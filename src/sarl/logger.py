@@ -11,6 +11,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from sarl.errors import SetupError
+
 
 class CSVLog:
     """Appends one row per :meth:`write`; when a row brings new columns the file is rewritten once
@@ -136,7 +138,7 @@ class TensorBoardLog:
         try:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError as e:  # pragma: no cover - depends on the extra
-            raise RuntimeError("tensorboard logging needs the extra: pip install 'sarl[tensorboard]'") from e
+            raise SetupError("tensorboard logging needs the extra: pip install 'sarl[tensorboard]'") from e
         self.writer = SummaryWriter(str(log_dir))
 
     def write(self, row: dict[str, Any], frame: int) -> None:
@@ -166,7 +168,7 @@ class WandbLog:
         try:
             import wandb
         except ImportError as e:  # pragma: no cover - depends on the extra
-            raise RuntimeError("wandb logging needs the extra: pip install 'sarl[wandb]'") from e
+            raise SetupError("wandb logging needs the extra: pip install 'sarl[wandb]'") from e
         self._wandb = wandb
         root = Path(run_dir) / "wandb"
         root.mkdir(parents=True, exist_ok=True)

@@ -35,6 +35,7 @@ from typing import Any
 
 from sarl.checkpoint import CheckpointStore
 from sarl.config import TrainConfig, apply_overrides, default_config
+from sarl.errors import SetupError
 from sarl.objectives.base import validate_config
 from sarl.rundir import RunDir, resume_conflicts
 
@@ -373,7 +374,7 @@ def _import_ray():
         import ray
         from ray import tune
     except ImportError as e:
-        raise RuntimeError(
+        raise SetupError(
             "--engine ray needs the ray extra: pip install 'sarl[ray]' (ray[tune]); "
             f"or use the default --engine local ({e})"
         ) from e

@@ -32,6 +32,7 @@ from sarl.envs.distract import CameraDistraction, ColorDistraction, Compositor
 from sarl.envs.rendering import DEBIAN_PACKAGES, ensure_gl_backend
 from sarl.envs.video import Video, advance
 from sarl.envs.wrappers import ActionRepeat, FrameStack, SimStep
+from sarl.errors import SetupError
 
 #: Physics (dm_control) steps per episode; the suite's tasks all last 1000 control steps.
 EPISODE_PHYSICS_STEPS = 1000
@@ -182,7 +183,7 @@ class DMCSimulator:
             # One persistent camera (dm_control's physics.render makes a new scene every call).
             self._camera = engine.Camera(self.physics, height=size, width=size, camera_id=self.camera_id)
         except Exception as exc:  # a GL failure: say what to install
-            raise RuntimeError(
+            raise SetupError(
                 f"could not create a MuJoCo rendering context ({type(exc).__name__}: {exc}). Install EGL "
                 f"({DEBIAN_PACKAGES['egl']}) or OSMesa ({DEBIAN_PACKAGES['osmesa']}) and/or set MUJOCO_GL"
             ) from exc

@@ -18,6 +18,8 @@ import subprocess
 import sys
 import warnings
 
+from sarl.errors import SetupError
+
 #: Backends probed, in order, when ``MUJOCO_GL`` is not set by the user.
 CANDIDATES: tuple[str, ...] = ("egl", "osmesa")
 
@@ -83,7 +85,7 @@ def ensure_gl_backend() -> str:
 
     Raises:
         ValueError: ``MUJOCO_GL`` is set to something dm_control does not know.
-        RuntimeError: no headless backend works; the message names the Debian packages to install.
+        SetupError: no headless backend works; the message names the Debian packages to install.
     """
     global _selected
     if _selected is not None:
@@ -118,7 +120,7 @@ def ensure_gl_backend() -> str:
             _selected = backend
             return backend
         failures.append(f"{backend}: {detail}")
-    raise RuntimeError(
+    raise SetupError(
         "No headless OpenGL backend works for MuJoCo rendering (tried "
         + "; ".join(failures)
         + "). On Debian/Ubuntu install EGL with `apt-get install "

@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from sarl.errors import SetupError
+
 from ..base import StepResult
 from ..wrappers import ActionRepeat, FrameStack, SimStep, check_wrapper_settings
 from .common import (
@@ -70,11 +72,11 @@ BACKEND_NAME = "carla"
 
 
 def import_carla() -> Any:
-    """The ``carla`` client module, or a clear ``RuntimeError`` telling how to install it."""
+    """The ``carla`` client module, or a clear ``SetupError`` telling how to install it."""
     try:
         import carla
     except ImportError as e:
-        raise RuntimeError(
+        raise SetupError(
             "the CARLA backend needs the CARLA Python client: pip install 'sarl[carla]' "
             "(carla==0.9.16, Python 3.11), matching the server's version"
         ) from e
@@ -85,7 +87,7 @@ def connect(host: str, port: int, timeout_s: float = 10.0, strict_version: bool 
     """Connect to a CARLA server and check versions; returns ``(client, server_version)``.
 
     Raises:
-        RuntimeError: no server answered within ``timeout_s`` (message from
+        SetupError: no server answered within ``timeout_s`` (message from
             :func:`~.common.no_server_message`), or the client/server versions are incompatible.
     """
     if timeout_s <= 0:
@@ -96,7 +98,7 @@ def connect(host: str, port: int, timeout_s: float = 10.0, strict_version: bool 
     try:
         server_version = client.get_server_version()  # the first RPC: times out without a server
     except RuntimeError as e:
-        raise RuntimeError(no_server_message(host, port, timeout_s, str(e))) from e
+        raise SetupError(no_server_message(host, port, timeout_s, str(e))) from e
     check_carla_versions(client.get_client_version(), server_version, strict=strict_version)
     return client, server_version
 
@@ -329,7 +331,7 @@ class CarlaSimulator:
             if wp is not None and not wp.is_junction and same_direction_driving_lanes(wp, carla) >= min_lanes:
                 spawns.append(tf)
         if not spawns:
-            raise RuntimeError(
+            raise SetupError(
                 f"no highway spawn points in {town}: none lies on a road with >= {min_lanes} driving "
                 f"lanes in one direction (lower min_highway_lanes, or use Town04)"
             )
@@ -535,7 +537,7 @@ class CarlaSimulator:
                 try:
                     img = q.get(timeout=max(left, 0.01))
                 except queue.Empty:
-                    raise RuntimeError(
+                    raise SetupError(
                         f"camera {k} (yaw {CAMERA_YAWS_DEG[k]}) sent no image for frame {frame} within "
                         f"{self.timeout_s:g}s"
                     ) from None

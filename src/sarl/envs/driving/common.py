@@ -23,6 +23,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
+from sarl.errors import SetupError
+
 # --------------------------------------------------------------------------------------------
 # The paper's constants (its Table 3 and "Task Setting"; docs/driving.md)
 # --------------------------------------------------------------------------------------------
@@ -612,7 +614,7 @@ def check_carla_versions(client_version: str, server_version: str, strict: bool 
 
     Returns ``None`` when they agree. A different patch release (e.g. 0.9.15 vs 0.9.16) returns a
     warning message (and issues a ``UserWarning``) unless ``strict``, which raises; a different
-    major/minor release always raises ``RuntimeError``: the RPC protocol is not compatible.
+    major/minor release always raises ``SetupError``: the RPC protocol is not compatible.
     """
     c, s = parse_carla_version(client_version), parse_carla_version(server_version)
     if c == s:
@@ -622,7 +624,7 @@ def check_carla_versions(client_version: str, server_version: str, strict: bool 
         f"client (pip install carla=={server_version.split('-')[0]}) or run a {client_version} server"
     )
     if c[:2] != s[:2] or strict:
-        raise RuntimeError(msg)
+        raise SetupError(msg)
     warnings.warn(msg, UserWarning, stacklevel=2)
     return msg
 
