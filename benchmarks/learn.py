@@ -23,6 +23,7 @@ import torch
 from sarl.config import AgentConfig, EnvConfig, TrainConfig, apply_overrides
 from sarl.envs import make_env
 from sarl.rundir import RunDir
+from sarl.sweep import split_set
 from sarl.train import train
 
 
@@ -72,9 +73,16 @@ def main() -> None:
         "cpu_threads": args.threads or torch.get_num_threads(),
         "device": "cuda" if torch.cuda.is_available() else "cpu",
     }
-    env_cfg = EnvConfig(task=args.task)
+    # The environment every run gets (--set env.* included): the random baseline plays it too.
+    env_cfg = apply_overrides(
+        TrainConfig(env=EnvConfig(task=args.task)), [kv for m, kv in map(split_set, args.sets) if m is None]
+    ).env
+    sets = {"clean": "train"} if env_cfg.backgrounds == "none" else {"train": "train", "unseen": "unseen"}
     if args.random_episodes:
-        rand = {s: random_policy_returns(env_cfg, s, args.random_episodes, 1234) for s in ("train", "unseen")}
+        rand = {
+            name: random_policy_returns(env_cfg, split, args.random_episodes, 1234)
+            for name, split in sets.items()
+        }
         print(
             json.dumps(
                 {
@@ -105,21 +113,19 @@ def main() -> None:
                 save_video=False,
                 num_threads=args.threads,
             )
-            mine = [
-                kv.split(":", 1)[1] if ":" in kv.split("=", 1)[0] else kv
-                for kv in args.sets
-                if ":" not in kv.split("=", 1)[0] or kv.startswith(method + ":")
-            ]
+            mine = [kv for m, kv in map(split_set, args.sets) if m is None or m == method]
             cfg = apply_overrides(cfg, mine)
             run_dir = runs_dir / args.task / method / f"seed{seed}"
             t0 = time.time()
             summary = train(cfg, run_dir)
-            evals: dict[str, dict[int, list[float]]] = {"train": {}, "unseen": {}}
+            evals: dict[str, dict[int, list[float]]] = {}
             import csv
 
-            with RunDir(run_dir).eval_csv.open() as f:
-                for row in csv.DictReader(f):
-                    evals[row["background"]].setdefault(int(row["frame"]), []).append(float(row["return"]))
+            if RunDir(run_dir).eval_csv.exists():  # none with eval_episodes=0
+                with RunDir(run_dir).eval_csv.open() as f:
+                    for row in csv.DictReader(f):
+                        by_frame = evals.setdefault(row["background"], {})
+                        by_frame.setdefault(int(row["frame"]), []).append(float(row["return"]))
             out = {
                 "bench": "learn",
                 "method": method,

@@ -94,9 +94,13 @@ def test_records_export_drops_checkpoints_and_machine_paths_and_never_overwrites
     assert str(tmp_path) not in "".join(p.read_text() for p in dest.iterdir())
     assert cli_main(["records", str(runs), "--out", str(out)]) == 0  # the same again: nothing to do
     rd.eval_csv.write_text("frame,step,background,episode,return,length\n1000,125,train,0,6.0,125\n")
-    with pytest.raises(FileExistsError, match="differs"):
+    (rd.path / "invariance.json").write_text('{"invariance_score": 0.5}')  # new since the export
+    with pytest.raises(FileExistsError, match="eval.csv exist and differ") as err:
         export_records(rd.path, dest, runs)
+    assert "nothing was exported" in str(err.value)
     assert "5.0" in (dest / "eval.csv").read_text()  # the committed record is untouched
+    assert not (dest / "invariance.json").exists()  # all or nothing: no mixed record
+    assert cli_main(["records", str(runs), "--out", str(out)]) == 2  # named, not half-exported
 
 
 def test_records_skip_unfinished_runs(tmp_path, capsys):

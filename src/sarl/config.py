@@ -193,7 +193,8 @@ class TrainConfig:
     eval_episodes: int = 10
     """Episodes per evaluation, on the training and on the unseen backgrounds each (0: none)."""
     replay_capacity: int = 100_000
-    """Replay capacity in transitions."""
+    """Replay capacity in slots (observations: one per transition plus one per episode start,
+    :mod:`sarl.replay`)."""
     save_video: bool = True
     """Save the first episode of each evaluation (per background set) as mp4."""
     checkpoint_every_frames: int = 50_000

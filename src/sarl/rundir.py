@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -335,12 +334,14 @@ def export_records(run: str | os.PathLike, dest: str | os.PathLike, root: str | 
     """Copy the record of run directory ``run`` (:data:`RECORD_FILES` that exist) to ``dest``,
     with machine paths made relative to ``root`` (JSON files); returns the files written.
 
-    Never overwrites a different file: an existing ``dest`` file must be identical (re-exporting
-    the same finished run is a no-op) or ``FileExistsError`` names it."""
+    All or nothing, and never over a different file: every existing ``dest`` file must be
+    identical (re-exporting the same finished run is a no-op), else ``FileExistsError`` names
+    each one that differs and nothing is written."""
     run, dest, root = Path(run), Path(dest), Path(root).absolute()
     if not RunDir(run).is_run():
         raise FileNotFoundError(f"{run} is not a sarl run directory ({CONFIG} missing)")
-    out = []
+    planned: list[tuple[Path, bytes]] = []
+    differ: list[str] = []
     for name in RECORD_FILES:
         src = run / name
         if not src.is_file():
@@ -350,13 +351,18 @@ def export_records(run: str | os.PathLike, dest: str | os.PathLike, root: str | 
         else:
             data = src.read_bytes()
         target = dest / name
-        if target.exists():
-            if target.read_bytes() == data:
-                continue
-            raise FileExistsError(f"{target} exists and differs from {src}; remove it to export again")
+        if not target.exists():
+            planned.append((target, data))
+        elif target.read_bytes() != data:
+            differ.append(str(target))
+    if differ:
+        raise FileExistsError(
+            f"{', '.join(differ)} exist and differ from the files in {run}; nothing was exported "
+            "for this run (remove them to export it again)"
+        )
+    for target, data in planned:
         write_atomic(target, data)
-        out.append(target)
-    return out
+    return [t for t, _ in planned]
 
 
 def _is_temp(p: Path) -> bool:
@@ -365,29 +371,19 @@ def _is_temp(p: Path) -> bool:
 
 def find_runs(root: str | os.PathLike) -> list[Path]:
     """Every run directory under ``root`` (``root`` itself included), sorted: directories with
-    config.json and eval.csv."""
+    config.json and eval.csv. Hidden directories and those inside a run are not searched.
+
+    Raises:
+        FileNotFoundError: ``root`` is not a directory.
+    """
     root = Path(root)
-    out = []
+    if not root.is_dir():
+        raise FileNotFoundError(f"runs directory {str(root)!r} does not exist or is not a directory")
+    found: list[Path] = []
     for dirpath, dirnames, filenames in os.walk(root):
-        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
         if CONFIG in filenames and EVAL_CSV in filenames:
-            out.append(Path(dirpath))
-    return sorted(out)
-
-
-def names() -> Iterable[str]:
-    """Every file and folder name of a run directory (for docs and tests)."""
-    return (
-        CONFIG,
-        META,
-        STATUS,
-        SUMMARY,
-        TRAIN_CSV,
-        EVAL_CSV,
-        CHECKPOINTS,
-        VIDEOS,
-        EVALS,
-        INVARIANCE,
-        TENSORBOARD,
-        WANDB,
-    )
+            found.append(Path(dirpath))
+            dirnames[:] = []  # runs do not nest
+            continue
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+    return sorted(found)

@@ -135,7 +135,7 @@ def plan_runs(
             raise ValueError(f"no {name} given")
         if len(set(values)) != len(values):
             raise ValueError(f"duplicate {name}: {list(values)}")
-    set_keys = {_split_set(s)[1].split("=", 1)[0] for s in sets}
+    set_keys = {split_set(s)[1].split("=", 1)[0] for s in sets}
     defaults: list[str] = []
     if "progress" not in set_keys:
         defaults.append("progress=false")
@@ -148,14 +148,14 @@ def plan_runs(
                 cfg = default_config(task, method, int(seed))
                 if frames is not None:
                     cfg = replace(cfg, frames=int(frames))
-                mine = [kv for m, kv in map(_split_set, sets) if m is None or m == method]
+                mine = [kv for m, kv in map(split_set, sets) if m is None or m == method]
                 cfg = validate_config(apply_overrides(cfg, [*defaults, *mine]))
                 d = run_dir_for(runs_dir, task, method, int(seed))
                 specs.append(RunSpec(method=method, task=task, seed=int(seed), run_dir=str(d), cfg=cfg))
     return specs
 
 
-def _split_set(item: str) -> tuple[str | None, str]:
+def split_set(item: str) -> tuple[str | None, str]:
     """``"sar:method_options.num_theta=16"`` -> ``("sar", "method_options.num_theta=16")``."""
     key = item.split("=", 1)[0]
     if ":" in key:
@@ -561,9 +561,9 @@ def run_sweep(
     if engine not in ("local", "ray"):
         raise ValueError(f"--engine must be 'local' or 'ray', got {engine!r}")
     if workers is not None and workers < 1:
-        raise ValueError("--workers must be >= 1")
+        raise ValueError(f"--workers must be >= 1 (or left out: one per core), got {workers}")
     if max_failures < 0:
-        raise ValueError("--max-failures must be >= 0")
+        raise ValueError(f"--max-failures must be >= 0, got {max_failures}")
     if train_fn is None:
         from sarl.train import train as train_fn
     runs_dir = Path(runs_dir)

@@ -8,10 +8,11 @@ Reliability (``README.md``, "Reliability"):
 * Checkpoints (:class:`sarl.checkpoint.CheckpointStore`) are written at episode ends, every
   ``checkpoint_every_frames`` or ``checkpoint_every_minutes`` of wall time, whichever comes first;
   the replay buffer incrementally. A resume continues from exactly the saved learner, buffer,
-  counters and environment streams: on the fp32 path with a fixed thread count, a run killed and
-  resumed writes the same records as one never killed. CSV rows written after the checkpoint
-  are dropped on resume (nothing is duplicated); a damaged newest checkpoint falls back to the
-  previous one.
+  counters and environment streams: on the fp32 path with a fixed thread count, a DMC run killed
+  and resumed writes the same records as one never killed (the driving environments keep no RNG
+  stream in the checkpoint). CSV rows written after the checkpoint are dropped on resume
+  (nothing is duplicated); a damaged newest checkpoint falls back to the previous one, which is
+  then moved aside.
 * SIGTERM / SIGINT (preemption, Ctrl-C) write a checkpoint where the run stands, set
   status.json to ``interrupted`` and raise :class:`RunInterrupted` (``sarl train`` exits with
   :data:`EXIT_INTERRUPTED`); the resumed run starts a fresh episode (the interrupted one's
@@ -128,7 +129,7 @@ def _meta(device: torch.device) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------------- evaluation
 def evaluate(
-    agent: SACAgent, env: Any, episodes: int, video_path: Path | None = None, progress: Any = None
+    agent: SACAgent, env: Any, episodes: int, video_path: Path | None = None
 ) -> list[dict[str, Any]]:
     """Run ``episodes`` deterministic episodes; returns one dict per episode.
 
@@ -159,8 +160,6 @@ def evaluate(
         results.append(row)
         if frames is not None:
             write_video(video_path, frames)
-        if progress is not None:
-            progress()
     return results
 
 

@@ -20,15 +20,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Export; prints one line per run."""
+    """Export; prints one line per run. A run whose exported files differ from its record is left
+    as it is and named in the error raised after every other run is exported."""
     from sarl.rundir import RunDir, export_records, find_runs
 
     root = args.runs_root
-    if not root.is_dir():
-        raise FileNotFoundError(f"{root} does not exist or is not a directory")
     runs = find_runs(root)
     if not runs:
         raise FileNotFoundError(f"no run directory (config.json + eval.csv) under {root}")
+    conflicts = []
     for run in runs:
         status = RunDir(run).read_status()
         state = status.state if status is not None else "unknown"
@@ -36,6 +36,13 @@ def run(args: argparse.Namespace) -> int:
         if state != "finished" and not args.all:
             print(f"skipped  {rel} ({state}; --all exports it anyway)")
             continue
-        written = export_records(run, args.out / rel, root)
+        try:
+            written = export_records(run, args.out / rel, root)
+        except FileExistsError as e:
+            print(f"differs  {rel}: left as it is")
+            conflicts.append(str(e))
+            continue
         print(f"{'exported' if written else 'same    '} {rel} -> {args.out / rel} ({len(written)} files)")
+    if conflicts:
+        raise FileExistsError("; ".join(conflicts))
     return 0

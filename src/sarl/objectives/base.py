@@ -250,8 +250,4 @@ def _import_builtin() -> None:
     import importlib
 
     for mod in ("sar", "cresp", "curl", "dbc"):
-        try:
-            importlib.import_module(f"sarl.objectives.{mod}")
-        except ModuleNotFoundError as e:  # a method file not written yet
-            if e.name != f"sarl.objectives.{mod}":
-                raise
+        importlib.import_module(f"sarl.objectives.{mod}")

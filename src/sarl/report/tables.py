@@ -131,21 +131,9 @@ class Run:
 
 
 def find_run_dirs(root: str | os.PathLike) -> list[Path]:
-    """All directories under ``root`` (itself included) holding ``config.json`` and ``eval.csv``.
-
-    Hidden directories and those inside a run directory are not searched. Sorted by path.
-    """
-    root = Path(root)
-    if not root.is_dir():
-        raise FileNotFoundError(f"runs directory {str(root)!r} does not exist or is not a directory")
-    found: list[Path] = []
-    for dirpath, dirnames, filenames in os.walk(root):
-        if rundir.CONFIG in filenames and rundir.EVAL_CSV in filenames:
-            found.append(Path(dirpath))
-            dirnames[:] = []  # runs do not nest
-            continue
-        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
-    return sorted(found)
+    """All run directories under ``root`` (:func:`sarl.rundir.find_runs`: itself included, not
+    inside hidden directories or other runs), sorted by path."""
+    return rundir.find_runs(root)
 
 
 def _read_json(path: Path) -> Any:
