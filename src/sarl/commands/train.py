@@ -100,9 +100,11 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Train; prints the summary JSON. Exit status :data:`sarl.train.EXIT_INTERRUPTED` after
-    SIGTERM/SIGINT (a checkpoint was written: ``--resume`` continues)."""
+    SIGTERM/SIGINT (a checkpoint was written: ``--resume`` continues); 2 with one line on a
+    non-finite loss (status.json says failed, the last good checkpoint stays)."""
     import sys
 
+    from sarl.agent import NonFiniteLossError
     from sarl.envs import make_env  # noqa: F401  (fail early on a broken GL set-up)
     from sarl.objectives.base import validate_config
     from sarl.train import EXIT_INTERRUPTED, RunInterrupted, train
@@ -114,5 +116,8 @@ def run(args: argparse.Namespace) -> int:
     except RunInterrupted as e:
         print(f"sarl train: interrupted by {e}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except NonFiniteLossError as e:  # the run's outcome, with what to change: no traceback
+        print(f"sarl train: error: {e}", file=sys.stderr)
+        return 2
     print(json.dumps(summary))
     return 0
