@@ -130,15 +130,17 @@ class Run:
         return self.task, self.method
 
 
-def find_run_dirs(root: str | os.PathLike) -> list[Path]:
-    """All run directories under ``root`` (:func:`sarl.rundir.find_runs`: itself included, not
-    inside hidden directories or other runs), sorted by path."""
-    return rundir.find_runs(root)
-
-
 def _read_json(path: Path) -> Any:
     with open(path, encoding="utf-8") as f:
         return json.load(f)
+
+
+def _optional_json(path: Path) -> Any:
+    """The JSON in ``path``, or None when it is absent or unreadable (the run's optional files)."""
+    try:
+        return _read_json(path)
+    except (OSError, ValueError):
+        return None
 
 
 def _to_float(v: str | None) -> float:
@@ -185,8 +187,8 @@ def _wall_time(run: Path) -> float | None:
     train.csv's (:func:`read_wall_time`; current while a resumed run goes on)."""
     times = [read_wall_time(run / rundir.TRAIN_CSV)]
     try:
-        times.append(float(_read_json(run / rundir.SUMMARY)["wall_time"]))
-    except (OSError, ValueError, KeyError, TypeError):
+        times.append(float(_optional_json(run / rundir.SUMMARY)["wall_time"]))
+    except (KeyError, TypeError, ValueError):
         pass
     times = [t for t in times if t is not None and math.isfinite(t)]
     return max(times) if times else None
@@ -251,20 +253,8 @@ def load_run(path: str | os.PathLike) -> Run:
         state, frame = (status.state, status.frame) if status is not None else ("unreadable", -1)
     if frame < 0:
         frame = max((int(c.frames[-1]) for c in evals.values()), default=0)
-    invariance = None
-    inv_path = path / INVARIANCE_FILE
-    if inv_path.exists():
-        try:
-            invariance = _read_json(inv_path)
-        except (OSError, json.JSONDecodeError):
-            invariance = None
-    meta: dict[str, Any] = {}
-    if (path / rundir.META).exists():
-        try:
-            loaded = _read_json(path / rundir.META)
-            meta = loaded if isinstance(loaded, dict) else {}
-        except (OSError, json.JSONDecodeError):
-            meta = {}
+    invariance = _optional_json(path / INVARIANCE_FILE)
+    meta = _optional_json(path / rundir.META)
     is_driving = env.get("task") == "driving" and any(
         all(c in curve.metrics for c in DRIVING_COLUMNS) for curve in evals.values()
     )
@@ -281,7 +271,7 @@ def load_run(path: str | os.PathLike) -> Run:
         is_driving=is_driving,
         invariance=invariance,
         wall_time=_wall_time(path),
-        meta=meta,
+        meta=meta if isinstance(meta, dict) else {},
     )
 
 
@@ -291,7 +281,7 @@ def load_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
     Raises:
         FileNotFoundError: ``root`` is missing or holds no run directory.
     """
-    dirs = find_run_dirs(root)
+    dirs = rundir.find_runs(root)
     if not dirs:
         raise FileNotFoundError(
             f"no run directories under {str(root)!r} (a run directory holds config.json and eval.csv; "
