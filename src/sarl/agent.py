@@ -12,7 +12,9 @@ Per update (docs/architecture.md, "One update"):
 5. Every ``actor_update_freq`` updates: actor and temperature on the DETACHED ``encoder(obs_0)``
    (``actor_head="shared"``) or the detached conv maps of the same pass through the actor's own
    Linear + LayerNorm (``"own"``, as DrQ); the actor loss reaches neither encoder nor critic:
-   its gradient is taken w.r.t. the actor's parameters only.
+   its gradient is taken w.r.t. the actor's parameters only. That pass is the critic's, from
+   before the critic step (``actor_features="critic_pass"``, DrQ-v2), or ``obs_0`` encoded again
+   after it (``"after_critic_step"``, DrQ).
 6. Every ``critic_target_update_freq`` updates: EMA of Q heads (tau 0.01) and encoder (tau 0.05).
 
 Precision: ``fp32`` is exact; ``bf16`` runs the forward passes under bf16 autocast (losses and
@@ -93,6 +95,10 @@ class SACAgent(nn.Module):
         self.device = torch.device(device)
         if cfg.actor_head not in ("shared", "own"):
             raise ValueError(f"unknown actor_head {cfg.actor_head!r}; valid: ['shared', 'own']")
+        if cfg.actor_features not in ("critic_pass", "after_critic_step"):
+            raise ValueError(
+                f"unknown actor_features {cfg.actor_features!r}; valid: ['critic_pass', 'after_critic_step']"
+            )
         self.encoder = Encoder(self.obs_shape, cfg.feature_dim, cfg.num_filters)
         own = self.encoder.repr_dim if cfg.actor_head == "own" else None
         self.actor = Actor(
@@ -315,9 +321,17 @@ class SACAgent(nn.Module):
         self, obs0: torch.Tensor, features: torch.Tensor, actor_in: torch.Tensor | None
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """What the actor step reads, after the critic step: ``(h, actor_in)`` for
-        :meth:`_update_actor`. The features of the critic's own pass, detached (DrQ-v2's order;
-        ``obs0``, the first augmented batch they came from, is not encoded again)."""
-        return features.detach(), actor_in
+        :meth:`_update_actor`. ``actor_features="critic_pass"``: the features of the critic's own
+        pass, detached (DrQ-v2's order; ``obs0``, the first augmented batch they came from, is not
+        encoded again). ``"after_critic_step"``: ``obs0`` encoded again by the stepped encoder,
+        one pass whose maps feed the actor's own head and whose features feed the critic (DrQ's
+        order)."""
+        if self.cfg.actor_features == "critic_pass":
+            return features.detach(), actor_in
+        with torch.no_grad(), self._autocast():
+            maps = self.encoder.conv_maps(obs0)
+            h = self.encoder.head(maps).float()
+        return h, (maps if self.actor.reads_maps else None)
 
     def _update_actor(self, h: torch.Tensor, actor_in: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Actor and temperature step. ``h``: detached encoder features (the critic's input);
