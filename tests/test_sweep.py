@@ -244,6 +244,54 @@ def test_sweep_with_real_train(tmp_path: Path):
     assert "| cartpole-swingup | sar | 1 | finished 1 |" in (runs / "report" / "report.md").read_text()
 
 
+def _tiny_sweep(runs: Path, workers: int) -> list[str]:
+    """``sarl sweep`` of DrQ seeds 1 and 2 for 400 agent steps each, at test size."""
+    import sys
+
+    return [
+        *(sys.executable, "-m", "sarl.cli", "sweep", "--methods", "drq", "--tasks", "cartpole-swingup"),
+        *("--seeds", "1", "2", "--frames", str(8 * 400), "--workers", str(workers)),
+        *("--runs-dir", str(runs), "--no-progress"),
+        *tiny_sets(
+            seed_steps=100, eval_episodes=1, eval_every_frames=100_000, save_video=False, num_threads=1
+        ),
+    ]
+
+
+@pytest.mark.slow
+@pytest.mark.rendering
+def test_a_preempted_sweep_starts_no_queued_run(tmp_path: Path):
+    """One worker, two runs: the pool hands the worker seed 2 before seed 1 ends, so cancelling
+    its future cannot stop it; SIGTERM to the whole process group (how a cluster preempts) must
+    still leave seed 2 unstarted, with no directory, and the sweep exit 75."""
+    import signal
+    import subprocess
+    import time
+
+    runs = tmp_path / "runs"
+    proc = subprocess.Popen(
+        _tiny_sweep(runs, workers=1),
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    first, second = (runs / "cartpole-swingup" / "drq" / f"seed{s}" for s in (1, 2))
+    deadline = time.time() + 300
+    while not (first / "train.csv").exists():
+        assert proc.poll() is None and time.time() < deadline, proc.communicate()
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGTERM)
+    out, err = proc.communicate(timeout=180)
+    assert proc.returncode == 75, (out, err)
+    assert "not started: preempted" in out and "2 interrupted" in out, out
+    from sarl.rundir import RunDir
+
+    assert RunDir(first).read_status().state == "interrupted"
+    assert not second.exists()
+
+
 @pytest.mark.slow
 @pytest.mark.rendering
 def test_a_preempted_sweep_checkpoints_its_runs_and_the_next_sweep_resumes_them(tmp_path: Path):
@@ -251,35 +299,12 @@ def test_a_preempted_sweep_checkpoints_its_runs_and_the_next_sweep_resumes_them(
     checkpoint and stops (``interrupted``); the sweep exits 75; the same command resumes them."""
     import signal
     import subprocess
-    import sys
     import time
 
     from conftest import load_replay
 
     runs = tmp_path / "runs"
-    cmd = [
-        sys.executable,
-        "-m",
-        "sarl.cli",
-        "sweep",
-        "--methods",
-        "drq",
-        "--tasks",
-        "cartpole-swingup",
-        "--seeds",
-        "1",
-        "2",
-        "--frames",
-        str(8 * 400),
-        "--workers",
-        "2",
-        "--runs-dir",
-        str(runs),
-        "--no-progress",
-        *tiny_sets(
-            seed_steps=100, eval_episodes=1, eval_every_frames=100_000, save_video=False, num_threads=1
-        ),
-    ]
+    cmd = _tiny_sweep(runs, workers=2)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     dirs = [runs / "cartpole-swingup" / "drq" / f"seed{s}" for s in (1, 2)]

@@ -246,6 +246,8 @@ def execute_run(
     """
     from sarl.train import RunInterrupted
 
+    if _PREEMPTED is not None and _PREEMPTED.is_set():
+        return RunOutcome(spec, "?", "interrupted", message="not started: preempted")
     t0 = time.time()
     run_dir = Path(spec.run_dir)
     with _run_lock(spec.lock_path) as got:
@@ -306,10 +308,23 @@ def _counts(outcomes: Sequence[RunOutcome]) -> dict[str, int]:
     return counts
 
 
+#: In a local sweep's worker: set once the sweep is preempted (:func:`_init_worker`). A worker
+#: takes its next run from the pool's queue before the current one ends, where cancelling its
+#: future cannot reach it: :func:`execute_run` reads this first and starts nothing.
+_PREEMPTED: Any = None
+
+
+def _init_worker(preempted: Any) -> None:
+    global _PREEMPTED
+    _PREEMPTED = preempted
+
+
 @contextlib.contextmanager
-def _forward_preemption(pool: cf.ProcessPoolExecutor, futures: dict) -> Iterator[list[int]]:
-    """While the pool runs: SIGTERM/SIGINT to the sweep start no new run and send SIGTERM to every
-    worker, whose run then checkpoints and stops (``interrupted``). Yields the signals received."""
+def _forward_preemption(pool: cf.ProcessPoolExecutor, futures: dict, preempted: Any) -> Iterator[list[int]]:
+    """While the pool runs: SIGTERM/SIGINT to the sweep start no new run (queued futures are
+    cancelled, and ``preempted``, an event the workers share, is set for the run a worker already
+    holds) and send SIGTERM to every worker, whose run then checkpoints and stops
+    (``interrupted``). Yields the signals received."""
     import signal
     import threading
 
@@ -320,6 +335,7 @@ def _forward_preemption(pool: cf.ProcessPoolExecutor, futures: dict) -> Iterator
 
     def handle(signum: int, _frame: Any) -> None:
         received.append(signum)
+        preempted.set()
         for f in futures:
             f.cancel()
         for proc in list(getattr(pool, "_processes", {}).values()):
@@ -339,12 +355,15 @@ def _run_local(
 ) -> list[RunOutcome]:
     ctx = multiprocessing.get_context("spawn")
     outcomes: dict[int, RunOutcome] = {}
+    preempted = ctx.Event()
     with (
         _progress(len(specs), progress) as bar,
-        cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool,
+        cf.ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(preempted,)
+        ) as pool,
     ):
         futures = {pool.submit(execute_run, train_fn, s, max_failures): i for i, s in enumerate(specs)}
-        with _forward_preemption(pool, futures) as received:
+        with _forward_preemption(pool, futures, preempted) as received:
             for fut in cf.as_completed(futures):
                 i = futures[fut]
                 if fut.cancelled():
