@@ -260,7 +260,7 @@ def test_naive_separate_passes_compute_the_same_update():
     assert passes == {"shared": [2 * 8, 2 * 8], "naive": [8] * 6}
     # The one intended difference in the numbers: the naive path re-encodes obs for the actor
     # AFTER the critic step (the authors' order); the shared path reuses the features of the
-    # critic's pass (DrQ-v2's).
+    # critic's pass (actor_features="critic_pass", the default).
 
 
 def test_run_configs_written_with_the_removed_share_encoder_passes_field_still_load(tmp_path):

@@ -13,8 +13,8 @@ Per update (docs/architecture.md, "One update"):
    (``actor_head="shared"``) or the detached conv maps of the same pass through the actor's own
    Linear + LayerNorm (``"own"``, as DrQ); the actor loss reaches neither encoder nor critic:
    its gradient is taken w.r.t. the actor's parameters only. That pass is the critic's, from
-   before the critic step (``actor_features="critic_pass"``, DrQ-v2), or ``obs_0`` encoded again
-   after it (``"after_critic_step"``, DrQ).
+   before the critic step (``actor_features="critic_pass"``), or ``obs_0`` encoded again after
+   it (``"after_critic_step"``, DrQ's order).
 6. Every ``critic_target_update_freq`` updates: EMA of Q heads (tau 0.01) and encoder (tau 0.05).
 
 Precision: ``fp32`` is exact; ``bf16`` runs the forward passes under bf16 autocast (losses and
@@ -322,8 +322,8 @@ class SACAgent(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """What the actor step reads, after the critic step: ``(h, actor_in)`` for
         :meth:`_update_actor`. ``actor_features="critic_pass"``: the features of the critic's own
-        pass, detached (DrQ-v2's order; ``obs0``, the first augmented batch they came from, is not
-        encoded again). ``"after_critic_step"``: ``obs0`` encoded again by the stepped encoder,
+        pass, detached, from before the critic step (``obs0``, the first augmented batch they came
+        from, is not encoded again). ``"after_critic_step"``: ``obs0`` encoded again by the stepped encoder,
         one pass whose maps feed the actor's own head and whose features feed the critic (DrQ's
         order)."""
         if self.cfg.actor_features == "critic_pass":

@@ -148,10 +148,12 @@ class AgentConfig:
     convolutions only); ``shared``, the encoder's detached features (Linear, LayerNorm and tanh
     trained by the critic and the objective only; sarl's layout before this field)."""
     actor_features: Literal["critic_pass", "after_critic_step"] = "critic_pass"
-    """Which encoder pass the actor step reads: ``critic_pass``, the (detached) output of the
-    critic's pass over the first augmentation, from before the critic step (DrQ-v2's order; no
-    extra encoder pass); ``after_critic_step``, that augmentation encoded again by the stepped
-    encoder (DrQ's and the SAR authors' order; one more encoder pass over the batch)."""
+    """Which encoder pass the actor step reads: ``critic_pass``, the (detached) conv maps and
+    features of the critic's pass over the first augmentation, from before the critic step (no
+    extra encoder pass; DrQ-v2 also reuses its pre-step conv output, but applies the stepped
+    critic's projection); ``after_critic_step``, that augmentation encoded again by the stepped
+    encoder (DrQ's and the SAR authors' order; one more encoder pass over the batch).
+    tests/test_drq_fidelity.py checks both against DrQ's update written out by hand."""
     log_std_min: float = -5.0
     """Lower bound of the actor's log standard deviation (tanh-squashed into [min, max])."""
     log_std_max: float = 2.0
