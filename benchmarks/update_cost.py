@@ -7,6 +7,9 @@ of random 84x84 frames (what the update sees; the frames' content does not chang
 
     python benchmarks/update_cost.py                         # all methods, both batches, both paths
     python benchmarks/update_cost.py --methods drq sar --batches 256 --precisions fast
+    # a variant of a method, NAME@TAG, timed beside it with its own overrides:
+    python benchmarks/update_cost.py --methods drq drq@reencode --batches 128 --precisions fast \
+        --set drq@reencode:agent.actor_features=after_critic_step
 """
 
 from __future__ import annotations
@@ -94,7 +97,7 @@ def time_methods(
     buf = filled_buffer(action_dim)  # shared: its content does not change the cost
     for method in methods:
         cfg = TrainConfig(
-            method=method,
+            method=method.split("@", 1)[0],
             agent=AgentConfig(batch_size=batch, precision="bf16" if fast else "fp32", channels_last=fast),
         )
         cfg = apply_overrides(cfg, [s.split(":", 1)[1] for s in sets if s.startswith(method + ":")])
@@ -146,7 +149,12 @@ def time_methods(
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--methods", nargs="+", default=["drq", "sar", "cresp", "curl", "dbc"])
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=["drq", "sar", "cresp", "curl", "dbc"],
+        help="methods, or METHOD@TAG for a variant with its own --set overrides",
+    )
     p.add_argument("--batches", type=int, nargs="+", default=[256, 128])
     p.add_argument("--precisions", nargs="+", default=["fp32", "fast"], choices=["fp32", "fast"])
     p.add_argument("--action-dim", type=int, default=6, help="6 = cheetah-run / hopper; 1 = cartpole")
