@@ -7,9 +7,9 @@ only the passes differ, as in the authors' code (DMU-XMU/SAR):
 
 * :class:`NaiveSACAgent`: one online-encoder call per augmentation for the critic, another pass
   of the first augmentation for the objective's features, the actor's input encoded again after
-  the critic step (the authors' order: the actor reads the just-updated encoder; the library
-  reuses the critic's pass by default, ``agent.actor_features="critic_pass"``), and one critic-target call per next-observation
-  augmentation;
+  the critic step, twice, for features and for maps (the authors' order: the actor reads the
+  just-updated encoder; the library's default, ``agent.actor_features="after_critic_step"``,
+  does so in one pass), and one critic-target call per next-observation augmentation;
 * :class:`NaiveSAR`: every window slot encoded for the action recomputation (no deduplication of
   slots shared by overlapping windows), the CF predictor on the concatenated
   ``(B, S, state + theta)`` input;

@@ -3,21 +3,25 @@
 # 100k environment steps): DrQ on CLEAN cartpole-swingup, 100,000 frames, action repeat 8, with
 # the DrQ paper's settings except batch 128 (its 512 costs 4x on a CPU). 2 seeds, fast path.
 # Cost here: ~1.5-2.3 h per seed (one thread per run, two runs at a time).
-#   --variant batch128  (default) records: results/anchor/
+#   --variant batch128  (default) the actor step reuses the critic's pass (agent.actor_features=
+#                       critic_pass: these runs predate DrQ's order as sarl's default); records:
+#                       results/anchor/
 #   --variant reencode  the actor step reads the observation encoded again after the critic step,
 #                       as DrQ's code does (agent.actor_features=after_critic_step, label
 #                       drq-reencode); records: results/anchor_drq_order/
-#   --variant batch512  the DrQ paper's batch 512 (label drq-b512); records: results/anchor_b512/
+#   --variant batch512  the DrQ paper's batch 512, critic_pass as batch128 (label drq-b512);
+#                       records: results/anchor_b512/
 source "$(dirname "$0")/common.sh"
 VARIANT=batch128; REST=()
 for ((i = 0; i < ${#EXTRA[@]}; i++)); do
   if [ "${EXTRA[i]}" = --variant ]; then VARIANT=${EXTRA[i + 1]:-}; i=$((i + 1)); else REST+=("${EXTRA[i]}"); fi
 done
 case "$VARIANT" in
-  batch128) NAME=anchor; VSETS=(--set agent.batch_size=128) ;;
+  batch128) NAME=anchor; VSETS=(--set agent.batch_size=128 --set agent.actor_features=critic_pass) ;;
   reencode) NAME=anchor_drq_order
             VSETS=(--set agent.batch_size=128 --set agent.actor_features=after_critic_step --set label=drq-reencode) ;;
-  batch512) NAME=anchor_b512; VSETS=(--set agent.batch_size=512 --set label=drq-b512) ;;
+  batch512) NAME=anchor_b512
+            VSETS=(--set agent.batch_size=512 --set agent.actor_features=critic_pass --set label=drq-b512) ;;
   *) echo "anchor.sh: unknown --variant '$VARIANT'; valid: batch128, reencode, batch512" >&2; exit 2 ;;
 esac
 RUNS=${RUNS:-runs/$NAME}

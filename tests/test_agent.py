@@ -227,14 +227,15 @@ def test_bf16_fast_path_matches_fp32_losses():
         assert math.isclose(me[k], mf[k], rel_tol=0.05, abs_tol=0.02), (k, me[k], mf[k])
 
 
-def test_naive_separate_passes_compute_the_same_update():
+@pytest.mark.parametrize("actor_features", ["after_critic_step", "critic_pass"])
+def test_naive_separate_passes_compute_the_same_update(actor_features):
     # benchmarks/naive.py's baseline (one encoder pass per use, as the authors' code) against the
     # learner's shared passes. std ~ 0 and alpha ~ 0 make the update deterministic given the
     # augmentations.
     naive_mod = benchmark_module("naive")
     kw = dict(hidden_dim=32, batch_size=8, num_filters=8, log_std_min=-30.0, log_std_max=-30.0)
     torch.manual_seed(6)
-    shared = SACAgent(OBS, A, AgentConfig(**kw))
+    shared = SACAgent(OBS, A, AgentConfig(**kw, actor_features=actor_features))
     naive = naive_mod.NaiveSACAgent(OBS, A, AgentConfig(**kw))
     naive.load_full_state_dict(shared.full_state_dict())
     passes: dict[str, list[int]] = {}
@@ -254,13 +255,32 @@ def test_naive_separate_passes_compute_the_same_update():
     for mod in ("encoder", "critic"):
         for ps, pn in zip(getattr(shared, mod).parameters(), getattr(naive, mod).parameters(), strict=True):
             torch.testing.assert_close(ps, pn, rtol=1e-4, atol=1e-5)
+    # The actor: the naive path encodes obs again AFTER the critic step (the authors' order), as the
+    # default does; critic_pass reuses the critic's pass from before the step, and differs.
+    same_actor = all(
+        torch.allclose(ps, pn, rtol=1e-4, atol=1e-5)
+        for ps, pn in zip(shared.actor.parameters(), naive.actor.parameters(), strict=True)
+    )
+    assert same_actor == (actor_features == "after_critic_step")
     # What differs is the passes of the online encoder: shared, one over the K next-observation
-    # augmentations (the policy's input for the target) and one over the M augmentations; naive,
-    # one per augmentation and, after the critic step, the actor's input twice (features and maps).
-    assert passes == {"shared": [2 * 8, 2 * 8], "naive": [8] * 6}
-    # The one intended difference in the numbers: the naive path re-encodes obs for the actor
-    # AFTER the critic step (the authors' order); the shared path reuses the features of the
-    # critic's pass (actor_features="critic_pass", the default).
+    # augmentations (the policy's input for the target), one over the M augmentations and, by
+    # default, one over the actor's input after the critic step; naive, one per augmentation and,
+    # after the critic step, the actor's input twice (features and maps).
+    again = [8] if actor_features == "after_critic_step" else []
+    assert passes == {"shared": [2 * 8, 2 * 8, *again], "naive": [8] * 6}
+
+
+def test_runs_written_before_actor_features_existed_load_as_they_ran(tmp_path):
+    # Their config.json has no agent.actor_features: they reused the critic's pass.
+    cfg = TrainConfig(agent=SMALL, method="drq")
+    old = to_dict(cfg)
+    del old["agent"]["actor_features"]
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    loaded = RunDir(tmp_path).read_config()
+    assert loaded.agent.actor_features == "critic_pass" and cfg.agent.actor_features == "after_critic_step"
+    assert loaded == dataclasses.replace(cfg, agent=dataclasses.replace(SMALL, actor_features="critic_pass"))
+    # Resuming it under today's default would change the experiment: refused, field named.
+    assert resume_conflicts(loaded, cfg) == ["agent.actor_features: 'critic_pass' -> 'after_critic_step'"]
 
 
 def test_run_configs_written_with_the_removed_share_encoder_passes_field_still_load(tmp_path):

@@ -324,12 +324,12 @@ def test_drqs_summed_critic_loss_changes_only_adams_near_zero_steps(actor_featur
 
 
 def test_the_two_actor_orders_differ_only_in_the_actor_step(monkeypatch):
-    # DrQ's order against sarl's default after one update (one actor step): encoder, critic and
+    # DrQ's order (the default) against critic_pass after one update (one actor step): encoder, critic and
     # targets are equal, the actor is not (its input is one critic step apart).
     drq_order, ref = run_both(
         dataclasses.replace(DRQ, actor_features="after_critic_step"), False, 1, monkeypatch
     )
-    v2_order, _ = run_both(DRQ, True, 1, monkeypatch)
+    v2_order, _ = run_both(dataclasses.replace(DRQ, actor_features="critic_pass"), True, 1, monkeypatch)
     actor_differs = False
     for (name, p, _), (_, q, _) in zip(pairs(drq_order, ref), pairs(v2_order, ref), strict=True):
         if name.startswith("actor"):

@@ -12,9 +12,9 @@ Per update (docs/architecture.md, "One update"):
 5. Every ``actor_update_freq`` updates: actor and temperature on the DETACHED ``encoder(obs_0)``
    (``actor_head="shared"``) or the detached conv maps of the same pass through the actor's own
    Linear + LayerNorm (``"own"``, as DrQ); the actor loss reaches neither encoder nor critic:
-   its gradient is taken w.r.t. the actor's parameters only. That pass is the critic's, from
-   before the critic step (``actor_features="critic_pass"``), or ``obs_0`` encoded again after
-   it (``"after_critic_step"``, DrQ's order).
+   its gradient is taken w.r.t. the actor's parameters only. ``obs_0`` is encoded again after the
+   critic step for it (``actor_features="after_critic_step"``, DrQ's order), or the critic's
+   pass from before the step is reused (``"critic_pass"``).
 6. Every ``critic_target_update_freq`` updates: EMA of Q heads (tau 0.01) and encoder (tau 0.05).
 
 Precision: ``fp32`` is exact; ``bf16`` runs the forward passes under bf16 autocast (losses and

@@ -147,13 +147,14 @@ class AgentConfig:
     LayerNorm + tanh, trained by the actor loss (DrQ, SAC-AE and the SAR authors' code share the
     convolutions only); ``shared``, the encoder's detached features (Linear, LayerNorm and tanh
     trained by the critic and the objective only; sarl's layout before this field)."""
-    actor_features: Literal["critic_pass", "after_critic_step"] = "critic_pass"
-    """Which encoder pass the actor step reads: ``critic_pass``, the (detached) conv maps and
-    features of the critic's pass over the first augmentation, from before the critic step (no
-    extra encoder pass; DrQ-v2 also reuses its pre-step conv output, but applies the stepped
-    critic's projection); ``after_critic_step``, that augmentation encoded again by the stepped
-    encoder (DrQ's and the SAR authors' order; one more encoder pass over the batch).
-    tests/test_drq_fidelity.py checks both against DrQ's update written out by hand."""
+    actor_features: Literal["after_critic_step", "critic_pass"] = "after_critic_step"
+    """Which encoder pass the actor step reads: ``after_critic_step``, the first augmentation
+    encoded again by the stepped encoder (DrQ's and the SAR authors' order; one more encoder pass
+    over the batch on actor updates, +5% per update); ``critic_pass``, the (detached) conv maps and
+    features of the critic's own pass, from before the critic step (no extra pass; DrQ-v2 also
+    reuses its pre-step conv output, but applies the stepped critic's projection; every sarl run
+    before this field). tests/test_drq_fidelity.py checks both against DrQ's update written out
+    by hand."""
     log_std_min: float = -5.0
     """Lower bound of the actor's log standard deviation (tanh-squashed into [min, max])."""
     log_std_max: float = 2.0
@@ -263,13 +264,23 @@ REMOVED_AGENT_FIELDS: dict[str, tuple[Any, str]] = {
 }
 
 
+#: Agent fields added after runs were already written, with the behaviour those runs had (their
+#: config.json lacks the field): :func:`train_config_from_dict` fills it in, so an old run
+#: reports and resumes as what it was, not as the new default.
+ADDED_AGENT_FIELDS: dict[str, Any] = {"actor_features": "critic_pass"}
+
+
 def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
     """Inverse of :func:`to_dict` for :class:`TrainConfig`, validated (:func:`validate`);
     unknown keys and bad values raise ``ValueError``. A removed agent field written by an older
-    sarl is dropped when it holds the behaviour kept (:data:`REMOVED_AGENT_FIELDS`)."""
+    sarl is dropped when it holds the behaviour kept (:data:`REMOVED_AGENT_FIELDS`); an agent
+    section written before a field existed gets that run's behaviour (:data:`ADDED_AGENT_FIELDS`)."""
     d = dict(d)
     env = _build(EnvConfig, d.pop("env", {}), "env")
-    agent = _build(AgentConfig, _drop_removed(d.pop("agent", {})), "agent")
+    agent_d = _drop_removed(d.pop("agent", {}))
+    if agent_d:  # a written section (every field): fill in those added after it was written
+        agent_d = {**ADDED_AGENT_FIELDS, **agent_d}
+    agent = _build(AgentConfig, agent_d, "agent")
     return validate(_build(TrainConfig, {**d, "env": env, "agent": agent}, "train"))
 
 
