@@ -281,6 +281,24 @@ def test_learning_curves_grid(runs_dir: Path):
     np.testing.assert_array_equal(matrix, np.array([SAR_UNSEEN[s] for s in (1, 2, 3)], dtype=float))
 
 
+def test_every_evaluation_section_lists_each_seed_and_the_seed_mean(runs_dir: Path):
+    runs, _ = tables.load_runs(runs_dir)
+    md = to_markdown(report_cli.build_report(runs, str(runs_dir), reps=20))
+    section = md[md.index("## Every evaluation") : md.index("## Generalization")]
+    table = section[section.index("### cartpole-swingup, sar, unseen backgrounds") :]
+    lines = table.splitlines()[2:7]
+    assert lines[0] == "| Seed | 1k | 2k | 3k |"
+    assert lines[2:] == [
+        "| 1 | 15.0 | 40.0 | 30.0 |",
+        "| 2 | 5.0 | 20.0 | 60.0 |",
+        "| 3 | 10.0 | 50.0 | 30.0 |",
+    ]
+    # the mean row: [15, 5, 10] -> 10.0 ± 5.0; [40, 20, 50] -> 36.7 ± 15.3; [30, 60, 30] -> 40.0 ± 17.3
+    assert "| mean ± std | 10.0 ± 5.0 | 36.7 ± 15.3 | 40.0 ± 17.3 |" in table
+    # one seed per evaluation frame: no std
+    assert "### cheetah-run, drq, train backgrounds" in section
+
+
 def test_driving_table(tmp_path: Path):
     root = tmp_path / "runs"
     # seed 1: best eval is index 1 (mean 150); seed 2: index 0 (mean 120)

@@ -1,8 +1,8 @@
 """``sarl report RUNS_DIR``: tables and figures from run directories, one function per section.
 
-Sections: runs, scores, learning curves, decay (sarl's statistics), aggregates, performance
-profiles and probability of improvement (rliable, :mod:`sarl.report.aggregates`), per background
-video, driving, invariance.
+Sections: runs, cost, scores, learning curves, every evaluation, decay (sarl's statistics),
+aggregates, performance profiles and probability of improvement (rliable,
+:mod:`sarl.report.aggregates`), per background video, driving, invariance.
 
 Writes ``report.md`` (images linked) and a self-contained ``report.html`` (images embedded) plus
 the PNGs into ``--out`` (default ``RUNS_DIR/report``). Existing report files are never replaced
@@ -56,6 +56,7 @@ from sarl.report.tables import (
     driving_table,
     format_pm,
     group_runs,
+    learning_curves,
     load_runs,
     order_methods,
     order_tasks,
@@ -193,6 +194,7 @@ def build_report(
         _cost_section,
         _scores_section,
         _curves_section,
+        _evaluations_section,
         _decay_section,
         _aggregates_section,
         _profiles_section,
@@ -336,6 +338,42 @@ def _curves_section(ctx: _Context) -> list[Block]:
         png = plots.learning_curves_png(task_runs, t, methods, bgs, reps=ctx.reps, seed=ctx.seed)
         blocks.append(Image(f"curves_{_safe_name(t)}.png", png, f"learning curves {t}"))
     return blocks
+
+
+def _frame_label(frame: int) -> str:
+    return f"{frame // 1000}k" if frame % 1000 == 0 else str(frame)
+
+
+def _evaluations_section(ctx: _Context) -> list[Block]:
+    """Every evaluation of every run (the numbers behind the learning curves): one table per task,
+    method and background set, a row per seed and, with several seeds, their mean ± std."""
+    blocks: list[Block] = []
+    for t in ctx.tasks:
+        for m in ctx.methods:
+            for bg in BACKGROUNDS:
+                frames, matrix, seeds = learning_curves(ctx.runs, t, m, bg)
+                if not seeds:
+                    continue
+                rows = [
+                    [str(s), *("—" if np.isnan(v) else f"{v:.1f}" for v in row)]
+                    for s, row in zip(seeds, matrix, strict=True)
+                ]
+                if len(seeds) > 1:
+                    cells = []
+                    for col in matrix.T:
+                        v = col[~np.isnan(col)]
+                        std = float(v.std(ddof=1)) if v.size > 1 else math.nan
+                        cells.append(format_pm(float(v.mean()), std) if v.size else "—")
+                    rows.append(["mean ± std", *cells])
+                header = ["Seed", *(_frame_label(int(f)) for f in frames)]
+                blocks += [Heading(f"{t}, {m}, {bg} backgrounds", 3), Table(header, rows)]
+    if not blocks:
+        return []
+    note = Paragraph(
+        "Mean eval return of each evaluation (columns: environment frames); mean ± std over the "
+        "seeds that have that evaluation (sample std)."
+    )
+    return [Heading("Every evaluation", 2), note, *blocks]
 
 
 def _decay_section(ctx: _Context) -> list[Block]:
