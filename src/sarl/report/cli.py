@@ -359,12 +359,7 @@ def _evaluations_section(ctx: _Context) -> list[Block]:
                     for s, row in zip(seeds, matrix, strict=True)
                 ]
                 if len(seeds) > 1:
-                    cells = []
-                    for col in matrix.T:
-                        v = col[~np.isnan(col)]
-                        std = float(v.std(ddof=1)) if v.size > 1 else math.nan
-                        cells.append(format_pm(float(v.mean()), std) if v.size else "—")
-                    rows.append(["mean ± std", *cells])
+                    rows.append(["mean ± std", *(format_pm(*stats.mean_std(col)) for col in matrix.T)])
                 header = ["Seed", *(_frame_label(int(f)) for f in frames)]
                 blocks += [Heading(f"{t}, {m}, {bg} backgrounds", 3), Table(header, rows)]
     if not blocks:
