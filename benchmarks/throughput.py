@@ -31,20 +31,24 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode, conv_flop_count, register_flop_formula
 
 from naive import build_naive_agent  # benchmarks/naive.py, beside this script
+from sarl.agent import native_bf16
 from sarl.allocator import minor_faults, tune_allocator
 from sarl.config import AgentConfig, EnvConfig, TrainConfig, apply_overrides
 from sarl.envs import make_env
 from sarl.replay import ReplayBuffer
 from sarl.train import build_agent
 
-#: The AgentConfig settings of each path.
+#: The AgentConfig settings of each path. ``fast`` is what ``sarl train --fast`` runs: bf16 where
+#: the hardware has it, fp32 elsewhere (each line's ``bf16_hardware`` says which); ``bf16`` forces
+#: bf16 autocast, to see what it costs where the hardware only emulates it.
 PATHS = {
     "naive": dict(precision="fp32", channels_last=False),
     "fp32": dict(precision="fp32", channels_last=False),
-    "fast": dict(precision="bf16", channels_last=True),
+    "fast": dict(precision="auto", channels_last=True),
+    "bf16": dict(precision="bf16", channels_last=True),
 }
 #: The agent builder of each path: the library's learner (shared passes), or the naive baseline.
-BUILDERS = {"naive": build_naive_agent, "fp32": build_agent, "fast": build_agent}
+BUILDERS = {"naive": build_naive_agent, "fp32": build_agent, "fast": build_agent, "bf16": build_agent}
 
 
 if hasattr(torch.ops.mkldnn, "_convolution_pointwise"):
@@ -175,7 +179,7 @@ def run_paths(
         envs[path].close()
         t_update = statistics.median(times[path])
         gflop = gflops[path]
-        peak = statistics.median(peaks["bf16" if PATHS[path]["precision"] == "bf16" else "fp32"])
+        peak = statistics.median(peaks[agents[path].cfg.precision])  # the precision it computed in
         out[path] = {
             "update_ms": round(1000 * t_update, 1),
             "updates_per_s": round(1 / t_update, 3),
@@ -218,6 +222,7 @@ def main() -> None:
         "device_name": name,
         "threads": torch.get_num_threads(),
         "malloc_tuned": tuned,
+        "bf16_hardware": native_bf16(device),
     }
     for method in args.methods:
         for batch in args.batches:

@@ -24,6 +24,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from sarl.agent import native_bf16
 from sarl.allocator import minor_faults, tune_allocator
 from sarl.config import AgentConfig, TrainConfig, apply_overrides
 from sarl.logger import MetricMeans
@@ -48,7 +49,7 @@ def filled_buffer(
     return buf
 
 
-def predictor_floor(agent, batch: int, fast: bool) -> Callable[[], float] | None:
+def predictor_floor(agent, batch: int) -> Callable[[], float] | None:
     """A timer of the CF predictor's hidden-to-hidden matmuls alone (forward, grad-input and
     grad-weight on ``B x S`` rows) in the run's dtype: what any exact implementation of this
     model pays on top of DrQ at this batch, with everything else free. ``None`` for methods
@@ -60,7 +61,7 @@ def predictor_floor(agent, batch: int, fast: bool) -> Callable[[], float] | None
     s = obj.options.num_theta if hasattr(obj, "options") else obj.cfg.num_theta
     hidden = [m for m in pred.rest if isinstance(m, torch.nn.Linear) and m.in_features == m.out_features]
     h = pred.state_fc.out_features
-    dtype = torch.bfloat16 if fast else torch.float32
+    dtype = torch.bfloat16 if agent.cfg.precision == "bf16" else torch.float32
     a = torch.randn(batch * s, h, dtype=dtype)
     g = torch.randn(batch * s, h, dtype=dtype)
     w = torch.randn(h, h, dtype=dtype)
@@ -98,12 +99,12 @@ def time_methods(
     for method in methods:
         cfg = TrainConfig(
             method=method.split("@", 1)[0],
-            agent=AgentConfig(batch_size=batch, precision="bf16" if fast else "fp32", channels_last=fast),
+            agent=AgentConfig(batch_size=batch, precision="auto" if fast else "fp32", channels_last=fast),
         )
         cfg = apply_overrides(cfg, [s.split(":", 1)[1] for s in sets if s.startswith(method + ":")])
         torch.manual_seed(0)
         agents[method] = build_agent(cfg, OBS_SHAPE, action_dim, torch.device("cpu"))
-        floors[method] = predictor_floor(agents[method], batch, fast)
+        floors[method] = predictor_floor(agents[method], batch)
         for _ in range(warmup):
             agents[method].update(agents[method].sample(buf))
     times = {m: [] for m in methods}
@@ -175,7 +176,14 @@ def main() -> None:
     )
     args = p.parse_args()
     tuned = False if args.no_malloc_tuning else tune_allocator()
-    machine = {"machine": platform.node(), "threads": torch.get_num_threads(), "malloc_tuned": tuned}
+    machine = {
+        "machine": platform.node(),
+        "threads": torch.get_num_threads(),
+        "malloc_tuned": tuned,
+        # "fast" is what `sarl train --fast` runs: bf16 + channels_last where the CPU has bf16
+        # hardware, fp32 + channels_last where it has not (bf16_hardware false)
+        "bf16_hardware": native_bf16(torch.device("cpu")),
+    }
     methods = ["drq", *[m for m in args.methods if m != "drq"]] if "drq" in args.methods else args.methods
     for batch in args.batches:
         for prec in args.precisions:

@@ -28,5 +28,5 @@ RUNS=${RUNS:-runs/$NAME}
 "$SARL" sweep --methods drq --tasks cartpole-swingup --seeds 1 2 --frames 100000 --runs-dir "$RUNS" \
   --set env.backgrounds=none --set agent.lr=0.001 --set agent.alpha_lr=0.001 --set agent.alpha_beta1=0.9 \
   --set agent.log_std_min=-10 --set agent.encoder_tau=0.01 "${VSETS[@]}" \
-  --set agent.precision=bf16 --set agent.channels_last=true --set save_video=false "${REST[@]}"
+  --set agent.precision=auto --set agent.channels_last=true --set save_video=false "${REST[@]}"
 "$SARL" records "$RUNS" --out "results/$NAME"

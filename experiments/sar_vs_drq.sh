@@ -16,7 +16,7 @@ else
         --set sar:method_options.num_theta=128)
 fi
 [ -n "$DAVIS" ] && ARGS+=(--set env.backgrounds=davis --set "env.video_dir=$DAVIS")
-"$SARL" sweep --methods sar drq "${ARGS[@]}" --runs-dir "$RUNS" --set agent.precision=bf16 \
+"$SARL" sweep --methods sar drq "${ARGS[@]}" --runs-dir "$RUNS" --set agent.precision=auto \
   --set agent.channels_last=true \
   "${EXTRA[@]}"
 "$SARL" records "$RUNS" --out "$OUT"

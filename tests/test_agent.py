@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 
 from conftest import benchmark_module
-from sarl.agent import NonFiniteLossError, SACAgent
+from sarl.agent import NonFiniteLossError, SACAgent, native_bf16, resolve_precision
 from sarl.augment import random_shift
 from sarl.checkpoint import load_checkpoint, save_checkpoint
 from sarl.config import AgentConfig, TrainConfig, apply_overrides, to_dict, train_config_from_dict
@@ -113,6 +113,20 @@ def test_critic_loss_reaches_encoder_and_critic_not_actor():
     m = agent.update(make_batch(seed=1))  # even update: actor + EMA
     assert "train/actor_loss" in m and math.isclose(m["train/alpha"], agent.alpha.item(), rel_tol=1e-6)
     assert all(_changed(act, agent.actor)) and all(_changed(tenc, agent.target_encoder))
+
+
+def test_precision_auto_is_bf16_only_where_the_hardware_has_it():
+    cpu = torch.device("cpu")
+    assert resolve_precision("fp32", cpu) == "fp32" and resolve_precision("bf16", cpu) == "bf16"
+    assert resolve_precision("auto", cpu) == ("bf16" if native_bf16(cpu) else "fp32")
+    with pytest.raises(ValueError, match="unknown precision 'fp16'; use fp32, bf16 or auto"):
+        resolve_precision("fp16", cpu)
+    assert native_bf16(torch.device("meta")) is False
+    # The learner fixes "auto" when it is built; what it computes follows from that.
+    agent = SACAgent((9, 84, 84), 1, AgentConfig(hidden_dim=32, num_filters=8, precision="auto"))
+    assert agent.cfg.precision == resolve_precision("auto", cpu)
+    with agent._autocast():
+        assert torch.is_autocast_enabled("cpu") == (agent.cfg.precision == "bf16")
 
 
 def test_ema_rates():

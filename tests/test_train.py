@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from conftest import TASK, TINY_AGENT, latest_payload, load_replay, read_csv, records, tiny_cfg, tiny_sets
+from sarl.agent import native_bf16
 from sarl.cli import main as cli_main
 from sarl.config import EnvConfig
 from sarl.train import load_agent, train
@@ -320,7 +321,7 @@ def test_bad_input_gives_clear_errors(tmp_path, capsys):
         ("agent.batch_size=abc", "agent.batch_size='abc' must be an integer"),
         ("agent.batch_size=-5", "agent.batch_size=-5 is out of range: valid values lie in [1, inf]"),
         ("agent.discount=1.5", "agent.discount=1.5 is out of range"),
-        ("agent.precision=fp16", "agent.precision='fp16' is not valid; valid: ['fp32', 'bf16']"),
+        ("agent.precision=fp16", "agent.precision='fp16' is not valid; valid: ['fp32', 'bf16', 'auto']"),
         ("save_video=1", "save_video=1 must be a boolean"),
         ("method_options.num_theta=0", "method_options.num_theta=0 is out of range"),
         ("method_options.variant=ref", "method_options.variant='ref' is not valid"),
@@ -336,12 +337,16 @@ def test_resume_flags_that_change_the_experiment_are_refused(tmp_path, capsys):
     for flags, said in (
         (["--method", "sar"], "the run trains 'drq'"),
         (["--seed", "9"], "seed: 3 -> 9"),
-        (["--fast"], "agent.precision: 'fp32' -> 'bf16'"),
+        # --fast asks precision "auto", which a resume resolves to the stored fp32: only the
+        # layout changes, and that is refused
+        (["--fast"], "agent.channels_last: False -> True"),
         (["--backgrounds", "none"], "env.backgrounds: 'builtin' -> 'none'"),
         (["--set", "agent.lr=0.001"], "agent.lr: 0.0005 -> 0.001"),
     ):
         assert cli_main(["train", "--resume", "--run-dir", str(run), *flags]) == 2
         assert said in capsys.readouterr().err, flags
+    assert cli_main(["train", "--resume", "--run-dir", str(run), "--fast"]) == 2
+    assert "precision" not in capsys.readouterr().err
     # Resumable fields may change (here: more frames, another eval cadence).
     assert (
         cli_main(
@@ -359,6 +364,33 @@ def test_resume_flags_that_change_the_experiment_are_refused(tmp_path, capsys):
         )
         == 0
     )
+
+
+def test_auto_precision_is_fixed_when_a_run_starts_and_kept_when_it_resumes(tmp_path, capsys):
+    cpu = torch.device("cpu")
+    native = native_bf16(cpu)
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():  # the kernel's list of the CPU's instruction sets, not torch's probes
+        assert native == bool({"amx_tile", "avx512_bf16"} & set(cpuinfo.read_text().split()))
+    short = dict(frames=8 * 101, eval_every_frames=10**9, save_video=False)
+    run = tmp_path / "auto"
+    train(tiny_cfg(agent=dataclasses.replace(TINY_AGENT, precision="auto"), **short), run)
+    stored = json.loads((run / "config.json").read_text())["agent"]["precision"]
+    assert stored == ("bf16" if native else "fp32")
+    assert json.loads((run / "meta.json").read_text())["bf16_hardware"] is native
+    # A run started in the other precision keeps it when continued with "auto" (as --fast asks).
+    other = "fp32" if native else "bf16"
+    run = tmp_path / "other"
+    capsys.readouterr()
+    train(tiny_cfg(agent=dataclasses.replace(TINY_AGENT, precision=other), **short), run)
+    warned = "has no bf16 hardware" in capsys.readouterr().err
+    assert warned == (other == "bf16")
+    more = {**short, "frames": 8 * 105}
+    train(tiny_cfg(agent=dataclasses.replace(TINY_AGENT, precision="auto"), **more), run, resume=True)
+    assert json.loads((run / "config.json").read_text())["agent"]["precision"] == other
+    assert json.loads((run / "summary.json").read_text())["steps"] == 105
+    agent, _ = load_agent(run)
+    assert agent.cfg.precision == other
 
 
 def test_eval_command_on_a_corrupt_checkpoint(tmp_path, capsys):

@@ -24,6 +24,7 @@ optimizer state stay fp32). ``channels_last`` changes only the memory layout.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from collections.abc import Iterator
 from contextlib import nullcontext
@@ -59,6 +60,30 @@ def resolve_device(device: str) -> torch.device:
     return d
 
 
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` computes bf16 in hardware: a CUDA GPU with bf16 support (Ampere and
+    newer), or a CPU with AMX tiles or AVX512-BF16. Elsewhere torch emulates bf16 through fp32
+    and bf16 autocast is slower than fp32 (2.2x for DrQ's update at batch 128 on an AVX-512 Xeon
+    without either; docs/performance.md)."""
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    if device.type == "cpu":
+        cpu = torch.cpu
+        probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+        return any(bool(getattr(cpu, name, lambda: False)()) for name in probes)
+    return False
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """``auto`` -> ``bf16`` where ``device`` has it in hardware (:func:`native_bf16`), else
+    ``fp32``; ``fp32`` and ``bf16`` as given."""
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    if precision not in ("fp32", "bf16"):
+        raise ValueError(f"unknown precision {precision!r}; use fp32, bf16 or auto")
+    return precision
+
+
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """``target <- (1 - tau) * target + tau * source`` for every parameter (buffers copied)."""
     with torch.no_grad():
@@ -89,10 +114,11 @@ class SACAgent(nn.Module):
         device: torch.device | str = "cpu",
     ):
         super().__init__()
-        self.cfg = cfg
+        self.device = torch.device(device)
+        # precision "auto" becomes this device's faster one, fixed for the agent's life
+        self.cfg = dataclasses.replace(cfg, precision=resolve_precision(cfg.precision, self.device))
         self.obs_shape = tuple(obs_shape)
         self.action_dim = action_dim
-        self.device = torch.device(device)
         if cfg.actor_head not in ("shared", "own"):
             raise ValueError(f"unknown actor_head {cfg.actor_head!r}; valid: ['shared', 'own']")
         if cfg.actor_features not in ("critic_pass", "after_critic_step"):

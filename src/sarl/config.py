@@ -169,8 +169,11 @@ class AgentConfig:
     """DrQ M: augmentations of the observation averaged in the critic loss."""
     updates_per_step: int = 1
     """Gradient updates per agent step after the seed steps (the authors' SAR code: 2)."""
-    precision: Literal["fp32", "bf16"] = "fp32"
-    """``fp32`` is exact; ``bf16`` runs forward/backward under bf16 autocast (CPUs with AMX, GPUs)."""
+    precision: Literal["fp32", "bf16", "auto"] = "fp32"
+    """``fp32`` is exact; ``bf16`` runs the forward passes under bf16 autocast, which only pays
+    where the hardware computes bf16 (CPUs with AMX or AVX512-BF16, Ampere and newer GPUs;
+    elsewhere it is ~2x slower than fp32); ``auto`` (``--fast``) is ``bf16`` on such hardware and
+    ``fp32`` elsewhere, decided when a run starts: its config.json holds the precision it ran."""
     channels_last: bool = False
     """Use the channels_last memory format for the encoder (faster convolutions on CPU)."""
 

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from sarl import rundir
-from sarl.agent import NonFiniteLossError, SACAgent, resolve_device
+from sarl.agent import NonFiniteLossError, SACAgent, native_bf16, resolve_device, resolve_precision
 from sarl.allocator import tune_allocator
 from sarl.checkpoint import CheckpointError, CheckpointStore, rng_state, set_rng_state
 from sarl.config import TrainConfig
@@ -121,6 +121,8 @@ def _meta(device: torch.device) -> dict[str, Any]:
         "cpu_count": os.cpu_count(),
         "device": str(device),
         "cuda_device": torch.cuda.get_device_name(device) if device.type == "cuda" else None,
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "bf16_hardware": native_bf16(device),
         "torch_threads": torch.get_num_threads(),
         "command": sys.argv,
         "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -281,13 +283,14 @@ class _Trainer:
         from sarl.envs import make_env
 
         cfg = validate_config(cfg)
-        self.cfg, self.run_dir = cfg, run_dir
         self.rd = rundir.RunDir(run_dir)
+        self.device = resolve_device(cfg.device)
+        cfg = self._run_precision(cfg, resume)
+        self.cfg, self.run_dir = cfg, run_dir
         self.rd.check(cfg, resume)  # refuse before building anything; write nothing yet
         tune_allocator()
         if cfg.num_threads:
             torch.set_num_threads(cfg.num_threads)
-        self.device = resolve_device(cfg.device)
         _seed_everything(cfg.seed)
         # The environments before the directory: a bad video folder or task fails here and
         # leaves no half-made run behind.
@@ -311,6 +314,26 @@ class _Trainer:
             at = (before.frame, before.step, before.total_frames) if before else (0, 0, cfg.frames)
             self.rd.write_status("failed", *at, f"could not start: {type(e).__name__}: {e}")
             raise
+
+    def _run_precision(self, cfg: TrainConfig, resume: bool) -> TrainConfig:
+        """``cfg`` with ``agent.precision="auto"`` made concrete: a new run takes this device's
+        faster precision (:func:`~sarl.agent.resolve_precision`), a resumed run the one it started
+        with (its config.json), so one run is one experiment whichever machine continues it. Warns
+        when a run will compute bf16 on hardware that only emulates it."""
+        if cfg.agent.precision == "auto":
+            stored = self.rd.read_config() if resume and self.rd.is_run() else None
+            source = stored.agent.precision if stored is not None else "auto"
+            precision = resolve_precision(source, self.device)
+            cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, precision=precision))
+        if cfg.agent.precision == "bf16" and not native_bf16(self.device):
+            where = _cpu_model() if self.device.type == "cpu" else str(self.device)
+            print(
+                f"sarl: warning: agent.precision=bf16 on {where}, which has no bf16 hardware (AMX or "
+                "AVX512-BF16 on a CPU): autocast emulates it and each update runs ~2x slower than "
+                "fp32. For new runs agent.precision=auto (--fast) picks fp32 here.",
+                file=sys.stderr,
+            )
+        return cfg
 
     def _init_run(self, cfg: TrainConfig, resume: bool) -> None:
         self.action_repeat = self.env.action_repeat

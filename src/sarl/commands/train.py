@@ -26,7 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--fast",
         action="store_true",
-        help="CPU/GPU fast path: bf16 autocast + channels_last (fp32 is the exact default)",
+        help="fast path: channels_last, and bf16 autocast where the hardware has bf16 (AMX or "
+        "AVX512-BF16 CPUs, Ampere+ GPUs), fp32 elsewhere (agent.precision=auto; exact fp32 is the default)",
     )
     p.add_argument(
         "--run-dir", type=Path, default=None, help="run directory (default runs/<task>/<method>/seed<seed>)"
@@ -65,7 +66,7 @@ def _flag_sets(args: argparse.Namespace) -> list[str]:
     if args.device is not None:
         sets.append(f"device={json.dumps(args.device)}")
     if args.fast:
-        sets += ['agent.precision="bf16"', "agent.channels_last=true"]
+        sets += ['agent.precision="auto"', "agent.channels_last=true"]
     if args.no_progress:
         sets.append("progress=false")
     return sets
