@@ -46,6 +46,12 @@ def test_resume_conflicts_ignore_exactly_the_resumable_fields():
         "method_options.num_theta: <unset> -> 64",
         "seed: 1 -> 2",
     ]
+    # "auto" asks for whatever precision the run started with (fp32 or bf16), never a change;
+    # a stored run always holds a concrete one
+    auto = apply_overrides(base, ["agent.precision=auto"])
+    bf16 = apply_overrides(base, ["agent.precision=bf16"])
+    assert resume_conflicts(base, auto) == [] and resume_conflicts(bf16, auto) == []
+    assert resume_conflicts(bf16, base) == ["agent.precision: 'bf16' -> 'fp32'"]
 
 
 def test_status_round_trip_and_bad_state(tmp_path):

@@ -230,6 +230,12 @@ def test_sweep_with_real_train(tmp_path: Path):
         assert CheckpointStore(d / "checkpoints").newest_step() == 75
     again = sweep.run_sweep(["drq", "sar"], ["cartpole-swingup"], [1], **kw)
     assert [o.state for o in again] == ["skipped", "skipped"]
+    # an experiment script that now asks precision "auto" still finds its fp32 runs done
+    auto = {**kw, "sets": [*sets, "agent.precision=auto"]}
+    assert [o.state for o in sweep.run_sweep(["drq", "sar"], ["cartpole-swingup"], [1], **auto)] == [
+        "skipped",
+        "skipped",
+    ]
     # the real run directories feed the report: one evaluation at frame 600 on both background sets
     from sarl.report import tables
 

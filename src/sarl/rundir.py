@@ -112,8 +112,12 @@ _UNSET = _Unset()
 
 def resume_conflicts(stored: TrainConfig, asked: TrainConfig) -> list[str]:
     """The differences between a run's stored config and the one it would be resumed with that a
-    resume may not make (every field but :data:`RESUMABLE_FIELDS`)."""
+    resume may not make (every field but :data:`RESUMABLE_FIELDS`). An asked
+    ``agent.precision="auto"`` matches the stored precision: a run keeps the one it started with
+    (``sarl.train`` resumes it so)."""
     a, b = to_dict(stored), to_dict(asked)
+    if b["agent"].get("precision") == "auto":
+        b["agent"]["precision"] = a["agent"].get("precision")
     for k in RESUMABLE_FIELDS:
         *sections, name = k.split(".")
         for d in (a, b):
