@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job on the embedded default: set up (idempotent), train SAR on cartpole-swingup over the
-# built-in distracting backgrounds at a small budget (~15 min on 2 CPU cores), then write a report.
+# built-in distracting backgrounds at a small budget (6 min on 2 CPU cores with AMX, where --fast
+# computes in bf16; about 4x that on a CPU without bf16 hardware: README), then write a report.
 # Usage: bash scripts/quickstart.sh [extra `sarl train` arguments, e.g. --frames 50000]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -8,7 +9,7 @@ bash scripts/setup.sh
 export MUJOCO_GL=${MUJOCO_GL:-egl} SDL_VIDEODRIVER=${SDL_VIDEODRIVER:-offscreen}
 run_dir="runs/quickstart-$(date +%Y%m%d-%H%M%S)"
 # 8,000 frames = 1,000 agent steps: 500 random seed steps, then 500 SAR updates at batch 128
-# (about 15 minutes on a 2-core CPU). Paper scale is --frames 500000 with the defaults.
+# Paper scale is --frames 500000 with the defaults.
 .venv/bin/sarl train --task cartpole-swingup --method sar --seed 1 --frames 8000 --fast \
   --set seed_steps=500 --set agent.batch_size=128 --set eval_every_frames=4000 --set eval_episodes=5 \
   --run-dir "$run_dir" "$@"
