@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import shutil
 import tempfile
 import time
@@ -27,6 +26,7 @@ from sarl.agent import SACAgent
 from sarl.checkpoint import CheckpointStore
 from sarl.config import AgentConfig
 from sarl.replay import ReplayBuffer
+from sarl.train import cpu_model
 
 OBS = (9, 84, 84)
 ACTIONS = 6
@@ -72,7 +72,7 @@ def main() -> None:
             torch.save({"agent": agent.full_state_dict()}, root / "whole_state.pt")
             whole_s = time.perf_counter() - t0
             whole_b = (root / "whole.safetensors").stat().st_size + (root / "whole_state.pt").stat().st_size
-            machine = {"cpu": platform.processor() or platform.machine(), "threads": torch.get_num_threads()}
+            machine = {"cpu": cpu_model(), "threads": torch.get_num_threads()}
             print(
                 json.dumps(
                     {

@@ -24,7 +24,7 @@ from sarl.config import AgentConfig, EnvConfig, TrainConfig, apply_overrides
 from sarl.envs import make_env
 from sarl.rundir import RunDir
 from sarl.sweep import split_set
-from sarl.train import train
+from sarl.train import cpu_model, train
 
 
 def random_policy_returns(env_cfg: EnvConfig, split: str, episodes: int, seed: int) -> list[float]:
@@ -70,6 +70,7 @@ def main() -> None:
     runs_dir = args.runs_dir or Path(tempfile.mkdtemp(prefix="sarl-learn-"))
     machine = {
         "machine": platform.node(),
+        "cpu": cpu_model(),
         "cpu_threads": args.threads or torch.get_num_threads(),
         "device": "cuda" if torch.cuda.is_available() else "cpu",
     }

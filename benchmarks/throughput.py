@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import resource
 import statistics
 import time
@@ -36,7 +35,7 @@ from sarl.allocator import minor_faults, tune_allocator
 from sarl.config import AgentConfig, EnvConfig, TrainConfig, apply_overrides
 from sarl.envs import make_env
 from sarl.replay import ReplayBuffer
-from sarl.train import build_agent
+from sarl.train import build_agent, cpu_model
 
 #: The AgentConfig settings of each path. ``fast`` is what ``sarl train --fast`` runs: bf16 where
 #: the hardware has it, fp32 elsewhere (each line's ``bf16_hardware`` says which); ``bf16`` forces
@@ -216,7 +215,7 @@ def main() -> None:
     args = p.parse_args()
     tuned = False if args.no_malloc_tuning else tune_allocator()
     device = torch.device(args.device)
-    name = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu"
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_model()
     machine = {
         "device": str(device),
         "device_name": name,

@@ -30,7 +30,7 @@ from sarl.config import AgentConfig, TrainConfig, apply_overrides
 from sarl.logger import MetricMeans
 from sarl.objectives.cf import CFPredictor
 from sarl.replay import ReplayBuffer
-from sarl.train import build_agent
+from sarl.train import build_agent, cpu_model
 
 OBS_SHAPE = (9, 84, 84)
 
@@ -178,6 +178,7 @@ def main() -> None:
     tuned = False if args.no_malloc_tuning else tune_allocator()
     machine = {
         "machine": platform.node(),
+        "cpu": cpu_model(),
         "threads": torch.get_num_threads(),
         "malloc_tuned": tuned,
         # "fast" is what `sarl train --fast` runs: bf16 + channels_last where the CPU has bf16

@@ -98,7 +98,7 @@ def _package_versions() -> dict[str, str]:
     return out
 
 
-def _cpu_model() -> str:
+def cpu_model() -> str:
     """The CPU's model name (/proc/cpuinfo on Linux), else what ``platform`` knows."""
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
@@ -117,7 +117,7 @@ def _meta(device: torch.device) -> dict[str, Any]:
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "host": platform.node(),
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
         "device": str(device),
         "cuda_device": torch.cuda.get_device_name(device) if device.type == "cuda" else None,
@@ -326,7 +326,7 @@ class _Trainer:
             precision = resolve_precision(source, self.device)
             cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, precision=precision))
         if cfg.agent.precision == "bf16" and not native_bf16(self.device):
-            where = _cpu_model() if self.device.type == "cpu" else str(self.device)
+            where = cpu_model() if self.device.type == "cpu" else str(self.device)
             print(
                 f"sarl: warning: agent.precision=bf16 on {where}, which has no bf16 hardware (AMX or "
                 "AVX512-BF16 on a CPU): autocast emulates it and each update runs ~2x slower than "
