@@ -1,18 +1,19 @@
 """Agent steps per second: distracted sarl env vs plain dm_control rendering.
 
-For each task, three loops run interleaved in short chunks (so load from other processes hits
-all three alike), each with the task's action repeat and ONE render per agent step, same image
+For each task, four loops run interleaved in short chunks (so load from other processes hits
+all of them alike), each with the task's action repeat and ONE render per agent step, same image
 size and camera:
 
 * ``plain``: ``dm_control.suite`` env, ``physics.render(S, S, camera_id)`` after the repeat (what
   a DrQ-style wrapper does when it renders once per agent step);
 * ``none``: ``sarl`` DMCEnv with ``backgrounds="none"`` (persistent camera, frame stacking);
-* ``distracted``: ``sarl`` DMCEnv with built-in video backgrounds (segmentation compositing).
+* ``distracted``: ``sarl`` DMCEnv with built-in video backgrounds (segmentation compositing);
+* ``draft``: ``distracted`` at ``render_quality="draft"`` (no shadows, no reflections).
 
 Episode resets are excluded from the timings. Prints one JSON line per task with wall-clock
 steps/s and ``overhead = distracted_time / plain_time - 1`` (also against ``none``), and the same
 ratios on process CPU time (``overhead_cpu``), which other processes on a shared machine disturb
-far less than wall time.
+far less than wall time. ``draft_speedup_cpu`` is the CPU time of ``distracted`` over ``draft``.
 
 Usage: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/env_fps.py [--tasks a-b c-d] [--steps 200]
 """
@@ -22,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 
 import numpy as np
@@ -30,6 +30,7 @@ import numpy as np
 from sarl.config import ACTION_REPEAT, EnvConfig
 from sarl.envs.dmc import DMCEnv, camera_id_for
 from sarl.envs.rendering import ensure_gl_backend
+from sarl.train import cpu_model
 
 DEFAULT_TASKS = list(ACTION_REPEAT)  # the paper's six + walker-walk, finger-spin
 
@@ -92,6 +93,7 @@ def bench(task: str, steps: int, size: int, chunk: int, seed: int) -> dict:
         "plain": _Plain(task, size, repeat, seed),
         "none": _Sarl(EnvConfig(task=task, image_size=size, backgrounds="none"), seed),
         "distracted": _Sarl(cfg, seed),
+        "draft": _Sarl(EnvConfig(task=task, image_size=size, render_quality="draft"), seed),
     }
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, (steps, loops["plain"].action_dim))
@@ -122,11 +124,13 @@ def bench(task: str, steps: int, size: int, chunk: int, seed: int) -> dict:
         "plain_steps_per_s": round(sps["plain"], 2),
         "none_steps_per_s": round(sps["none"], 2),
         "distracted_steps_per_s": round(sps["distracted"], 2),
+        "draft_steps_per_s": round(sps["draft"], 2),
         "overhead": round(spent["distracted"] / spent["plain"] - 1.0, 4),
         "overhead_vs_none": round(spent["distracted"] / spent["none"] - 1.0, 4),
         "cpu_ms_per_step": {k: round(1e3 * v / steps, 2) for k, v in cpu.items()},
         "overhead_cpu": round(cpu["distracted"] / cpu["plain"] - 1.0, 4),
         "overhead_cpu_vs_none": round(cpu["distracted"] / cpu["none"] - 1.0, 4),
+        "draft_speedup_cpu": round(cpu["distracted"] / cpu["draft"], 2),
         "load_avg_1min": round(os.getloadavg()[0], 2),
     }
 
@@ -142,7 +146,7 @@ def main() -> None:
     backend = ensure_gl_backend()
     machine = {
         "cpus": os.cpu_count(),
-        "cpu": platform.processor() or platform.machine(),
+        "cpu": cpu_model(),
         "gl_backend": backend,
         "gl_renderer": _gl_renderer(),
         "omp_threads": os.environ.get("OMP_NUM_THREADS"),

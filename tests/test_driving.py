@@ -279,6 +279,8 @@ def test_make_driving_env_rejects_bad_config() -> None:
         make_driving_env(EnvConfig(task="cheetah-run"), "train", 0)
     with pytest.raises(ValueError, match="num_train"):
         make_driving_env(EnvConfig(task="driving", num_train_videos=9), "train", 0)
+    with pytest.raises(ValueError, match="render_quality='draft' is a MuJoCo rendering option"):
+        make_driving_env(EnvConfig(task="driving", render_quality="draft"), "train", 0)
 
 
 @pytest.mark.rendering

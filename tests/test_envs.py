@@ -316,6 +316,26 @@ def test_color_and_camera_distractions_change_pixels_not_physics():
     np.testing.assert_array_equal(model.mat_rgba, mat0)  # original colours restored
 
 
+def test_draft_rendering_switches_off_shadows_and_reflections_only():
+    """``render_quality="draft"``: the same physics, rewards and backgrounds; each image is what
+    the full renderer draws with MuJoCo's shadow and reflection passes switched off, and differs
+    from the full image."""
+    import mujoco
+
+    full = make_env(_cfg(), "train", seed=2)
+    draft = make_env(_cfg(render_quality="draft"), "train", seed=2)
+    acts = _actions(full, 4)
+    o_full, r_full, i_full = rollout(full, acts)
+    o_draft, r_draft, i_draft = rollout(draft, acts)
+    assert r_full == r_draft and i_full == i_draft  # rewards, background video and frame
+    np.testing.assert_array_equal(full.physics_state(), draft.physics_state())
+    assert all(np.any(a != b) for a, b in zip(o_full, o_draft, strict=True))
+    flags = full.simulator._camera.scene.flags
+    assert flags[mujoco.mjtRndFlag.mjRND_SHADOW] and flags[mujoco.mjtRndFlag.mjRND_REFLECTION]
+    flags[mujoco.mjtRndFlag.mjRND_SHADOW] = flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+    np.testing.assert_array_equal(full.render(), draft.render())
+
+
 # --------------------------------------------------------------------------------------------
 # task names, rendering backend, gym adapter
 # --------------------------------------------------------------------------------------------

@@ -70,6 +70,12 @@ class EnvConfig:
     """``domain-task`` name of a dm_control suite task (e.g. ``cheetah-run``), or ``driving``."""
     image_size: int = 84
     """Height and width of each rendered frame, in pixels."""
+    render_quality: Literal["full", "draft"] = "full"
+    """MuJoCo rendering: ``full``, dm_control's images with shadows and floor reflections (what
+    the paper's agents see); ``draft``, both off: about 10x cheaper on a software renderer
+    (llvmpipe: ~4 ms against ~40 ms a frame), for tests and smoke runs. Draft images differ from
+    the benchmark's, so scores from draft runs do not compare with any published number.
+    dm_control tasks only (the driving simulator draws its own images)."""
     frame_stack: int = 3
     """Number of consecutive RGB frames stacked along channels (3 -> 9 channels)."""
     action_repeat: int | None = None

@@ -187,6 +187,9 @@ class DMCSimulator:
                 f"could not create a MuJoCo rendering context ({type(exc).__name__}: {exc}). Install EGL "
                 f"({DEBIAN_PACKAGES['egl']}) or OSMesa ({DEBIAN_PACKAGES['osmesa']}) and/or set MUJOCO_GL"
             ) from exc
+        if self.cfg.render_quality == "draft":  # the two passes that cost ~90% of a llvmpipe frame
+            flags = self._camera.scene.flags
+            flags[mujoco.mjtRndFlag.mjRND_SHADOW] = flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         self._compositor = Compositor(self.physics.model, self.ground_alpha)
         self._color = ColorDistraction(self.physics.model, self.cfg.color_distraction)
         self._camera_distraction = CameraDistraction(

@@ -84,6 +84,11 @@ def make_driving_env(cfg: EnvConfig, split: Literal["train", "unseen"], seed: in
             "env.camera_distraction / env.color_distraction are Distracting Control Suite options; "
             "driving does not support them (set them to 0)"
         )
+    if cfg.render_quality != "full":
+        raise ValueError(
+            f"env.render_quality={cfg.render_quality!r} is a MuJoCo rendering option; the driving "
+            "simulator draws its own images (leave it at 'full')"
+        )
     if cfg.image_size < 8 or cfg.frame_stack < 1:
         raise ValueError(
             f"need image_size >= 8 and frame_stack >= 1, got {cfg.image_size}, {cfg.frame_stack}"
