@@ -27,12 +27,27 @@ from sarl.replay import Batch, ReplayBuffer  # noqa: E402
 #: A learner small enough to train in seconds on a CPU.
 TINY_AGENT = AgentConfig(hidden_dim=32, num_filters=8, batch_size=16)
 TASK = "cartpole-swingup"  # action repeat 8: an episode is 125 agent steps
+#: Frame size of the test runs: at 48 pixels the learner's update costs about a third of what it
+#: does at the default 84 (its conv maps shrink from 35x35 to 17x17).
+TINY_IMAGE = 48
+#: Rendering of the test runs: ``draft`` (no shadows or reflections) costs about a tenth of a full
+#: frame on llvmpipe. tests/test_envs.py checks both qualities, and
+#: ``test_training_run_writes_a_complete_run_directory`` trains at full quality.
+TINY_RENDER = "draft"
+
+
+def tiny_env(**kw) -> EnvConfig:
+    """The test runs' environment: :data:`TASK` at :data:`TINY_IMAGE` pixels, rendered at
+    :data:`TINY_RENDER` quality, ``kw`` on top."""
+    return EnvConfig(**{"task": TASK, "image_size": TINY_IMAGE, "render_quality": TINY_RENDER, **kw})
 
 
 def tiny_sets(**fields: object) -> list[str]:
-    """``--set`` arguments for the CLI: :data:`TINY_AGENT`'s sizes, then ``fields`` (dots as
-    ``__``: ``agent__lr=1e30`` -> ``--set agent.lr=1e30``)."""
+    """``--set`` arguments for the CLI: :data:`tiny_env`'s image and :data:`TINY_AGENT`'s sizes, then
+    ``fields`` (dots as ``__``: ``agent__lr=1e30`` -> ``--set agent.lr=1e30``)."""
     values = {
+        "env.image_size": TINY_IMAGE,
+        "env.render_quality": TINY_RENDER,
         "agent.hidden_dim": TINY_AGENT.hidden_dim,
         "agent.num_filters": TINY_AGENT.num_filters,
         "agent.batch_size": TINY_AGENT.batch_size,
@@ -48,7 +63,7 @@ def tiny_cfg(**kw) -> TrainConfig:
     """A real 130-step DrQ run on cartpole-swingup (100 random steps, 30 updates, one
     evaluation at the end), overridable field by field."""
     base = dict(
-        env=EnvConfig(task=TASK),
+        env=tiny_env(),
         agent=TINY_AGENT,
         method="drq",
         seed=3,
@@ -95,7 +110,9 @@ def latest_payload(run: Path) -> dict:
     return CheckpointStore(RunDir(run).checkpoints).latest_state()
 
 
-def load_replay(run: Path, obs_shape=(9, 84, 84), action_dim: int = 1, capacity: int = 100_000):
+def load_replay(
+    run: Path, obs_shape=(9, TINY_IMAGE, TINY_IMAGE), action_dim: int = 1, capacity: int = 100_000
+):
     """The replay buffer of a run's newest checkpoint."""
     from sarl.checkpoint import CheckpointStore
     from sarl.replay import ReplayBuffer

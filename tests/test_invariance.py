@@ -174,13 +174,14 @@ def test_collect_and_render_on_real_env():
 @pytest.mark.slow
 @pytest.mark.rendering
 def test_sarl_tsne_on_real_runs(tmp_path: Path):
-    from sarl.config import EnvConfig, TrainConfig, apply_overrides
+    from conftest import tiny_env
+    from sarl.config import TrainConfig, apply_overrides
     from sarl.train import train
 
     runs = []
     for method in ("drq", "sar"):
         cfg = apply_overrides(
-            TrainConfig(env=EnvConfig(task="cartpole-swingup"), method=method, seed=1, frames=16),
+            TrainConfig(env=tiny_env(), method=method, seed=1, frames=16),
             ["eval_episodes=1", "save_video=false", "progress=false", "num_threads=1"],
         )
         d = tmp_path / method

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import calls, fake_train, inject_failures, tiny_sets
+from conftest import TINY_IMAGE, TINY_RENDER, calls, fake_train, inject_failures, tiny_sets
 from sarl import sweep
 from sarl.checkpoint import CheckpointStore
 from sarl.report import cli as report_cli
@@ -216,6 +216,8 @@ def test_sweep_with_real_train(tmp_path: Path):
         "save_video=false",
         "checkpoint_every_frames=1000",
         "agent.hidden_dim=64",
+        f"env.image_size={TINY_IMAGE}",
+        f"env.render_quality={TINY_RENDER}",
         "sar:method_options.num_theta=16",
         "num_threads=1",
     ]

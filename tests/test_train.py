@@ -14,10 +14,19 @@ from pathlib import Path
 import pytest
 import torch
 
-from conftest import TASK, TINY_AGENT, latest_payload, load_replay, read_csv, records, tiny_cfg, tiny_sets
+from conftest import (
+    TASK,
+    TINY_AGENT,
+    latest_payload,
+    load_replay,
+    read_csv,
+    records,
+    tiny_cfg,
+    tiny_env,
+    tiny_sets,
+)
 from sarl.agent import native_bf16
 from sarl.cli import main as cli_main
-from sarl.config import EnvConfig
 from sarl.train import load_agent, train
 
 pytestmark = [pytest.mark.slow, pytest.mark.rendering]
@@ -25,7 +34,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.rendering]
 
 def test_training_run_writes_a_complete_run_directory(tmp_path):
     run = tmp_path / "run"
-    summary = train(tiny_cfg(), run)
+    summary = train(tiny_cfg(env=tiny_env(render_quality="full")), run)  # the benchmark's images
     assert summary["steps"] == 130 and summary["frames"] == 1040 and summary["updates"] == 30
     assert json.loads((run / "status.json").read_text())["state"] == "finished"
     cfg = json.loads((run / "config.json").read_text())
@@ -73,7 +82,7 @@ def test_clean_runs_evaluate_once_and_checkpoint_by_wall_time(tmp_path, monkeypa
     monkeypatch.setattr(train_mod._Trainer, "checkpoint", spy)
     run = tmp_path / "clean"
     cfg = tiny_cfg(
-        env=EnvConfig(task=TASK, backgrounds="none"),
+        env=tiny_env(backgrounds="none"),
         eval_episodes=2,
         save_video=False,
         checkpoint_every_frames=10**9,
@@ -108,7 +117,7 @@ def test_resume_with_a_different_config_is_refused(tmp_path):
 
 def test_a_run_that_cannot_build_its_environment_leaves_no_directory(tmp_path):
     run = tmp_path / "run"
-    cfg = tiny_cfg(env=EnvConfig(task=TASK, backgrounds="davis", video_dir=str(tmp_path / "no-davis")))
+    cfg = tiny_cfg(env=tiny_env(backgrounds="davis", video_dir=str(tmp_path / "no-davis")))
     with pytest.raises((FileNotFoundError, ValueError), match="no-davis"):
         train(cfg, run)
     assert not run.exists()  # fix the flag and start again: nothing to clean up
@@ -140,14 +149,14 @@ KILL_ARGS = [
     "--no-progress",
     *tiny_sets(
         seed_steps=100,
-        eval_every_frames=2000,
+        eval_every_frames=4000,
         eval_episodes=1,
         checkpoint_every_frames=1000,
         num_threads=1,
         save_video=False,
     ),
 ]
-KILL_STEPS = 1000  # 8 episodes; a checkpoint at every episode end (1000 frames)
+KILL_STEPS = 1000  # 8 episodes; a checkpoint at every episode end (1000 frames), evals at 4k and 8k
 
 
 def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path):
@@ -160,15 +169,40 @@ def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path)
     ref = tmp_path / "unkilled"
     frames = ["--frames", str(8 * KILL_STEPS)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    subprocess.run(
-        _cli(["train", *KILL_ARGS, *frames, "--run-dir", str(ref)]),
-        env=env,
-        check=True,
-        capture_output=True,
-        timeout=600,
-    )
+    # The reference runs beside the killed one (one thread each, the CI machine has two cores);
+    # its stderr goes to a file, which no full pipe can block.
+    ref_err = tmp_path / "unkilled.stderr"
+    with ref_err.open("w") as err_file:
+        ref_proc = subprocess.Popen(
+            _cli(["train", *KILL_ARGS, *frames, "--run-dir", str(ref)]),
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=err_file,
+        )
     run = tmp_path / "killed"
-    rng = random.Random(0)
+    try:
+        kills, during_write = _kill_and_resume(run, frames, env, random.Random(0))
+    except BaseException:
+        ref_proc.kill()  # the test failed: leave no reference run behind
+        raise
+    assert kills >= 7 and during_write >= 2, (kills, during_write)
+    assert ref_proc.wait(timeout=600) == 0, ref_err.read_text()
+    assert json.loads((run / "status.json").read_text())["state"] == "finished"
+    got, want = records(run), records(ref)
+    assert [r["step"] for r in got["train.csv"]] == [str(125 * k) for k in range(1, 9)]
+    walls = [float(r["wall_time"]) for r in read_csv(run / "train.csv")]
+    assert walls == sorted(walls) and walls[0] > 0  # the clock went on across every resume
+    assert got == want  # same episodes, returns, update metrics and evaluations, bit for bit
+    buf = load_replay(run)
+    assert buf.num_transitions_added == KILL_STEPS and len(buf) == KILL_STEPS
+    for k, v in latest_payload(ref)["agent"]["model"].items():
+        assert torch.equal(v, latest_payload(run)["agent"]["model"][k]), k
+
+
+def _kill_and_resume(run: Path, frames: list[str], env: dict[str, str], rng) -> tuple[int, int]:
+    """Start the run of ``test_sigkill...``, SIGKILL it up to 8 times (odd kills while a checkpoint
+    is being written), resuming it each time, until it finishes. Returns ``(kills, kills that
+    caught a checkpoint being written)``."""
     kills = during_write = 0
     while True:
         # Killed before its config.json existed, the run directory is still empty: start it again.
@@ -192,18 +226,7 @@ def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path)
             assert after is None or before is None or after >= before  # never went back
             continue
         assert proc.wait(timeout=600) == 0, proc.stderr.read().decode()
-        break
-    assert kills >= 7 and during_write >= 2, (kills, during_write)
-    assert json.loads((run / "status.json").read_text())["state"] == "finished"
-    got, want = records(run), records(ref)
-    assert [r["step"] for r in got["train.csv"]] == [str(125 * k) for k in range(1, 9)]
-    walls = [float(r["wall_time"]) for r in read_csv(run / "train.csv")]
-    assert walls == sorted(walls) and walls[0] > 0  # the clock went on across every resume
-    assert got == want  # same episodes, returns, update metrics and evaluations, bit for bit
-    buf = load_replay(run)
-    assert buf.num_transitions_added == KILL_STEPS and len(buf) == KILL_STEPS
-    for k, v in latest_payload(ref)["agent"]["model"].items():
-        assert torch.equal(v, latest_payload(run)["agent"]["model"][k]), k
+        return kills, during_write
 
 
 def _checkpoint_being_written(run: Path) -> bool:
