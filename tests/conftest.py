@@ -30,8 +30,8 @@ TASK = "cartpole-swingup"  # action repeat 8: an episode is 125 agent steps
 #: Frame size of the test runs: at 48 pixels the learner's update costs about a third of what it
 #: does at the default 84 (its conv maps shrink from 35x35 to 17x17).
 TINY_IMAGE = 48
-#: Rendering of the test runs: ``draft`` (no shadows or reflections) costs about a tenth of a full
-#: frame on llvmpipe. tests/test_envs.py checks both qualities, and
+#: Rendering of the test runs: ``draft`` (no shadows or reflections) makes an agent step about 4x
+#: cheaper on llvmpipe. tests/test_envs.py checks both qualities, and
 #: ``test_training_run_writes_a_complete_run_directory`` trains at full quality.
 TINY_RENDER = "draft"
 

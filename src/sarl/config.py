@@ -72,9 +72,10 @@ class EnvConfig:
     """Height and width of each rendered frame, in pixels."""
     render_quality: Literal["full", "draft"] = "full"
     """MuJoCo rendering: ``full``, dm_control's images with shadows and floor reflections (what
-    the paper's agents see); ``draft``, both off: about 10x cheaper on a software renderer
-    (llvmpipe: ~4 ms against ~40 ms a frame), for tests and smoke runs. Draft images differ from
-    the benchmark's, so scores from draft runs do not compare with any published number.
+    the paper's agents see); ``draft``, both off: an agent step about 4x cheaper on a software
+    renderer (llvmpipe, 84 px: ~20 against ~82 ms of CPU, docs/envs.md), for tests and smoke
+    runs. Draft images differ from the benchmark's: scores of draft runs compare with no
+    published number.
     dm_control tasks only (the driving simulator draws its own images)."""
     frame_stack: int = 3
     """Number of consecutive RGB frames stacked along channels (3 -> 9 channels)."""

@@ -187,7 +187,7 @@ class DMCSimulator:
                 f"could not create a MuJoCo rendering context ({type(exc).__name__}: {exc}). Install EGL "
                 f"({DEBIAN_PACKAGES['egl']}) or OSMesa ({DEBIAN_PACKAGES['osmesa']}) and/or set MUJOCO_GL"
             ) from exc
-        if self.cfg.render_quality == "draft":  # the two passes that cost ~90% of a llvmpipe frame
+        if self.cfg.render_quality == "draft":  # the passes that cost ~90% of a llvmpipe colour render
             flags = self._camera.scene.flags
             flags[mujoco.mjtRndFlag.mjRND_SHADOW] = flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         self._compositor = Compositor(self.physics.model, self.ground_alpha)
