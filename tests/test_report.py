@@ -107,6 +107,17 @@ def test_find_and_load_runs(runs_dir: Path):
     assert not r.is_driving
 
 
+def test_draft_rendered_runs_are_named_in_a_warning(runs_dir: Path):
+    run = runs_dir / "cartpole-swingup" / "drq" / "seed2"
+    cfg = json.loads((run / "config.json").read_text())
+    cfg["env"]["render_quality"] = "draft"
+    (run / "config.json").write_text(json.dumps(cfg))
+    runs, warnings = tables.load_runs(runs_dir)
+    assert len(runs) == 9 and len(warnings) == 1
+    assert "1 of 9 runs rendered with env.render_quality='draft'" in warnings[0]
+    assert str(run) in warnings[0] and "compare with no published number" in warnings[0]
+
+
 def test_no_runs_is_a_clear_error(tmp_path: Path):
     with pytest.raises(FileNotFoundError, match="no run directories"):
         tables.load_runs(tmp_path)

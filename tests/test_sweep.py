@@ -242,7 +242,8 @@ def test_sweep_with_real_train(tmp_path: Path):
     from sarl.report import tables
 
     loaded, warnings = tables.load_runs(runs)
-    assert not warnings and sorted(r.method for r in loaded) == ["drq", "sar"]
+    assert sorted(r.method for r in loaded) == ["drq", "sar"]
+    assert len(warnings) == 1 and "2 of 2 runs rendered with env.render_quality='draft'" in warnings[0]
     for r in loaded:
         assert r.state == "finished" and set(r.evals) == {"train", "unseen"}
         assert r.evals["unseen"].frames.tolist() == [600] and r.evals["unseen"].episodes.tolist() == [1]

@@ -300,6 +300,12 @@ def load_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
         if k in seen:
             warnings.append(f"{r.path} and {seen[k]} are both {r.task}/{r.method} seed {r.seed}; both count")
         seen.setdefault(k, r.path)
+    draft = [r for r in runs if (r.config.get("env") or {}).get("render_quality") == "draft"]
+    if draft:
+        warnings.append(
+            f"{len(draft)} of {len(runs)} runs rendered with env.render_quality='draft' (no shadows or "
+            f"reflections, e.g. {draft[0].path}): their scores compare with no published number"
+        )
     return runs, warnings
 
 
