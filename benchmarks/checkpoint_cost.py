@@ -25,8 +25,8 @@ import torch
 from sarl.agent import SACAgent
 from sarl.checkpoint import CheckpointStore
 from sarl.config import AgentConfig
+from sarl.machine import cpu_model
 from sarl.replay import ReplayBuffer
-from sarl.train import cpu_model
 
 OBS = (9, 84, 84)
 ACTIONS = 6

@@ -30,7 +30,7 @@ import numpy as np
 from sarl.config import ACTION_REPEAT, EnvConfig
 from sarl.envs.dmc import DMCEnv, camera_id_for
 from sarl.envs.rendering import ensure_gl_backend
-from sarl.train import cpu_model
+from sarl.machine import cpu_model
 
 DEFAULT_TASKS = list(ACTION_REPEAT)  # the paper's six + walker-walk, finger-spin
 

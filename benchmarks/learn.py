@@ -22,9 +22,10 @@ import torch
 
 from sarl.config import AgentConfig, EnvConfig, TrainConfig, apply_overrides
 from sarl.envs import make_env
+from sarl.machine import cpu_model
 from sarl.rundir import RunDir
 from sarl.sweep import split_set
-from sarl.train import cpu_model, train
+from sarl.train import train
 
 
 def random_policy_returns(env_cfg: EnvConfig, split: str, episodes: int, seed: int) -> list[float]:

@@ -44,6 +44,7 @@ from sarl.allocator import tune_allocator
 from sarl.checkpoint import CheckpointError, CheckpointStore, rng_state, set_rng_state
 from sarl.config import TrainConfig
 from sarl.logger import CSVLog, MetricMeans, TensorBoardLog
+from sarl.machine import cpu_model
 from sarl.objectives.base import make_objective, validate_config, with_agent_overrides
 from sarl.replay import Batch, ReplayBuffer
 
@@ -96,18 +97,6 @@ def _package_versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             pass
     return out
-
-
-def cpu_model() -> str:
-    """The CPU's model name (/proc/cpuinfo on Linux), else what ``platform`` knows."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _meta(device: torch.device) -> dict[str, Any]:
