@@ -34,20 +34,25 @@ TINY_IMAGE = 48
 #: cheaper on llvmpipe. tests/test_envs.py checks both qualities, and
 #: ``test_training_run_writes_a_complete_run_directory`` trains at full quality.
 TINY_RENDER = "draft"
+#: The EnvConfig fields every test run sets (:func:`tiny_env`, :func:`tiny_sets`).
+TINY_ENV_FIELDS = {"image_size": TINY_IMAGE, "render_quality": TINY_RENDER}
 
 
 def tiny_env(**kw) -> EnvConfig:
-    """The test runs' environment: :data:`TASK` at :data:`TINY_IMAGE` pixels, rendered at
-    :data:`TINY_RENDER` quality, ``kw`` on top."""
-    return EnvConfig(**{"task": TASK, "image_size": TINY_IMAGE, "render_quality": TINY_RENDER, **kw})
+    """The test runs' environment: :data:`TASK` with :data:`TINY_ENV_FIELDS`, ``kw`` on top."""
+    return EnvConfig(**{"task": TASK, **TINY_ENV_FIELDS, **kw})
+
+
+def tiny_env_sets() -> list[str]:
+    """:data:`TINY_ENV_FIELDS` as ``key=value`` config overrides (``env.image_size=48``, ...)."""
+    return [f"env.{k}={v}" for k, v in TINY_ENV_FIELDS.items()]
 
 
 def tiny_sets(**fields: object) -> list[str]:
-    """``--set`` arguments for the CLI: :data:`tiny_env`'s image and :data:`TINY_AGENT`'s sizes, then
+    """``--set`` arguments for the CLI: :data:`TINY_ENV_FIELDS` and :data:`TINY_AGENT`'s sizes, then
     ``fields`` (dots as ``__``: ``agent__lr=1e30`` -> ``--set agent.lr=1e30``)."""
     values = {
-        "env.image_size": TINY_IMAGE,
-        "env.render_quality": TINY_RENDER,
+        **{f"env.{k}": v for k, v in TINY_ENV_FIELDS.items()},
         "agent.hidden_dim": TINY_AGENT.hidden_dim,
         "agent.num_filters": TINY_AGENT.num_filters,
         "agent.batch_size": TINY_AGENT.batch_size,

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import TINY_IMAGE, TINY_RENDER, calls, fake_train, inject_failures, tiny_sets
+from conftest import calls, fake_train, inject_failures, tiny_env_sets, tiny_sets
 from sarl import sweep
 from sarl.checkpoint import CheckpointStore
 from sarl.report import cli as report_cli
@@ -216,8 +216,7 @@ def test_sweep_with_real_train(tmp_path: Path):
         "save_video=false",
         "checkpoint_every_frames=1000",
         "agent.hidden_dim=64",
-        f"env.image_size={TINY_IMAGE}",
-        f"env.render_quality={TINY_RENDER}",
+        *tiny_env_sets(),
         "sar:method_options.num_theta=16",
         "num_threads=1",
     ]
