@@ -6,4 +6,6 @@ bash scripts/setup.sh
 export MUJOCO_GL=${MUJOCO_GL:-egl} SDL_VIDEODRIVER=${SDL_VIDEODRIVER:-offscreen} RAY_AUTH_MODE=disabled
 .venv/bin/python -m ruff check src tests benchmarks examples scripts
 .venv/bin/python -m ruff format --check src tests benchmarks examples scripts
-exec .venv/bin/python -m pytest "$@"
+# One pytest-xdist worker per core (tests/conftest.py gives each its share of the threads and
+# starts the longest tests first); `-n 0` after it runs the suite in one process.
+exec .venv/bin/python -m pytest -n auto "$@"

@@ -24,6 +24,13 @@ from sarl.nets import Actor, Critic, Encoder  # noqa: E402
 from sarl.objectives.base import Objective, UpdateContext, make_objective  # noqa: E402
 from sarl.replay import Batch, ReplayBuffer  # noqa: E402
 
+# Under pytest-xdist (scripts/test.sh runs ``-n auto``: one worker per core) the workers share the
+# cores: each computes with its share of them, since two processes at torch's default thread
+# count thrash on a 2-core machine (each ran 5-7x slower). Subprocesses the tests start get
+# their thread count from their own arguments (``num_threads=1``) or from ``sarl sweep``.
+if os.environ.get("PYTEST_XDIST_WORKER_COUNT"):
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // int(os.environ["PYTEST_XDIST_WORKER_COUNT"])))
+
 #: A learner small enough to train in seconds on a CPU.
 TINY_AGENT = AgentConfig(hidden_dim=32, num_filters=8, batch_size=16)
 TASK = "cartpole-swingup"  # action repeat 8: an episode is 125 agent steps
@@ -374,3 +381,14 @@ def calls(runs: Path, task: str, method: str) -> list[str]:
         if log.exists()
         else []
     )
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Run the ``heavy`` tests first, then the other ``slow`` ones, then the rest (a stable sort:
+    each group keeps its files' order). With one worker per core the run then ends on many short
+    tests, not on one long test while the other core idles."""
+
+    def rank(item) -> int:
+        return 0 if item.get_closest_marker("heavy") else 1 if item.get_closest_marker("slow") else 2
+
+    items.sort(key=rank)

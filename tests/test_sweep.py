@@ -199,6 +199,7 @@ def _real_train_available() -> str | None:
     return None
 
 
+@pytest.mark.heavy
 @pytest.mark.slow
 @pytest.mark.rendering
 @pytest.mark.skipif(
@@ -300,6 +301,7 @@ def test_a_preempted_sweep_starts_no_queued_run(tmp_path: Path):
     assert not second.exists()
 
 
+@pytest.mark.heavy
 @pytest.mark.slow
 @pytest.mark.rendering
 def test_a_preempted_sweep_checkpoints_its_runs_and_the_next_sweep_resumes_them(tmp_path: Path):

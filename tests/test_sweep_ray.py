@@ -15,6 +15,7 @@ from sarl import sweep
 pytestmark = pytest.mark.ray
 
 
+@pytest.mark.heavy
 def test_ray_engine_runs_retries_and_skips(tmp_path: Path, monkeypatch):
     pytest.importorskip("ray")
     from conftest import calls, fake_train, inject_failures

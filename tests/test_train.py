@@ -159,6 +159,7 @@ KILL_ARGS = [
 KILL_STEPS = 1000  # 8 episodes; a checkpoint at every episode end (1000 frames), evals at 4k and 8k
 
 
+@pytest.mark.heavy
 def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path):
     """Fault injection: SIGKILL a real run 7-8 times at random moments, half of them while a
     checkpoint is being written, resume each time; the records equal those of a run never killed
@@ -263,6 +264,7 @@ def _checkpoint_step(run: Path) -> int | None:
     return CheckpointStore(run / "checkpoints").newest_step() if (run / "checkpoints").exists() else None
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_sigterm_and_sigint_checkpoint_and_exit_interrupted(tmp_path, sig):
     run = tmp_path / "run"
