@@ -32,11 +32,23 @@ def test_plan_runs_and_seed_parsing(tmp_path: Path):
         sets=["agent.batch_size=64"],
         threads_per_run=3,
     )
-    assert [s.label for s in specs] == [
+    assert [s.label for s in specs] == [  # seed-major: every method's seed 1 first
         "cartpole-swingup/sar/seed1",
-        "cartpole-swingup/sar/seed2",
         "cartpole-swingup/drq/seed1",
+        "cartpole-swingup/sar/seed2",
         "cartpole-swingup/drq/seed2",
+    ]
+    specs2 = sweep.plan_runs(["sar", "drq"], ["cheetah-run", "walker-walk"], [3, 1], tmp_path)
+    tasks = [s.label for s in specs2]
+    assert tasks == [
+        "cheetah-run/sar/seed3",
+        "cheetah-run/drq/seed3",
+        "walker-walk/sar/seed3",
+        "walker-walk/drq/seed3",
+        "cheetah-run/sar/seed1",
+        "cheetah-run/drq/seed1",
+        "walker-walk/sar/seed1",
+        "walker-walk/drq/seed1",
     ]
     s = specs[3]
     assert Path(s.run_dir) == (tmp_path / "cartpole-swingup" / "drq" / "seed2").absolute()
@@ -67,8 +79,8 @@ def test_local_pool_runs_then_skips_then_resumes(tmp_path: Path):
     out = sweep.run_sweep(["sar", "drq"], ["cartpole-swingup"], [1, 2], **kw)
     assert [(o.spec.label, o.action, o.state, o.frame, o.attempts) for o in out] == [
         ("cartpole-swingup/sar/seed1", "new", "finished", 3000, 1),
-        ("cartpole-swingup/sar/seed2", "new", "finished", 3000, 1),
         ("cartpole-swingup/drq/seed1", "new", "finished", 3000, 1),
+        ("cartpole-swingup/sar/seed2", "new", "finished", 3000, 1),
         ("cartpole-swingup/drq/seed2", "new", "finished", 3000, 1),
     ]
     pids = {

@@ -118,7 +118,10 @@ def plan_runs(
     sets: Sequence[str] = (),
     threads_per_run: int | None = None,
 ) -> list[RunSpec]:
-    """The sweep's runs, task-major then method then seed.
+    """The sweep's runs, seed-major: seed 1 of every (task, method) first, then seed 2, and so on
+    (tasks, then methods, in the order given). A sweep that runs fewer runs at a time than it has,
+    stopped part way, thus leaves whole seeds of every method to compare, not all seeds of some
+    methods and none of the others.
 
     Each config is ``default_config(task, method, seed)`` (the paper's settings for the task,
     driving's included) with ``frames`` and ``sets`` applied (``apply_overrides``); a set written
@@ -142,9 +145,9 @@ def plan_runs(
     if threads_per_run is not None and "num_threads" not in set_keys:
         defaults.append(f"num_threads={int(threads_per_run)}")
     specs = []
-    for task in tasks:
-        for method in methods:
-            for seed in seeds:
+    for seed in seeds:
+        for task in tasks:
+            for method in methods:
                 cfg = default_config(task, method, int(seed))
                 if frames is not None:
                     cfg = replace(cfg, frames=int(frames))
