@@ -170,7 +170,8 @@ def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path)
     ref = tmp_path / "unkilled"
     frames = ["--frames", str(8 * KILL_STEPS)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    # The reference runs beside the killed one (one thread each, the CI machine has two cores);
+    # The reference runs beside the killed one (one thread each: the CI machine has two cores,
+    # which an xdist worker running other tests also shares);
     # its stderr goes to a file, which no full pipe can block.
     ref_err = tmp_path / "unkilled.stderr"
     with ref_err.open("w") as err_file:
