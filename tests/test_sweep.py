@@ -73,10 +73,12 @@ def test_plan_runs_and_seed_parsing(tmp_path: Path):
         sweep.parse_seeds(["3-1"])
 
 
-def test_local_pool_runs_then_skips_then_resumes(tmp_path: Path):
+def test_local_pool_runs_then_skips_then_resumes(tmp_path: Path, capsys):
     runs = tmp_path / "runs"
     kw = dict(runs_dir=runs, frames=3000, workers=2, train_fn=fake_train, progress=False)
-    out = sweep.run_sweep(["sar", "drq"], ["cartpole-swingup"], [1, 2], **kw)
+    out = sweep.run_sweep(["sar", "drq"], ["cartpole-swingup"], [1, 2], **{**kw, "progress": True})
+    err = capsys.readouterr().err  # the bar counts frames: 4 runs of 2,992 (whole agent steps)
+    assert "sweep (4 runs)" in err and "12.0k/12.0k" in err and "finished=4" in err, err
     assert [(o.spec.label, o.action, o.state, o.frame, o.attempts) for o in out] == [
         ("cartpole-swingup/sar/seed1", "new", "finished", 3000, 1),
         ("cartpole-swingup/drq/seed1", "new", "finished", 3000, 1),
@@ -177,6 +179,31 @@ def _parse(*argv: str) -> argparse.Namespace:
     p = argparse.ArgumentParser()
     sweep.add_arguments(p)
     return p.parse_args(list(argv))
+
+
+def test_the_sweep_bar_counts_the_frames_its_runs_reached(tmp_path: Path):
+    from sarl.rundir import RunDir
+
+    specs = sweep.plan_runs(["sar", "drq"], ["cartpole-swingup"], [1, 2], tmp_path, frames=3003)
+    assert [sweep.run_frames(s.cfg) for s in specs] == [3000] * 4  # whole agent steps (repeat 8)
+    RunDir(specs[2].run_dir).write_status("interrupted", 1200, 150, 3000)  # resumed: done already
+    bar = sweep.SweepProgress(specs, enabled=True)
+    assert (bar.bar.total, bar.bar.n, bar.bar.initial) == (12000, 1200, 1200)
+    RunDir(specs[0].run_dir).write_status("running", 800, 100, 3000)
+    bar.poll({"finished": 0})
+    assert bar.bar.n == 1200  # polled again too soon: the files are not read
+    RunDir(specs[2].run_dir).write_status("running", 200, 25, 3000)  # back to its checkpoint
+    bar.poll(force=True)
+    assert bar.bar.n == 1200  # 800 + 200 < 1200: the count does not go back
+    RunDir(specs[3].run_dir).write_status("finished", 3000, 375, 3000)
+    (Path(specs[1].run_dir)).mkdir(parents=True)
+    (Path(specs[1].run_dir) / "status.json").write_text("{torn")  # unreadable: adds nothing
+    bar.poll({"finished": 1}, force=True)
+    assert bar.bar.n == 800 + 200 + 3000 and bar.bar.postfix == "finished=1"
+    bar.close()
+    off = sweep.SweepProgress(specs, enabled=False)
+    off.poll(force=True)
+    assert off.bar.n == 0  # disabled: no file is read
 
 
 def test_cli_dry_run_and_errors(tmp_path: Path, capsys):

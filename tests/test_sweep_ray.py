@@ -16,7 +16,7 @@ pytestmark = pytest.mark.ray
 
 
 @pytest.mark.heavy
-def test_ray_engine_runs_retries_and_skips(tmp_path: Path, monkeypatch):
+def test_ray_engine_runs_retries_and_skips(tmp_path: Path, monkeypatch, capsys):
     pytest.importorskip("ray")
     from conftest import calls, fake_train, inject_failures
 
@@ -50,8 +50,10 @@ def test_ray_engine_runs_retries_and_skips(tmp_path: Path, monkeypatch):
         cpus_per_trial=1,
         max_failures=1,
         train_fn=fake_train,
-        progress=False,
+        progress=True,
     )
+    err = capsys.readouterr().err  # the bar: seeds 2 and 3 (seed 1 was settled), 2,000 frames each
+    assert "sweep (2 runs)" in err and "4.00k/4.00k" in err and "ok=1, error=1" in err, err
     table = sweep.format_outcomes(out)
     assert [(o.spec.label, o.action, o.state, o.frame, o.attempts) for o in out] == [
         ("cartpole-swingup/drq/seed1", "skip", "skipped", 2000, 0),

@@ -296,12 +296,87 @@ def execute_run(
 # --------------------------------------------------------------------------------------------
 
 
-def _progress(total: int, enabled: bool):
-    from tqdm.auto import tqdm
+#: Seconds between two reads of the runs' status.json files by the sweep's progress bar.
+PROGRESS_POLL_S = 5.0
 
-    return tqdm(
-        total=total, unit="run", desc="sweep", disable=not enabled, file=sys.stderr, dynamic_ncols=True
-    )
+
+def run_frames(cfg: TrainConfig) -> int:
+    """The frames a run of ``cfg`` trains: ``cfg.frames`` rounded down to whole agent steps."""
+    ar = cfg.env.resolved_action_repeat
+    return (cfg.frames // ar) * ar
+
+
+class SweepProgress:
+    """The sweep's progress bar, in frames: the frames its runs have reached (each run rewrites its
+    status.json at every episode end) out of the frames they train, so its rate and ETA cover
+    hours-long runs, not only whole runs; the postfix counts the runs by state.
+
+    Frames already trained when the sweep starts (resumed or extended runs) count as done, not
+    into the rate. The count never goes back: a resumed run that restarts from a checkpoint
+    before its last status counts again from there once it passes it. A run whose directory the
+    sweep cannot read (a Ray trial on another node without shared storage) adds no frames."""
+
+    def __init__(self, specs: Sequence[RunSpec], enabled: bool):
+        from tqdm.auto import tqdm
+
+        self.dirs = [RunDir(spec.run_dir) for spec in specs]
+        self.totals = [run_frames(spec.cfg) for spec in specs]
+        self.enabled = enabled
+        self.done = self.frames() if enabled else 0
+        self.bar = tqdm(
+            total=sum(self.totals),
+            initial=self.done,
+            unit="frame",
+            unit_scale=True,
+            desc=f"sweep ({len(specs)} runs)",
+            disable=not enabled,
+            file=sys.stderr,
+            dynamic_ncols=True,
+        )
+        self._last_poll = time.monotonic()
+
+    def frames(self) -> int:
+        """The frames every run has reached, from the status.json files."""
+        out = 0
+        for rd, total in zip(self.dirs, self.totals, strict=True):
+            status = rd.read_status()
+            if status is not None:
+                out += min(max(status.frame, 0), total)
+        return out
+
+    def poll(self, counts: dict[str, int] | None = None, force: bool = False) -> None:
+        """Read the runs' frames (at most every :data:`PROGRESS_POLL_S` unless ``force``) and show
+        ``counts`` (runs by state) after the bar."""
+        if not self.enabled:
+            return
+        if counts is not None:
+            self.bar.set_postfix(counts, refresh=False)
+        now = time.monotonic()
+        if not force and now - self._last_poll < PROGRESS_POLL_S:
+            return
+        self._last_poll = now
+        frames = self.frames()
+        if frames > self.done:
+            self.bar.update(frames - self.done)
+            self.done = frames
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.poll(force=True)
+            self.bar.close()
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without the bar: Ray Tune saves its callbacks with the experiment's state, and
+        a bar writing to a stream that does not pickle (pytest's captured stderr) would fail it.
+        A copy shows nothing."""
+        return {**self.__dict__, "bar": None, "enabled": False}
+
+    def __enter__(self) -> SweepProgress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def _counts(outcomes: Sequence[RunOutcome]) -> dict[str, int]:
@@ -360,26 +435,29 @@ def _run_local(
     outcomes: dict[int, RunOutcome] = {}
     preempted = ctx.Event()
     with (
-        _progress(len(specs), progress) as bar,
+        SweepProgress(specs, progress) as bar,
         cf.ProcessPoolExecutor(
             max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(preempted,)
         ) as pool,
     ):
         futures = {pool.submit(execute_run, train_fn, s, max_failures): i for i, s in enumerate(specs)}
         with _forward_preemption(pool, futures, preempted) as received:
-            for fut in cf.as_completed(futures):
-                i = futures[fut]
-                if fut.cancelled():
-                    outcomes[i] = RunOutcome(specs[i], "?", "interrupted", message="not started: preempted")
-                    continue
-                try:
-                    outcomes[i] = fut.result()
-                except Exception as e:  # noqa: BLE001 - a worker died (killed by the OS) or pickling failed
-                    state = "interrupted" if received else "failed"
-                    why = f"worker error: {type(e).__name__}: {e}"
-                    outcomes[i] = RunOutcome(specs[i], "?", state, message=why)
-                bar.set_postfix(_counts(list(outcomes.values())), refresh=False)
-                bar.update(1)
+            waiting = set(futures)
+            while waiting:
+                ended, waiting = cf.wait(waiting, timeout=PROGRESS_POLL_S, return_when=cf.FIRST_COMPLETED)
+                for fut in ended:
+                    i = futures[fut]
+                    if fut.cancelled():
+                        why = "not started: preempted"
+                        outcomes[i] = RunOutcome(specs[i], "?", "interrupted", message=why)
+                        continue
+                    try:
+                        outcomes[i] = fut.result()
+                    except Exception as e:  # noqa: BLE001 - a worker died (killed by the OS) or pickling failed
+                        state = "interrupted" if received else "failed"
+                        why = f"worker error: {type(e).__name__}: {e}"
+                        outcomes[i] = RunOutcome(specs[i], "?", state, message=why)
+                bar.poll(_counts(list(outcomes.values())), force=bool(ended))
     return [outcomes[i] for i in range(len(specs))]
 
 
@@ -403,22 +481,24 @@ def _import_ray():
     return ray, tune
 
 
-def _tune_progress(tune: Any, bar: Any, done: dict[int, tuple[str, int]]) -> type:
-    """A Tune callback class that advances ``bar`` and records each trial's end in ``done``."""
+def _tune_progress(tune: Any, bar: SweepProgress, done: dict[int, tuple[str, int]]) -> type:
+    """A Tune callback class that advances ``bar`` (on every turn of Tune's loop, at most every
+    :data:`PROGRESS_POLL_S`) and records each trial's end in ``done``."""
+
+    def counts() -> dict[str, int]:
+        return {
+            "ok": sum(v == "ok" for v, _ in done.values()),
+            "error": sum(v == "error" for v, _ in done.values()),
+        }
 
     class _Bar(tune.Callback):
+        def on_step_begin(self, iteration: int, trials: list, **info: Any) -> None:
+            bar.poll(counts())
+
         def _end(self, trial: Any, state: str) -> None:
             i = int(trial.config["index"])
-            if i not in done:
-                bar.update(1)
             done[i] = (state, int(getattr(trial, "num_failures", 0)))
-            bar.set_postfix(
-                {
-                    "ok": sum(v == "ok" for v, _ in done.values()),
-                    "error": sum(v == "error" for v, _ in done.values()),
-                },
-                refresh=False,
-            )
+            bar.poll(counts(), force=True)
 
         def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
             self._end(trial, "ok")
@@ -453,7 +533,7 @@ def _run_ray(
             ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
         started = True
     try:
-        bar = _progress(len(specs), progress)
+        bar = SweepProgress(specs, progress)
         done: dict[int, tuple[str, int]] = {}  # spec index -> (ok | error, failures Tune saw)
         _Bar = _tune_progress(tune, bar, done)
 
@@ -578,7 +658,7 @@ def run_sweep(
         cpus_per_trial, gpus_per_trial: Ray resources of each trial.
         max_failures: retries of a failing run (each retry resumes it).
         train_fn: the training function (default :func:`sarl.train.train`).
-        progress: show a tqdm bar over runs.
+        progress: show a tqdm bar over the runs' frames (:class:`SweepProgress`).
     """
     if engine not in ("local", "ray"):
         raise ValueError(f"--engine must be 'local' or 'ray', got {engine!r}")
