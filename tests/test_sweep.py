@@ -77,7 +77,7 @@ def test_local_pool_runs_then_skips_then_resumes(tmp_path: Path, capsys):
     runs = tmp_path / "runs"
     kw = dict(runs_dir=runs, frames=3000, workers=2, train_fn=fake_train, progress=False)
     out = sweep.run_sweep(["sar", "drq"], ["cartpole-swingup"], [1, 2], **{**kw, "progress": True})
-    err = capsys.readouterr().err  # the bar counts frames: 4 runs of 2,992 (whole agent steps)
+    err = capsys.readouterr().err  # the bar counts frames: 4 runs of 3,000
     assert "sweep (4 runs)" in err and "12.0k/12.0k" in err and "finished=4" in err, err
     assert [(o.spec.label, o.action, o.state, o.frame, o.attempts) for o in out] == [
         ("cartpole-swingup/sar/seed1", "new", "finished", 3000, 1),
