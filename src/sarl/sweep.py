@@ -195,9 +195,7 @@ def decide(spec: RunSpec) -> tuple[str, str]:
     status = d.read_status()
     state = status.state if status is not None else None
     if state == "finished":
-        # train runs frames // action_repeat agent steps, so that is the frame it finishes at
-        ar = spec.cfg.env.resolved_action_repeat
-        target = (spec.cfg.frames // ar) * ar
+        target = run_frames(spec.cfg)  # the frame it finishes at
         if status.frame >= target:
             return "skip", ""
         return "extend", f"finished at frame {status.frame} < {target}"
