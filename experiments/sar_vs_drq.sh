@@ -20,17 +20,17 @@ fi
 "$SARL" sweep --methods sar drq "${ARGS[@]}" --runs-dir "$RUNS" --set agent.precision=auto \
   --set agent.channels_last=true \
   "${EXTRA[@]}"
-# Every run finished (the sweep exits non-zero otherwise, and set -e stops here). Per task: the
-# invariance score and linear probe of every run's final encoder, all over the same states (those
-# of the first SAR seed's policy), into each RUN/invariance.json, which the records carry to the
-# report; then the t-SNE figure of the first SAR and the first DrQ seed. Deterministic for a
-# machine (seed 0), so a second call rewrites the same files (--force).
+# Every run finished (the sweep exits non-zero otherwise, and set -e stops here). Per task, one
+# `sarl tsne`: the invariance score and linear probe of every run's final encoder, all over the
+# same states (those of the first SAR seed's policy), into each RUN/invariance.json, which the
+# records carry to the report; the figure draws the first SAR and the first DrQ seed (--panels).
+# Deterministic for a machine (seed 0), so a second call rewrites the same files (--force).
 for task_dir in "$RUNS"/*/; do
   task=$(basename "$task_dir"); sar=("$task_dir"sar/seed*); drq=("$task_dir"drq/seed*)
   [ -d "${sar[0]}" ] && [ -d "${drq[0]}" ] || continue
-  # (the figures' JSON names the run directories: it stays beside the runs, only the PNG is copied)
-  "$SARL" tsne "${sar[@]}" "${drq[@]}" --out "$task_dir/invariance_all_runs.png" --force
-  "$SARL" tsne "${sar[0]}" "${drq[0]}" --no-run-files --out "$task_dir/tsne_sar_drq.png" --force
+  # (the figure's JSON names the run directories: it stays beside the runs, only the PNG is copied)
+  "$SARL" tsne "${sar[@]}" "${drq[@]}" --panels "${sar[0]}" "${drq[0]}" \
+    --out "$task_dir/tsne_sar_drq.png" --force
   mkdir -p "$OUT/$task" && cp "$task_dir/tsne_sar_drq.png" "$OUT/$task/"
 done
 "$SARL" records "$RUNS" --out "$OUT"

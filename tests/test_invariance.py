@@ -212,3 +212,30 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path):
         assert json.loads((d / "invariance.json").read_text())["invariance_score"] == r["invariance_score"]
     with pytest.raises(FileExistsError, match="--force"):
         tsne.run(parser.parse_args(argv))
+
+    # --panels: the figure draws the SAR run only; both runs get the same numbers as above (same
+    # states, same seed), the DrQ entry names no figure, and no run file is rewritten
+    before = {d: (d / "invariance.json").read_bytes() for d in runs}
+    only = tmp_path / "fig" / "sar_only.png"
+    argv_panels = argv[: argv.index("--out")] + ["--out", str(only), "--perplexity", "5"]
+    argv_panels += ["--panels", str(runs[1]), "--no-run-files"]
+    assert tsne.run(parser.parse_args(argv_panels)) == 0
+    again = json.loads(only.with_suffix(".json").read_text())["runs"]
+    assert [r["invariance_score"] for r in again] == [r["invariance_score"] for r in summary["runs"]]
+    assert [r["probe_r2"] for r in again] == [r["probe_r2"] for r in summary["runs"]]
+    assert [r["tsne_png"] for r in again] == [None, str(only)]
+    assert {d: (d / "invariance.json").read_bytes() for d in runs} == before
+    # one panel: the figure is narrower than the two-panel one (5.2 in per panel)
+    from PIL import Image
+
+    assert Image.open(only).width < Image.open(out).width
+
+
+def test_panels_must_be_among_the_runs_and_distinct(tmp_path: Path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert tsne._panel_order([a, b], None) == [0, 1]
+    assert tsne._panel_order([a, b], [str(b), str(tmp_path / "x" / ".." / "a")]) == [1, 0]
+    with pytest.raises(ValueError, match=r"--panels .*c is not one of the RUN_DIRs"):
+        tsne._panel_order([a, b], [str(tmp_path / "c")])
+    with pytest.raises(ValueError, match="twice"):
+        tsne._panel_order([a, b], [str(a), str(a)])

@@ -5,7 +5,8 @@ backgrounds, keep (up to ``--max-states``) visited physical states, render every
 ``--backgrounds`` different unseen videos (``env.render_stack``, the episode is not disturbed),
 encode all renderings with the run's encoder and embed them with t-SNE. One panel per run, side by
 side: points coloured by the reward of the state's step, grey segments link the renderings of the
-same state (short segments = background-invariant latents).
+same state (short segments = background-invariant latents). ``--panels`` draws only some of the
+runs (e.g. one seed per method) while every run still gets its numbers, from the same states.
 
 By default (``--states shared``) the states are collected ONCE with the first run's policy and
 rendered once, and every run encodes the same images, so panels differ only by their encoder (the
@@ -243,6 +244,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--perplexity", type=float, default=30.0, help="t-SNE perplexity (default 30)")
     parser.add_argument("--device", default="cpu", help="device of the encoders (default cpu)")
+    parser.add_argument(
+        "--panels",
+        nargs="+",
+        metavar="RUN_DIR",
+        help="the runs drawn in the figure, in this order (default: every RUN_DIR); the others get "
+        "their invariance score and probe only",
+    )
     parser.add_argument("--no-run-files", action="store_true", help=f"do not write RUN_DIR/{INVARIANCE_FILE}")
     parser.add_argument("--force", action="store_true", help="replace existing output files")
 
@@ -260,21 +268,42 @@ def _pick_videos(env: Any, n: int, seed: int) -> list[int]:
     return sorted(int(v) for v in rng.choice(nv, size=min(n, nv), replace=False))
 
 
-def _check_args(args: argparse.Namespace) -> tuple[list[Path], Path, Path]:
-    """``(run_dirs, out, out_json)`` after checking the arguments and that no output would be replaced."""
+def _panel_order(run_dirs: list[Path], panels: Sequence[str] | None) -> list[int]:
+    """Indices into ``run_dirs`` of the runs drawn, in ``panels`` order (``None``: all, as given)."""
+    if panels is None:
+        return list(range(len(run_dirs)))
+    where = {d.resolve(): i for i, d in enumerate(run_dirs)}
+    order = []
+    for p in panels:
+        i = where.get(Path(p).resolve())
+        if i is None:
+            raise ValueError(
+                f"--panels {p} is not one of the RUN_DIRs ({', '.join(map(str, run_dirs))}); "
+                "a panel must be a run the command analyses"
+            )
+        if i in order:
+            raise ValueError(f"--panels names {p} twice; give each run once")
+        order.append(i)
+    return order
+
+
+def _check_args(args: argparse.Namespace) -> tuple[list[Path], list[int], Path, Path]:
+    """``(run_dirs, panel_order, out, out_json)`` after checking the arguments and that no output
+    would be replaced."""
     if args.episodes < 1 or args.max_states < 3:
         raise ValueError("--episodes must be >= 1 and --max-states >= 3")
     run_dirs = [Path(d) for d in args.run_dirs]
     for d in run_dirs:
         if not RunDir(d).is_run():
             raise FileNotFoundError(f"{d} is not a run directory (no {rundir.CONFIG})")
+    order = _panel_order(run_dirs, getattr(args, "panels", None))
     out = Path(args.out)
     out_json = out.with_suffix(".json")
     targets = [out, out_json] + ([] if args.no_run_files else [d / INVARIANCE_FILE for d in run_dirs])
     existing = [str(p) for p in targets if p.exists()]
     if existing and not args.force:
         raise FileExistsError(f"{', '.join(existing)} exist(s); pass --force to replace")
-    return run_dirs, out, out_json
+    return run_dirs, order, out, out_json
 
 
 def _write_outputs(
@@ -298,7 +327,7 @@ def run(args: argparse.Namespace) -> int:
     from sarl.envs import make_env
     from sarl.train import load_agent
 
-    run_dirs, out, out_json = _check_args(args)
+    run_dirs, order, out, out_json = _check_args(args)
     loaded = [(d, *load_agent(d, device=args.device)) for d in run_dirs]
     if args.states == "shared":
         envs = {json.dumps(to_dict(cfg.env), sort_keys=True) for _, _, cfg in loaded}
@@ -308,9 +337,10 @@ def run(args: argparse.Namespace) -> int:
                 "size...); these differ. Use --states own"
             )
 
-    panels, results = [], []
+    panels: dict[int, Panel] = {}
+    results = []
     shared: tuple[States, np.ndarray, np.ndarray, list[int], list[str], str] | None = None
-    for d, agent, cfg in loaded:
+    for i, (d, agent, cfg) in enumerate(loaded):
         if shared is None or args.states == "own":
             env = make_env(cfg.env, "unseen", seed=args.seed)
             try:
@@ -324,12 +354,13 @@ def run(args: argparse.Namespace) -> int:
         states, obs, sid, videos, video_names, policy_run = shared
         latents = encode_observations(agent.encoder, obs, device=args.device)
         res = analyse_latents(latents, sid, states.true_states, states.episodes, seed=args.seed)
-        points = tsne_embed(latents, seed=args.seed, perplexity=args.perplexity)
-        title = (
-            f"{cfg.method} — {cfg.env.task} seed {cfg.seed}\n"
-            f"invariance {res['invariance_score']:.3f}, probe R² {res['probe_r2']:.3f}"
-        )
-        panels.append(Panel(title, points, states.rewards[sid], sid))
+        if i in order:  # the embedding costs seconds per run: only for the runs drawn
+            points = tsne_embed(latents, seed=args.seed, perplexity=args.perplexity)
+            title = (
+                f"{cfg.method} — {cfg.env.task} seed {cfg.seed}\n"
+                f"invariance {res['invariance_score']:.3f}, probe R² {res['probe_r2']:.3f}"
+            )
+            panels[i] = Panel(title, points, states.rewards[sid], sid)
         results.append(
             {
                 "run_dir": str(d),
@@ -343,12 +374,12 @@ def run(args: argparse.Namespace) -> int:
                 "split": "unseen",
                 "videos": video_names,
                 "states_from": policy_run,
-                "tsne_png": str(out),
+                "tsne_png": str(out) if i in order else None,
                 "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             }
         )
     png = tsne_png(
-        panels,
+        [panels[i] for i in order],
         f"t-SNE of latents; each state rendered over {len(shared[3])} unseen backgrounds "
         "(grey links join renderings of one state)",
     )
