@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
 
 from sarl.cli import main as cli_main
 from sarl.config import TrainConfig, apply_overrides
-from sarl.rundir import RunDir, config_diff, export_records, resume_conflicts
+from sarl.rundir import RunDir, config_diff, export_records, keep_stored_precision, resume_conflicts
 
 
 def test_config_diff_names_nested_fields_and_method_options():
@@ -52,6 +53,11 @@ def test_resume_conflicts_ignore_exactly_the_resumable_fields():
     bf16 = apply_overrides(base, ["agent.precision=bf16"])
     assert resume_conflicts(base, auto) == [] and resume_conflicts(bf16, auto) == []
     assert resume_conflicts(bf16, base) == ["agent.precision: 'bf16' -> 'fp32'"]
+    # the resume's config: only an asked "auto" takes the stored precision, nothing else moves
+    kept = keep_stored_precision(bf16, apply_overrides(auto, ["frames=5000"]))
+    assert kept.agent.precision == "bf16" and kept.frames == 5000
+    assert kept.agent == dataclasses.replace(auto.agent, precision="bf16")
+    assert keep_stored_precision(bf16, base) is base  # a concrete ask is not rewritten
 
 
 def test_status_round_trip_and_bad_state(tmp_path):

@@ -23,6 +23,7 @@ rename), so a reader sees the old file or the new one, never half of one.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import dataclass
@@ -39,6 +40,7 @@ __all__ = [
     "config_diff",
     "export_records",
     "find_runs",
+    "keep_stored_precision",
     "read_json",
     "resume_conflicts",
     "write_atomic",
@@ -110,14 +112,21 @@ class _Unset:
 _UNSET = _Unset()
 
 
+def keep_stored_precision(stored: TrainConfig, asked: TrainConfig) -> TrainConfig:
+    """``asked`` as a resume of ``stored`` runs it: an asked ``agent.precision="auto"`` becomes the
+    stored precision, so a run keeps the one it started with whichever machine continues it.
+    ``sarl.train`` resumes with it, and :func:`resume_conflicts` compares against it."""
+    if asked.agent.precision != "auto":
+        return asked
+    agent = dataclasses.replace(asked.agent, precision=stored.agent.precision)
+    return dataclasses.replace(asked, agent=agent)
+
+
 def resume_conflicts(stored: TrainConfig, asked: TrainConfig) -> list[str]:
     """The differences between a run's stored config and the one it would be resumed with that a
-    resume may not make (every field but :data:`RESUMABLE_FIELDS`). An asked
-    ``agent.precision="auto"`` matches the stored precision: a run keeps the one it started with
-    (``sarl.train`` resumes it so)."""
-    a, b = to_dict(stored), to_dict(asked)
-    if b["agent"].get("precision") == "auto":
-        b["agent"]["precision"] = a["agent"].get("precision")
+    resume may not make (every field but :data:`RESUMABLE_FIELDS`), after
+    :func:`keep_stored_precision`."""
+    a, b = to_dict(stored), to_dict(keep_stored_precision(stored, asked))
     for k in RESUMABLE_FIELDS:
         *sections, name = k.split(".")
         for d in (a, b):

@@ -310,9 +310,9 @@ class _Trainer:
         with (its config.json), so one run is one experiment whichever machine continues it. Warns
         when a run will compute bf16 on hardware that only emulates it."""
         if cfg.agent.precision == "auto":
-            stored = self.rd.read_config() if resume and self.rd.is_run() else None
-            source = stored.agent.precision if stored is not None else "auto"
-            precision = resolve_precision(source, self.device)
+            if resume and self.rd.is_run():
+                cfg = rundir.keep_stored_precision(self.rd.read_config(), cfg)
+            precision = resolve_precision(cfg.agent.precision, self.device)
             cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, precision=precision))
         if cfg.agent.precision == "bf16" and not native_bf16(self.device):
             where = cpu_model() if self.device.type == "cpu" else str(self.device)
