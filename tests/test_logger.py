@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from sarl.logger import CSVLog, MetricMeans
+from sarl.logger import CSVLog, MetricMeans, last_logged_frame
 
 
 class Lazy:
@@ -91,3 +91,23 @@ def test_atomic_writes_get_the_mode_of_a_plain_open(tmp_path):
     for p in (tmp_path / "a", tmp_path / "b.mp4"):
         assert stat.S_IMODE(os.stat(p).st_mode) == stat.S_IMODE(os.stat(plain).st_mode) == FILE_MODE
     assert FILE_MODE == 0o666 & ~UMASK
+
+
+def test_last_logged_frame_reads_the_last_complete_row_from_the_tail(tmp_path):
+    path = tmp_path / "train.csv"
+    assert last_logged_frame(path) == 0  # no file yet
+    log = CSVLog(path)
+    log.write({"step": 1, "frame": 8, "note": "a,b"})  # frame not the first column; a quoted comma
+    assert last_logged_frame(path) == 8
+    for step in range(2, 400):
+        log.write({"step": step, "frame": 8 * step, "note": "a,b"})
+    assert last_logged_frame(path) == 8 * 399
+    # a tail shorter than the file starts mid-row: that cut row is not read, the last one is
+    assert last_logged_frame(path, tail_bytes=40) == 8 * 399
+    with path.open("a") as f:
+        f.write("3200,4")  # a row being written (no newline yet) does not count
+    assert last_logged_frame(path) == 8 * 399
+    path.write_text("step,frame\n")  # a header and no row
+    assert last_logged_frame(path) == 0
+    path.write_text("step,loss\n1,0.5\n")  # no frame column
+    assert last_logged_frame(path) == 0

@@ -200,6 +200,12 @@ def test_the_sweep_bar_counts_the_frames_its_runs_reached(tmp_path: Path):
     (Path(specs[1].run_dir) / "status.json").write_text("{torn")  # unreadable: adds nothing
     bar.poll({"finished": 1}, force=True)
     assert bar.bar.n == 800 + 200 + 3000 and bar.bar.postfix == "finished=1"
+    # between checkpoints the run's train.csv runs ahead of its status: the later one counts,
+    # from its last complete row (a torn row being written is not read)
+    csv = Path(specs[0].run_dir) / "train.csv"
+    csv.write_text("frame,step,episode\n1000,125,0\n2000,250,1\n2")
+    bar.poll(force=True)
+    assert bar.bar.n == 2000 + 200 + 3000
     bar.close()
     off = sweep.SweepProgress(specs, enabled=False)
     off.poll(force=True)

@@ -80,6 +80,34 @@ class CSVLog:
         self.fields = list(fields)
 
 
+def last_logged_frame(path: str | os.PathLike, tail_bytes: int = 1 << 16) -> int:
+    """The ``frame`` of the last complete row of a run's CSV log (0 if none), read from the file's
+    header and its last ``tail_bytes`` only, so a live run's growing log costs a reader little.
+
+    For readers of a live run (the sweep's progress bar): a torn last line (the writer is in the
+    middle of a row) is skipped, and a row whose frame does not parse counts as none."""
+    try:
+        with Path(path).open("rb") as f:
+            header = next(csv.reader([f.readline().decode("utf-8", "replace")]), [])
+            size = f.seek(0, os.SEEK_END)
+            f.seek(max(size - tail_bytes, 0))
+            tail = f.read()
+    except OSError:
+        return 0
+    if "frame" not in header:
+        return 0
+    col = header.index("frame")
+    lines = tail[: tail.rfind(b"\n") + 1].decode("utf-8", "replace").splitlines()
+    # the first line is the header (a small file) or the end of a row cut by the seek
+    for cells in csv.reader(reversed(lines[1:])):
+        if len(cells) > col:
+            try:
+                return int(float(cells[col]))
+            except ValueError:
+                return 0
+    return 0
+
+
 class MetricMeans:
     """Running means of update metrics between two log rows, kept as device tensors.
 

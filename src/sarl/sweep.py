@@ -36,6 +36,7 @@ from typing import Any
 from sarl.checkpoint import CheckpointStore
 from sarl.config import TrainConfig, apply_overrides, default_config
 from sarl.errors import SetupError
+from sarl.logger import last_logged_frame
 from sarl.objectives.base import validate_config
 from sarl.rundir import RunDir, resume_conflicts
 
@@ -305,9 +306,10 @@ def run_frames(cfg: TrainConfig) -> int:
 
 
 class SweepProgress:
-    """The sweep's progress bar, in frames: the frames its runs have reached (each run rewrites its
-    status.json at every episode end) out of the frames they train, so its rate and ETA cover
-    hours-long runs, not only whole runs; the postfix counts the runs by state.
+    """The sweep's progress bar, in frames: the frames its runs have reached out of the frames they
+    train, so its rate and ETA cover hours-long runs, not only whole runs; the postfix counts the
+    runs by state. A run's frames are the later of its status.json (rewritten at every
+    checkpoint) and the last row of its train.csv (one per episode).
 
     Frames already trained when the sweep starts (resumed or extended runs) count as done, not
     into the rate. The count never goes back: a resumed run that restarts from a checkpoint
@@ -334,12 +336,12 @@ class SweepProgress:
         self._last_poll = time.monotonic()
 
     def frames(self) -> int:
-        """The frames every run has reached, from the status.json files."""
+        """The frames every run has reached, from its status.json and its train.csv."""
         out = 0
         for rd, total in zip(self.dirs, self.totals, strict=True):
             status = rd.read_status()
-            if status is not None:
-                out += min(max(status.frame, 0), total)
+            reached = max(status.frame if status is not None else 0, last_logged_frame(rd.train_csv))
+            out += min(max(reached, 0), total)
         return out
 
     def poll(self, counts: dict[str, int] | None = None, force: bool = False) -> None:
