@@ -173,7 +173,7 @@ def test_collect_and_render_on_real_env():
 
 @pytest.mark.slow
 @pytest.mark.rendering
-def test_sarl_tsne_on_real_runs(tmp_path: Path):
+def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
     from conftest import tiny_env
     from sarl.config import TrainConfig, apply_overrides
     from sarl.train import train
@@ -202,7 +202,10 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path):
         "--perplexity",
         "5",
     ]
+    capsys.readouterr()
     assert tsne.run(parser.parse_args(argv)) == 0
+    err = capsys.readouterr().err  # the bars of the (shared) collection and rendering, once
+    assert err.count("collect states") >= 1 and "1/1" in err and "24/24" in err  # 12 states x 2
     assert out.read_bytes()[:4] == b"\x89PNG"
     summary = json.loads(out.with_suffix(".json").read_text())
     assert [r["method"] for r in summary["runs"]] == ["drq", "sar"]
@@ -218,8 +221,10 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path):
     before = {d: (d / "invariance.json").read_bytes() for d in runs}
     only = tmp_path / "fig" / "sar_only.png"
     argv_panels = argv[: argv.index("--out")] + ["--out", str(only), "--perplexity", "5"]
-    argv_panels += ["--panels", str(runs[1]), "--no-run-files"]
+    argv_panels += ["--panels", str(runs[1]), "--no-run-files", "--no-progress"]
+    capsys.readouterr()
     assert tsne.run(parser.parse_args(argv_panels)) == 0
+    assert "render views" not in capsys.readouterr().err
     again = json.loads(only.with_suffix(".json").read_text())["runs"]
     assert [r["invariance_score"] for r in again] == [r["invariance_score"] for r in summary["runs"]]
     assert [r["probe_r2"] for r in again] == [r["probe_r2"] for r in summary["runs"]]

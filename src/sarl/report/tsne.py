@@ -135,14 +135,22 @@ class States:
 
 
 def collect_states(
-    agent: Any, env: Any, episodes: int, frame_stack: int, max_states: int | None = None
+    agent: Any,
+    env: Any,
+    episodes: int,
+    frame_stack: int,
+    max_states: int | None = None,
+    progress: bool = False,
 ) -> States:
     """Play ``episodes`` episodes with ``agent.act(obs, deterministic=True)``; keep evenly spaced states.
 
     Each state's stack repeats the episode's first state at its start, as ``env.reset`` does.
+    ``progress``: a bar over the episodes (stderr).
     """
+    from tqdm.auto import tqdm
+
     stacks, timeline, true_states, rewards, eps = [], [], [], [], []
-    for ep in range(episodes):
+    for ep in tqdm(range(episodes), desc="collect states", unit="episode", disable=not progress):
         obs = env.reset()
         hist = [env.physics_state()]
         t = 0
@@ -172,18 +180,25 @@ def collect_states(
 
 
 def render_views(
-    env: Any, states: States, videos: Sequence[int]
+    env: Any, states: States, videos: Sequence[int], progress: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Render every state over every video: ``(obs (N*V, C, H, W) uint8, state_ids, video_ids)``.
 
-    Rows are state-major: state i over ``videos[0]``, ``videos[1]``, ...
+    Rows are state-major: state i over ``videos[0]``, ``videos[1]``, ... ``progress``: a bar over
+    the renderings (stderr).
     """
+    from tqdm.auto import tqdm
+
     obs, sid, vid = [], [], []
-    for i, (stack, t) in enumerate(zip(states.stacks, states.timeline, strict=True)):
-        for v in videos:
-            obs.append(env.render_stack(stack, int(v), int(t)))
-            sid.append(i)
-            vid.append(int(v))
+    with tqdm(
+        total=len(states.stacks) * len(videos), desc="render views", unit="view", disable=not progress
+    ) as bar:
+        for i, (stack, t) in enumerate(zip(states.stacks, states.timeline, strict=True)):
+            for v in videos:
+                obs.append(env.render_stack(stack, int(v), int(t)))
+                sid.append(i)
+                vid.append(int(v))
+                bar.update()
     return np.stack(obs), np.asarray(sid), np.asarray(vid)
 
 
@@ -253,6 +268,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-run-files", action="store_true", help=f"do not write RUN_DIR/{INVARIANCE_FILE}")
     parser.add_argument("--force", action="store_true", help="replace existing output files")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
 
 
 def _pick_videos(env: Any, n: int, seed: int) -> list[int]:
@@ -345,8 +361,11 @@ def run(args: argparse.Namespace) -> int:
             env = make_env(cfg.env, "unseen", seed=args.seed)
             try:
                 videos = _pick_videos(env, args.backgrounds, args.seed)
-                states = collect_states(agent, env, args.episodes, cfg.env.frame_stack, args.max_states)
-                obs, sid, _ = render_views(env, states, videos)
+                progress = not getattr(args, "no_progress", False)
+                states = collect_states(
+                    agent, env, args.episodes, cfg.env.frame_stack, args.max_states, progress
+                )
+                obs, sid, _ = render_views(env, states, videos, progress)
                 names = list(getattr(env, "video_names", [str(v) for v in videos]))
                 shared = (states, obs, sid, videos, [names[v] for v in videos], str(d))
             finally:
