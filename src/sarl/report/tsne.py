@@ -312,7 +312,7 @@ def _check_args(args: argparse.Namespace) -> tuple[list[Path], list[int], Path, 
     for d in run_dirs:
         if not RunDir(d).is_run():
             raise FileNotFoundError(f"{d} is not a run directory (no {rundir.CONFIG})")
-    order = _panel_order(run_dirs, getattr(args, "panels", None))
+    order = _panel_order(run_dirs, args.panels)
     out = Path(args.out)
     out_json = out.with_suffix(".json")
     targets = [out, out_json] + ([] if args.no_run_files else [d / INVARIANCE_FILE for d in run_dirs])
@@ -361,11 +361,10 @@ def run(args: argparse.Namespace) -> int:
             env = make_env(cfg.env, "unseen", seed=args.seed)
             try:
                 videos = _pick_videos(env, args.backgrounds, args.seed)
-                progress = not getattr(args, "no_progress", False)
                 states = collect_states(
-                    agent, env, args.episodes, cfg.env.frame_stack, args.max_states, progress
+                    agent, env, args.episodes, cfg.env.frame_stack, args.max_states, not args.no_progress
                 )
-                obs, sid, _ = render_views(env, states, videos, progress)
+                obs, sid, _ = render_views(env, states, videos, not args.no_progress)
                 names = list(getattr(env, "video_names", [str(v) for v in videos]))
                 shared = (states, obs, sid, videos, [names[v] for v in videos], str(d))
             finally:
