@@ -184,28 +184,39 @@ def _parse(*argv: str) -> argparse.Namespace:
 def test_the_sweep_bar_counts_the_frames_its_runs_reached(tmp_path: Path):
     from sarl.rundir import RunDir
 
-    specs = sweep.plan_runs(["sar", "drq"], ["cartpole-swingup"], [1, 2], tmp_path, frames=3003)
+    specs = sweep.plan_runs(
+        ["sar", "drq"], ["cartpole-swingup"], [1, 2], tmp_path, frames=3003, sets=["seed_steps=50"]
+    )
     assert [sweep.run_frames(s.cfg) for s in specs] == [3000] * 4  # whole agent steps (repeat 8)
     RunDir(specs[2].run_dir).write_status("interrupted", 1200, 150, 3000)  # resumed: done already
     bar = sweep.SweepProgress(specs, enabled=True)
+    assert bar.seed_frames == [50 * 8] * 4  # seed steps x action repeat
     assert (bar.bar.total, bar.bar.n, bar.bar.initial) == (12000, 1200, 1200)
     RunDir(specs[0].run_dir).write_status("running", 800, 100, 3000)
     bar.poll({"finished": 0})
     assert bar.bar.n == 1200  # polled again too soon: the files are not read
     RunDir(specs[2].run_dir).write_status("running", 200, 25, 3000)  # back to its checkpoint
     bar.poll(force=True)
-    assert bar.bar.n == 1200  # 800 + 200 < 1200: the count does not go back
+    # run 3 keeps the 1200 frames it had reached; run 1's first 400 frames are its seed steps:
+    # done, but not into the rate (tqdm's average rate is (n - initial) / elapsed)
+    assert (bar.bar.n, bar.bar.initial) == (800 + 1200, 400 + 1200)
     RunDir(specs[3].run_dir).write_status("finished", 3000, 375, 3000)
     (Path(specs[1].run_dir)).mkdir(parents=True)
     (Path(specs[1].run_dir) / "status.json").write_text("{torn")  # unreadable: adds nothing
     bar.poll({"finished": 1}, force=True)
-    assert bar.bar.n == 800 + 200 + 3000 and bar.bar.postfix == "finished=1"
+    assert bar.bar.n == 800 + 1200 + 3000 and bar.bar.postfix == "finished=1"
+    assert bar.bar.initial == 400 + 1200 + 400
     # between checkpoints the run's train.csv runs ahead of its status: the later one counts,
-    # from its last complete row (a torn row being written is not read)
+    # from its last complete row (a torn row being written is not read); run 3 passes 1200 again
     csv = Path(specs[0].run_dir) / "train.csv"
     csv.write_text("frame,step,episode\n1000,125,0\n2000,250,1\n2")
+    RunDir(specs[2].run_dir).write_status("running", 1600, 200, 3000)
     bar.poll(force=True)
-    assert bar.bar.n == 2000 + 200 + 3000
+    assert (bar.bar.n, bar.bar.initial) == (2000 + 1600 + 3000, 2000)
+    fmt = bar.bar.format_dict
+    assert fmt["rate"] is None  # no moving average: format_meter takes (n - initial) / elapsed
+    rate = (6600 - 2000) / fmt["elapsed"]
+    assert f"{rate:5.2f}frame/s" in bar.bar.format_meter(**{**fmt, "unit_scale": False})
     bar.close()
     off = sweep.SweepProgress(specs, enabled=False)
     off.poll(force=True)

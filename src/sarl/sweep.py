@@ -311,37 +311,47 @@ class SweepProgress:
     runs by state. A run's frames are the later of its status.json (rewritten at every
     checkpoint) and the last row of its train.csv (one per episode).
 
-    Frames already trained when the sweep starts (resumed or extended runs) count as done, not
-    into the rate. The count never goes back: a resumed run that restarts from a checkpoint
-    before its last status counts again from there once it passes it. A run whose directory the
-    sweep cannot read (a Ray trial on another node without shared storage) adds no frames."""
+    The rate is the average since the sweep started over the frames that cost training: frames
+    already trained when the sweep starts (resumed or extended runs) and each run's random seed
+    steps (``seed_steps``, some 100x faster than training steps) count as done, not into the
+    rate, so its ETA does not start hours short. A run's count never goes back: one resumed from
+    a checkpoint before the frame it had reached counts again once it passes that frame. A run
+    whose directory the sweep cannot read (a Ray trial on another node without shared storage)
+    adds no frames."""
 
     def __init__(self, specs: Sequence[RunSpec], enabled: bool):
         from tqdm.auto import tqdm
 
         self.dirs = [RunDir(spec.run_dir) for spec in specs]
         self.totals = [run_frames(spec.cfg) for spec in specs]
+        self.seed_frames = [
+            min(spec.cfg.seed_steps * spec.cfg.env.resolved_action_repeat, total)
+            for spec, total in zip(specs, self.totals, strict=True)
+        ]
         self.enabled = enabled
-        self.done = self.frames() if enabled else 0
+        self.reached = self.frames() if enabled else [0] * len(specs)
+        #: below these frames a run's frames come at no training cost (see the class docstring)
+        self.free_below = [max(r, s) for r, s in zip(self.reached, self.seed_frames, strict=True)]
         self.bar = tqdm(
             total=sum(self.totals),
-            initial=self.done,
+            initial=sum(self.reached),
             unit="frame",
             unit_scale=True,
             desc=f"sweep ({len(specs)} runs)",
             disable=not enabled,
             file=sys.stderr,
             dynamic_ncols=True,
+            smoothing=0,  # the average rate: episodes end minutes apart, an EMA over them jumps
         )
         self._last_poll = time.monotonic()
 
-    def frames(self) -> int:
-        """The frames every run has reached, from its status.json and its train.csv."""
-        out = 0
+    def frames(self) -> list[int]:
+        """The frames each run has reached, from its status.json and its train.csv."""
+        out = []
         for rd, total in zip(self.dirs, self.totals, strict=True):
             status = rd.read_status()
             reached = max(status.frame if status is not None else 0, last_logged_frame(rd.train_csv))
-            out += min(max(reached, 0), total)
+            out.append(min(max(reached, 0), total))
         return out
 
     def poll(self, counts: dict[str, int] | None = None, force: bool = False) -> None:
@@ -355,10 +365,12 @@ class SweepProgress:
         if not force and now - self._last_poll < PROGRESS_POLL_S:
             return
         self._last_poll = now
-        frames = self.frames()
-        if frames > self.done:
-            self.bar.update(frames - self.done)
-            self.done = frames
+        self.reached = [max(old, new) for old, new in zip(self.reached, self.frames(), strict=True)]
+        done = sum(self.reached)
+        if done > self.bar.n:
+            self.bar.update(done - self.bar.n)
+        # tqdm's average rate is (n - initial) / elapsed: the free frames go into initial
+        self.bar.initial = sum(min(r, f) for r, f in zip(self.reached, self.free_below, strict=True))
         self.bar.refresh()
 
     def close(self) -> None:
