@@ -50,16 +50,21 @@ def tiny_env(**kw) -> EnvConfig:
     return EnvConfig(**{"task": TASK, **TINY_ENV_FIELDS, **kw})
 
 
+def _tiny_env_overrides() -> dict[str, object]:
+    """:data:`TINY_ENV_FIELDS` keyed as config overrides (``env.image_size``, ...)."""
+    return {f"env.{k}": v for k, v in TINY_ENV_FIELDS.items()}
+
+
 def tiny_env_sets() -> list[str]:
     """:data:`TINY_ENV_FIELDS` as ``key=value`` config overrides (``env.image_size=48``, ...)."""
-    return [f"env.{k}={v}" for k, v in TINY_ENV_FIELDS.items()]
+    return [f"{k}={v}" for k, v in _tiny_env_overrides().items()]
 
 
 def tiny_sets(**fields: object) -> list[str]:
     """``--set`` arguments for the CLI: :data:`TINY_ENV_FIELDS` and :data:`TINY_AGENT`'s sizes, then
     ``fields`` (dots as ``__``: ``agent__lr=1e30`` -> ``--set agent.lr=1e30``)."""
     values = {
-        **{f"env.{k}": v for k, v in TINY_ENV_FIELDS.items()},
+        **_tiny_env_overrides(),
         "agent.hidden_dim": TINY_AGENT.hidden_dim,
         "agent.num_filters": TINY_AGENT.num_filters,
         "agent.batch_size": TINY_AGENT.batch_size,
