@@ -12,7 +12,8 @@ seed sum the six tasks; ``--seeds`` multiplies them.
 Not counted: evaluation (10 + 10 episodes every 10,000 frames: twice the training frames, at
 acting and rendering cost only, about 1-2% of the training time) and checkpoints.
 
-Prints one JSON line per method, then one ``"method": "total"`` line over the methods.
+Prints one JSON line per method, then one ``"method": "total"`` line over the methods; a bar on
+stderr counts the measurements (one ``throughput.py`` process each, 1-3 min on a 2-core CPU).
 
     .venv/bin/python benchmarks/paper_cost.py --methods drq sar cresp curl dbc --save FILE
     .venv/bin/python benchmarks/paper_cost.py --from FILE   # again from saved throughput.py lines
@@ -138,14 +139,16 @@ def main() -> None:
     else:
         if args.save is not None and args.save.exists():
             p.error(f"{args.save} exists: name a new file (measurements are not mixed into an old record)")
+        from tqdm.auto import tqdm
+
         lines = []
-        for method in args.methods:
-            for task in args.tasks:
-                line = measure(method, task, args.batch, args.rounds, args.prefill)
-                lines.append(line)
-                if args.save is not None:
-                    with args.save.open("a") as f:
-                        f.write(json.dumps(line) + "\n")
+        pairs = [(m, t) for m in args.methods for t in args.tasks]
+        for method, task in tqdm(pairs, desc="measure", unit="run", file=sys.stderr, dynamic_ncols=True):
+            line = measure(method, task, args.batch, args.rounds, args.prefill)
+            lines.append(line)
+            if args.save is not None:
+                with args.save.open("a") as f:
+                    f.write(json.dumps(line) + "\n")
     try:
         results = [cost(lines, m, PAPER_TASKS, args.batch, args.frames, args.seeds) for m in args.methods]
     except ValueError as e:
