@@ -366,10 +366,9 @@ class SweepProgress:
             return
         self._last_poll = now
         self.reached = [max(old, new) for old, new in zip(self.reached, self.frames(), strict=True)]
-        done = sum(self.reached)
-        if done > self.bar.n:
-            self.bar.update(done - self.bar.n)
-        # tqdm's average rate is (n - initial) / elapsed: the free frames go into initial
+        # tqdm's average rate is (n - initial) / elapsed: the free frames go into initial. Both are
+        # set before the one refresh (update() would draw a rate from the new n and the old initial).
+        self.bar.n = sum(self.reached)
         self.bar.initial = sum(min(r, f) for r, f in zip(self.reached, self.free_below, strict=True))
         self.bar.refresh()
 
