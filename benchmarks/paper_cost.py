@@ -29,8 +29,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from sarl.config import PAPER_TASKS, action_repeat_for
+from throughput_proc import command, one_line  # benchmarks/throughput_proc.py, beside this script
 
-HERE = Path(__file__).resolve().parent
 #: Frames of the end-to-end timing per (method, task): as many agent steps as make this many frames.
 TIMED_FRAMES = 32
 
@@ -38,17 +38,8 @@ TIMED_FRAMES = 32
 def measure(method: str, task: str, batch: int, rounds: int, prefill: int) -> dict:
     """One ``throughput.py`` line: ``method`` at ``batch`` on the fast path, on ``task``."""
     steps = max(1, TIMED_FRAMES // action_repeat_for(task))
-    cmd = [sys.executable, str(HERE / "throughput.py"), "--methods", method, "--batches", str(batch)]
-    cmd += ["--paths", "fast", "--task", task, "--steps", str(steps), "--rounds", str(rounds)]
-    cmd += ["--prefill", str(prefill)]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"throughput.py exited {proc.returncode}:\n{proc.stderr[-2000:]}")
-    lines = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
-    if len(lines) != 1:
-        n = len(lines)
-        raise RuntimeError(f"expected one JSON line from throughput.py, got {n}:\n{proc.stdout[-2000:]}")
-    return lines[0]
+    cmd = command(method, batch, task, steps, rounds, prefill)
+    return one_line(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
 
 
 def read_lines(paths: Iterable[Path]) -> list[dict]:

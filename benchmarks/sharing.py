@@ -21,34 +21,13 @@ import argparse
 import json
 import os
 import subprocess
-import sys
-from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-
-
-def _throughput_cmd(args: argparse.Namespace, method: str) -> list[str]:
-    cmd = [sys.executable, str(HERE / "throughput.py"), "--methods", method, "--batches", str(args.batch)]
-    cmd += ["--paths", "fast", "--task", args.task, "--steps", str(args.steps), "--rounds", str(args.rounds)]
-    cmd += ["--prefill", str(args.prefill)]
-    for s in args.sets:
-        cmd += ["--set", s]
-    return cmd
+from throughput_proc import command, one_line  # benchmarks/throughput_proc.py, beside this script
 
 
 def _launch(cmd: list[str], threads: int) -> subprocess.Popen:
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def _result(proc: subprocess.Popen) -> dict:
-    out, err = proc.communicate()
-    if proc.returncode != 0:
-        raise RuntimeError(f"throughput.py exited {proc.returncode}:\n{err[-2000:]}")
-    lines = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
-    if len(lines) != 1:
-        raise RuntimeError(f"expected one JSON line from throughput.py, got {len(lines)}:\n{out[-2000:]}")
-    return lines[0]
 
 
 def main() -> None:
@@ -67,9 +46,9 @@ def main() -> None:
     if args.procs < 2:
         p.error("--procs must be at least 2 (the shared way runs that many processes at once)")
     for method in args.methods:
-        cmd = _throughput_cmd(args, method)
-        alone = _result(_launch(cmd, args.threads_alone))
-        shared = [_result(proc) for proc in [_launch(cmd, 1) for _ in range(args.procs)]]
+        cmd = command(method, args.batch, args.task, args.steps, args.rounds, args.prefill, args.sets)
+        alone = one_line(_launch(cmd, args.threads_alone))
+        shared = [one_line(proc) for proc in [_launch(cmd, 1) for _ in range(args.procs)]]
         fps = [r["frames_per_s"] for r in shared]
         print(
             json.dumps(
