@@ -38,6 +38,7 @@ from sarl.config import TrainConfig, apply_overrides, default_config
 from sarl.errors import SetupError
 from sarl.logger import last_logged_frame
 from sarl.objectives.base import validate_config
+from sarl.progress import frame_bar
 from sarl.rundir import RunDir, resume_conflicts
 
 TrainFn = Callable[..., Any]
@@ -311,17 +312,14 @@ class SweepProgress:
     runs by state. A run's frames are the later of its status.json (rewritten at every
     checkpoint) and the last row of its train.csv (one per episode).
 
-    The rate is the average since the sweep started over the frames that cost training: frames
+    Its rate and ETA count only the frames that cost training (:mod:`sarl.progress`): frames
     already trained when the sweep starts (resumed or extended runs) and each run's random seed
-    steps (``seed_steps``, some 100x faster than training steps) count as done, not into the
-    rate, so its ETA does not start hours short. A run's count never goes back: one resumed from
+    steps count as done, not into the rate. A run's count never goes back: one resumed from
     a checkpoint before the frame it had reached counts again once it passes that frame. A run
     whose directory the sweep cannot read (a Ray trial on another node without shared storage)
     adds no frames."""
 
     def __init__(self, specs: Sequence[RunSpec], enabled: bool):
-        from tqdm.auto import tqdm
-
         self.dirs = [RunDir(spec.run_dir) for spec in specs]
         self.totals = [run_frames(spec.cfg) for spec in specs]
         self.seed_frames = [
@@ -332,17 +330,7 @@ class SweepProgress:
         self.reached = self.frames() if enabled else [0] * len(specs)
         #: below these frames a run's frames come at no training cost (see the class docstring)
         self.free_below = [max(r, s) for r, s in zip(self.reached, self.seed_frames, strict=True)]
-        self.bar = tqdm(
-            total=sum(self.totals),
-            initial=sum(self.reached),
-            unit="frame",
-            unit_scale=True,
-            desc=f"sweep ({len(specs)} runs)",
-            disable=not enabled,
-            file=sys.stderr,
-            dynamic_ncols=True,
-            smoothing=0,  # the average rate: episodes end minutes apart, an EMA over them jumps
-        )
+        self.bar = frame_bar(sum(self.totals), sum(self.reached), f"sweep ({len(specs)} runs)", enabled)
         self._last_poll = time.monotonic()
 
     def frames(self) -> list[int]:

@@ -46,6 +46,7 @@ from sarl.config import TrainConfig
 from sarl.logger import CSVLog, MetricMeans, TensorBoardLog
 from sarl.machine import cpu_model
 from sarl.objectives.base import make_objective, validate_config, with_agent_overrides
+from sarl.progress import TrainBar
 from sarl.replay import Batch, ReplayBuffer
 
 #: Exit status of ``sarl train`` stopped by SIGTERM/SIGINT after checkpointing (EX_TEMPFAIL:
@@ -459,7 +460,7 @@ class _Trainer:
         return minutes is not None and time.monotonic() - self.last_ckpt_time >= 60.0 * minutes
 
     # -- evaluation
-    def run_eval(self, bar: Any) -> None:
+    def run_eval(self, bar: TrainBar | None) -> None:
         frame = self.step * self.action_repeat
         for bg, env in self.eval_envs.items():
             video = self.rd.video(bg, frame) if self.cfg.save_video else None
@@ -474,7 +475,7 @@ class _Trainer:
             if self.wandb is not None:
                 self.wandb.write_eval(bg, rows, frame, video)
         if bar is not None:
-            bar.set_postfix({f"eval_{k}": f"{v:.1f}" for k, v in self.last_eval.items()}, refresh=False)
+            bar.set_postfix({f"eval_{k}": f"{v:.1f}" for k, v in self.last_eval.items()})
 
     def sample_batch(self) -> Batch:
         """A batch for the agent: T-step windows when its objective needs them."""
@@ -516,7 +517,7 @@ class _Trainer:
             self.wandb.write(row, frame)
         self.episode += 1
 
-    def _after_step(self, between_episodes: bool, bar: Any) -> None:
+    def _after_step(self, between_episodes: bool, bar: TrainBar | None) -> None:
         """Evaluate and checkpoint when due (checkpoints only between episodes)."""
         cfg, frame, last = self.cfg, self.step * self.action_repeat, self.step == self.total_steps
         if cfg.eval_episodes and (frame >= self.next_eval or last):
@@ -528,7 +529,7 @@ class _Trainer:
             while self.next_ckpt <= frame:
                 self.next_ckpt += cfg.checkpoint_every_frames
 
-    def _loop(self, bar: Any) -> None:
+    def _loop(self, bar: TrainBar | None) -> None:
         metrics = MetricMeans()
         obs, ep = None, _Episode()
         with _Signals() as signals:
@@ -543,7 +544,7 @@ class _Trainer:
                 obs = res.obs
                 ep.ret, ep.length = ep.ret + res.reward, ep.length + 1
                 if bar is not None:
-                    bar.update(self.action_repeat)
+                    bar.advance(self.action_repeat)
                 if res.done:
                     self._log_episode(ep, metrics)
                     obs = None
@@ -557,15 +558,8 @@ class _Trainer:
         cfg, ar = self.cfg, self.action_repeat
         bar = None
         if cfg.progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(
-                total=self.total_steps * ar,
-                initial=self.step * ar,
-                unit="frame",
-                dynamic_ncols=True,
-                desc=f"{cfg.method} {cfg.env.task} s{cfg.seed}",
-            )
+            desc = f"{cfg.method} {cfg.env.task} s{cfg.seed}"
+            bar = TrainBar(desc, self.total_steps * ar, self.step * ar, cfg.seed_steps * ar)
         self._status("running")
         self.t_start, step_start = time.time(), self.step
         try:
@@ -599,7 +593,7 @@ class _Trainer:
         self.rd.write_summary(summary)
         return summary
 
-    def _close(self, bar: Any) -> None:
+    def _close(self, bar: TrainBar | None) -> None:
         if bar is not None:
             bar.close()
         if self.tb is not None:
