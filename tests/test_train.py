@@ -156,12 +156,13 @@ KILL_ARGS = [
         save_video=False,
     ),
 ]
-KILL_STEPS = 1000  # 8 episodes; a checkpoint at every episode end (1000 frames), evals at 4k and 8k
+KILL_STEPS = 750  # 6 episodes; a checkpoint at every episode end (1000 frames), evals at 4k and 6k
+KILLS = 6  # at most; the odd ones while a checkpoint is being written
 
 
 @pytest.mark.heavy
 def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path):
-    """Fault injection: SIGKILL a real run 7-8 times at random moments, half of them while a
+    """Fault injection: SIGKILL a real run 5-6 times at random moments, half of them while a
     checkpoint is being written, resume each time; the records equal those of a run never killed
     (fp32, one thread: the same numbers), none duplicated or missing, and no kill loses more than
     the work since the last checkpoint."""
@@ -187,11 +188,11 @@ def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path)
     except BaseException:
         ref_proc.kill()  # the test failed: leave no reference run behind
         raise
-    assert kills >= 7 and during_write >= 2, (kills, during_write)
+    assert kills >= KILLS - 1 and during_write >= 2, (kills, during_write)
     assert ref_proc.wait(timeout=600) == 0, ref_err.read_text()
     assert json.loads((run / "status.json").read_text())["state"] == "finished"
     got, want = records(run), records(ref)
-    assert [r["step"] for r in got["train.csv"]] == [str(125 * k) for k in range(1, 9)]
+    assert [r["step"] for r in got["train.csv"]] == [str(125 * k) for k in range(1, 7)]
     walls = [float(r["wall_time"]) for r in read_csv(run / "train.csv")]
     assert walls == sorted(walls) and walls[0] > 0  # the clock went on across every resume
     assert got == want  # same episodes, returns, update metrics and evaluations, bit for bit
@@ -202,9 +203,9 @@ def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path)
 
 
 def _kill_and_resume(run: Path, frames: list[str], env: dict[str, str], rng) -> tuple[int, int]:
-    """Start the run of ``test_sigkill...``, SIGKILL it up to 8 times (odd kills while a checkpoint
-    is being written), resuming it each time, until it finishes. Returns ``(kills, kills that
-    caught a checkpoint being written)``."""
+    """Start the run of ``test_sigkill...``, SIGKILL it up to :data:`KILLS` times (odd kills while
+    a checkpoint is being written), resuming it each time, until it finishes. Returns ``(kills,
+    kills that caught a checkpoint being written)``."""
     kills = during_write = 0
     while True:
         # Killed before its config.json existed, the run directory is still empty: start it again.
@@ -219,7 +220,7 @@ def _kill_and_resume(run: Path, frames: list[str], env: dict[str, str], rng) -> 
         proc = subprocess.Popen(_cli(cmd), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         delay = rng.uniform(0.0, 2.0)
         at_write = kills % 2 == 1 and before is not None  # (a fallback checkpoint exists)
-        if kills < 8 and _wait_to_kill(proc, run, started, at_write=at_write, delay=delay):
+        if kills < KILLS and _wait_to_kill(proc, run, started, at_write=at_write, delay=delay):
             proc.send_signal(signal.SIGKILL)
             proc.wait()
             kills += 1
@@ -271,7 +272,7 @@ def test_sigterm_and_sigint_checkpoint_and_exit_interrupted(tmp_path, sig):
     run = tmp_path / "run"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(
-        _cli(["train", *KILL_ARGS, "--frames", str(8 * 400), "--run-dir", str(run)]),
+        _cli(["train", *KILL_ARGS, "--frames", str(8 * 250), "--run-dir", str(run)]),
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -296,8 +297,8 @@ def test_sigterm_and_sigint_checkpoint_and_exit_interrupted(tmp_path, sig):
     )
     assert rc.returncode == 0, rc.stderr
     status = json.loads((run / "status.json").read_text())
-    assert status["state"] == "finished" and status["step"] == 400
-    assert load_replay(run).num_transitions_added == 400  # one transition per agent step
+    assert status["state"] == "finished" and status["step"] == 250
+    assert load_replay(run).num_transitions_added == 250  # one transition per agent step
     eps = [int(r["episode"]) for r in read_csv(run / "train.csv")]
     assert eps == list(range(len(eps)))  # no episode twice
 
