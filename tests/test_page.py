@@ -109,7 +109,7 @@ def test_sarl_page_says_what_is_wrong_with_a_marker(tmp_path: Path):
         "<!-- table: report.md | Scores > Final score, unseen backgrounds -->\n<!-- end table -->\n"
     )
     with pytest.raises(
-        KeyError, match=r"no table 'Scores > Final score.*its tables: Cost; Scores > Best score, un"
+        ValueError, match=r"no table 'Scores > Final score.*its tables: Cost; Scores > Best score, un"
     ):
         _run(str(doc))
     doc.write_text("<!-- table: report.md | Cost -->\n| a |\n")

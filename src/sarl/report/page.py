@@ -130,7 +130,7 @@ def fill(page_path: Path) -> Filled:
         table = report_table(tables, b.heading)
         if table is None:
             have = "; ".join(f"{k} ({len(v)})" if len(v) > 1 else k for k, v in tables.items())
-            raise KeyError(
+            raise ValueError(
                 f"{page_path}:{b.start + 1}: {b.report} has no table '{b.heading}'; its tables: {have}"
             )
         out += lines[pos : b.start + 1] + table
