@@ -240,6 +240,21 @@ def test_cli_dry_run_and_errors(tmp_path: Path, capsys):
     assert sweep.run(args) == 0
     text = capsys.readouterr().out
     assert text.count("new") == 4 and "4 runs: 4 planned" in text
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # a dry run writes nothing
+    # a run another sweep trains now (it holds the run's lock): busy, at its train.csv's frame
+    spec = sweep.plan_runs(["drq"], ["cartpole-swingup"], [2], tmp_path, frames=1000)[0]
+    Path(spec.run_dir).mkdir(parents=True)
+    (Path(spec.run_dir) / "train.csv").write_text("frame,step,episode\n504,63,0\n")
+    with sweep._run_lock(spec.lock_path) as got:
+        assert got
+        assert sweep.run(args) == 0
+    text = capsys.readouterr().out
+    busy = [line for line in text.splitlines() if " busy " in line]
+    assert len(busy) == 1 and busy[0].split()[:6] == ["cartpole-swingup", "drq", "2", "busy", "busy", "504"]
+    assert busy[0].endswith("another process trains it now (it holds .seed2.lock)")
+    assert "4 runs: 1 busy, 3 planned" in text
+    assert sweep.run(args) == 0  # the lock released: the sweep would start it (no config.json yet)
+    assert "4 runs: 4 planned" in capsys.readouterr().out
     with pytest.raises(ValueError, match="--ray-address needs --engine ray"):
         sweep.run(_parse("--methods", "sar", "--tasks", "t", "--seeds", "1", "--ray-address", "x:1"))
     with pytest.raises(ValueError, match="workers"):

@@ -217,6 +217,23 @@ def _status(run_dir: Path) -> tuple[str, int, str]:
 # --------------------------------------------------------------------------------------------
 
 
+def _lock_held(path: Path) -> bool:
+    """Whether another open file holds the ``flock`` of :func:`_run_lock` on ``path`` now (no
+    file is created)."""
+    import fcntl
+
+    try:
+        with open(path) as f:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    except FileNotFoundError:
+        pass
+    return False
+
+
 @contextlib.contextmanager
 def _run_lock(path: Path) -> Iterator[bool]:
     """Hold an exclusive non-blocking ``flock`` on ``path``; yields False if another process has it."""
@@ -823,5 +840,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _dry(spec: RunSpec) -> tuple[str, str, int, int, float, str]:
+    """What the sweep would do with ``spec`` (touching no file). A run another process trains now
+    is ``busy``, at the frame of its train.csv (its status.json holds its last checkpoint's)."""
+    run_dir = Path(spec.run_dir)
+    if _lock_held(spec.lock_path):
+        frame = max(_status(run_dir)[1], last_logged_frame(RunDir(run_dir).train_csv))
+        return (
+            "busy",
+            "busy",
+            frame,
+            0,
+            0.0,
+            f"another process trains it now (it holds {spec.lock_path.name})",
+        )
     action, msg = decide(spec)
-    return action, "planned", _status(Path(spec.run_dir))[1], 0, 0.0, msg
+    return action, "planned", _status(run_dir)[1], 0, 0.0, msg
