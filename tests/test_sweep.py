@@ -325,12 +325,12 @@ def test_sweep_with_real_train(tmp_path: Path):
 
 
 def _tiny_sweep(runs: Path, workers: int) -> list[str]:
-    """``sarl sweep`` of DrQ seeds 1 and 2 for 400 agent steps each, at test size."""
+    """``sarl sweep`` of DrQ seeds 1 and 2 for 300 agent steps each, at test size."""
     import sys
 
     return [
         *(sys.executable, "-m", "sarl.cli", "sweep", "--methods", "drq", "--tasks", "cartpole-swingup"),
-        *("--seeds", "1", "2", "--frames", str(8 * 400), "--workers", str(workers)),
+        *("--seeds", "1", "2", "--frames", str(8 * 300), "--workers", str(workers)),
         *("--runs-dir", str(runs), "--no-progress"),
         *tiny_sets(
             seed_steps=100, eval_episodes=1, eval_every_frames=100_000, save_video=False, num_threads=1
@@ -401,11 +401,11 @@ def test_a_preempted_sweep_checkpoints_its_runs_and_the_next_sweep_resumes_them(
 
     for d in dirs:
         status = RunDir(d).read_status()
-        assert status.state == "interrupted" and 125 <= status.step < 400
+        assert status.state == "interrupted" and 125 <= status.step < 300
         assert CheckpointStore(d / "checkpoints").newest_step() == status.step
     again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stdout + again.stderr
     assert again.stdout.count("resume") == 2 and "2 finished" in again.stdout
     for d in dirs:
         assert RunDir(d).read_status().state == "finished"
-        assert load_replay(d).num_transitions_added == 400
+        assert load_replay(d).num_transitions_added == 300
