@@ -254,6 +254,21 @@ def test_static_background_keeps_its_frame():
 # --------------------------------------------------------------------------------------------
 
 
+def test_true_state_gives_angles_as_cos_and_sin():
+    """cartpole's true state is the task's observation: cart position, cos and sin of the pole
+    angle, both velocities. A pole spun round reads the same as before (its qpos angle does not)."""
+    env = make_env(_cfg(), "train", seed=0)
+    env.reset()
+    q, v = env.physics.data.qpos, env.physics.data.qvel
+    want = [q[0], np.cos(q[1]), np.sin(q[1]), v[0], v[1]]
+    np.testing.assert_allclose(env.true_state(), want, rtol=1e-12, atol=1e-12)
+    before = env.true_state()
+    env.physics.data.qpos[1] += 4 * np.pi  # two turns
+    env.physics.forward()
+    np.testing.assert_allclose(env.true_state(), before, atol=1e-12)
+    env.close()
+
+
 def test_render_stack_does_not_disturb_episode_and_matches_rollout():
     cfg = _cfg("cheetah-run")
     a, b = make_env(cfg, "train", seed=4), make_env(cfg, "train", seed=4)
@@ -278,8 +293,10 @@ def test_render_stack_does_not_disturb_episode_and_matches_rollout():
         np.testing.assert_array_equal(ra.obs, rb.obs)
         assert ra.reward == rb.reward
         np.testing.assert_array_equal(a.physics_state(), b.physics_state())
-    assert a.true_state().shape == (a.physics.model.nq + a.physics.model.nv,)
-    np.testing.assert_array_equal(a.true_state()[: a.physics.model.nq], a.physics.data.qpos)
+    # the task's state observation: cheetah's qpos without the root's x position, then qvel
+    np.testing.assert_array_equal(
+        a.true_state(), np.concatenate([a.physics.data.qpos[1:], a.physics.data.qvel])
+    )
     assert a.num_videos == 2 and len(a.video_names) == 2
     with pytest.raises(ValueError, match="3 states"):
         a.render_stack(states[:2], video=0, start_frame=0)

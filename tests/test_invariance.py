@@ -81,7 +81,7 @@ def test_background_blind_encoder_scores_zero_and_probes_well():
     assert r["score"] == 0.0  # every rendering of a state has exactly the same latent
     probe = invariance.linear_probe_r2(lat, pos[sid], sid, alpha=1e-6)
     assert probe["r2"] == pytest.approx(1.0, abs=1e-6) and probe["split"] == "state"
-    assert probe["test_rows"] == 3 * 10  # ceil(0.25 * 40) states x 3 renderings held out
+    assert (probe["folds"], probe["rows"]) == (5, len(obs))  # 40 states in 5 folds, every row predicted
 
 
 def test_background_reading_encoder_scores_badly_and_probes_badly():
@@ -103,10 +103,46 @@ def test_linear_probe_holds_out_whole_groups():
     targets[:, 2] = 7.0  # a constant dimension is dropped
     groups = np.repeat(np.arange(4), 15)
     r = invariance.linear_probe_r2(lat, targets, np.arange(60), groups=groups, alpha=1e-8)
-    assert r["split"] == "episode" and r["dims"] == 2 and r["test_rows"] == 15  # ceil(0.25 * 4) = 1 episode
+    assert (r["split"], r["dims"], r["folds"], r["rows"]) == ("episode", 2, 4, 60)  # one episode a fold
     assert r["r2"] == pytest.approx(1.0, abs=1e-9)
-    with pytest.raises(ValueError, match="at least 2"):
+    with pytest.raises(ValueError, match="at least 2 distinct"):
         invariance.linear_probe_r2(lat[:3], targets[:3], np.zeros(3, dtype=int))
+    with pytest.raises(ValueError, match="at least 2 folds, got folds=1"):
+        invariance.linear_probe_r2(lat, targets, np.arange(60), folds=1)
+
+
+def test_linear_probe_r2_by_hand():
+    """Two episodes, one latent and one target dimension, a vanishing penalty (ordinary least
+    squares; standardising does not change its predictions). Episode A: x = 0, 1 and y = 0, 1;
+    episode B: x = 2, 3 and y = 4, 6. Fitted on B (y = 2x), A is predicted 0, 2; fitted on A
+    (y = x), B is predicted 2, 3. Over all four rows: SSE = 0 + 1 + 4 + 9 = 14 and, about the
+    mean 2.75, SST = 22.75, so R^2 = 1 - 14 / 22.75 = 5/13. (On B's rows alone, as a single
+    held-out episode, it would be 1 - 13 / 2 = -5.5.)"""
+    x = np.array([[0.0], [1.0], [2.0], [3.0]])
+    y = np.array([0.0, 1.0, 4.0, 6.0])
+    r = invariance.linear_probe_r2(x, y, np.arange(4), groups=np.array([0, 0, 1, 1]), alpha=1e-10)
+    assert r["r2"] == pytest.approx(5 / 13, abs=1e-8) and (r["folds"], r["dims"]) == (2, 1)
+
+
+def test_linear_probe_never_sees_a_held_out_state_or_episode():
+    """Each state's latent is a random 100-d vector (the same under its 3 backgrounds) and its
+    target a random number: nothing to learn across states. Were a state's renderings split
+    between training and test rows, a ridge with more dimensions than states would look them
+    up (R^2 near 1); held out whole, R^2 is at most about 0. Likewise for episodes: states of
+    one episode share its latent offset and its target, so a split by states leaks, one by
+    episodes does not."""
+    rng = np.random.default_rng(0)
+    sid = np.repeat(np.arange(40), 3)
+    lat = rng.normal(size=(40, 100))[sid]
+    y = rng.normal(size=40)[sid]
+    assert invariance.linear_probe_r2(lat, y, sid, alpha=1e-3)["r2"] < 0.1
+    rows = np.arange(120)  # every rendering its own "state": the renderings of a state leak
+    assert invariance.linear_probe_r2(lat, y, rows, alpha=1e-3)["r2"] > 0.9
+    episodes = np.repeat(np.arange(8), 5)  # 8 episodes of 5 states
+    lat = (rng.normal(size=(8, 100))[episodes] + 0.01 * rng.normal(size=(40, 100)))[sid]
+    y = rng.normal(size=8)[episodes][sid]
+    assert invariance.linear_probe_r2(lat, y, sid, groups=episodes[sid], alpha=1e-3)["r2"] < 0.1
+    assert invariance.linear_probe_r2(lat, y, sid, alpha=1e-3)["r2"] > 0.9  # by states: leaks
 
 
 def test_link_segments_and_tsne():

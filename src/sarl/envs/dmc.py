@@ -398,9 +398,16 @@ class DMCSimulator:
         return np.array(self.physics.get_state(), copy=True)
 
     def true_state(self) -> np.ndarray:
-        """Flat physical state for a linear probe: ``concat(qpos, qvel)``, ``(nq + nv,)`` float64."""
-        d = self.physics.data
-        return np.concatenate([np.asarray(d.qpos), np.asarray(d.qvel)]).astype(np.float64)
+        """The task's state observation, flattened (dm_control's ``task.get_observation``, the
+        observation state-based agents learn from), float64: the target of the linear probe.
+
+        Not ``concat(qpos, qvel)``: a hinge's angle in qpos keeps winding (a cartpole pole spun
+        seven times reads 43 rad, the image of 43 - 14 pi), and a tracking camera never shows
+        a walker's x position, so no encoder could predict them from pixels. The task's
+        observation gives angles as cos and sin and leaves such positions out (cartpole: cart
+        position, cos and sin of the pole angle, both velocities)."""
+        obs = self._env.task.get_observation(self.physics)
+        return np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in obs.values()])
 
     def render_stack(
         self, states: list[np.ndarray], video: int, start_frame: int, direction: int = 1

@@ -584,7 +584,7 @@ def _invariance_section(ctx: _Context) -> list[Block]:
             "Invariance score = mean latent distance between renderings of the same state over "
             "different backgrounds / mean distance between different states (lower = more invariant). "
             "Probe R^2 = ridge regression of the true physical state "
-            "from the latent, on held-out states (unseen backgrounds)."
+            "from the latent, cross-validated over held-out episodes (unseen backgrounds)."
         ),
         Table(["Task", "Method", "Seed", "Invariance score", "Probe R^2", "States", "Backgrounds"], rows),
         Table(["Task", "Method", "Invariance score", "Probe R^2", "Runs"], summary),

@@ -2,7 +2,7 @@
 
 Inputs are the latents of renderings of the same physical states over several backgrounds:
 ``latents (N, D)``, ``state_ids (N,)`` (which state each rendering shows) and, for the probe,
-``targets (N, K)`` true physical states (``env.true_state()``: qpos, qvel).
+``targets (N, K)`` true physical states (``env.true_state()``: the task's state observation).
 
 - **Invariance score** = mean Euclidean distance between renderings of the SAME state (over
   different backgrounds) / mean distance between renderings of DIFFERENT states. 0 = the
@@ -10,10 +10,11 @@ Inputs are the latents of renderings of the same physical states over several ba
   state does; > 1 = the background dominates. Lower is more invariant. Dividing by the
   different-state distance makes the score scale-free (a latent space shrunk to a point cannot
   score well by shrinking alone).
-- **Linear probe R^2**: ridge regression of the standardised true state from the standardised latent, fitted
-  on some states and scored (R^2, averaged uniformly over the state's dimensions) on held-out
-  ones; all renderings of a held-out state (and, given ``groups`` = episode ids, all states of a
-  held-out episode) are held out together, so a test state is never seen under another background.
+- **Linear probe R^2**: ridge regression of the standardised true state from the standardised
+  latent, cross-validated over folds of states (given ``groups`` = episode ids, of episodes):
+  all renderings of a held-out state are held out together, so a test state is never seen
+  under another background. R^2 of every row's out-of-fold prediction, averaged uniformly over
+  the state's dimensions.
 
 Definitions are repeated in ``docs/analysis.md``.
 """
@@ -85,6 +86,8 @@ def invariance_score(latents: np.ndarray, state_ids: np.ndarray) -> dict[str, fl
 
 #: Ridge penalties the probe chooses from (on standardised latents) when ``alpha`` is None.
 PROBE_ALPHAS: tuple[float, ...] = tuple(float(a) for a in np.logspace(-3, 3, 13))
+#: Folds of the probe's cross-validation (fewer when there are fewer hold-out units).
+PROBE_FOLDS = 5
 
 
 def linear_probe_r2(
@@ -92,31 +95,36 @@ def linear_probe_r2(
     targets: np.ndarray,
     state_ids: np.ndarray,
     groups: np.ndarray | None = None,
-    test_fraction: float = 0.25,
+    folds: int = PROBE_FOLDS,
     alpha: float | None = None,
     seed: int = 0,
 ) -> dict[str, Any]:
-    """Held-out R^2 of a ridge regression from latent to true physical state.
+    """Cross-validated R^2 of a ridge regression from latent to true physical state.
 
-    The split unit is a group (``groups``, e.g. episode ids, when there are at least 2) or else a
-    state id: ``ceil(test_fraction * units)`` units, drawn with ``seed``, form the test set. Latents
-    and targets are standardised with the training rows' mean/std; dimensions constant on the
-    training rows (e.g. a fixed joint, a dead latent unit) are dropped. The ridge penalty is
-    ``alpha``, or, when None, chosen among :data:`PROBE_ALPHAS` by efficient leave-one-out on the
-    training rows (``RidgeCV``). R^2 is ``sklearn.metrics.r2_score`` averaged uniformly over the
-    remaining target dimensions.
+    The hold-out unit is a group (``groups``, e.g. episode ids, when there are at least 2) or
+    else a state id. The units, shuffled with ``seed``, are dealt into ``k = min(folds, units)``
+    folds, and each fold's rows are predicted by a ridge fitted on the other folds' rows: latents
+    and targets standardised with those rows' mean/std (latent dimensions constant there are
+    dropped), the penalty ``alpha`` or, when None, chosen among :data:`PROBE_ALPHAS` by efficient
+    leave-one-out on them (``RidgeCV``). So every row is predicted once, by a model that never saw
+    its state (nor, with groups, its episode) under any background. R^2 is
+    ``sklearn.metrics.r2_score`` of all rows' out-of-fold predictions, averaged uniformly over the
+    target dimensions that vary: each dimension's variance is taken over all rows, so a held-out
+    episode that barely moves one dimension (a pole left hanging) does not swamp the score, as an
+    R^2 on one held-out quarter of the episodes did (-34 on one dimension of a real run).
 
     Args:
         latents: ``(N, D)`` float.
         targets: ``(N, K)`` float true states (one per rendering; equal across a state's renderings).
         state_ids: ``(N,)`` int.
         groups: ``(N,)`` int or None, coarser hold-out units (episodes).
-        test_fraction: share of units held out.
-        alpha: ridge penalty (None: cross-validated).
-        seed: seed of the split.
+        folds: the most folds (at least 2).
+        alpha: ridge penalty (None: cross-validated within each fold's training rows).
+        seed: seed of the fold assignment.
 
     Returns:
-        ``{"r2", "split", "train_rows", "test_rows", "dims", "alpha"}``.
+        ``{"r2", "split", "folds", "rows", "dims", "alpha"}``; ``alpha`` is the median of the
+        folds' penalties.
     """
     from sklearn.linear_model import Ridge, RidgeCV
     from sklearn.metrics import r2_score
@@ -128,6 +136,8 @@ def linear_probe_r2(
     ids = np.asarray(state_ids)
     if x.shape[0] != y.shape[0] or ids.shape != (x.shape[0],):
         raise ValueError(f"latents {x.shape}, targets {y.shape} and state_ids {ids.shape} must have N rows")
+    if folds < 2:
+        raise ValueError(f"the linear probe needs at least 2 folds, got folds={folds}")
     split = "state"
     units = ids
     if groups is not None and np.unique(groups).size >= 2:
@@ -135,24 +145,33 @@ def linear_probe_r2(
     uniq = np.unique(units)
     if uniq.size < 2:
         raise ValueError("the linear probe needs at least 2 distinct states to hold some out")
-    rng = np.random.default_rng(seed)
-    n_test = min(uniq.size - 1, max(1, int(np.ceil(test_fraction * uniq.size))))
-    test_units = rng.choice(uniq, size=n_test, replace=False)
-    test = np.isin(units, test_units)
-    train = ~test
-    info = {"split": split, "train_rows": int(train.sum()), "test_rows": int(test.sum())}
-    mu, sd = y[train].mean(axis=0), y[train].std(axis=0)
-    keep = sd > 1e-8
-    xmu, xsd = x[train].mean(axis=0), x[train].std(axis=0)
-    xkeep = xsd > 1e-8
-    if not keep.any() or not xkeep.any():
-        return {"r2": float("nan"), **info, "dims": int(keep.sum()), "alpha": float("nan")}
-    yz = (y[:, keep] - mu[keep]) / sd[keep]
-    xz = (x[:, xkeep] - xmu[xkeep]) / xsd[xkeep]
-    model = (RidgeCV(alphas=PROBE_ALPHAS) if alpha is None else Ridge(alpha=alpha)).fit(xz[train], yz[train])
-    r2 = r2_score(yz[test], model.predict(xz[test]), multioutput="uniform_average")
-    chosen = float(model.alpha_) if alpha is None else float(alpha)
-    return {"r2": float(r2), **info, "dims": int(keep.sum()), "alpha": chosen}
+    k = min(folds, uniq.size)
+    order = np.random.default_rng(seed).permutation(uniq)
+    fold_of = dict(zip(order.tolist(), (np.arange(uniq.size) % k).tolist(), strict=True))
+    fold = np.array([fold_of[u] for u in units.tolist()])
+    keep = y.std(axis=0) > 1e-8
+    info = {"split": split, "folds": int(k), "rows": int(x.shape[0]), "dims": int(keep.sum())}
+    if not keep.any():
+        return {"r2": float("nan"), **info, "alpha": float("nan")}
+    y = y[:, keep]
+    pred = np.empty_like(y)
+    alphas = []
+    for f in range(k):
+        test, train = fold == f, fold != f
+        mu, sd = y[train].mean(axis=0), y[train].std(axis=0)
+        sd = np.where(sd > 1e-8, sd, 1.0)  # constant on these rows: predicted as that constant
+        xmu, xsd = x[train].mean(axis=0), x[train].std(axis=0)
+        xkeep = xsd > 1e-8
+        if not xkeep.any():
+            pred[test] = mu
+            continue
+        xz = (x[:, xkeep] - xmu[xkeep]) / xsd[xkeep]
+        model = RidgeCV(alphas=PROBE_ALPHAS) if alpha is None else Ridge(alpha=alpha)
+        model.fit(xz[train], (y[train] - mu) / sd)
+        pred[test] = model.predict(xz[test]).reshape(-1, y.shape[1]) * sd + mu
+        alphas.append(float(model.alpha_) if alpha is None else float(alpha))
+    r2 = r2_score(y, pred, multioutput="uniform_average")
+    return {"r2": float(r2), **info, "alpha": float(np.median(alphas)) if alphas else float("nan")}
 
 
 def encode_observations(

@@ -217,7 +217,7 @@ def analyse_latents(
         "different_state_distance": inv["different_state_distance"],
         "probe_r2": probe["r2"],
         "probe_split": probe["split"],
-        "probe_test_rows": probe["test_rows"],
+        "probe_folds": probe["folds"],
         "probe_alpha": probe["alpha"],
     }
 
