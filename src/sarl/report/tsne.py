@@ -233,7 +233,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "run_dirs", nargs="+", metavar="RUN_DIR", help="runs to compare (e.g. a SAR and a DrQ run)"
     )
     parser.add_argument(
-        "--episodes", type=int, default=4, help="episodes collected with the policy (default 4)"
+        "--episodes",
+        type=int,
+        default=10,
+        help="episodes collected with the policy (default 10: the probe's 5 folds of 2)",
     )
     parser.add_argument(
         "--backgrounds",
