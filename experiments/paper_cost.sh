@@ -11,6 +11,8 @@ if [ ${#EXTRA[@]} -lt 1 ] || [[ "${EXTRA[0]}" == -* ]]; then
     "results/paper_cost/NAME.jsonl (e.g. the machine: xeon-2ghz-no-bf16)" >&2
   exit 2
 fi
-mkdir -p results/paper_cost
+OUT=${RESULTS:-results/paper_cost}
+[ -x .venv/bin/python ] || bash scripts/setup.sh  # (it measures through the repository's .venv)
+mkdir -p "$OUT"
 .venv/bin/python benchmarks/paper_cost.py --methods drq sar cresp curl dbc \
-  --save "results/paper_cost/${EXTRA[0]}.jsonl" "${EXTRA[@]:1}"
+  --save "$OUT/${EXTRA[0]}.jsonl" "${EXTRA[@]:1}"

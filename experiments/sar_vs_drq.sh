@@ -8,11 +8,11 @@
 # and, per task, the t-SNE of the first SAR and DrQ seeds (tsne_sar_drq.png).
 source "$(dirname "$0")/common.sh"
 if [ "$PAPER" = 1 ]; then
-  RUNS=${RUNS:-runs/sar_vs_drq_paper}; OUT=results/sar_vs_drq_paper
+  RUNS=${RUNS:-runs/sar_vs_drq_paper}; OUT=${RESULTS:-results/sar_vs_drq_paper}
   ARGS=(--tasks ball_in_cup-catch cartpole-swingup cheetah-run reacher-easy hopper-stand cartpole-swingup_sparse
         --seeds 1-5 --frames 500000)
 else
-  RUNS=${RUNS:-runs/sar_vs_drq}; OUT=results/sar_vs_drq
+  RUNS=${RUNS:-runs/sar_vs_drq}; OUT=${RESULTS:-results/sar_vs_drq}
   ARGS=(--tasks cartpole-swingup --seeds 1 2 3 --frames 50000 --set agent.batch_size=128
         --set sar:method_options.num_theta=128)
 fi

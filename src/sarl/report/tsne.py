@@ -328,16 +328,27 @@ def _check_args(args: argparse.Namespace) -> tuple[list[Path], list[int], Path, 
 def _write_outputs(
     out: Path, out_json: Path, png: bytes, results: list[dict[str, Any]], run_files: bool
 ) -> None:
-    """The figure, the JSON of all runs and (``run_files``) each run's ``invariance.json``."""
+    """The figure, the JSON of all runs and (``run_files``) each run's ``invariance.json``. A
+    run's file that already holds the same result but for its ``created`` time (the same call
+    again, on the same machine) is kept as it is, so records exported from it still match."""
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, png)
     write_atomic(out_json, (json.dumps({"runs": results}, indent=2, default=_json_default) + "\n").encode())
     if run_files:
         for r in results:
-            write_atomic(
-                Path(r["run_dir"]) / INVARIANCE_FILE,
-                (json.dumps(r, indent=2, default=_json_default) + "\n").encode(),
-            )
+            path = Path(r["run_dir"]) / INVARIANCE_FILE
+            if not _same_result(path, r):
+                write_atomic(path, (json.dumps(r, indent=2, default=_json_default) + "\n").encode())
+
+
+def _same_result(path: Path, new: dict[str, Any]) -> bool:
+    """Whether ``path`` holds ``new`` (as JSON) but for its ``created`` time."""
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    new = json.loads(json.dumps(new, default=_json_default))
+    return isinstance(old, dict) and {**old, "created": None} == {**new, "created": None}
 
 
 def run(args: argparse.Namespace) -> int:

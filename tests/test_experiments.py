@@ -1,0 +1,73 @@
+"""The experiment scripts of experiments/, run as a user runs them, at test size."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import tiny_sets
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.heavy
+@pytest.mark.slow
+@pytest.mark.rendering
+def test_sar_vs_drq_script_runs_its_sweep_then_tsne_and_records(tmp_path: Path):
+    """``bash experiments/sar_vs_drq.sh`` with one seed of SAR and DrQ at 1,040 frames: the
+    sweep, then its closing steps (the bash glue that runs only after hours of training):
+    ``sarl tsne`` writes each run's invariance.json and the t-SNE figure, which the script copies
+    beside the records ``sarl records`` exports (no checkpoints)."""
+    sarl = tmp_path / "sarl"  # this interpreter's sarl; `sarl tsne` on 2 episodes and 40 states
+    sarl.write_text(
+        f'#!/bin/sh\nif [ "$1" = tsne ]; then shift; set -- tsne --episodes 2 --max-states 40 "$@"; fi\n'
+        f'exec "{sys.executable}" -m sarl.cli "$@"\n'
+    )
+    sarl.chmod(0o755)
+    runs, out = tmp_path / "runs", tmp_path / "results"
+    cmd = [
+        *("bash", str(ROOT / "experiments" / "sar_vs_drq.sh")),
+        *("--runs-dir", str(runs), "--results-dir", str(out), "--no-progress"),
+        *("--seeds", "1", "--frames", str(8 * 130), "--workers", "2"),
+        *tiny_sets(
+            seed_steps=100, eval_every_frames=8 * 130, eval_episodes=1, save_video=False, num_threads=1
+        ),
+        *("--set", "sar:method_options.num_theta=16"),
+    ]
+    env = {**os.environ, "SARL": str(sarl), "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "2 finished" in done.stdout
+    records = {p: p.read_bytes() for p in out.rglob("*") if p.is_file() and p.suffix != ".png"}
+    # the same command again: the sweep skips both runs, `sarl tsne` computes the same numbers
+    # and keeps each run's invariance.json, so the records export as the same files
+    again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "2 skipped" in again.stdout and again.stdout.count("same ") == 2, again.stdout
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file() and p.suffix != ".png"} == records
+    task = out / "cartpole-swingup"
+    assert (task / "tsne_sar_drq.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for method in ("sar", "drq"):
+        rec = task / method / "seed1"
+        names = sorted(p.name for p in rec.iterdir())
+        assert names == sorted(
+            [
+                "config.json",
+                "eval.csv",
+                "invariance.json",
+                "meta.json",
+                "status.json",
+                "summary.json",
+                "train.csv",
+            ]
+        ), names
+        inv = json.loads((rec / "invariance.json").read_text())
+        assert inv["method"] == method and inv["probe_split"] == "episode" and inv["probe_folds"] == 2
+        assert inv["states_from"].endswith("sar/seed1")  # the states of the first SAR seed's policy
+        assert 0.0 <= inv["invariance_score"] and inv["num_backgrounds"] == 3
+        assert json.loads((rec / "status.json").read_text())["state"] == "finished"
