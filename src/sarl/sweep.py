@@ -217,23 +217,6 @@ def _status(run_dir: Path) -> tuple[str, int, str]:
 # --------------------------------------------------------------------------------------------
 
 
-def _lock_held(path: Path) -> bool:
-    """Whether another open file holds the ``flock`` of :func:`_run_lock` on ``path`` now (no
-    file is created)."""
-    import fcntl
-
-    try:
-        with open(path) as f:
-            try:
-                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                return True
-            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
-    except FileNotFoundError:
-        pass
-    return False
-
-
 @contextlib.contextmanager
 def _run_lock(path: Path) -> Iterator[bool]:
     """Hold an exclusive non-blocking ``flock`` on ``path``; yields False if another process has it."""
@@ -250,6 +233,15 @@ def _run_lock(path: Path) -> Iterator[bool]:
             yield True
         finally:
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def _lock_held(path: Path) -> bool:
+    """Whether another process holds the :func:`_run_lock` of ``path`` now (no lock file is
+    created for a run that has none)."""
+    if not path.exists():
+        return False
+    with _run_lock(path) as got:
+        return not got
 
 
 def execute_run(

@@ -105,10 +105,13 @@ def _report_path(name: str, page: Path) -> Path:
 
 @dataclass
 class Filled:
-    """What :func:`fill` found: the page with every block set to its report's table, the blocks
-    that differed from it, and the numbers of the page's prose that none of its reports holds."""
+    """What :func:`fill` found: the page with every block set to its report's table, whether
+    that differs from the page as it is, its number of blocks, the blocks that differed from
+    their report, and the numbers of the page's prose that none of its reports holds."""
 
     text: str
+    changed: bool
+    blocks: int
     stale: list[str]
     stray: list[str]
 
@@ -119,14 +122,15 @@ def fill(page_path: Path) -> Filled:
     page = page_path.read_text()
     lines = page.splitlines()
     blocks = find_blocks(page)
-    reports: dict[str, str] = {}
+    reports: dict[str, tuple[str, dict[str, list[list[str]]]]] = {}  # name -> (text, its tables)
     stale: list[str] = []
     out: list[str] = []
     pos = 0
     for b in blocks:
         if b.report not in reports:
-            reports[b.report] = _report_path(b.report, page_path).read_text()
-        tables = report_tables(reports[b.report])
+            text = _report_path(b.report, page_path).read_text()
+            reports[b.report] = text, report_tables(text)
+        tables = reports[b.report][1]
         table = report_table(tables, b.heading)
         if table is None:
             have = "; ".join(f"{k} ({len(v)})" if len(v) > 1 else k for k, v in tables.items())
@@ -140,12 +144,13 @@ def fill(page_path: Path) -> Filled:
     out += lines[pos:]
     inside = {k for b in blocks for k in range(b.start, b.end + 1)}
     prose = "\n".join(line for k, line in enumerate(lines) if k not in inside)
-    held = set(_NUMBERS.findall("\n".join(reports.values())))
+    held = set(_NUMBERS.findall("\n".join(text for text, _ in reports.values())))
     stray = [
         f"'{n}' is in the page's text but in none of its reports"
         for n in sorted(set(_NUMBERS.findall(prose)) - held)
     ]
-    return Filled("\n".join(out) + ("\n" if page.endswith("\n") else ""), stale, stray)
+    new = "\n".join(out) + ("\n" if page.endswith("\n") else "")
+    return Filled(new, new != page, len(blocks), stale, stray)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -162,14 +167,13 @@ def run(args: argparse.Namespace) -> int:
     from sarl.files import write_atomic
 
     got = fill(args.page)
-    if not args.check and got.text != args.page.read_text():
+    if not args.check and got.changed:
         write_atomic(args.page, got.text)
     for line in (got.stale if args.check else []) + got.stray:
         print(f"{args.page}: {line}")
-    n = len(find_blocks(got.text))
     if args.check:
         verdict = "stale: run `sarl page` on it" if got.stale else "every table is its report's"
-        print(f"{args.page}: {n} tables, {verdict}")
+        print(f"{args.page}: {got.blocks} tables, {verdict}")
     else:
-        print(f"{args.page}: {n} tables, {len(got.stale)} rewritten")
+        print(f"{args.page}: {got.blocks} tables, {len(got.stale)} rewritten")
     return 1 if got.stray or (args.check and got.stale) else 0

@@ -337,17 +337,18 @@ def _write_outputs(
     if run_files:
         for r in results:
             path = Path(r["run_dir"]) / INVARIANCE_FILE
-            if not _same_result(path, r):
-                write_atomic(path, (json.dumps(r, indent=2, default=_json_default) + "\n").encode())
+            text = json.dumps(r, indent=2, default=_json_default) + "\n"
+            if not _same_result(path, json.loads(text)):
+                write_atomic(path, text.encode())
 
 
 def _same_result(path: Path, new: dict[str, Any]) -> bool:
-    """Whether ``path`` holds ``new`` (as JSON) but for its ``created`` time."""
+    """Whether ``path`` holds the result ``new`` (as read back from JSON) but for its ``created``
+    time."""
     try:
         old = json.loads(path.read_text())
     except (OSError, ValueError):
         return False
-    new = json.loads(json.dumps(new, default=_json_default))
     return isinstance(old, dict) and {**old, "created": None} == {**new, "created": None}
 
 
