@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
@@ -11,6 +12,9 @@ from pathlib import Path
 import pytest
 
 from conftest import tiny_sets
+from sarl.checkpoint import CheckpointStore
+from sarl.report import cli as report_cli
+from sarl.report import tables
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -22,7 +26,8 @@ def test_sar_vs_drq_script_runs_its_sweep_then_tsne_and_records(tmp_path: Path):
     """``bash experiments/sar_vs_drq.sh`` with one seed of SAR and DrQ at 1,040 frames: the
     sweep, then its closing steps (the bash glue that runs only after hours of training):
     ``sarl tsne`` writes each run's invariance.json and the t-SNE figure, which the script copies
-    beside the records ``sarl records`` exports (no checkpoints)."""
+    beside the records ``sarl records`` exports (no checkpoints), and from which ``sarl report``
+    rebuilds the report. A second call skips both runs and rewrites the same records."""
     sarl = tmp_path / "sarl"  # this interpreter's sarl; `sarl tsne` on 2 episodes and 40 states
     sarl.write_text(
         f'#!/bin/sh\nif [ "$1" = tsne ]; then shift; set -- tsne --episodes 2 --max-states 40 "$@"; fi\n'
@@ -71,3 +76,18 @@ def test_sar_vs_drq_script_runs_its_sweep_then_tsne_and_records(tmp_path: Path):
         assert inv["states_from"].endswith("sar/seed1")  # the states of the first SAR seed's policy
         assert 0.0 <= inv["invariance_score"] and inv["num_backgrounds"] == 3
         assert json.loads((rec / "status.json").read_text())["state"] == "finished"
+        # the run itself ended on a checkpoint of its last step (the records carry none)
+        assert (
+            CheckpointStore(runs / "cartpole-swingup" / method / "seed1" / "checkpoints").newest_step() == 130
+        )
+    # the records alone rebuild the report: one evaluation at the last frame on both background sets
+    loaded, warnings = tables.load_runs(out)
+    assert sorted(r.method for r in loaded) == ["drq", "sar"]
+    assert len(warnings) == 1 and "2 of 2 runs rendered with env.render_quality='draft'" in warnings[0]
+    for r in loaded:
+        assert r.state == "finished" and set(r.evals) == {"train", "unseen"}
+        assert r.evals["unseen"].frames.tolist() == [8 * 130] and r.evals["unseen"].episodes.tolist() == [1]
+    p = argparse.ArgumentParser()
+    report_cli.add_arguments(p)
+    assert report_cli.run(p.parse_args([str(out), "--bootstrap-reps", "20"])) == 0
+    assert "| cartpole-swingup | sar | 1 | finished 1 |" in (out / "report" / "report.md").read_text()

@@ -3,7 +3,8 @@
 :func:`fake_train` honours :func:`sarl.train.train`'s contract (FileExistsError on an existing
 run without resume; config.json, status.json, eval.csv and a checkpoint written as
 docs/run_directory.md says) in milliseconds, so the pool, skip, resume and retry logic run for
-real. The ``slow`` test at the end drives the real ``sarl.train.train`` at a tiny budget.
+real. The ``slow`` tests at the end preempt sweeps of the real ``sarl.train.train`` at a tiny
+budget; tests/test_experiments.py runs one to the end through ``experiments/sar_vs_drq.sh``.
 """
 
 from __future__ import annotations
@@ -16,10 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from conftest import calls, fake_train, inject_failures, tiny_env_sets, tiny_sets
+from conftest import calls, fake_train, inject_failures, tiny_sets
 from sarl import sweep
 from sarl.checkpoint import CheckpointStore
-from sarl.report import cli as report_cli
 
 
 def test_plan_runs_and_seed_parsing(tmp_path: Path):
@@ -104,6 +104,9 @@ def test_local_pool_runs_then_skips_then_resumes(tmp_path: Path, capsys):
 
     # second pass: everything finished -> skipped, no training call
     out = sweep.run_sweep(["sar", "drq"], ["cartpole-swingup"], [1, 2], **kw)
+    assert {(o.action, o.state) for o in out} == {("skip", "skipped")}
+    # an experiment script that now asks precision "auto" still finds its fp32 runs done
+    out = sweep.run_sweep(["sar", "drq"], ["cartpole-swingup"], [1, 2], **kw, sets=["agent.precision=auto"])
     assert {(o.action, o.state) for o in out} == {("skip", "skipped")}
     assert len(calls(runs, "cartpole-swingup", "sar")) == 2
 
@@ -259,69 +262,6 @@ def test_cli_dry_run_and_errors(tmp_path: Path, capsys):
         sweep.run(_parse("--methods", "sar", "--tasks", "t", "--seeds", "1", "--ray-address", "x:1"))
     with pytest.raises(ValueError, match="workers"):
         sweep.run_sweep(["sar"], ["t"], [1], runs_dir=tmp_path, workers=0, train_fn=fake_train)
-
-
-def _real_train_available() -> str | None:
-    try:
-        import sarl.train  # noqa: F401
-        from sarl.envs import make_env  # noqa: F401
-    except ImportError as e:
-        return str(e)
-    return None
-
-
-@pytest.mark.heavy
-@pytest.mark.slow
-@pytest.mark.rendering
-@pytest.mark.skipif(
-    _real_train_available() is not None, reason=f"sarl.train/make_env: {_real_train_available()}"
-)
-def test_sweep_with_real_train(tmp_path: Path):
-    """2 methods x 1 task x 1 seed through the real sarl.train.train at a tiny budget, then skip."""
-    runs = tmp_path / "runs"
-    sets = [
-        "seed_steps=50",
-        "eval_every_frames=1000",  # > frames: one evaluation, at the end
-        "eval_episodes=1",
-        "agent.batch_size=16",
-        "replay_capacity=1000",
-        "save_video=false",
-        "checkpoint_every_frames=1000",
-        "agent.hidden_dim=64",
-        *tiny_env_sets(),
-        "sar:method_options.num_theta=16",
-        "num_threads=1",
-    ]
-    kw = dict(runs_dir=runs, frames=600, sets=sets, workers=2, progress=False)
-    out = sweep.run_sweep(["drq", "sar"], ["cartpole-swingup"], [1], **kw)
-    assert [(o.state, o.frame) for o in out] == [("finished", 600), ("finished", 600)], sweep.format_outcomes(
-        out
-    )
-    for o in out:
-        d = Path(o.spec.run_dir)
-        assert (d / "config.json").is_file() and (d / "eval.csv").is_file()
-        assert CheckpointStore(d / "checkpoints").newest_step() == 75
-    again = sweep.run_sweep(["drq", "sar"], ["cartpole-swingup"], [1], **kw)
-    assert [o.state for o in again] == ["skipped", "skipped"]
-    # an experiment script that now asks precision "auto" still finds its fp32 runs done
-    auto = {**kw, "sets": [*sets, "agent.precision=auto"]}
-    assert [o.state for o in sweep.run_sweep(["drq", "sar"], ["cartpole-swingup"], [1], **auto)] == [
-        "skipped",
-        "skipped",
-    ]
-    # the real run directories feed the report: one evaluation at frame 600 on both background sets
-    from sarl.report import tables
-
-    loaded, warnings = tables.load_runs(runs)
-    assert sorted(r.method for r in loaded) == ["drq", "sar"]
-    assert len(warnings) == 1 and "2 of 2 runs rendered with env.render_quality='draft'" in warnings[0]
-    for r in loaded:
-        assert r.state == "finished" and set(r.evals) == {"train", "unseen"}
-        assert r.evals["unseen"].frames.tolist() == [600] and r.evals["unseen"].episodes.tolist() == [1]
-    p = argparse.ArgumentParser()
-    report_cli.add_arguments(p)
-    assert report_cli.run(p.parse_args([str(runs), "--bootstrap-reps", "20"])) == 0
-    assert "| cartpole-swingup | sar | 1 | finished 1 |" in (runs / "report" / "report.md").read_text()
 
 
 def _tiny_sweep(runs: Path, workers: int) -> list[str]:

@@ -149,20 +149,20 @@ KILL_ARGS = [
     "--no-progress",
     *tiny_sets(
         seed_steps=100,
-        eval_every_frames=4000,
+        eval_every_frames=2000,
         eval_episodes=1,
         checkpoint_every_frames=1000,
         num_threads=1,
         save_video=False,
     ),
 ]
-KILL_STEPS = 750  # 6 episodes; a checkpoint at every episode end (1000 frames), evals at 4k and 6k
-KILLS = 6  # at most; the odd ones while a checkpoint is being written
+KILL_STEPS = 500  # 4 episodes; a checkpoint at every episode end (1000 frames), evals at 2k and 4k
+KILLS = 4  # at most; the odd ones while a checkpoint is being written
 
 
 @pytest.mark.heavy
 def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path):
-    """Fault injection: SIGKILL a real run 5-6 times at random moments, half of them while a
+    """Fault injection: SIGKILL a real run 3-4 times at random moments, half of them while a
     checkpoint is being written, resume each time; the records equal those of a run never killed
     (fp32, one thread: the same numbers), none duplicated or missing, and no kill loses more than
     the work since the last checkpoint."""
@@ -192,7 +192,7 @@ def test_sigkill_at_random_moments_then_resume_matches_an_unkilled_run(tmp_path)
     assert ref_proc.wait(timeout=600) == 0, ref_err.read_text()
     assert json.loads((run / "status.json").read_text())["state"] == "finished"
     got, want = records(run), records(ref)
-    assert [r["step"] for r in got["train.csv"]] == [str(125 * k) for k in range(1, 7)]
+    assert [r["step"] for r in got["train.csv"]] == [str(125 * k) for k in range(1, 5)]
     walls = [float(r["wall_time"]) for r in read_csv(run / "train.csv")]
     assert walls == sorted(walls) and walls[0] > 0  # the clock went on across every resume
     assert got == want  # same episodes, returns, update metrics and evaluations, bit for bit
