@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -127,6 +128,20 @@ def test_precision_auto_is_bf16_only_where_the_hardware_has_it():
     assert agent.cfg.precision == resolve_precision("auto", cpu)
     with agent._autocast():
         assert torch.is_autocast_enabled("cpu") == (agent.cfg.precision == "bf16")
+
+
+def test_onednn_bf16_probe_reports_the_cpus_instruction_sets():
+    """The fused conv+ReLU of the bf16 fast path is oneDNN's, which needs AVX-512 (BW, VL, DQ) or
+    AVX-NE-CONVERT; elsewhere (an AVX2-only CPU) the encoder takes PyTorch's own bf16 conv, and the
+    bf16 tests below run there too."""
+    from sarl.nets import onednn_bf16
+
+    cpuinfo = Path("/proc/cpuinfo")
+    if not cpuinfo.exists():
+        pytest.skip("no /proc/cpuinfo to compare with")
+    flags = set(cpuinfo.read_text().split())
+    want = {"avx512bw", "avx512vl", "avx512dq"} <= flags or "avx_ne_convert" in flags
+    assert onednn_bf16() is want
 
 
 def test_ema_rates():

@@ -5,6 +5,7 @@ Device-agnostic: nothing here calls ``.cuda()``; move modules with ``.to(device)
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -80,11 +81,13 @@ class Encoder(nn.Module):
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         # No gradient needed (target encoder, acting, action recomputation): on CPU the fast path
-        # runs conv and ReLU as one oneDNN op (same numbers, one pass over the output less).
+        # runs conv and ReLU as one oneDNN op (same numbers, one pass over the output less); in
+        # bf16 only where oneDNN computes bf16 (see :func:`onednn_bf16`).
         fused = (
             self.channels_last
             and dev == "cpu"
             and torch.backends.mkldnn.is_available()
+            and (dtype == torch.float32 or onednn_bf16())
             and not (
                 torch.is_grad_enabled()
                 and (obs.requires_grad or any(p.requires_grad for p in self.convs.parameters()))
@@ -135,6 +138,15 @@ class Projection(nn.Module):
 
     def forward(self, maps: torch.Tensor) -> torch.Tensor:
         return project(maps, self.fc, self.ln)
+
+
+@functools.cache
+def onednn_bf16() -> bool:
+    """Whether oneDNN computes bf16 on this CPU: it needs AVX-512 (BW, VL and DQ) or AVX-NE-CONVERT
+    (not, e.g., an AVX2-only AMD EPYC, where its bf16 ops raise). PyTorch's own bf16 convolution,
+    which autocast reaches, runs on any CPU."""
+    probe = getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", None)
+    return bool(probe()) if probe is not None else False
 
 
 def _conv_relu(
