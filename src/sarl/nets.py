@@ -144,7 +144,7 @@ class Projection(nn.Module):
 def onednn_bf16() -> bool:
     """Whether oneDNN computes bf16 on this CPU: it needs AVX-512 (BW, VL and DQ) or AVX-NE-CONVERT
     (not, e.g., an AVX2-only AMD EPYC, where its bf16 ops raise). PyTorch's own bf16 convolution,
-    which autocast reaches, runs on any CPU."""
+    which autocast reaches, does without them (tests/test_agent.py runs the bf16 path there)."""
     probe = getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", None)
     return bool(probe()) if probe is not None else False
 
