@@ -146,11 +146,14 @@ def run_paths(
         gflops[path] = flops.get_total_flops() / 1e9
     times: dict[str, list[float]] = {path: [] for path in paths}
     faults: dict[str, int] = dict.fromkeys(paths, 0)
-    peaks: dict[str, list[float]] = {"bf16": [], "fp32": []}
+    # the machine's peak in each precision the paths compute in (only those: a bf16 matmul on a
+    # CPU without bf16 hardware runs at ~1 GFLOP/s, and one of 2048^3 would take ~15 s)
+    peaks: dict[str, list[float]] = {agents[path].cfg.precision: [] for path in paths}
+    dtypes = {"bf16": torch.bfloat16, "fp32": torch.float32}
     for r in range(rounds):
-        # the machine's peak, measured between the same updates (it drifts as they do)
-        peaks["bf16"].append(matmul_peak(device, torch.bfloat16, n=2048, reps=2))
-        peaks["fp32"].append(matmul_peak(device, torch.float32, n=2048, reps=2))
+        # measured between the same updates (the machine's speed drifts as theirs does)
+        for precision, values in peaks.items():
+            values.append(matmul_peak(device, dtypes[precision], n=2048, reps=2))
         for path in order(r):
             agent = agents[path]
             b = agent.sample(buf).to(device)
