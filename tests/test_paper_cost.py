@@ -61,3 +61,28 @@ def test_read_lines_keeps_only_throughput_lines(tmp_path):
     keep = _line("drq", "cheetah-run", 1.5)
     f.write_text("not json\n" + json.dumps({"bench": "sharing"}) + "\n" + json.dumps(keep) + "\n")
     assert pc.read_lines([f]) == [keep]
+
+
+def test_the_results_page_states_what_each_committed_record_gives():
+    """docs/results.md, section 4: every row of its cost tables is `paper_cost.py --from` a record
+    of results/paper_cost/ (the frames/s measured, the hours they give), never a typed number."""
+    from pathlib import Path
+
+    pc = benchmark_module("paper_cost")
+    root = Path(__file__).resolve().parents[1]
+    page = (root / "docs" / "results.md").read_text()
+    names = {"drq": "DrQ", "sar": "SAR (paper variant, 256 theta samples)", "cresp": "CRESP"}
+    names |= {"curl": "CURL", "dbc": "DBC"}
+    records = sorted((root / "results" / "paper_cost").glob("*.jsonl"))
+    assert [r.name for r in records] == ["amd-epyc-avx2.jsonl", "xeon-2ghz-no-bf16.jsonl"]
+    for record in records:
+        lines = pc.read_lines([record])
+        for method in dict.fromkeys(line["method"] for line in lines):
+            res = pc.cost(lines, method, PAPER_TASKS, batch=256, frames=500_000, seeds=5)
+            fps = res["frames_per_s"]  # (the measured values: two decimals)
+            per_seed = sum(500_000 / f / 3600 for f in fps.values())  # unrounded, then rounded once
+            row = (
+                f"| {names[method]} | {fps['cartpole-swingup']:.2f} | {fps['cheetah-run']:.2f} "
+                f"| {per_seed:,.0f} | {5 * per_seed:,.0f} |"
+            )
+            assert row in page, (record.name, row)
