@@ -64,7 +64,8 @@ def native_bf16(device: torch.device) -> bool:
     """Whether ``device`` computes bf16 in hardware: a CUDA GPU with bf16 support (Ampere and
     newer), or a CPU with AMX tiles or AVX512-BF16. Elsewhere torch emulates bf16 through fp32
     and bf16 autocast is slower than fp32 (2.2x for DrQ's update at batch 128 on an AVX-512 Xeon
-    without either; docs/performance.md)."""
+    without either; docs/performance.md; a 512^3 bf16 matmul ran at 1/30 of fp32's speed on an
+    AVX2-only AMD EPYC)."""
     if device.type == "cuda":
         return bool(torch.cuda.is_bf16_supported())
     if device.type == "cpu":

@@ -319,8 +319,9 @@ class _Trainer:
             where = cpu_model() if self.device.type == "cpu" else str(self.device)
             print(
                 f"sarl: warning: agent.precision=bf16 on {where}, which has no bf16 hardware (AMX or "
-                "AVX512-BF16 on a CPU): autocast emulates it and each update runs ~2x slower than "
-                "fp32. For new runs agent.precision=auto (--fast) picks fp32 here.",
+                "AVX512-BF16 on a CPU): autocast emulates it and each update runs slower than fp32 "
+                "(~2x on an AVX-512 CPU, far more on an AVX2-only one, whose bf16 matmuls run at "
+                "~1/30 of fp32's speed). For new runs agent.precision=auto (--fast) picks fp32 here.",
                 file=sys.stderr,
             )
         return cfg
