@@ -243,6 +243,8 @@ def test_cli_dry_run_and_errors(tmp_path: Path, capsys):
     assert sweep.run(args) == 0
     text = capsys.readouterr().out
     assert text.count("new") == 4 and "4 runs: 4 planned" in text
+    rows = [line.split() for line in text.splitlines()[1:5]]  # no run has a frame yet: "-"
+    assert [r[3:6] for r in rows] == [["new", "planned", "-"]] * 4, text
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # a dry run writes nothing
     # a run another sweep trains now (it holds the run's lock): busy, at its train.csv's frame
     spec = sweep.plan_runs(["drq"], ["cartpole-swingup"], [2], tmp_path, frames=1000)[0]

@@ -714,6 +714,7 @@ def run_sweep(
 def format_outcomes(outcomes: Sequence[RunOutcome]) -> str:
     """A fixed-width table of run states plus a one-line summary."""
     header = ("task", "method", "seed", "action", "state", "frame", "tries", "time", "message")
+    # frame -1: the run has no status.json (not started), shown as "-"
     rows = [header] + [
         (
             o.spec.task,
@@ -721,7 +722,7 @@ def format_outcomes(outcomes: Sequence[RunOutcome]) -> str:
             str(o.spec.seed),
             o.action,
             o.state,
-            str(o.frame),
+            str(o.frame) if o.frame >= 0 else "-",
             str(o.attempts),
             f"{o.seconds:.0f}s",
             (o.message[:80] + "…") if len(o.message) > 81 else o.message,
