@@ -55,11 +55,6 @@ def _tiny_env_overrides() -> dict[str, object]:
     return {f"env.{k}": v for k, v in TINY_ENV_FIELDS.items()}
 
 
-def tiny_env_sets() -> list[str]:
-    """:data:`TINY_ENV_FIELDS` as ``key=value`` config overrides (``env.image_size=48``, ...)."""
-    return [f"{k}={v}" for k, v in _tiny_env_overrides().items()]
-
-
 def tiny_sets(**fields: object) -> list[str]:
     """``--set`` arguments for the CLI: :data:`TINY_ENV_FIELDS` and :data:`TINY_AGENT`'s sizes, then
     ``fields`` (dots as ``__``: ``agent__lr=1e30`` -> ``--set agent.lr=1e30``)."""

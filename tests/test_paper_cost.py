@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -66,8 +67,6 @@ def test_read_lines_keeps_only_throughput_lines(tmp_path):
 def test_the_results_page_states_what_each_committed_record_gives():
     """docs/results.md, section 4: every row of its cost tables is `paper_cost.py --from` a record
     of results/paper_cost/ (the frames/s measured, the hours they give), never a typed number."""
-    from pathlib import Path
-
     pc = benchmark_module("paper_cost")
     root = Path(__file__).resolve().parents[1]
     page = (root / "docs" / "results.md").read_text()
