@@ -5,7 +5,11 @@
 # batch 128, SAR with 128 theta samples, 3 seeds. --paper: the paper's settings (the six tasks,
 # 500,000 frames, batch 256, 256 theta samples, 5 seeds); --davis DIR: DAVIS 2017 backgrounds.
 # Records: results/sar_vs_drq/ (results/sar_vs_drq_paper/ with --paper), with each run's invariance.json
-# and, per task, the t-SNE of the first SAR and DrQ seeds (tsne_sar_drq.png).
+# and, per task, the t-SNE of the first SAR and DrQ seeds (tsne_sar_drq.png) and the states all
+# runs are measured on (tsne_states.npz).
+# Resumable across machines: runs already in the records are not trained again (sweep --recorded),
+# and later runs are measured on the recorded states, so the experiment can be run and committed
+# run by run, on machines that keep nothing between sessions.
 source "$(dirname "$0")/common.sh"
 if [ "$PAPER" = 1 ]; then
   RUNS=${RUNS:-runs/sar_vs_drq_paper}; OUT=${RESULTS:-results/sar_vs_drq_paper}
@@ -17,20 +21,30 @@ else
         --set sar:method_options.num_theta=128)
 fi
 [ -n "$DAVIS" ] && ARGS+=(--set env.backgrounds=davis --set "env.video_dir=$DAVIS")
-"$SARL" sweep --methods sar drq "${ARGS[@]}" --runs-dir "$RUNS" --set agent.precision=auto \
+"$SARL" sweep --methods sar drq "${ARGS[@]}" --runs-dir "$RUNS" --recorded "$OUT" --set agent.precision=auto \
   --set agent.channels_last=true \
   "${EXTRA[@]}"
-# Every run finished (the sweep exits non-zero otherwise, and set -e stops here). Per task, one
-# `sarl tsne`: the invariance score and linear probe of every run's final encoder, all over the
-# same states (those of the first SAR seed's policy), into each RUN/invariance.json, which the
-# records carry to the report; the figure draws the first SAR and the first DrQ seed (--panels).
-# Deterministic for a machine (seed 0), so a second call rewrites the same files (--force).
+# Every run finished or is recorded (the sweep exits non-zero otherwise, and set -e stops here).
+# Per task, one `sarl tsne` over the runs trained here: the invariance score and linear probe of
+# each final encoder, into each RUN/invariance.json, which the records carry to the report. All
+# runs of a task are measured on the same states, those of the first SAR seed's policy, kept in
+# the records (--states-file: written by the first call, read by every later one, here or on
+# another machine). The figure draws the first SAR and the first DrQ seed trained here (--panels);
+# the records keep the first one drawn, so a later, partial call does not replace it.
+# Deterministic for a machine (seed 0): a second call rewrites the same files (--force).
+shopt -s nullglob
 for task_dir in "$RUNS"/*/; do
   task=$(basename "$task_dir"); sar=("$task_dir"sar/seed*); drq=("$task_dir"drq/seed*)
-  [ -d "${sar[0]}" ] && [ -d "${drq[0]}" ] || continue
+  runs=("${sar[@]}" "${drq[@]}")
+  [ ${#runs[@]} -gt 0 ] || continue
+  panels=("${runs[0]}")
+  if [ ${#sar[@]} -gt 0 ] && [ ${#drq[@]} -gt 0 ]; then panels=("${sar[0]}" "${drq[0]}"); fi
+  mkdir -p "$OUT/$task"
   # (the figure's JSON names the run directories: it stays beside the runs, only the PNG is copied)
-  "$SARL" tsne "${sar[@]}" "${drq[@]}" --panels "${sar[0]}" "${drq[0]}" \
+  "$SARL" tsne "${runs[@]}" --panels "${panels[@]}" --states-file "$OUT/$task/tsne_states.npz" \
     --out "$task_dir/tsne_sar_drq.png" --force
-  mkdir -p "$OUT/$task" && cp "$task_dir/tsne_sar_drq.png" "$OUT/$task/"
+  if [ ${#panels[@]} -eq 2 ] && [ ! -e "$OUT/$task/tsne_sar_drq.png" ]; then
+    cp "$task_dir/tsne_sar_drq.png" "$OUT/$task/"
+  fi
 done
 "$SARL" records "$RUNS" --out "$OUT"

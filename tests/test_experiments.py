@@ -27,7 +27,9 @@ def test_sar_vs_drq_script_runs_its_sweep_then_tsne_and_records(tmp_path: Path):
     sweep, then its closing steps (the bash glue that runs only after hours of training):
     ``sarl tsne`` writes each run's invariance.json and the t-SNE figure, which the script copies
     beside the records ``sarl records`` exports (no checkpoints), and from which ``sarl report``
-    rebuilds the report. A second call skips both runs and rewrites the same records."""
+    rebuilds the report. A second call skips both runs and rewrites the same records; a third,
+    on a new runs directory with seeds 1 and 2, trains seed 2 only and measures it on the states
+    the records keep."""
     sarl = tmp_path / "sarl"  # this interpreter's sarl; `sarl tsne` on 2 episodes and 40 states
     sarl.write_text(
         f'#!/bin/sh\nif [ "$1" = tsne ]; then shift; set -- tsne --episodes 2 --max-states 40 "$@"; fi\n'
@@ -73,7 +75,9 @@ def test_sar_vs_drq_script_runs_its_sweep_then_tsne_and_records(tmp_path: Path):
         ), names
         inv = json.loads((rec / "invariance.json").read_text())
         assert inv["method"] == method and inv["probe_split"] == "episode" and inv["probe_folds"] == 2
-        assert inv["states_from"].endswith("sar/seed1")  # the states of the first SAR seed's policy
+        # the states of the first SAR seed's policy, kept beside the records
+        assert inv["states_from"] == "cartpole-swingup/sar/seed1" and inv["states_file"] == "tsne_states.npz"
+        assert (task / "tsne_states.npz").is_file()
         assert 0.0 <= inv["invariance_score"] and inv["num_backgrounds"] == 3
         assert json.loads((rec / "status.json").read_text())["state"] == "finished"
         # the run itself ended on a checkpoint of its last step (the records carry none)
@@ -91,3 +95,22 @@ def test_sar_vs_drq_script_runs_its_sweep_then_tsne_and_records(tmp_path: Path):
     report_cli.add_arguments(p)
     assert report_cli.run(p.parse_args([str(out), "--bootstrap-reps", "20"])) == 0
     assert "| cartpole-swingup | sar | 1 | finished 1 |" in (out / "report" / "report.md").read_text()
+
+    # A new machine: no runs directory, only the records. Asked for seeds 1 and 2, the script
+    # trains seed 2 only (seed 1 is recorded), measures it on the recorded states (no new
+    # collection: its invariance.json names the SAR seed 1 policy) and adds its records; the
+    # records of seed 1, the states and the figure stay as they were.
+    figure = (task / "tsne_sar_drq.png").read_bytes()
+    cmd2 = [*cmd, "--seeds", "1", "2"]
+    cmd2[cmd2.index("--runs-dir") + 1] = str(tmp_path / "new_runs")
+    third = subprocess.run(cmd2, env=env, capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    assert third.returncode == 0, third.stdout[-3000:] + third.stderr[-3000:]
+    assert third.stdout.count(" recorded ") == 2 and "2 finished, 2 skipped" in third.stdout, third.stdout
+    assert "collect states" not in third.stderr
+    assert {p: p.read_bytes() for p in records} == records and (
+        task / "tsne_sar_drq.png"
+    ).read_bytes() == figure
+    for method in ("sar", "drq"):
+        inv = json.loads((task / method / "seed2" / "invariance.json").read_text())
+        assert inv["seed"] == 2 and inv["states_from"] == "cartpole-swingup/sar/seed1"
+    assert not (tmp_path / "new_runs" / "cartpole-swingup" / "sar" / "seed1").exists()

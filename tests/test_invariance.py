@@ -210,7 +210,7 @@ def test_collect_and_render_on_real_env():
 @pytest.mark.slow
 @pytest.mark.rendering
 def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
-    from conftest import tiny_env
+    from conftest import TASK, TINY_IMAGE, tiny_env
     from sarl.config import TrainConfig, apply_overrides
     from sarl.train import train
 
@@ -270,6 +270,46 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
     from PIL import Image
 
     assert Image.open(only).width < Image.open(out).width
+
+    # --states-file: the first call collects (with the first run's policy, as above: the same
+    # numbers) and keeps the states; a later call on the SAR run alone loads them instead of
+    # collecting with SAR's own policy, so SAR gets its numbers above, and the file is kept
+    states_file = tmp_path / "results" / "tsne_states.npz"
+    argv_file = argv[: argv.index("--out")] + ["--perplexity", "5", "--no-run-files"]
+    argv_file += ["--states-file", str(states_file), "--out", str(tmp_path / "fig" / "file.png")]
+    assert tsne.run(parser.parse_args(argv_file)) == 0
+    first = json.loads((tmp_path / "fig" / "file.json").read_text())["runs"]
+    assert [r["invariance_score"] for r in first] == [r["invariance_score"] for r in summary["runs"]]
+    assert {r["states_from"] for r in first} == {f"{TASK}/drq/seed1"}
+    assert {r["states_file"] for r in first} == {"tsne_states.npz"}
+    kept = states_file.read_bytes()
+    saved = tsne.load_states(states_file)
+    assert len(saved.states.stacks) == 12 and len(saved.videos) == 2 and saved.episodes == 1
+    assert saved.policy == f"{TASK}/drq/seed1" and saved.env["image_size"] == TINY_IMAGE
+    sar_alone = [str(runs[1])] + argv_file[2:]
+    sar_alone[sar_alone.index("--episodes") + 1] = "3"  # ignored: the file says how the states were made
+    sar_alone[sar_alone.index("--out") + 1] = str(tmp_path / "fig" / "sar_file.png")
+    capsys.readouterr()
+    assert tsne.run(parser.parse_args(sar_alone)) == 0
+    assert "collect states" not in capsys.readouterr().err
+    (r,) = json.loads((tmp_path / "fig" / "sar_file.json").read_text())["runs"]
+    assert (r["invariance_score"], r["probe_r2"]) == (first[1]["invariance_score"], first[1]["probe_r2"])
+    assert r["states_from"] == f"{TASK}/drq/seed1" and r["episodes"] == 1
+    assert states_file.read_bytes() == kept
+    # states made on another env config, a file that is no states file, --states own: refused
+    saved.env["image_size"] = TINY_IMAGE + 4
+    other = tmp_path / "other.npz"
+    tsne.save_states(other, saved)
+    with pytest.raises(FileExistsError, match="kept"):
+        tsne.save_states(other, saved)
+    bad = sar_alone[: sar_alone.index("--states-file")] + ["--force", "--states-file", str(other)]
+    with pytest.raises(ValueError, match=rf"another env config \(image_size: {TINY_IMAGE + 4} in the file"):
+        tsne.run(parser.parse_args(bad))
+    other.write_bytes(b"not a states file")
+    with pytest.raises(ValueError, match="is not a sarl tsne states file"):
+        tsne.run(parser.parse_args(bad))
+    with pytest.raises(ValueError, match="--states shared"):
+        tsne.run(parser.parse_args([*bad, "--states", "own"]))
 
 
 def test_panels_must_be_among_the_runs_and_distinct(tmp_path: Path):

@@ -178,6 +178,53 @@ def test_conflict_blocked_and_busy_runs_are_left_alone(tmp_path: Path):
     assert sweep.execute_run(fake_train, spec[1]).state == "finished"
 
 
+def test_runs_with_a_finished_record_are_not_trained_again(tmp_path: Path, capsys):
+    """``recorded``: an experiment committed run by run as records goes on in a new runs
+    directory (a new machine): a run with a finished record of the same config is not trained;
+    a record of another config, or one not finished, is a conflict (a record cannot be resumed)."""
+    from sarl.rundir import RunDir, export_records
+
+    old, new, rec = tmp_path / "old", tmp_path / "new", tmp_path / "results"
+    kw = dict(frames=2000, workers=1, train_fn=fake_train, progress=False)
+    sweep.run_sweep(["sar", "drq"], ["cheetah-run"], [1], runs_dir=old, **kw)
+    for m in ("sar", "drq"):
+        export_records(old / "cheetah-run" / m / "seed1", rec / "cheetah-run" / m / "seed1", old)
+    RunDir(rec / "cheetah-run" / "drq" / "seed1").write_status("running", 1000, 125, 2000)
+    out = sweep.run_sweep(["sar", "drq"], ["cheetah-run"], [1, 2], runs_dir=new, recorded=rec, **kw)
+    assert [(o.spec.label, o.action, o.state, o.frame) for o in out] == [
+        ("cheetah-run/sar/seed1", "recorded", "skipped", 2000),
+        ("cheetah-run/drq/seed1", "conflict", "conflict", -1),
+        ("cheetah-run/sar/seed2", "new", "finished", 2000),
+        ("cheetah-run/drq/seed2", "new", "finished", 2000),
+    ]
+    assert "finished record in" in out[0].message and str(rec) in out[0].message
+    assert "did not finish 2000 frames (running at frame 1000)" in out[1].message
+    assert "cannot be resumed" in out[1].message
+    assert not (new / "cheetah-run" / "sar" / "seed1").exists()  # nothing trained for it
+    assert [c.split()[0] for c in calls(new, "cheetah-run", "sar")] == ["seed=2"]
+    # another config than the record's: a conflict naming the difference
+    out = sweep.run_sweep(
+        ["sar"], ["cheetah-run"], [1], runs_dir=new, recorded=rec, sets=["agent.batch_size=128"], **kw
+    )
+    assert out[0].state == "conflict" and "agent.batch_size: 256 -> 128" in out[0].message
+    assert "has another config" in out[0].message
+    # a run directory here wins over the record: it is resumed, skipped... as without --recorded
+    out = sweep.run_sweep(["sar"], ["cheetah-run"], [2], runs_dir=new, recorded=rec, **kw)
+    assert (out[0].action, out[0].state) == ("skip", "skipped")
+    # the CLI: --recorded, and the dry run tells the same
+    args = _parse(
+        *("--methods", "sar", "--tasks", "cheetah-run", "--seeds", "1", "3", "--frames", "2000"),
+        *("--runs-dir", str(new), "--recorded", str(rec), "--dry-run"),
+    )
+    capsys.readouterr()
+    assert sweep.run(args) == 0
+    rows = [line.split()[:6] for line in capsys.readouterr().out.splitlines()[1:3]]
+    assert rows == [
+        ["cheetah-run", "sar", "1", "recorded", "skipped", "2000"],
+        ["cheetah-run", "sar", "3", "new", "planned", "-"],
+    ]
+
+
 def _parse(*argv: str) -> argparse.Namespace:
     p = argparse.ArgumentParser()
     sweep.add_arguments(p)

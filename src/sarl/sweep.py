@@ -10,7 +10,11 @@ same sweep is safe and cheap:
 - a run whose stored config differs from the asked one (beyond the fields a resume may change) is
   left alone and reported as ``conflict``; a non-empty directory without config.json as ``blocked``;
 - a run another process is training right now (its lock file ``.seed<seed>.lock`` beside the run
-  directory is held) is reported as ``busy``.
+  directory is held) is reported as ``busy``;
+- with ``recorded=DIR`` (``--recorded``), a run that has no directory here but a finished record
+  under ``DIR`` (``sarl records --out DIR``, same relative place, same config) is ``recorded``: not
+  trained again. An experiment committed run by run as records can so go on on a new machine,
+  training only the runs it lacks.
 
 Engines: ``local`` (default) runs a ``ProcessPoolExecutor`` with the spawn start method, sized to
 ``os.cpu_count()``; ``ray`` runs the same runs as Ray Tune trials (Ray is an optional extra,
@@ -58,6 +62,8 @@ class RunSpec:
     run_dir: str
     """Absolute path of the run directory."""
     cfg: TrainConfig
+    record_dir: str | None = None
+    """Absolute path where a finished record of this run would stand for it (``--recorded``)."""
 
     @property
     def lock_path(self) -> Path:
@@ -77,8 +83,9 @@ class RunOutcome:
 
     Attributes:
         action: what the sweep decided before running: ``new``, ``resume``, ``extend``, ``skip``,
-            ``conflict``, ``blocked``.
-        state: ``finished`` (trained to the end now), ``skipped`` (already finished), ``failed``,
+            ``recorded``, ``conflict``, ``blocked``.
+        state: ``finished`` (trained to the end now), ``skipped`` (already finished, here or as
+            a record), ``failed``,
             ``running`` (train returned without finishing), ``conflict``, ``blocked``, ``busy``.
         frame: frame in status.json afterwards (-1 when unknown).
         attempts: calls of the training function.
@@ -119,6 +126,7 @@ def plan_runs(
     frames: int | None = None,
     sets: Sequence[str] = (),
     threads_per_run: int | None = None,
+    recorded: str | os.PathLike | None = None,
 ) -> list[RunSpec]:
     """The sweep's runs, seed-major: seed 1 of every (task, method) first, then seed 2, and so on
     (tasks, then methods, in the order given). A sweep that runs fewer runs at a time than it has,
@@ -130,7 +138,8 @@ def plan_runs(
     ``METHOD:key=value`` applies to that method's runs only (e.g.
     ``sar:method_options.num_theta=128``). Unless ``sets`` say otherwise, runs show no progress bar
     of their own (``progress=false``; the sweep shows one) and, when ``threads_per_run`` is given,
-    use that many torch threads (``num_threads``).
+    use that many torch threads (``num_threads``). ``recorded``: a folder of records whose
+    finished runs are not trained again (:attr:`RunSpec.record_dir`).
 
     Raises:
         ValueError: empty methods/tasks/seeds, duplicates, or a bad ``--set``.
@@ -156,7 +165,10 @@ def plan_runs(
                 mine = [kv for m, kv in map(split_set, sets) if m is None or m == method]
                 cfg = validate_config(apply_overrides(cfg, [*defaults, *mine]))
                 d = run_dir_for(runs_dir, task, method, int(seed))
-                specs.append(RunSpec(method=method, task=task, seed=int(seed), run_dir=str(d), cfg=cfg))
+                rec = None if recorded is None else str(run_dir_for(recorded, task, method, int(seed)))
+                specs.append(
+                    RunSpec(method=method, task=task, seed=int(seed), run_dir=str(d), cfg=cfg, record_dir=rec)
+                )
     return specs
 
 
@@ -184,10 +196,13 @@ def decide(spec: RunSpec) -> tuple[str, str]:
 
     ``new`` (absent or empty), ``skip`` (finished with at least the asked frames), ``extend``
     (finished with fewer frames), ``resume`` (exists, not finished), ``conflict`` (config differs),
-    ``blocked`` (non-empty without config.json).
+    ``blocked`` (non-empty without config.json); ``recorded`` (absent here, finished as a record,
+    :func:`decide_record`).
     """
     d = RunDir(spec.run_dir)
     if d.is_empty():
+        if spec.record_dir is not None and RunDir(spec.record_dir).is_run():
+            return decide_record(spec)
         return "new", ""
     if not d.is_run():
         return "blocked", f"{d.path} exists but holds no config.json; move it away to run this"
@@ -205,6 +220,31 @@ def decide(spec: RunSpec) -> tuple[str, str]:
     return "resume", f"status {state or 'missing'}, " + (
         "from checkpoint" if has_ckpt else "no checkpoint: restart"
     )
+
+
+def decide_record(spec: RunSpec) -> tuple[str, str]:
+    """``recorded`` if ``spec.record_dir`` holds a finished record of this run (its config, at
+    least the asked frames), else ``conflict``: a record holds no checkpoint, so it can be
+    neither resumed nor extended, and training the run anew would give a second, different record
+    of the same run."""
+    rec = RunDir(spec.record_dir)
+    diff = config_conflicts(rec.path, spec.cfg)
+    if diff:
+        return "conflict", f"its record {rec.path} has another config (recorded -> asked): " + "; ".join(diff)
+    status = rec.read_status()
+    target = run_frames(spec.cfg)
+    if status is None or status.state != "finished" or status.frame < target:
+        had = "no status.json" if status is None else f"{status.state} at frame {status.frame}"
+        return "conflict", (
+            f"its record {rec.path} did not finish {target} frames ({had}); a record cannot be "
+            "resumed: move it away to train this run again"
+        )
+    return "recorded", f"finished record in {rec.path}"
+
+
+def _done_frame(spec: RunSpec, action: str) -> int:
+    """The frame a skipped (``skip``) or ``recorded`` run stands at."""
+    return _status(Path(spec.record_dir if action == "recorded" else spec.run_dir))[1]
 
 
 def _status(run_dir: Path) -> tuple[str, int, str]:
@@ -266,8 +306,10 @@ def execute_run(
         if not got:
             return RunOutcome(spec, "busy", "busy", message=f"{spec.lock_path} is held by another process")
         first_action, msg = decide(spec)
-        if first_action == "skip":
-            return RunOutcome(spec, "skip", "skipped", frame=_status(run_dir)[1])
+        if first_action in ("skip", "recorded"):
+            return RunOutcome(
+                spec, first_action, "skipped", frame=_done_frame(spec, first_action), message=msg
+            )
         if first_action in ("conflict", "blocked"):
             return RunOutcome(spec, first_action, first_action, message=msg)
         out = RunOutcome(spec, first_action, "failed", message=msg)
@@ -627,8 +669,8 @@ def _settle(specs: Sequence[RunSpec]) -> tuple[dict[int, RunOutcome], list[int],
     for i, spec in enumerate(specs):
         action, msg = decide(spec)
         first_action[i] = action
-        if action == "skip":
-            settled[i] = RunOutcome(spec, "skip", "skipped", frame=_status(Path(spec.run_dir))[1])
+        if action in ("skip", "recorded"):
+            settled[i] = RunOutcome(spec, action, "skipped", frame=_done_frame(spec, action), message=msg)
         elif action in ("conflict", "blocked"):
             settled[i] = RunOutcome(spec, action, action, message=msg)
         else:
@@ -651,6 +693,7 @@ def run_sweep(
     max_failures: int = 0,
     train_fn: TrainFn | None = None,
     progress: bool = True,
+    recorded: str | os.PathLike | None = None,
 ) -> list[RunOutcome]:
     """Run every (method, task, seed) not yet finished; returns one outcome per run (plan order).
 
@@ -667,6 +710,8 @@ def run_sweep(
         max_failures: retries of a failing run (each retry resumes it).
         train_fn: the training function (default :func:`sarl.train.train`).
         progress: show a tqdm bar over the runs' frames (:class:`SweepProgress`).
+        recorded: a folder of records (``sarl records --out``): runs that have a finished record
+            there and no directory under ``runs_dir`` are not trained (``recorded``).
     """
     if engine not in ("local", "ray"):
         raise ValueError(f"--engine must be 'local' or 'ray', got {engine!r}")
@@ -685,7 +730,9 @@ def run_sweep(
         threads = max(1, ncpu // pool)
     else:
         threads = max(1, int(cpus_per_trial))
-    specs = plan_runs(methods, tasks, seeds, runs_dir, frames, sets, threads_per_run=threads)
+    specs = plan_runs(
+        methods, tasks, seeds, runs_dir, frames, sets, threads_per_run=threads, recorded=recorded
+    )
     runs_dir.mkdir(parents=True, exist_ok=True)
     settled, todo, first_action = _settle(specs)
     pending = [specs[i] for i in todo]
@@ -794,6 +841,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-failures", type=int, default=0, help="retries of a failing run, each resuming it"
     )
+    parser.add_argument(
+        "--recorded",
+        metavar="DIR",
+        default=None,
+        help="records of finished runs (sarl records --out DIR, e.g. results/<experiment>): a run "
+        "with a finished record there and no run directory here is not trained again",
+    )
     parser.add_argument("--dry-run", action="store_true", help="print what each run would do and exit")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -802,7 +856,9 @@ def run(args: argparse.Namespace) -> int:
     """Run ``sarl sweep``; exit status 1 when a run did not finish."""
     methods, tasks, seeds = _split(args.methods), _split(args.tasks), parse_seeds(args.seeds)
     if args.dry_run:
-        specs = plan_runs(methods, tasks, seeds, args.runs_dir, args.frames, args.sets)
+        specs = plan_runs(
+            methods, tasks, seeds, args.runs_dir, args.frames, args.sets, recorded=args.recorded
+        )
         outcomes = [RunOutcome(s, *_dry(s)) for s in specs]
         print(format_outcomes(outcomes))
         return 0
@@ -822,6 +878,7 @@ def run(args: argparse.Namespace) -> int:
         gpus_per_trial=args.gpus_per_trial,
         max_failures=args.max_failures,
         progress=not args.no_progress,
+        recorded=args.recorded,
     )
     print(format_outcomes(outcomes))
     if any(o.state == "interrupted" for o in outcomes):
@@ -847,4 +904,6 @@ def _dry(spec: RunSpec) -> tuple[str, str, int, int, float, str]:
             f"another process trains it now (it holds {spec.lock_path.name})",
         )
     action, msg = decide(spec)
+    if action in ("skip", "recorded"):
+        return action, "skipped", _done_frame(spec, action), 0, 0.0, msg
     return action, "planned", _status(run_dir)[1], 0, 0.0, msg

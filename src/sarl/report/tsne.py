@@ -13,6 +13,12 @@ rendered once, and every run encodes the same images, so panels differ only by t
 paper: "transitions come from the same batch of 4-episode interaction data"); all runs must then
 share their environment config. ``--states own`` lets every run collect with its own policy.
 
+``--states-file FILE`` keeps the shared states for later calls: the first call collects them and
+writes FILE (:func:`save_states`: the physical states, their timeline, probe targets and rewards,
+the backgrounds chosen and the env config, a few hundred kB); every later call loads FILE instead
+of collecting, so runs trained and analysed on other days or machines (an experiment committed run
+by run as records, the other runs' checkpoints long gone) are measured on the very same states.
+
 Besides the PNG it writes ``<out>.json`` with each run's invariance score and linear-probe R^2
 (:mod:`sarl.report.invariance`) and, unless ``--no-run-files``, ``RUN_DIR/invariance.json`` which
 ``sarl report`` picks up. Existing files are replaced only with ``--force``.
@@ -202,6 +208,120 @@ def render_views(
     return np.stack(obs), np.asarray(sid), np.asarray(vid)
 
 
+#: Version of the ``--states-file`` format (:func:`save_states`).
+STATES_FORMAT = 1
+
+
+@dataclass
+class SavedStates:
+    """What ``--states-file`` holds: the shared states and how they were made.
+
+    Attributes:
+        states: the collected states.
+        videos: indices into the unseen split of the backgrounds each state is rendered over.
+        video_names: their names (checked against the env on loading).
+        env: the env config (:func:`sarl.config.to_dict`) the states were collected on.
+        policy: ``task/method/seed<N>`` of the run whose policy collected them.
+        episodes: episodes played to collect them.
+    """
+
+    states: States
+    videos: list[int]
+    video_names: list[str]
+    env: dict[str, Any]
+    policy: str
+    episodes: int
+
+
+def save_states(path: str | Path, saved: SavedStates) -> None:
+    """Write ``saved`` to ``path`` (a compressed ``.npz``, no pickles; atomic: a reader never
+    sees half a file). Raises FileExistsError if ``path`` exists: a states file is never
+    replaced, since the numbers of every run measured on it depend on it."""
+    import io
+
+    path = Path(path)
+    if path.exists():
+        raise FileExistsError(f"{path} exists; the states in it are kept (load it, or name another file)")
+    s = saved.states
+    meta = {
+        "format": STATES_FORMAT,
+        "env": saved.env,
+        "policy": saved.policy,
+        "episodes": saved.episodes,
+        "video_names": saved.video_names,
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+    }
+    buf = io.BytesIO()
+    np.savez_compressed(
+        buf,
+        stacks=np.asarray(s.stacks, dtype=np.float64),  # (N, frame_stack, physics state size)
+        timeline=np.asarray(s.timeline, dtype=np.int64),
+        true_states=np.asarray(s.true_states, dtype=np.float64),
+        rewards=np.asarray(s.rewards, dtype=np.float64),
+        episodes=np.asarray(s.episodes, dtype=np.int64),
+        videos=np.asarray(saved.videos, dtype=np.int64),
+        meta=np.array(json.dumps(meta, sort_keys=True)),
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, buf.getvalue())
+
+
+def load_states(path: str | Path) -> SavedStates:
+    """Read a file :func:`save_states` wrote. Raises ValueError, naming the file, if it is not
+    one (or of another format version)."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(str(arrays.pop("meta")))
+    except (OSError, ValueError, KeyError) as e:
+        if isinstance(e, FileNotFoundError):
+            raise
+        raise ValueError(f"{path} is not a sarl tsne states file ({type(e).__name__}: {e})") from e
+    need = {"stacks", "timeline", "true_states", "rewards", "episodes", "videos"}
+    if meta.get("format") != STATES_FORMAT or not need <= set(arrays):
+        raise ValueError(
+            f"{path} is not a sarl tsne states file of format {STATES_FORMAT} "
+            f"(format {meta.get('format')!r}, arrays {sorted(arrays)})"
+        )
+    states = States(
+        stacks=[list(stack) for stack in arrays["stacks"]],
+        timeline=arrays["timeline"],
+        true_states=arrays["true_states"],
+        rewards=arrays["rewards"],
+        episodes=arrays["episodes"],
+    )
+    return SavedStates(
+        states=states,
+        videos=[int(v) for v in arrays["videos"]],
+        video_names=list(meta["video_names"]),
+        env=meta["env"],
+        policy=str(meta["policy"]),
+        episodes=int(meta["episodes"]),
+    )
+
+
+def _check_saved_env(path: Path, saved: SavedStates, env_cfg: dict[str, Any], names: Sequence[str]) -> None:
+    """The runs' env config and backgrounds must be those the saved states were made on."""
+    diff = [
+        f"{k}: {saved.env.get(k)!r} in the file, {env_cfg.get(k)!r} here"
+        for k in sorted(set(saved.env) | set(env_cfg))
+        if saved.env.get(k) != env_cfg.get(k)
+    ]
+    if diff:
+        raise ValueError(
+            f"the states in {path} were collected on another env config ({'; '.join(diff)}); "
+            "analyse these runs with another --states-file"
+        )
+    here = [names[v] if 0 <= v < len(names) else None for v in saved.videos]
+    if here != saved.video_names:
+        raise ValueError(
+            f"the backgrounds of {path} ({', '.join(saved.video_names)}) are not this env's "
+            f"unseen videos {saved.videos} ({', '.join(map(str, here))}): the background set "
+            "changed since the file was written"
+        )
+
+
 def analyse_latents(
     latents: np.ndarray, state_ids: np.ndarray, true_states: np.ndarray, episodes: np.ndarray, seed: int = 0
 ) -> dict[str, Any]:
@@ -255,6 +375,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("shared", "own"),
         default="shared",
         help="shared: collect once with the first run's policy (default); own: per run",
+    )
+    parser.add_argument(
+        "--states-file",
+        metavar="FILE",
+        help="keep the shared states in FILE: collect and write it if absent, else load it "
+        "(the same states for runs analysed on other days or machines; with --states shared)",
     )
     parser.add_argument("--out", default="tsne.png", help="output PNG (default tsne.png); JSON beside it")
     parser.add_argument(
@@ -311,6 +437,8 @@ def _check_args(args: argparse.Namespace) -> tuple[list[Path], list[int], Path, 
     would be replaced."""
     if args.episodes < 1 or args.max_states < 3:
         raise ValueError("--episodes must be >= 1 and --max-states >= 3")
+    if args.states_file is not None and args.states != "shared":
+        raise ValueError("--states-file keeps shared states: use it with --states shared (the default)")
     run_dirs = [Path(d) for d in args.run_dirs]
     for d in run_dirs:
         if not RunDir(d).is_run():
@@ -371,17 +499,32 @@ def run(args: argparse.Namespace) -> int:
     panels: dict[int, Panel] = {}
     results = []
     shared: tuple[States, np.ndarray, np.ndarray, list[int], list[str], str] | None = None
+    states_file = Path(args.states_file) if args.states_file is not None else None
+    saved = load_states(states_file) if states_file is not None and states_file.exists() else None
+    episodes = saved.episodes if saved is not None else args.episodes
     for i, (d, agent, cfg) in enumerate(loaded):
         if shared is None or args.states == "own":
             env = make_env(cfg.env, "unseen", seed=args.seed)
             try:
-                videos = _pick_videos(env, args.backgrounds, args.seed)
-                states = collect_states(
-                    agent, env, args.episodes, cfg.env.frame_stack, args.max_states, not args.no_progress
-                )
+                names = list(getattr(env, "video_names", None) or map(str, range(env.num_videos)))
+                env_cfg = json.loads(json.dumps(to_dict(cfg.env)))  # as a file would hold it
+                if saved is not None:
+                    _check_saved_env(states_file, saved, env_cfg, names)
+                    states, videos = saved.states, saved.videos
+                else:
+                    videos = _pick_videos(env, args.backgrounds, args.seed)
+                    states = collect_states(
+                        agent, env, args.episodes, cfg.env.frame_stack, args.max_states, not args.no_progress
+                    )
                 obs, sid, _ = render_views(env, states, videos, not args.no_progress)
-                names = list(getattr(env, "video_names", [str(v) for v in videos]))
-                shared = (states, obs, sid, videos, [names[v] for v in videos], str(d))
+                policy_run = saved.policy if saved is not None else str(d)
+                if states_file is not None and saved is None:
+                    policy_run = f"{cfg.env.task}/{cfg.method}/seed{cfg.seed}"
+                    saved = SavedStates(
+                        states, videos, [names[v] for v in videos], env_cfg, policy_run, episodes
+                    )
+                    save_states(states_file, saved)
+                shared = (states, obs, sid, videos, [names[v] for v in videos], policy_run)
             finally:
                 env.close()
         states, obs, sid, videos, video_names, policy_run = shared
@@ -403,10 +546,11 @@ def run(args: argparse.Namespace) -> int:
                 **res,
                 "num_states": len(states.stacks),
                 "num_backgrounds": len(videos),
-                "episodes": args.episodes,
+                "episodes": episodes,
                 "split": "unseen",
                 "videos": video_names,
                 "states_from": policy_run,
+                **({"states_file": states_file.name} if states_file is not None else {}),
                 "tsne_png": str(out) if i in order else None,
                 "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             }
