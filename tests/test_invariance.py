@@ -303,7 +303,10 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
     with pytest.raises(FileExistsError, match="kept"):
         tsne.save_states(other, saved)
     bad = sar_alone[: sar_alone.index("--states-file")] + ["--force", "--states-file", str(other)]
-    with pytest.raises(ValueError, match=rf"another env config \(image_size: {TINY_IMAGE + 4} in the file"):
+    with pytest.raises(
+        ValueError,
+        match=rf"another env config \(in the file -> here: image_size: {TINY_IMAGE + 4} -> {TINY_IMAGE}\)",
+    ):
         tsne.run(parser.parse_args(bad))
     other.write_bytes(b"not a states file")
     with pytest.raises(ValueError, match="is not a sarl tsne states file"):

@@ -40,7 +40,7 @@ import numpy as np
 from sarl import rundir
 from sarl.report.invariance import encode_observations, invariance_score, linear_probe_r2
 from sarl.report.tables import INVARIANCE_FILE
-from sarl.rundir import RunDir, write_atomic
+from sarl.rundir import RunDir, config_diff, write_atomic
 
 # --------------------------------------------------------------------------------------------
 # Numeric parts (arrays in, arrays out)
@@ -303,15 +303,11 @@ def load_states(path: str | Path) -> SavedStates:
 
 def _check_saved_env(path: Path, saved: SavedStates, env_cfg: dict[str, Any], names: Sequence[str]) -> None:
     """The runs' env config and backgrounds must be those the saved states were made on."""
-    diff = [
-        f"{k}: {saved.env.get(k)!r} in the file, {env_cfg.get(k)!r} here"
-        for k in sorted(set(saved.env) | set(env_cfg))
-        if saved.env.get(k) != env_cfg.get(k)
-    ]
+    diff = config_diff(saved.env, env_cfg)
     if diff:
         raise ValueError(
-            f"the states in {path} were collected on another env config ({'; '.join(diff)}); "
-            "analyse these runs with another --states-file"
+            f"the states in {path} were collected on another env config (in the file -> here: "
+            f"{'; '.join(diff)}); analyse these runs with another --states-file"
         )
     here = [names[v] if 0 <= v < len(names) else None for v in saved.videos]
     if here != saved.video_names:
