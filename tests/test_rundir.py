@@ -115,6 +115,41 @@ def test_records_export_drops_checkpoints_and_machine_paths_and_never_overwrites
     assert cli_main(["records", str(runs), "--out", str(out)]) == 2  # named, not half-exported
 
 
+def test_records_keep_the_figure_a_run_was_drawn_in_only_where_the_records_have_that_figure(tmp_path):
+    """invariance.json names the t-SNE figure its run was drawn in (a path beside the runs); the
+    exported record keeps that name only if the same figure (same bytes) is in the records, else
+    None: a committed record never points at a file that was not committed, or at a different
+    drawing that took the name."""
+    runs, out = tmp_path / "runs", tmp_path / "results"
+    rd = _fake_run(runs)
+    figure = runs / "cartpole-swingup" / "tsne_sar_drq.png"
+    figure.write_bytes(b"drawing 1")
+    record = {"invariance_score": 0.5, "tsne_png": str(figure)}
+    (rd.path / "invariance.json").write_text(json.dumps(record))
+    run_dest = ("cartpole-swingup", "drq", "seed1")
+
+    def exported(dest_root) -> dict:
+        export_records(rd.path, dest_root.joinpath(*run_dest), runs)  # dest_root: the default
+        return json.loads(dest_root.joinpath(*run_dest, "invariance.json").read_text())
+
+    # not copied to the records: the name is dropped, the score kept
+    assert exported(tmp_path / "a") == {"invariance_score": 0.5, "tsne_png": None}
+    # copied (as experiments/sar_vs_drq.sh does before `sarl records`): kept, relative to the records
+    (out / "cartpole-swingup").mkdir(parents=True)
+    (out / "cartpole-swingup" / "tsne_sar_drq.png").write_bytes(b"drawing 1")
+    assert cli_main(["records", str(runs), "--out", str(out)]) == 0
+    assert json.loads(out.joinpath(*run_dest, "invariance.json").read_text())["tsne_png"] == (
+        "cartpole-swingup/tsne_sar_drq.png"
+    )
+    # the records hold another drawing under that name: dropped
+    (tmp_path / "b" / "cartpole-swingup").mkdir(parents=True)
+    (tmp_path / "b" / "cartpole-swingup" / "tsne_sar_drq.png").write_bytes(b"drawing 2")
+    assert exported(tmp_path / "b")["tsne_png"] is None
+    # a run never drawn (tsne_png None) exports as it is
+    (rd.path / "invariance.json").write_text(json.dumps({**record, "tsne_png": None}))
+    assert exported(tmp_path / "c")["tsne_png"] is None
+
+
 def test_records_skip_unfinished_runs(tmp_path, capsys):
     runs = tmp_path / "runs"
     rd = _fake_run(runs)

@@ -4,6 +4,8 @@ Each run directory under ``RUNS_ROOT`` (config.json + eval.csv) is copied to the
 place under ``DEST`` with only its record (:data:`sarl.rundir.RECORD_FILES`: config, meta,
 status, summary, train.csv, eval.csv, invariance.json; no checkpoints, buffers or videos), and
 machine paths made relative, so ``sarl report DEST`` rebuilds tables and curves on any machine.
+A run's invariance.json keeps the name of the t-SNE figure it was drawn in only if that figure
+is under ``DEST`` too, with the same bytes (copy it there first); otherwise the name is None.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"skipped  {rel} ({state}; --all exports it anyway)")
             continue
         try:
-            written = export_records(run, args.out / rel, root)
+            written = export_records(run, args.out / rel, root, dest_root=args.out)
         except FileExistsError as e:
             print(f"differs  {rel}: left as it is")
             conflicts.append(str(e))

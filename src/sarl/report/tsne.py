@@ -547,7 +547,7 @@ def run(args: argparse.Namespace) -> int:
                 "videos": video_names,
                 "states_from": policy_run,
                 **({"states_file": states_file.name} if states_file is not None else {}),
-                "tsne_png": str(out) if i in order else None,
+                "tsne_png": str(out.resolve()) if i in order else None,
                 "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             }
         )
