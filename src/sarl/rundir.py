@@ -384,7 +384,7 @@ def export_records(
         raise FileNotFoundError(f"{run} is not a sarl run directory ({CONFIG} missing)")
     if dest_root is None:
         depth = len(run.absolute().relative_to(root).parts) if run.absolute().is_relative_to(root) else 0
-        dest_root = dest.parents[depth - 1] if depth else dest
+        dest_root = dest.parents[depth - 1] if 0 < depth <= len(dest.parents) else dest
     dest_root = Path(dest_root)
     planned: list[tuple[Path, bytes]] = []
     differ: list[str] = []
