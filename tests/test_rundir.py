@@ -129,7 +129,7 @@ def test_records_keep_the_figure_a_run_was_drawn_in_only_where_the_records_have_
     run_dest = ("cartpole-swingup", "drq", "seed1")
 
     def exported(dest_root) -> dict:
-        export_records(rd.path, dest_root.joinpath(*run_dest), runs)  # dest_root: the default
+        export_records(rd.path, dest_root.joinpath(*run_dest), runs)
         return json.loads(dest_root.joinpath(*run_dest, "invariance.json").read_text())
 
     # not copied to the records: the name is dropped, the score kept

@@ -343,38 +343,29 @@ def _scrub(obj: Any, root: Path) -> Any:
     return obj
 
 
-def _figure_in_records(record: dict[str, Any], root: Path, dest_root: Path) -> dict[str, Any]:
+def _figure_in_records(record: dict[str, Any], run: Path, dest: Path, root: Path) -> dict[str, Any]:
     """An invariance record whose ``tsne_png`` (the figure ``sarl tsne`` drew the run in) is kept
-    only where that figure is in the records too: a file under ``root`` whose copy at the same
-    relative place under ``dest_root`` has the same bytes. Otherwise it is set to None, so a
-    committed record never names a figure that stayed beside the runs or a different drawing
-    under the same name."""
+    only where that figure is in the records too: a file under ``root`` whose copy lies where the
+    figure lies, seen from ``dest`` as the figure is seen from ``run``, with the same bytes.
+    Otherwise it is set to None, so a committed record never names a figure that stayed beside
+    the runs or a different drawing under the same name."""
     png = record.get("tsne_png")
     if not png:
         return record
     figure = Path(png).resolve()
-    try:
-        rel = figure.relative_to(root.resolve())
-    except ValueError:
-        rel = None
-    copy = dest_root / rel if rel is not None else None
-    if copy is not None and figure.is_file() and copy.is_file() and copy.read_bytes() == figure.read_bytes():
-        return record
+    if figure.is_relative_to(root.resolve()) and figure.is_file():
+        # lexically: dest need not exist yet (the OS cannot walk '..' out of a missing folder)
+        copy = Path(os.path.normpath(dest / os.path.relpath(figure, run.resolve())))
+        if copy.is_file() and copy.read_bytes() == figure.read_bytes():
+            return record
     return {**record, "tsne_png": None}
 
 
-def export_records(
-    run: str | os.PathLike,
-    dest: str | os.PathLike,
-    root: str | os.PathLike,
-    dest_root: str | os.PathLike | None = None,
-) -> list[Path]:
+def export_records(run: str | os.PathLike, dest: str | os.PathLike, root: str | os.PathLike) -> list[Path]:
     """Copy the record of run directory ``run`` (:data:`RECORD_FILES` that exist) to ``dest``,
     with machine paths made relative to ``root`` (JSON files); returns the files written.
-
-    ``dest_root`` is to ``dest`` what ``root`` is to ``run`` (default: ``dest`` less as many
-    levels as ``run`` lies below ``root``); invariance.json keeps the figure it names only if
-    the figure is there too (:func:`_figure_in_records`).
+    invariance.json keeps the figure it names only if the figure is in the records too
+    (:func:`_figure_in_records`).
 
     All or nothing, and never over a different file: every existing ``dest`` file must be
     identical (re-exporting the same finished run is a no-op), else ``FileExistsError`` names
@@ -382,10 +373,6 @@ def export_records(
     run, dest, root = Path(run), Path(dest), Path(root).absolute()
     if not RunDir(run).is_run():
         raise FileNotFoundError(f"{run} is not a sarl run directory ({CONFIG} missing)")
-    if dest_root is None:
-        depth = len(run.absolute().relative_to(root).parts) if run.absolute().is_relative_to(root) else 0
-        dest_root = dest.parents[depth - 1] if 0 < depth <= len(dest.parents) else dest
-    dest_root = Path(dest_root)
     planned: list[tuple[Path, bytes]] = []
     differ: list[str] = []
     for name in RECORD_FILES:
@@ -395,7 +382,7 @@ def export_records(
         if name.endswith(".json"):
             obj = read_json(src)
             if name == INVARIANCE and isinstance(obj, dict):
-                obj = _figure_in_records(obj, root, dest_root)
+                obj = _figure_in_records(obj, run, dest, root)
             data = (json.dumps(_scrub(obj, root), indent=2, sort_keys=True) + "\n").encode()
         else:
             data = src.read_bytes()

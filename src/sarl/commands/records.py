@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"skipped  {rel} ({state}; --all exports it anyway)")
             continue
         try:
-            written = export_records(run, args.out / rel, root, dest_root=args.out)
+            written = export_records(run, args.out / rel, root)
         except FileExistsError as e:
             print(f"differs  {rel}: left as it is")
             conflicts.append(str(e))
