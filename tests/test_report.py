@@ -481,3 +481,27 @@ def test_wall_time_without_records(tmp_path: Path):
     assert r.wall_time is None and r.meta == {}
     md = to_markdown(report_cli.build_report([r], "runs", reps=20))
     assert "| cartpole-swingup | drq | 1 | 3000 | — | — | — | 1 | — |" in md
+
+
+def test_few_runs_and_no_width_intervals_are_explained(runs_dir: Path, tmp_path: Path):
+    runs, _ = tables.load_runs(runs_dir)
+    md = to_markdown(report_cli.build_report(runs, str(runs_dir), reps=200))
+    # drq has 2 seeds on both tasks, sar 2 on cheetah-run: 3 distinct resamples of 2 runs
+    assert (
+        "Few runs: the smallest (task, method) group has 2 run(s) "
+        "(cartpole-swingup drq, cheetah-run drq, cheetah-run sar). A bootstrap over 2 runs can draw "
+        "only 3 different resamples"
+    ) in md
+    # every sar run beats every drq run on both tasks: P = 1.0 [1.0, 1.0]
+    assert (
+        "sar > drq: the interval has no width because on every task each run of sar scores above "
+        "each run of drq, so every resample does too"
+    ) in md
+
+    many = tmp_path / "many"
+    for s in range(1, 6):
+        write_run(many, "cartpole-swingup", "sar", s, {"unseen": [10.0 * s]}, frames=(1000,))
+        write_run(many, "cartpole-swingup", "drq", s, {"unseen": [10.0 * s + 5.0]}, frames=(1000,))
+    runs, _ = tables.load_runs(many)
+    md = to_markdown(report_cli.build_report(runs, str(many), reps=200))
+    assert "Few runs" not in md and "no width" not in md

@@ -137,3 +137,13 @@ def test_decay_ratio_and_paired_ci():
     assert rho == pytest.approx(0.5)
     with pytest.raises(ValueError, match="pair"):
         stats.decay_bootstrap_ci([1.0], [1.0, 2.0])
+
+
+def test_distinct_resamples_counts_the_multisets_a_bootstrap_can_draw():
+    assert [stats.distinct_resamples(n) for n in (1, 2, 3, 5)] == [1, 3, 10, 126]
+    # the count is what seeded draws of n indices with replacement actually give
+    for n in (2, 3):
+        idx = np.random.default_rng(0).integers(0, n, size=(2000, n))
+        assert len({tuple(sorted(row)) for row in idx.tolist()}) == stats.distinct_resamples(n)
+    with pytest.raises(ValueError, match="at least one run, got n=0"):
+        stats.distinct_resamples(0)

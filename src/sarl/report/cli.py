@@ -220,9 +220,30 @@ def _header_section(ctx: _Context, runs_dir: str, warnings: Sequence[str]) -> li
             "Definitions: docs/analysis.md."
         ),
     ]
+    blocks += _few_runs_note(ctx)
     if warnings:
         blocks += [Heading("Warnings", 2), *[Paragraph(f"- {w}") for w in warnings]]
     return blocks
+
+
+def _few_runs_note(ctx: _Context) -> list[Block]:
+    """A caution when some (task, method) group has fewer than ``stats.FEW_RUNS`` runs."""
+    groups = group_runs(ctx.runs)
+    if not groups:
+        return []
+    n = min(len(g) for g in groups.values())
+    if n >= stats.FEW_RUNS:
+        return []
+    fewest = ", ".join(f"{t} {m}" for (t, m), g in sorted(groups.items()) if len(g) == n)
+    return [
+        Paragraph(
+            f"Few runs: the smallest (task, method) group has {n} run(s) ({fewest}). A bootstrap over "
+            f"{n} runs can draw only {stats.distinct_resamples(n)} different resamples, and a percentile "
+            "interval of a mean never reaches past the lowest and highest run, so with fewer than "
+            f"{stats.FEW_RUNS} runs per group every [lo, hi] here describes the runs at hand and is "
+            "narrower, by construction, than the uncertainty about the method."
+        )
+    ]
 
 
 def _inventory_section(ctx: _Context) -> list[Block]:
@@ -494,6 +515,7 @@ def _improvement_section(ctx: _Context) -> list[Block]:
             [f"{method} > {b}", _fmt_ci(e.point, e.lo, e.hi, 3), ", ".join(t)] for b, (e, t) in poi.items()
         ]
         blocks += [Heading(f"{bg} backgrounds", 3), Table(["Pair", "P(improvement), final", "Tasks"], rows)]
+        blocks += [Paragraph(_no_width_note(method, b, e)) for b, (e, _) in poi.items() if e.lo == e.hi]
         panels[f"{bg} backgrounds, final score"] = {b: e for b, (e, _) in poi.items()}
     if not panels:
         return []
@@ -509,6 +531,19 @@ def _improvement_section(ctx: _Context) -> list[Block]:
     title = f"Probability of improvement of {method}, 95% CIs"
     png = plots.improvement_png(panels, method, title)
     return [*intro, *blocks, Image("improvement.png", png, "probability of improvement")]
+
+
+def _no_width_note(method: str, other: str, e: Interval) -> str:
+    """Why a probability-of-improvement interval has no width, and what that does not mean."""
+    if e.point in (0.0, 1.0):
+        low, high = (other, method) if e.point == 1.0 else (method, other)
+        why = f"on every task each run of {high} scores above each run of {low}, so every resample does too"
+    else:
+        why = "every resample gives the same value"
+    return (
+        f"{method} > {other}: the interval has no width because {why}; it says nothing about how "
+        "likely that order is to hold for new seeds."
+    )
 
 
 def _videos_section(ctx: _Context) -> list[Block]:

@@ -6,6 +6,8 @@
   seed may lack an evaluation at a frame (NaN; rliable takes no missing values).
 - :func:`decay_ratio` and :func:`decay_bootstrap_ci`: generalization decay rho and its paired
   bootstrap CI (train and unseen scores of the same seed resampled together).
+- :func:`distinct_resamples`: how many different resamples a bootstrap over n runs can draw
+  (the report's warning when there are too few runs for its intervals to mean much).
 
 Every function takes plain arrays and a seed, so results are reproducible and testable by hand.
 Bootstrap CIs are percentile intervals: resample seeds with replacement ``reps`` times, compute
@@ -15,6 +17,7 @@ Definitions are also in ``docs/analysis.md``.
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Sequence
 
@@ -28,6 +31,10 @@ DEFAULT_LEVEL = 0.95
 
 #: Sample standard deviation: divide by n - 1.
 DDOF = 1
+
+#: Fewer runs than this in a (task, method) group and the report says its intervals are narrow
+#: by construction (:func:`distinct_resamples`).
+FEW_RUNS = 5
 
 
 def mean_std(values: Sequence[float] | np.ndarray, ddof: int = DDOF) -> tuple[float, float]:
@@ -142,3 +149,15 @@ def decay_bootstrap_ci(
         boot = np.where(mt > 0, (mt - mu) / mt, np.nan)
     lo, hi = _quantiles(boot, level)
     return rho, float(lo), float(hi)
+
+
+def distinct_resamples(n: int) -> int:
+    """Distinct resamples (multisets) a bootstrap over ``n`` runs can draw: C(2n - 1, n).
+
+    A percentile bootstrap of a mean over n runs sees only these resamples, and none of their
+    means lies outside the runs' own range: 1 for n = 1, 3 for n = 2, 10 for n = 3, 126 for
+    n = 5. With so few, an interval describes the runs, not the method.
+    """
+    if n < 1:
+        raise ValueError(f"a bootstrap needs at least one run, got n={n}")
+    return math.comb(2 * n - 1, n)
