@@ -151,6 +151,7 @@ class _Context:
     """What every report section reads."""
 
     runs: Sequence[Run]
+    groups: dict[tuple[str, str], list[Run]]
     tasks: list[str]
     methods: list[str]
     rho_score: Which
@@ -181,6 +182,7 @@ def build_report(
     """
     ctx = _Context(
         runs=runs,
+        groups=group_runs(runs),
         tasks=order_tasks({r.task for r in runs}),
         methods=order_methods({r.method for r in runs}),
         rho_score=rho_score,
@@ -228,13 +230,12 @@ def _header_section(ctx: _Context, runs_dir: str, warnings: Sequence[str]) -> li
 
 def _few_runs_note(ctx: _Context) -> list[Block]:
     """A caution when some (task, method) group has fewer than ``stats.FEW_RUNS`` runs."""
-    groups = group_runs(ctx.runs)
-    if not groups:
+    if not ctx.groups:
         return []
-    n = min(len(g) for g in groups.values())
+    n = min(len(g) for g in ctx.groups.values())
     if n >= stats.FEW_RUNS:
         return []
-    fewest = ", ".join(f"{t} {m}" for (t, m), g in sorted(groups.items()) if len(g) == n)
+    fewest = ", ".join(f"{t} {m}" for (t, m), g in sorted(ctx.groups.items()) if len(g) == n)
     return [
         Paragraph(
             f"Few runs: the smallest (task, method) group has {n} run(s) ({fewest}). A bootstrap over "
@@ -248,10 +249,9 @@ def _few_runs_note(ctx: _Context) -> list[Block]:
 
 def _inventory_section(ctx: _Context) -> list[Block]:
     rows = []
-    groups = group_runs(ctx.runs)
     for t in ctx.tasks:
         for m in ctx.methods:
-            group = groups.get((t, m), [])
+            group = ctx.groups.get((t, m), [])
             if not group:
                 continue
             states: dict[str, int] = defaultdict(int)
@@ -294,10 +294,9 @@ def _machine(meta: dict) -> str:
 
 def _cost_section(ctx: _Context) -> list[Block]:
     rows = []
-    groups = group_runs(ctx.runs)
     for t in ctx.tasks:
         for m in ctx.methods:
-            for r in groups.get((t, m), []):
+            for r in ctx.groups.get((t, m), []):
                 wall = r.wall_time
                 rows.append(
                     [
