@@ -2,9 +2,14 @@
 # The paper's comparison: SAR (paper variant) vs DrQ on cartpole-swingup over the built-in
 # distracting backgrounds, trained on 2 videos, evaluated every 10,000 frames on 10 episodes over
 # the training videos and 10 over the 30 unseen ones. CPU budget (default): 50,000 frames,
-# batch 128, SAR with 128 theta samples, 3 seeds. --paper: the paper's settings (the six tasks,
-# 500,000 frames, batch 256, 256 theta samples, 5 seeds); --davis DIR: DAVIS 2017 backgrounds.
-# Records: results/sar_vs_drq/ (results/sar_vs_drq_paper/ with --paper), with each run's invariance.json
+# batch 128, SAR with 128 theta samples, 3 seeds, on the pasted backgrounds its records ran on
+# (env.compositing=paste). --100k: the paper's benchmark (the video in the skybox, the default
+# compositing), 100,000 frames, the same batch and theta samples, 5 seeds, run seed by seed
+# (SAR and DrQ of seed 1, then of seed 2, ...), checkpointed every 5 minutes. --paper: the
+# paper's settings (the six tasks, 500,000 frames, batch 256, 256 theta samples, 5 seeds);
+# --davis DIR: DAVIS 2017 backgrounds.
+# Records: results/sar_vs_drq/ (results/sar_vs_drq_100k/ with --100k, results/sar_vs_drq_paper/
+# with --paper), with each run's invariance.json
 # and, per task, the t-SNE of the first SAR and DrQ seeds (tsne_sar_drq.png) and the states all
 # runs are measured on (tsne_states.npz).
 # Resumable across machines: runs already in the records are not trained again (sweep --recorded),
@@ -15,10 +20,14 @@ if [ "$PAPER" = 1 ]; then
   RUNS=${RUNS:-runs/sar_vs_drq_paper}; OUT=${RESULTS:-results/sar_vs_drq_paper}
   ARGS=(--tasks ball_in_cup-catch cartpole-swingup cheetah-run reacher-easy hopper-stand cartpole-swingup_sparse
         --seeds 1-5 --frames 500000)
+elif [ "$K100" = 1 ]; then
+  RUNS=${RUNS:-runs/sar_vs_drq_100k}; OUT=${RESULTS:-results/sar_vs_drq_100k}
+  ARGS=(--tasks cartpole-swingup --seeds 1-5 --frames 100000 --set agent.batch_size=128
+        --set sar:method_options.num_theta=128 --set checkpoint_every_minutes=5)
 else
   RUNS=${RUNS:-runs/sar_vs_drq}; OUT=${RESULTS:-results/sar_vs_drq}
   ARGS=(--tasks cartpole-swingup --seeds 1 2 3 --frames 50000 --set agent.batch_size=128
-        --set sar:method_options.num_theta=128)
+        --set sar:method_options.num_theta=128 --set env.compositing=paste)
 fi
 [ -n "$DAVIS" ] && ARGS+=(--set env.backgrounds=davis --set "env.video_dir=$DAVIS")
 "$SARL" sweep --methods sar drq "${ARGS[@]}" --runs-dir "$RUNS" --recorded "$OUT" --set agent.precision=auto \

@@ -57,13 +57,13 @@ def _segmentation(env: DMCEnv, state: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
-# compositing: the agent's pixels never change
+# pasted compositing: the agent's pixels never change (the skybox: tests/test_skybox.py)
 # --------------------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("task", ["cartpole-swingup", "cheetah-run", "reacher-easy"])
-def test_background_changes_only_background_pixels(task):
-    env = make_env(_cfg(task), "train", seed=3)
+def test_paste_changes_only_background_pixels(task):
+    env = make_env(_cfg(task, compositing="paste"), "train", seed=3)
     try:
         env.reset()
         for a in _actions(env, 3):
@@ -148,7 +148,15 @@ def test_action_repeat_matches_plain_dm_control_and_renders_once(monkeypatch):
         calls["n"] += 1
         return real(*args)
 
+    uploads = {"n": 0}
+    real_upload = mujoco.mjr_uploadTexture
+
+    def counting_upload(*args):
+        uploads["n"] += 1
+        return real_upload(*args)
+
     monkeypatch.setattr(mujoco, "mjr_render", counting)
+    monkeypatch.setattr(mujoco, "mjr_uploadTexture", counting_upload)
     renders0 = env.render_count
     dt = ref.control_timestep()
     for k, a in enumerate(_actions(env, 4), start=1):
@@ -158,15 +166,23 @@ def test_action_repeat_matches_plain_dm_control_and_renders_once(monkeypatch):
         assert env.physics.data.time == pytest.approx(ref.physics.data.time)
         assert env.physics.data.time == pytest.approx(k * 8 * dt)
         np.testing.assert_array_equal(env.physics_state(), ref.physics.get_state())
-    # One colour render per agent step; with a background, one segmentation pass besides.
+    # One colour render per agent step, and one upload of the skybox frame before it (the video
+    # moves 8 frames inside the repeat; only the rendered one is uploaded).
     assert env.render_count - renders0 == 4
-    assert calls["n"] == 4 * 2
+    assert calls["n"] == 4 and uploads["n"] == 4
+    # Pasting renders a segmentation pass besides, and uploads nothing.
+    paste = DMCEnv(dataclasses.replace(cfg, compositing="paste"), "train", seed=11)
+    paste.reset()
+    calls["n"] = uploads["n"] = 0
+    for a in _actions(paste, 3):
+        paste.step(a)
+    assert calls["n"] == 3 * 2 and uploads["n"] == 0
     plain = DMCEnv(dataclasses.replace(cfg, backgrounds="none"), "train", seed=11)
     plain.reset()
     calls["n"] = 0
     for a in _actions(plain, 3):
         plain.step(a)
-    assert calls["n"] == 3
+    assert calls["n"] == 3 and uploads["n"] == 0
 
 
 def test_episode_truncates_after_1000_physics_steps():

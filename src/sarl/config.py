@@ -52,6 +52,22 @@ def action_repeat_for(task: str) -> int:
     return ACTION_REPEAT.get(task, DEFAULT_ACTION_REPEAT)
 
 
+#: The Distracting Control Suite's skybox face, in texels (the largest ``skybox_size`` taken).
+SUITE_SKYBOX_SIZE = 800
+
+#: Skybox texels per rendered pixel that :func:`skybox_size_for` gives: the paper's cameras see
+#: about 0.4 of the face's width across the image, so 2.4 texels per pixel samples the face
+#: about one texel per pixel (measured in docs/envs.md).
+SKYBOX_TEXELS_PER_PIXEL = 2.4
+
+
+def skybox_size_for(image_size: int) -> int:
+    """Default skybox face size for ``image_size``: ``SKYBOX_TEXELS_PER_PIXEL * image_size``
+    rounded to a multiple of 8, between 16 and :data:`SUITE_SKYBOX_SIZE` (84 px -> 200)."""
+    size = 8 * round(SKYBOX_TEXELS_PER_PIXEL * image_size / 8)
+    return int(min(SUITE_SKYBOX_SIZE, max(16, size)))
+
+
 def ground_alpha_for(task: str) -> float:
     """Preset ground-plane alpha of ``task``'s domain, or :data:`DEFAULT_GROUND_ALPHA`."""
     return GROUND_ALPHA.get(task.split("-", 1)[0], DEFAULT_GROUND_ALPHA)
@@ -89,6 +105,18 @@ class EnvConfig:
     environment variable ``SARL_DAVIS_DIR`` is used when this is unset."""
     num_train_videos: int = 2
     """How many videos the agent trains on (alternated episode by episode)."""
+    compositing: Literal["skybox", "paste"] = "skybox"
+    """How the background video gets into the image. ``skybox`` (the paper's benchmark, as the
+    Distracting Control Suite draws it): each video frame is written into the model's skybox
+    texture and MuJoCo renders the scene, so the camera sees part of the frame in perspective
+    behind a floor of opacity ``ground_alpha``. ``paste``: the whole frame, upright and
+    pixel-aligned, replaces every pixel that the segmentation calls sky, and is blended into
+    every plane geom's pixels (floors and reacher's walls) at ``ground_alpha``. docs/envs.md
+    shows both."""
+    skybox_size: int | None = None
+    """Side of the square skybox texture face, in texels (``compositing='skybox'`` only);
+    ``None`` takes :func:`skybox_size_for` the image size (200 at 84 px; the Suite's is 800,
+    whose 84-px renders differ from these by 0.9/255 on average, docs/envs.md)."""
     ground_alpha: float | None = None
     """Opacity of the floor over the background; ``None`` takes the domain's preset."""
     dynamic: bool = True
@@ -103,6 +131,11 @@ class EnvConfig:
     video_framing: Literal["stretch", "crop"] = "stretch"
     """How a non-square video frame becomes the square background: ``stretch`` the whole frame
     (the Distracting Control Suite's texture) or ``crop`` its centre square."""
+    eval_video_choice: Literal["random", "permutation"] = "random"
+    """How each evaluation episode (the ``unseen`` split) picks its video: ``random``, uniformly
+    with replacement from the seeded background stream, as the Distracting Control Suite; or
+    ``permutation``, a seeded permutation of the videos played in turn (k episodes show k
+    different videos). Training episodes alternate over the training videos either way."""
     camera_distraction: float = 0.0
     """Scale of the Distracting Control Suite's camera distraction (0 = off, 1 = its max)."""
     color_distraction: float = 0.0
@@ -112,6 +145,11 @@ class EnvConfig:
     def resolved_action_repeat(self) -> int:
         """The action repeat actually used (explicit value or the task's preset)."""
         return self.action_repeat if self.action_repeat is not None else action_repeat_for(self.task)
+
+    @property
+    def resolved_skybox_size(self) -> int:
+        """The skybox texture face size actually used (explicit value or :func:`skybox_size_for`)."""
+        return self.skybox_size if self.skybox_size is not None else skybox_size_for(self.image_size)
 
     @property
     def resolved_video_frames_per_step(self) -> int:
@@ -279,14 +317,23 @@ REMOVED_AGENT_FIELDS: dict[str, tuple[Any, str]] = {
 #: reports and resumes as what it was, not as the new default.
 ADDED_AGENT_FIELDS: dict[str, Any] = {"actor_features": "critic_pass"}
 
+#: The same for the env section: every run written before these fields existed pasted its
+#: backgrounds over the frame and cycled a permutation of the evaluation videos (the records
+#: under results/ that predate them: anchor, anchor_drq_order, fast_vs_fp32, sar_vs_drq).
+ADDED_ENV_FIELDS: dict[str, Any] = {"compositing": "paste", "eval_video_choice": "permutation"}
+
 
 def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
     """Inverse of :func:`to_dict` for :class:`TrainConfig`, validated (:func:`validate`);
     unknown keys and bad values raise ``ValueError``. A removed agent field written by an older
     sarl is dropped when it holds the behaviour kept (:data:`REMOVED_AGENT_FIELDS`); an agent
-    section written before a field existed gets that run's behaviour (:data:`ADDED_AGENT_FIELDS`)."""
+    section written before a field existed gets that run's behaviour (:data:`ADDED_AGENT_FIELDS`,
+    :data:`ADDED_ENV_FIELDS`)."""
     d = dict(d)
-    env = _build(EnvConfig, d.pop("env", {}), "env")
+    env_d = d.pop("env", {})
+    if env_d:  # a written section: fill in the fields added after it was written
+        env_d = {**ADDED_ENV_FIELDS, **env_d}
+    env = _build(EnvConfig, env_d, "env")
     agent_d = _drop_removed(d.pop("agent", {}))
     if agent_d:  # a written section (every field): fill in those added after it was written
         agent_d = {**ADDED_AGENT_FIELDS, **agent_d}
@@ -357,6 +404,7 @@ RANGES: dict[str, tuple[float | None, float | None, bool, bool]] = {
     "env.action_repeat": (1, None, False, False),
     "env.num_train_videos": (1, None, False, False),
     "env.ground_alpha": (0.0, 1.0, False, False),
+    "env.skybox_size": (16, SUITE_SKYBOX_SIZE, False, False),
     "env.video_frames_per_step": (0, None, False, False),
     "env.camera_distraction": (0.0, 1.0, False, False),
     "env.color_distraction": (0.0, 1.0, False, False),
@@ -503,6 +551,11 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         if f.name not in ("env", "agent")
     }
     top = check_fields(TrainConfig, top, "")
+    if env["skybox_size"] is not None and env["compositing"] != "skybox":
+        raise ValueError(
+            f"env.skybox_size={env['skybox_size']} is used only by env.compositing='skybox', not "
+            f"{env['compositing']!r}: drop it or set env.compositing=skybox"
+        )
     if agent["log_std_min"] >= agent["log_std_max"]:
         raise ValueError(
             f"agent.log_std_min={agent['log_std_min']} must be below agent.log_std_max={agent['log_std_max']}"

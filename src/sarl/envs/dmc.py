@@ -9,6 +9,11 @@ dm_control steps (rewards summed) and renders once at the end (dm_control's ``pi
 would render on every physics step); the frame is pushed onto a stack of ``frame_stack`` frames,
 channels first.
 
+Backgrounds (``EnvConfig.compositing``): ``skybox``, the paper's benchmark, writes the video frame
+into the model's skybox texture and lets MuJoCo render it behind a see-through floor
+(:mod:`sarl.envs.skybox`, as the Distracting Control Suite); ``paste`` lays the whole frame over
+the pixels that a segmentation render calls sky or plane (:mod:`sarl.envs.distract`).
+
 Background playback follows the paper's code (the Distracting Control Suite inside an outer
 action repeat): each reset picks a start frame and a direction (+1/-1), the video moves
 ``EnvConfig.video_frames_per_step`` frames per agent step (default: the action repeat, i.e. one
@@ -30,6 +35,7 @@ from sarl.config import EnvConfig, ground_alpha_for
 from sarl.envs.backgrounds import load_videos
 from sarl.envs.distract import CameraDistraction, ColorDistraction, Compositor
 from sarl.envs.rendering import DEBIAN_PACKAGES, ensure_gl_backend
+from sarl.envs.skybox import SkyboxBackground
 from sarl.envs.video import Video, advance
 from sarl.envs.wrappers import ActionRepeat, FrameStack, SimStep
 from sarl.errors import SetupError
@@ -78,6 +84,12 @@ def check_dmc_config(cfg: EnvConfig, split: str) -> None:
         raise ValueError(f"video_frames_per_step must be >= 0, got {cfg.video_frames_per_step}")
     if cfg.video_direction not in ("random", "forward"):
         raise ValueError(f"unknown video_direction {cfg.video_direction!r}; valid: ['random', 'forward']")
+    if cfg.compositing not in ("skybox", "paste"):
+        raise ValueError(f"unknown compositing {cfg.compositing!r}; valid: ['skybox', 'paste']")
+    if cfg.eval_video_choice not in ("random", "permutation"):
+        raise ValueError(
+            f"unknown eval_video_choice {cfg.eval_video_choice!r}; valid: ['random', 'permutation']"
+        )
     if cfg.backgrounds not in ("builtin", "davis", "folder", "none"):
         raise ValueError(
             f"unknown backgrounds {cfg.backgrounds!r}; valid: ['builtin', 'davis', 'folder', 'none']"
@@ -91,7 +103,7 @@ class DMCEnv(FrameStack):
     Args:
         cfg: the environment config (task, image size, stack, repeat, backgrounds, ...).
         split: ``train`` (the training videos, alternated per episode) or ``unseen`` (evaluation
-            videos, in a seeded rotation).
+            videos, drawn at random per episode, or a seeded rotation: ``eval_video_choice``).
         seed: seeds physics, background schedule and distractions (independent streams).
 
     Attributes:
@@ -138,12 +150,15 @@ class DMCSimulator:
         self.camera_id = camera_id_for(self.domain)
         self.video_frames_per_step = int(cfg.resolved_video_frames_per_step)
         self.frame_shape: tuple[int, int, int] = (self.image_size, self.image_size, 3)
+        self.compositing = cfg.compositing
+        # The skybox shows frames at the texture's size, the paste at the image's.
+        video_size = cfg.resolved_skybox_size if self.compositing == "skybox" else self.image_size
 
         # Videos first: a missing DAVIS folder should fail before the (slower) MuJoCo set-up.
         self._videos: list[Video] = load_videos(
             cfg.backgrounds,
             split,
-            self.image_size,
+            video_size,
             video_dir=cfg.video_dir,
             num_train_videos=cfg.num_train_videos,
             framing=cfg.video_framing,
@@ -190,7 +205,12 @@ class DMCSimulator:
         if self.cfg.render_quality == "draft":  # the passes that cost ~90% of a llvmpipe colour render
             flags = self._camera.scene.flags
             flags[mujoco.mjtRndFlag.mjRND_SHADOW] = flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        self._compositor = Compositor(self.physics.model, self.ground_alpha)
+        self._compositor: Compositor | None = None
+        self._skybox: SkyboxBackground | None = None
+        if self._videos and self.compositing == "paste":
+            self._compositor = Compositor(self.physics.model, self.ground_alpha)
+        elif self._videos:  # before the colour distraction saves the colours it perturbs
+            self._skybox = SkyboxBackground(self.physics, self.ground_alpha, self.cfg.resolved_skybox_size)
         self._color = ColorDistraction(self.physics.model, self.cfg.color_distraction)
         self._camera_distraction = CameraDistraction(
             self.physics.model, self.camera_id, self.cfg.camera_distraction
@@ -211,8 +231,11 @@ class DMCSimulator:
         self._bg_rng = np.random.default_rng(self._bg_seed)
         self._distract_rng = np.random.default_rng(self._distract_seed)
         n = len(self._videos)
-        # Unseen split: a seeded rotation, so k evaluation episodes show k different videos.
-        self._order = self._bg_rng.permutation(n) if (self.split == "unseen" and n) else np.arange(n)
+        # Unseen split: a video drawn per episode (random), or a seeded rotation, so that k
+        # evaluation episodes show k different videos (permutation).
+        self._random_videos = self.split == "unseen" and self.cfg.eval_video_choice == "random"
+        rotate = self.split == "unseen" and n and not self._random_videos
+        self._order = self._bg_rng.permutation(n) if rotate else np.arange(n)
         self._episode = -1
         self._video_index = -1
         self._video_frame, self._video_direction = 0, 1
@@ -264,8 +287,10 @@ class DMCSimulator:
         self._episode += 1
         n = len(self._videos)
         if n:
-            # Training alternates episode by episode (episode i -> video i % n).
-            self._video_index = int(self._order[self._episode % n])
+            if self._random_videos:  # with replacement, as the Distracting Control Suite
+                self._video_index = int(self._bg_rng.integers(n))
+            else:  # training alternates episode by episode (episode i -> video i % n)
+                self._video_index = int(self._order[self._episode % n])
             self._video_frame = int(self._bg_rng.integers(self._videos[self._video_index].num_frames))
             random_dir = self.cfg.video_direction == "random"
             self._video_direction = int(self._bg_rng.choice([-1, 1])) if random_dir else 1
@@ -364,12 +389,18 @@ class DMCSimulator:
     def _render_frame(self, video_index: int | None = None, video_frame: int | None = None) -> np.ndarray:
         """Render the current physics state over a background: ``(S, S, 3)`` uint8."""
         self.render_count += 1
+        vi = self._video_index if video_index is None else video_index
+        fi = self._video_frame if video_frame is None else video_frame
+        if self._skybox is not None:  # the frame goes into the sky; MuJoCo renders the rest
+            if vi >= 0:
+                self._skybox.show(self._videos[vi].frames[fi], (vi, fi))
+            else:
+                self._skybox.show_original()
+            return np.array(self._camera.render(), copy=True)
         # Camera.render returns a view of its reusable buffer: copy before the second pass.
         rgb = np.array(self._camera.render(), copy=True)
-        vi = self._video_index if video_index is None else video_index
-        if vi >= 0:
-            video = self._videos[vi]
-            bg = video.frames[self._video_frame if video_frame is None else video_frame]
+        if vi >= 0 and self._compositor is not None:
+            bg = self._videos[vi].frames[fi]
             seg = self._camera.render(segmentation=True)
             rgb = self._compositor.composite(rgb, seg, bg)
         return rgb

@@ -1,8 +1,10 @@
 """One background video: its frames (decoded once, cached), how it is framed, how it plays.
 
-A :class:`Video` holds ``(N, S, S, 3)`` uint8 frames already fitted to the environment's square
-image size ``S``. The frames are produced on first use by the video's loader and kept in a
-per-process cache shared by every environment of the process (stepping never decodes).
+A :class:`Video` holds ``(N, S, S, 3)`` uint8 frames already fitted to the square size ``S`` at
+which the environment shows them (the image size when pasted, the skybox face in the skybox).
+The frames are produced on first use by the video's loader and kept in a bounded per-process
+cache shared by every environment of the process (:data:`CACHE_MAX_BYTES`; stepping never
+decodes a video the cache holds).
 
 Playback is the Distracting Control Suite's: at each reset a start frame and a direction, then
 one frame per physics step in that direction, bouncing at both ends (:func:`advance`). Framing
@@ -11,6 +13,7 @@ turns a non-square source frame into the square background (:func:`fit_square`).
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any, Literal
 
@@ -19,10 +22,15 @@ import numpy as np
 Framing = Literal["stretch", "crop"]
 FRAMINGS: tuple[str, ...] = ("stretch", "crop")
 
+#: Bytes of decoded frames the process keeps (least recently used dropped first, the newest
+#: entry always kept). At the skybox's 200-texel face a built-in video takes 9.6 MB and all 32
+#: fit; at the Suite's 800 a 100-frame DAVIS video takes 192 MB, and the bound keeps 5 of them.
+CACHE_MAX_BYTES = 1 << 30
+
 # Decoded/generated frames, keyed by (source, identity, image size, framing, ...). Shared by all
 # envs in the process so that train and eval envs, or many seeds in one process, decode a video
-# once.
-_CACHE: dict[tuple[Any, ...], np.ndarray] = {}
+# once (until the bound above drops it).
+_CACHE: OrderedDict[tuple[Any, ...], np.ndarray] = OrderedDict()
 
 
 def clear_cache() -> None:
@@ -30,14 +38,28 @@ def clear_cache() -> None:
     _CACHE.clear()
 
 
+def cache_bytes() -> int:
+    """Bytes held by the cache now."""
+    return sum(v.nbytes for v in _CACHE.values())
+
+
 def cache_get(key: tuple[Any, ...]) -> np.ndarray | None:
-    """The cached array under ``key``, or None."""
-    return _CACHE.get(key)
+    """The cached array under ``key`` (now the most recently used), or None."""
+    value = _CACHE.get(key)
+    if value is not None:
+        _CACHE.move_to_end(key)
+    return value
 
 
 def cache_put(key: tuple[Any, ...], value: np.ndarray) -> None:
-    """Cache ``value`` under ``key``."""
+    """Cache ``value`` under ``key``; drops the least recently used entries while the cache
+    holds more than :data:`CACHE_MAX_BYTES` (never ``value`` itself)."""
     _CACHE[key] = value
+    _CACHE.move_to_end(key)
+    total = cache_bytes()
+    while total > CACHE_MAX_BYTES and len(_CACHE) > 1:
+        _, dropped = _CACHE.popitem(last=False)
+        total -= dropped.nbytes
 
 
 def advance(index: int, direction: int, steps: int, n: int) -> tuple[int, int]:
@@ -119,13 +141,13 @@ class Video:
     @property
     def frames(self) -> np.ndarray:
         """``(N, S, S, 3)`` uint8 frames (loaded on first access, then cached)."""
-        frames = _CACHE.get(self._key)
+        frames = cache_get(self._key)
         if frames is None:
             frames = np.ascontiguousarray(self._loader(), dtype=np.uint8)
             if frames.ndim != 4 or frames.shape[-1] != 3 or len(frames) == 0:
                 raise ValueError(f"background video {self.name!r} produced frames of shape {frames.shape}")
             frames.setflags(write=False)
-            _CACHE[self._key] = frames
+            cache_put(self._key, frames)
         return frames
 
     @property
