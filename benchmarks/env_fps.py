@@ -1,19 +1,24 @@
 """Agent steps per second: distracted sarl env vs plain dm_control rendering.
 
-For each task, four loops run interleaved in short chunks (so load from other processes hits
+For each task, five loops run interleaved in short chunks (so load from other processes hits
 all of them alike), each with the task's action repeat and ONE render per agent step, same image
 size and camera:
 
 * ``plain``: ``dm_control.suite`` env, ``physics.render(S, S, camera_id)`` after the repeat (what
   a DrQ-style wrapper does when it renders once per agent step);
 * ``none``: ``sarl`` DMCEnv with ``backgrounds="none"`` (persistent camera, frame stacking);
-* ``distracted``: ``sarl`` DMCEnv with built-in video backgrounds (segmentation compositing);
-* ``draft``: ``distracted`` at ``render_quality="draft"`` (no shadows, no reflections).
+* ``skybox`` (the default, reported as ``distracted``): built-in video backgrounds in the skybox
+  texture, one upload per agent step;
+* ``paste``: the same videos pasted by segmentation (one segmentation pass per agent step);
+* ``draft``: ``skybox`` at ``render_quality="draft"`` (no shadows, no reflections).
 
 Episode resets are excluded from the timings. Prints one JSON line per task with wall-clock
-steps/s and ``overhead = distracted_time / plain_time - 1`` (also against ``none``), and the same
-ratios on process CPU time (``overhead_cpu``), which other processes on a shared machine disturb
-far less than wall time. ``draft_speedup_cpu`` is the CPU time of ``distracted`` over ``draft``.
+steps/s and ``overhead = skybox_time / plain_time - 1`` (``overhead_paste`` for the paste; also
+against ``none``), and the same ratios on process CPU time (``overhead_cpu``), which other
+processes on a shared machine disturb far less than wall time. ``draft_speedup_cpu`` is the CPU
+time of ``skybox`` over ``draft``. ``texture_mb_per_video`` is what one 80-frame built-in video
+takes in the skybox's texture format (``skybox_size`` squared, RGB), ``paste_mb_per_video`` at
+the image size.
 
 Usage: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/env_fps.py [--tasks a-b c-d] [--steps 200]
 """
@@ -92,9 +97,12 @@ def bench(task: str, steps: int, size: int, chunk: int, seed: int) -> dict:
     loops = {
         "plain": _Plain(task, size, repeat, seed),
         "none": _Sarl(EnvConfig(task=task, image_size=size, backgrounds="none"), seed),
-        "distracted": _Sarl(cfg, seed),
+        "skybox": _Sarl(cfg, seed),
+        "paste": _Sarl(EnvConfig(task=task, image_size=size, compositing="paste"), seed),
         "draft": _Sarl(EnvConfig(task=task, image_size=size, render_quality="draft"), seed),
     }
+    texture_mb = loops["skybox"].env.simulator._videos[0].frames.nbytes / 1e6
+    paste_mb = loops["paste"].env.simulator._videos[0].frames.nbytes / 1e6
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, (steps, loops["plain"].action_dim))
     spent = dict.fromkeys(loops, 0.0)
@@ -121,16 +129,22 @@ def bench(task: str, steps: int, size: int, chunk: int, seed: int) -> dict:
         "image_size": size,
         "action_repeat": repeat,
         "steps": steps,
+        "skybox_size": cfg.resolved_skybox_size,
         "plain_steps_per_s": round(sps["plain"], 2),
         "none_steps_per_s": round(sps["none"], 2),
-        "distracted_steps_per_s": round(sps["distracted"], 2),
+        "distracted_steps_per_s": round(sps["skybox"], 2),
+        "paste_steps_per_s": round(sps["paste"], 2),
         "draft_steps_per_s": round(sps["draft"], 2),
-        "overhead": round(spent["distracted"] / spent["plain"] - 1.0, 4),
-        "overhead_vs_none": round(spent["distracted"] / spent["none"] - 1.0, 4),
+        "overhead": round(spent["skybox"] / spent["plain"] - 1.0, 4),
+        "overhead_paste": round(spent["paste"] / spent["plain"] - 1.0, 4),
+        "overhead_vs_none": round(spent["skybox"] / spent["none"] - 1.0, 4),
         "cpu_ms_per_step": {k: round(1e3 * v / steps, 2) for k, v in cpu.items()},
-        "overhead_cpu": round(cpu["distracted"] / cpu["plain"] - 1.0, 4),
-        "overhead_cpu_vs_none": round(cpu["distracted"] / cpu["none"] - 1.0, 4),
-        "draft_speedup_cpu": round(cpu["distracted"] / cpu["draft"], 2),
+        "overhead_cpu": round(cpu["skybox"] / cpu["plain"] - 1.0, 4),
+        "overhead_cpu_paste": round(cpu["paste"] / cpu["plain"] - 1.0, 4),
+        "overhead_cpu_vs_none": round(cpu["skybox"] / cpu["none"] - 1.0, 4),
+        "draft_speedup_cpu": round(cpu["skybox"] / cpu["draft"], 2),
+        "texture_mb_per_video": round(texture_mb, 2),
+        "paste_mb_per_video": round(paste_mb, 2),
         "load_avg_1min": round(os.getloadavg()[0], 2),
     }
 

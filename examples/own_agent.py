@@ -132,7 +132,8 @@ def main(num_updates: int = 3, batch_size: int = 8, seed: int = 0) -> list[dict[
         opt.step()
         sar_opt.step()
         sar.after_update(ctx)
-        history.append({"rl_loss": rl_loss.item(), **{f"aux/sar/{k}": v for k, v in metrics.items()}})
+        # SAR's metrics are 0-d tensors (no host sync inside the update): read them here.
+        history.append({"rl_loss": rl_loss.item(), **{f"aux/sar/{k}": float(v) for k, v in metrics.items()}})
     return history
 
 

@@ -1,9 +1,13 @@
-"""Write docs/images/tasks.png: the paper's six tasks over a training and an unseen background.
+"""Write docs/images/tasks.png and docs/images/compositing.png.
 
-Each cell is what the agent sees (one 84x84 frame after a few random steps), upscaled 3x with
-nearest-neighbour so single pixels stay visible. Built-in backgrounds (no download needed).
+tasks.png: the paper's six tasks over a training and an unseen background, with the default
+compositing (the video in the skybox). compositing.png: per paper task, the same state under the
+same video frame: the frame itself, the skybox compositing (the paper's benchmark) and the pasted
+one. Each cell is what the agent sees (one 84x84 frame after a few random steps), upscaled 3x
+with nearest-neighbour so single pixels stay visible. Built-in backgrounds (no download needed).
 
-Usage: .venv/bin/python scripts/make_env_pictures.py [--out docs/images/tasks.png] [--scale 3]
+Usage: .venv/bin/python scripts/make_env_pictures.py [--out docs/images/tasks.png]
+    [--compare-out docs/images/compositing.png] [--scale 3]
 """
 
 from __future__ import annotations
@@ -19,11 +23,19 @@ from sarl.envs import make_env
 
 
 def agent_view(
-    task: str, split: str, seed: int, steps: int, image_size: int, episode: int = 0
+    task: str,
+    split: str,
+    seed: int,
+    steps: int,
+    image_size: int,
+    episode: int = 0,
+    compositing: str = "skybox",
 ) -> tuple[np.ndarray, str]:
     """A frame of episode ``episode`` of ``task`` after ``steps`` random actions: ``(S, S, 3)`` uint8,
-    and the background's name."""
-    env = make_env(EnvConfig(task=task, image_size=image_size), split, seed)  # type: ignore[arg-type]
+    and the background's name. The same arguments give the same state and video frame under
+    either ``compositing``."""
+    cfg = EnvConfig(task=task, image_size=image_size, compositing=compositing)  # type: ignore[arg-type]
+    env = make_env(cfg, split, seed)  # type: ignore[arg-type]
     try:
         for _ in range(episode + 1):  # training alternates videos by episode
             env.reset()
@@ -38,13 +50,64 @@ def agent_view(
         env.close()
 
 
+def video_frame(task: str, split: str, seed: int, steps: int, image_size: int) -> np.ndarray:
+    """The background frame shown after ``steps`` random actions of episode 0, as the paste
+    shows it (the whole frame at the image size)."""
+    cfg = EnvConfig(task=task, image_size=image_size, compositing="paste")
+    env = make_env(cfg, split, seed)  # type: ignore[arg-type]
+    try:
+        env.reset()
+        rng = np.random.default_rng(seed)
+        for _ in range(steps):
+            env.step(rng.uniform(-1, 1, env.action_dim).astype(np.float32))
+        info = env.last_info  # type: ignore[attr-defined]
+        names = env.video_names  # type: ignore[attr-defined]
+        video = env.simulator._videos[names.index(info["background"])]  # type: ignore[attr-defined]
+        return np.ascontiguousarray(video.frames[info["video_frame"]])
+    finally:
+        env.close()
+
+
+def compositing_sheet(out: Path, scale: int, image_size: int, steps: int) -> None:
+    """Per paper task (columns): the video frame, the skybox compositing, the pasted one (rows)."""
+    s = image_size * scale
+    label_h, pad, top = 30, 6, 20
+    rows = (("video frame", None), ("skybox (default)", "skybox"), ("paste", "paste"))
+    width = len(PAPER_TASKS) * (s + pad) + pad
+    height = top + len(rows) * (s + label_h + pad) + pad
+    sheet = Image.new("RGB", (width, height), (255, 255, 255))
+    draw = ImageDraw.Draw(sheet)
+    for c, task in enumerate(PAPER_TASKS):
+        x = pad + c * (s + pad)
+        for r, (label, comp) in enumerate(rows):
+            if comp is None:
+                frame = video_frame(task, "unseen", 10 + c, steps, image_size)
+            else:
+                frame, _ = agent_view(task, "unseen", 10 + c, steps, image_size, compositing=comp)
+            y = top + pad + r * (s + label_h + pad)
+            draw.text((x, y), task, fill=(0, 0, 0))
+            draw.text((x, y + 13), label, fill=(90, 90, 90))
+            sheet.paste(Image.fromarray(frame).resize((s, s), Image.Resampling.NEAREST), (x, y + label_h - 2))
+    draw.text(
+        (pad, 4),
+        "The same state under the same unseen video frame: the frame, the video in the skybox "
+        "(the Distracting Control Suite's, sarl's default) and pasted over the frame",
+        fill=(0, 0, 0),
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    sheet.save(out, optimize=True)
+    print(f"wrote {out} ({width}x{height})")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default="docs/images/tasks.png")
+    p.add_argument("--compare-out", default="docs/images/compositing.png")
     p.add_argument("--scale", type=int, default=3)
     p.add_argument("--image-size", type=int, default=84)
     p.add_argument("--steps", type=int, default=10)
     args = p.parse_args()
+    compositing_sheet(Path(args.compare_out), args.scale, args.image_size, args.steps)
 
     s = args.image_size * args.scale
     label_h, pad = 30, 6
@@ -66,7 +129,7 @@ def main() -> None:
     draw.text(
         (pad, 4),
         "sarl DMC tasks, 84x84 agent view (upscaled): top row a training background, "
-        "bottom row an unseen evaluation background (builtin videos)",
+        "bottom row an unseen evaluation background (builtin videos in the skybox)",
         fill=(0, 0, 0),
     )
     out = Path(args.out)

@@ -377,6 +377,10 @@ def test_report_cli_writes_self_contained_files_and_refuses_overwrite(runs_dir: 
     assert "P(score > 0.25)" in md and "Per background video" not in md  # no video column here
     assert "![learning curves cartpole-swingup](curves_cartpole-swingup.png)" in md
     assert "Invariance score" in md and "0.250" in md
+    # The Runs table names each group's backgrounds and compositing (configs with the default).
+    row = "| cartpole-swingup | sar | 1, 2, 3 | finished 3 | 3000–3000 / 3000 | train, unseen "
+    row += "| builtin, skybox |"
+    assert row in md
     html = (out / "report.html").read_text()
     # self-contained: every image is an embedded PNG, nothing is fetched from a file or the network
     srcs = re.findall(r'src="([^"]*)"', html)
@@ -390,6 +394,15 @@ def test_report_cli_writes_self_contained_files_and_refuses_overwrite(runs_dir: 
     assert (out / "report.md").read_bytes() == before
     assert report(str(runs_dir), "--out", str(out), "--force", "--bootstrap-reps", "50") == 0
     assert not list(tmp_path.glob(".rep.tmp-*"))  # the temporary directory is gone
+
+
+def test_runs_table_names_the_compositing_of_old_and_new_configs():
+    new = to_dict(TrainConfig(env=EnvConfig(compositing="paste", backgrounds="davis"), method="sar"))
+    assert report_cli._backgrounds(new) == "davis, paste"
+    old = to_dict(TrainConfig(method="sar"))
+    del old["env"]["compositing"]  # written before the field: pasted
+    assert report_cli._backgrounds(old) == "builtin, paste"
+    assert report_cli._backgrounds(to_dict(TrainConfig(env=EnvConfig(backgrounds="none")))) == "none"
 
 
 def test_report_cli_errors(tmp_path: Path):

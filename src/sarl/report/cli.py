@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 import sarl
+from sarl.config import ADDED_ENV_FIELDS
 from sarl.files import DIR_MODE
 from sarl.report import plots, stats
 from sarl.report.aggregates import (
@@ -266,10 +267,21 @@ def _inventory_section(ctx: _Context) -> list[Block]:
                     f"{min(r.frame for r in group)}–{max(r.frame for r in group)}"
                     f" / {max(r.frames_budget for r in group)}",
                     ", ".join(sorted({bg for r in group for bg in r.evals})) or "none yet",
+                    ", ".join(sorted({_backgrounds(r.config) for r in group})),
                 ]
             )
-    header = ["Task", "Method", "Seeds", "States", "Frames reached / budget", "Evaluated on"]
+    header = ["Task", "Method", "Seeds", "States", "Frames reached / budget", "Evaluated on", "Backgrounds"]
     return [Heading("Runs", 2), Table(header, rows)]
+
+
+def _backgrounds(config: dict) -> str:
+    """A run's background source and how it was composited (``builtin, skybox``); a config
+    written before ``env.compositing`` existed pasted (:data:`sarl.config.ADDED_ENV_FIELDS`)."""
+    env = config.get("env") or {}
+    source = env.get("backgrounds", "builtin")
+    if source == "none" or env.get("task") == "driving":
+        return str(source if source == "none" else "driving")
+    return f"{source}, {env.get('compositing', ADDED_ENV_FIELDS['compositing'])}"
 
 
 def _revisions(meta: dict) -> str:

@@ -1,0 +1,47 @@
+"""Commands the docs show as runnable, run as a user runs them: a subprocess, its exit status and
+its output."""
+
+from __future__ import annotations
+
+import ast
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    return subprocess.run(
+        [sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def test_own_agent_example_runs_as_documented():
+    """``python examples/own_agent.py`` (docs/own_agent.md): three updates, each line its index and
+    the metrics as plain numbers."""
+    proc = _run("examples/own_agent.py")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.strip().splitlines()
+    assert [ln.split(" ", 1)[0] for ln in lines] == ["0", "1", "2"]
+    for ln in lines:
+        metrics = ast.literal_eval(ln.split(" ", 1)[1])
+        assert {"rl_loss", "aux/sar/mse", "aux/sar/cs"} <= set(metrics)
+        assert all(isinstance(v, float) for v in metrics.values())
+
+
+def test_skybox_size_benchmark_prints_one_json_line_per_task():
+    import json
+
+    proc = _run(
+        "benchmarks/skybox_size.py", "--tasks", "cartpole-swingup", "--sizes", "64", "32",
+        "--image-size", "16", "--repeats", "1",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (line,) = proc.stdout.strip().splitlines()
+    row = json.loads(line)
+    assert row["task"] == "cartpole-swingup" and row["reference_size"] == 64
+    assert set(row["sizes"]) == {"64", "32"} and row["sizes"]["64"]["max_diff"] == 0
+    assert row["sizes"]["32"]["upload_ms"] > 0
