@@ -366,3 +366,21 @@ def test_default_face_renders_what_the_suites_800_texel_face_renders(tmp_path):
             diff.mean(),
             np.percentile(diff, 99),
         )
+
+
+def test_records_made_before_the_skybox_read_as_pasted_everywhere():
+    """The committed 50k records and their states file predate env.compositing: both read as
+    paste and permutation, so `sarl tsne --states-file` still accepts them together."""
+    import json
+    from pathlib import Path
+
+    from sarl.config import to_dict
+    from sarl.report import tsne
+    from sarl.rundir import config_diff
+
+    root = Path(__file__).resolve().parents[1] / "results" / "sar_vs_drq" / "cartpole-swingup"
+    cfg = train_config_from_dict(json.loads((root / "sar" / "seed1" / "config.json").read_text()))
+    assert (cfg.env.compositing, cfg.env.eval_video_choice) == ("paste", "permutation")
+    saved = tsne.load_states(root / "tsne_states.npz")
+    assert saved.env["compositing"] == "paste"
+    assert config_diff(saved.env, json.loads(json.dumps(to_dict(cfg.env)))) == []

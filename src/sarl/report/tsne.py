@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from sarl import rundir
+from sarl.config import ADDED_ENV_FIELDS
 from sarl.report.invariance import encode_observations, invariance_score, linear_probe_r2
 from sarl.report.tables import INVARIANCE_FILE
 from sarl.rundir import RunDir, config_diff, write_atomic
@@ -295,7 +296,8 @@ def load_states(path: str | Path) -> SavedStates:
         states=states,
         videos=[int(v) for v in arrays["videos"]],
         video_names=list(meta["video_names"]),
-        env=meta["env"],
+        # A file written before an env field existed holds that run's behaviour for it.
+        env={**ADDED_ENV_FIELDS, **meta["env"]},
         policy=str(meta["policy"]),
         episodes=int(meta["episodes"]),
     )
