@@ -320,7 +320,11 @@ ADDED_AGENT_FIELDS: dict[str, Any] = {"actor_features": "critic_pass"}
 #: The same for the env section: every run written before these fields existed pasted its
 #: backgrounds over the frame and cycled a permutation of the evaluation videos (the records
 #: under results/ that predate them: anchor, anchor_drq_order, fast_vs_fp32, sar_vs_drq).
-ADDED_ENV_FIELDS: dict[str, Any] = {"compositing": "paste", "skybox_size": None, "eval_video_choice": "permutation"}
+ADDED_ENV_FIELDS: dict[str, Any] = {
+    "compositing": "paste",
+    "skybox_size": None,
+    "eval_video_choice": "permutation",
+}
 
 
 def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
