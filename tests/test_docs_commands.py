@@ -45,3 +45,16 @@ def test_skybox_size_benchmark_prints_one_json_line_per_task():
     assert row["task"] == "cartpole-swingup" and row["reference_size"] == 64
     assert set(row["sizes"]) == {"64", "32"} and row["sizes"]["64"]["max_diff"] == 0
     assert row["sizes"]["32"]["upload_ms"] > 0
+
+
+def test_a_setting_the_run_does_not_use_is_refused_before_anything_is_written(tmp_path: Path):
+    run = tmp_path / "run"
+    cases = [
+        (["--video-dir", "/nonexistent/videos"], "used only by env.backgrounds='davis'"),
+        (["--task", "driving", "--set", "env.compositing=paste"], "which the driving task does not use"),
+        (["--set", "env.compositing=paste", "--set", "env.skybox_size=100"], "used only by env.compositing"),
+    ]
+    for args, message in cases:
+        proc = _run("-m", "sarl.cli", "train", *args, "--run-dir", str(run), timeout=120)
+        assert proc.returncode == 2 and message in proc.stderr, proc.stderr[-1500:]
+        assert "Traceback" not in proc.stderr and not run.exists()

@@ -308,9 +308,49 @@ def test_cli_dry_run_and_errors(tmp_path: Path, capsys):
     assert sweep.run(args) == 0  # the lock released: the sweep would start it (no config.json yet)
     assert "4 runs: 4 planned" in capsys.readouterr().out
     with pytest.raises(ValueError, match="--ray-address needs --engine ray"):
-        sweep.run(_parse("--methods", "sar", "--tasks", "t", "--seeds", "1", "--ray-address", "x:1"))
+        sweep.run(
+            _parse("--methods", "sar", "--tasks", "cartpole-swingup", "--seeds", "1", "--ray-address", "x:1")
+        )
     with pytest.raises(ValueError, match="workers"):
-        sweep.run_sweep(["sar"], ["t"], [1], runs_dir=tmp_path, workers=0, train_fn=fake_train)
+        sweep.run_sweep(["sar"], ["cartpole-swingup"], [1], runs_dir=tmp_path, workers=0, train_fn=fake_train)
+
+
+def test_a_misspelled_task_stops_the_sweep_before_any_run(tmp_path: Path):
+    """Every task is checked before the first run starts: a typo among valid tasks starts
+    nothing (dry run or not) and leaves no file behind, and the error names the closest task."""
+    import subprocess
+    import sys
+
+    runs = tmp_path / "runs"
+    with pytest.raises(
+        ValueError, match=r"unknown task 'cartpole-swingupp'; did you mean 'cartpole-swingup'"
+    ):
+        sweep.plan_runs(["sar"], ["cheetah-run", "cartpole-swingupp"], [1], runs)
+    for extra in ((), ("--dry-run",)):
+        proc = subprocess.run(
+            [sys.executable, "-m", "sarl.cli", "sweep", "--methods", "drq", "--tasks", "cheetah-run",
+             "cartpole-swingupp", "--seeds", "1", "--runs-dir", str(runs), *extra],
+            capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert proc.returncode == 2, proc.stderr
+        assert "did you mean 'cartpole-swingup'" in proc.stderr and "Traceback" not in proc.stderr
+        assert not runs.exists()
+
+
+def test_no_lock_file_outlives_its_run(tmp_path: Path):
+    runs = tmp_path / "runs"
+    kw = dict(runs_dir=runs, frames=3000, workers=1, train_fn=fake_train, progress=False)
+    inject_failures(runs, "cheetah-run", "sar", 1)
+    out = sweep.run_sweep(["sar"], ["cheetah-run"], [1], **kw)  # fails, not retried
+    assert out[0].state == "failed"
+    out = sweep.run_sweep(["drq"], ["cheetah-run"], [1], **kw)  # finishes
+    assert out[0].state == "finished"
+    assert not list(runs.rglob("*.lock"))
+    # A held lock is seen as held, and taken once released.
+    spec = sweep.plan_runs(["sar"], ["cheetah-run"], [3], runs)[0]
+    with sweep._run_lock(spec.lock_path) as got:
+        assert got and spec.lock_path.exists() and sweep._lock_held(spec.lock_path)
+    assert not spec.lock_path.exists() and not sweep._lock_held(spec.lock_path)
 
 
 def _tiny_sweep(runs: Path, workers: int) -> list[str]:

@@ -335,7 +335,7 @@ def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
     :data:`ADDED_ENV_FIELDS`)."""
     d = dict(d)
     env_d = d.pop("env", {})
-    if env_d:  # a written section: fill in the fields added after it was written
+    if env_d and env_d.get("task") != "driving":  # a written DMC section: fill in fields added since
         env_d = {**ADDED_ENV_FIELDS, **env_d}
     env = _build(EnvConfig, env_d, "env")
     agent_d = _drop_removed(d.pop("agent", {}))
@@ -543,6 +543,13 @@ def check_fields(cls: type, values: dict[str, Any], section: str) -> dict[str, A
     return out
 
 
+#: Env fields that only DeepMind Control tasks read (the driving task refuses other values).
+DMC_ONLY_ENV_FIELDS: tuple[str, ...] = (
+    "compositing", "skybox_size", "ground_alpha", "video_frames_per_step", "video_direction",
+    "video_framing", "eval_video_choice",
+)  # fmt: skip
+
+
 def validate(cfg: TrainConfig) -> TrainConfig:
     """``cfg`` with every field checked (types, ranges, choices); raises ``ValueError`` naming the
     field, the value given and what is valid. The method and its options are checked one layer
@@ -555,6 +562,20 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         if f.name not in ("env", "agent")
     }
     top = check_fields(TrainConfig, top, "")
+    if env["video_dir"] is not None and env["backgrounds"] not in ("davis", "folder"):
+        raise ValueError(
+            f"env.video_dir={env['video_dir']!r} is used only by env.backgrounds='davis' (the DAVIS "
+            f"root) or 'folder' (a folder of videos), not {env['backgrounds']!r}: drop it or set "
+            "env.backgrounds=davis or folder"
+        )
+    if env["task"] == "driving":
+        defaults = EnvConfig()
+        for name in DMC_ONLY_ENV_FIELDS:
+            if env[name] != getattr(defaults, name):
+                raise ValueError(
+                    f"env.{name}={env[name]!r} is a DeepMind Control setting, which the driving task "
+                    f"does not use: drop it (its default is {getattr(defaults, name)!r})"
+                )
     if env["skybox_size"] is not None and env["compositing"] != "skybox":
         raise ValueError(
             f"env.skybox_size={env['skybox_size']} is used only by env.compositing='skybox', not "

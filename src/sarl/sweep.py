@@ -149,6 +149,10 @@ def plan_runs(
             raise ValueError(f"no {name} given")
         if len(set(values)) != len(values):
             raise ValueError(f"duplicate {name}: {list(values)}")
+    from sarl.envs.dmc import check_task
+
+    for task in tasks:  # every name checked before any run starts
+        check_task(task)
     set_keys = {split_set(s)[1].split("=", 1)[0] for s in sets}
     defaults: list[str] = []
     if "progress" not in set_keys:
@@ -263,15 +267,26 @@ def _run_lock(path: Path) -> Iterator[bool]:
     import fcntl
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a+") as f:
-        try:
-            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            yield False
-            return
+    with contextlib.ExitStack() as stack:
+        while True:
+            f = stack.enter_context(open(path, "a+"))
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                yield False
+                return
+            try:  # the holder before us may have removed the file between our open and flock
+                if os.stat(path).st_ino == os.fstat(f.fileno()).st_ino:
+                    break
+            except FileNotFoundError:
+                pass
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
         try:
             yield True
         finally:
+            # Removed while still held, so no lock file outlives the sweep that made it.
+            with contextlib.suppress(OSError):
+                path.unlink()
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 

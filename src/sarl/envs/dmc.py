@@ -27,6 +27,7 @@ the physics of an episode.
 
 from __future__ import annotations
 
+import difflib
 from typing import Any, Literal
 
 import numpy as np
@@ -50,12 +51,21 @@ def camera_id_for(domain: str) -> int:
 
 
 def split_task(task: str) -> tuple[str, str]:
-    """``domain-task`` -> ``(domain, task)``; raises ValueError listing valid tasks if unknown."""
-    valid = valid_dmc_tasks()
-    if task not in valid:
-        raise ValueError(f"unknown task {task!r}; valid tasks: {valid + ['driving']}")
+    """``domain-task`` -> ``(domain, task)``; raises ValueError (see :func:`check_task`) if unknown."""
+    check_task(task, allow_driving=False)
     domain, name = task.split("-", 1)
     return domain, name
+
+
+def check_task(task: str, allow_driving: bool = True) -> None:
+    """Raise ``ValueError`` unless ``task`` is a dm_control suite task (``domain-task``) or, with
+    ``allow_driving``, ``driving``; the message names the closest valid tasks first."""
+    valid = valid_dmc_tasks() + (["driving"] if allow_driving else [])
+    if task in valid:
+        return
+    close = difflib.get_close_matches(task, valid, n=3, cutoff=0.6)
+    hint = f"did you mean {' or '.join(repr(c) for c in close)}? " if close else ""
+    raise ValueError(f"unknown task {task!r}; {hint}valid tasks ({len(valid)}): {', '.join(valid)}")
 
 
 def valid_dmc_tasks() -> list[str]:
