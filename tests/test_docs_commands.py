@@ -53,6 +53,8 @@ def test_a_setting_the_run_does_not_use_is_refused_before_anything_is_written(tm
         (["--video-dir", "/nonexistent/videos"], "used only by env.backgrounds='davis'"),
         (["--task", "driving", "--set", "env.compositing=paste"], "which the driving task does not use"),
         (["--set", "env.compositing=paste", "--set", "env.skybox_size=100"], "used only by env.compositing"),
+        (["--set", "agent.batchsize=64"], "unknown field 'batchsize'; did you mean 'batch_size'?"),
+        (["--task", "cartpole-swingupp"], "did you mean 'cartpole-swingup'"),
     ]
     for args, message in cases:
         proc = _run("-m", "sarl.cli", "train", *args, "--run-dir", str(run), timeout=120)

@@ -9,6 +9,7 @@ range-checked (:func:`validate`) before a run writes or computes anything.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -364,8 +365,17 @@ def _build(cls: type, values: dict[str, Any], where: str) -> Any:
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(values) - names)
     if unknown:
-        raise ValueError(f"unknown {where} config field(s) {unknown}; valid fields: {sorted(names)}")
+        raise ValueError(
+            f"unknown {where} config field(s) {unknown}; {did_you_mean(unknown[0], names)}"
+            f"valid fields: {sorted(names)}"
+        )
     return cls(**values)
+
+
+def did_you_mean(name: str, valid: Any) -> str:
+    """``"did you mean 'a' or 'b'? "`` for the names of ``valid`` closest to ``name``, or ``""``."""
+    close = difflib.get_close_matches(name, [str(v) for v in valid], n=3, cutoff=0.6)
+    return f"did you mean {' or '.join(repr(c) for c in close)}? " if close else ""
 
 
 def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
@@ -391,7 +401,10 @@ def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
                 raise ValueError(f"override {item!r}: {p!r} is not a config section")
             node = node[p]
         if parts[0] != "method_options" and parts[-1] not in node:
-            raise ValueError(f"override {item!r}: unknown field {parts[-1]!r}; valid: {sorted(node)}")
+            raise ValueError(
+                f"override {item!r}: unknown field {parts[-1]!r}; {did_you_mean(parts[-1], node)}"
+                f"valid: {sorted(node)}"
+            )
         node[parts[-1]] = value
     return train_config_from_dict(d)
 

@@ -27,12 +27,11 @@ the physics of an episode.
 
 from __future__ import annotations
 
-import difflib
 from typing import Any, Literal
 
 import numpy as np
 
-from sarl.config import EnvConfig, ground_alpha_for
+from sarl.config import EnvConfig, did_you_mean, ground_alpha_for
 from sarl.envs.backgrounds import load_videos
 from sarl.envs.distract import CameraDistraction, ColorDistraction, Compositor
 from sarl.envs.rendering import DEBIAN_PACKAGES, ensure_gl_backend
@@ -63,8 +62,7 @@ def check_task(task: str, allow_driving: bool = True) -> None:
     valid = valid_dmc_tasks() + (["driving"] if allow_driving else [])
     if task in valid:
         return
-    close = difflib.get_close_matches(task, valid, n=3, cutoff=0.6)
-    hint = f"did you mean {' or '.join(repr(c) for c in close)}? " if close else ""
+    hint = did_you_mean(task, valid)
     raise ValueError(f"unknown task {task!r}; {hint}valid tasks ({len(valid)}): {', '.join(valid)}")
 
 
