@@ -518,3 +518,30 @@ def test_few_runs_and_no_width_intervals_are_explained(runs_dir: Path, tmp_path:
     runs, _ = tables.load_runs(many)
     md = to_markdown(report_cli.build_report(runs, str(many), reps=200))
     assert "Few runs" not in md and "no width" not in md
+
+
+def test_figures_of_one_evaluation_show_their_points(tmp_path: Path):
+    """Runs with one evaluation each: the curves draw each method's point (and its interval as a
+    whisker), and a probability of improvement of 1 with no width still draws its mark."""
+    import io
+
+    from PIL import Image
+
+    from sarl.report import plots
+
+    root = tmp_path / "runs"
+    for m, by_seed in {"sar": {1: 100, 2: 200, 3: 150}, "drq": {1: 50, 2: 70, 3: 60}}.items():
+        for s, v in by_seed.items():
+            write_run(root, "cheetah-run", m, s, {"unseen": [v], "train": [v * 1.25]}, frames=(1000,))
+    runs, _ = tables.load_runs(root)
+
+    def pixels_of(png: bytes, color: str) -> int:
+        rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+        target = np.array([int(color[i : i + 2], 16) for i in (1, 3, 5)])
+        return int((np.abs(rgb - target).sum(axis=-1) < 30).sum())
+
+    colors = plots.method_colors(["sar", "drq"])
+    curves = plots.learning_curves_png(runs, "cheetah-run", ["sar", "drq"], reps=200)
+    assert pixels_of(curves, colors["sar"]) > 100 and pixels_of(curves, colors["drq"]) > 100
+    poi = {"unseen": {"drq": aggregates.Interval(1.0, 1.0, 1.0)}}
+    assert pixels_of(plots.improvement_png(poi, "sar", "t"), "#000000") > 60

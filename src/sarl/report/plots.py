@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -74,9 +75,17 @@ def learning_curves_png(
             if not frames.size:
                 continue
             mean, lo, hi = stats.bootstrap_mean_ci(matrix, reps=reps, seed=seed)
-            ax.plot(frames, mean, color=colors[method], label=f"{method} (n={len(seeds)})", lw=1.6)
-            if len(seeds) > 1:
+            # A single evaluation is a point: markers make it visible, whiskers its interval.
+            marker = "o" if len(frames) == 1 else None
+            ax.plot(
+                frames, mean, color=colors[method], label=f"{method} (n={len(seeds)})", lw=1.6, marker=marker
+            )
+            if len(seeds) > 1 and len(frames) > 1:
                 ax.fill_between(frames, lo, hi, color=colors[method], alpha=0.2, lw=0)
+            elif len(seeds) > 1:
+                ax.errorbar(
+                    frames, mean, yerr=[mean - lo, hi - mean], color=colors[method], capsize=4, lw=1.2
+                )
         ax.set_title(f"{task} — {bg} backgrounds")
         ax.set_xlabel("environment frames")
         ax.set_ylabel("eval return")
@@ -145,8 +154,7 @@ def aggregates_png(panels: Mapping[str, Mapping[str, Aggregate]], title: str) ->
                 if a is None or not math.isfinite(a.metrics[key].point):
                     continue
                 e = a.metrics[key]
-                ax.barh(i, e.hi - e.lo, left=e.lo, height=0.6, color=colors[m], alpha=0.5)
-                ax.plot([e.point, e.point], [i - 0.3, i + 0.3], color="black", lw=1.5)
+                _interval_mark(ax, i, e, colors[m])
             ax.set_yticks(range(len(methods)), methods if c == 0 else [""] * len(methods))
             ax.set_title(f"{METRIC_NAMES[key]} — {label}", fontsize=9)
             ax.set_xlabel("normalised score" + (" (lower is better)" if key == "optimality_gap" else ""))
@@ -181,6 +189,14 @@ def profiles_png(profiles: Mapping[str, Mapping[str, Profile]], title: str) -> b
     return figure_png(fig)
 
 
+def _interval_mark(ax: Any, y: float, e: Interval, color: str) -> None:
+    """An interval as a bar from ``e.lo`` to ``e.hi`` with its point as a black tick and dot; an
+    interval of no width (every resample the same) keeps the tick, the dot and a coloured edge."""
+    ax.barh(y, e.hi - e.lo, left=e.lo, height=0.6, color=color, alpha=0.5, edgecolor=color, lw=1.5)
+    ax.plot([e.point, e.point], [y - 0.3, y + 0.3], color="black", lw=1.5, clip_on=False)
+    ax.plot([e.point], [y], marker="o", ms=4, color="black", clip_on=False, zorder=3)
+
+
 def improvement_png(poi: Mapping[str, Mapping[str, Interval]], method: str, title: str) -> bytes:
     """P(``method`` > baseline) with 95% CIs: one panel per key of ``poi``, one bar per baseline."""
     baselines = order_methods({b for p in poi.values() for b in p})
@@ -192,10 +208,9 @@ def improvement_png(poi: Mapping[str, Mapping[str, Interval]], method: str, titl
             e = by_base.get(b)
             if e is None:
                 continue
-            ax.barh(i, e.hi - e.lo, left=e.lo, height=0.6, color=colors[b], alpha=0.5)
-            ax.plot([e.point, e.point], [i - 0.3, i + 0.3], color="black", lw=1.5)
+            _interval_mark(ax, i, e, colors[b])
         ax.axvline(0.5, color="grey", lw=0.8, ls="--")
-        ax.set_xlim(0.0, 1.0)
+        ax.set_xlim(-0.03, 1.03)
         ax.set_yticks(range(len(baselines)), [f"{method} > {b}" for b in baselines])
         ax.set_title(label, fontsize=10)
         ax.set_xlabel("probability of improvement")
