@@ -58,14 +58,33 @@ def test_one_update_with_each_method(case):
     assert all(math.isfinite(v) for v in metrics.values())
 
 
-def test_reference_sar_steps_the_actor_trunk_through_the_aux_loss():
+def test_reference_sar_steps_the_actors_projection_through_the_aux_loss():
     agent = _agent(*CASES["sar-reference"])
+    assert agent.actor.reads_maps  # agent.actor_head="own": the actor has its own projection
     agent.num_updates = 1  # odd update: no actor step, so only the aux loss moves the actor
+    head = [p.detach().clone() for p in agent.actor.head.parameters()]
+    trunk = [p.detach().clone() for p in agent.actor.trunk.parameters()]
+    seen = {}
+    orig = agent.objective.loss
+    agent.objective.loss = lambda batch, ctx: seen.setdefault("ctx", ctx) and orig(batch, ctx)
+    agent.update(tiny_buffer().sample_sequences(TINY.batch_size, 5))
+    # The critic pass's conv maps (both copies) reach the objective, with their gradient.
+    ctx = seen["ctx"]
+    assert ctx.maps_all.shape[0] == TINY.aug_m * TINY.batch_size and ctx.maps_all.requires_grad
+    assert all(not torch.equal(a, p) for a, p in zip(head, agent.actor.head.parameters(), strict=True))
+    assert all(torch.equal(a, p) for a, p in zip(trunk, agent.actor.trunk.parameters(), strict=True))
+
+
+def test_reference_sar_first_layer_option_steps_the_actor_trunks_first_layer():
+    method, options = CASES["sar-reference"]
+    agent = _agent(method, {**options, "aux_actor_layer": "first_layer"})
+    agent.num_updates = 1
     first = [p.detach().clone() for p in agent.actor.trunk[0].parameters()]
-    rest = [p.detach().clone() for p in agent.actor.trunk[1:].parameters()]
+    rest = [p.detach().clone() for p in [*agent.actor.trunk[1:].parameters(), *agent.actor.head.parameters()]]
     agent.update(tiny_buffer().sample_sequences(TINY.batch_size, 5))
     assert all(not torch.equal(a, p) for a, p in zip(first, agent.actor.trunk[0].parameters(), strict=True))
-    assert all(torch.equal(a, p) for a, p in zip(rest, agent.actor.trunk[1:].parameters(), strict=True))
+    now = [*agent.actor.trunk[1:].parameters(), *agent.actor.head.parameters()]
+    assert all(torch.equal(a, p) for a, p in zip(rest, now, strict=True))
 
 
 def test_paper_sar_leaves_actor_alone_on_odd_updates():
@@ -157,7 +176,11 @@ def test_naive_path_gives_the_objective_the_same_loss_and_gradients(case):
         if a is not None:
             torch.testing.assert_close(a, g, rtol=1e-4, atol=1e-6)
     # The encoder passes: the features (and the copies past the first, encoded by the objective as
-    # this context has no features_all), then SAR's action recomputation, on each unique window
-    # slot (shared) or on all B*T of them (naive); CRESP recomputes nothing.
-    copies = [b] * getattr(shared.objective, "options", shared.objective.cfg).aux_copies
+    # this context has no features_all; SAR reference reads the actor's projection of the copies'
+    # conv maps, which this context lacks too: one pass per copy), then SAR's action
+    # recomputation, on each unique window slot (shared) or on all B*T of them (naive); CRESP
+    # recomputes nothing.
+    opts = getattr(shared.objective, "options", shared.objective.cfg)
+    maps_read = method == "sar" and opts.aux_trains_actor_trunk
+    copies = [b] * (opts.aux_copies + 1 if maps_read else opts.aux_copies)
     assert passes == ([copies + [unique], copies + [b * t]] if method == "sar" else [copies, copies])

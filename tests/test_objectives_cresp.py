@@ -9,6 +9,7 @@ import torch
 
 from conftest import (
     FEAT,
+    OBS,
     A,
     T,
     build,
@@ -18,6 +19,7 @@ from conftest import (
     make_ctx,
     make_world,
 )
+from sarl.objectives.base import make_objective
 from sarl.objectives.cf import cf_target, discounted
 from sarl.objectives.cresp import CRESPConfig, cresp_loss
 
@@ -49,11 +51,12 @@ def test_reward_sequence_target_by_hand():
 
 def test_zero_predictor_loss_is_one_and_target_uses_rewards():
     w = make_world()
-    obj = build("cresp", SMALL, w)
+    obj = build("cresp", {**SMALL, "std_weight": 0.0}, w)
     _zero_output(obj)
     batch = make_batch()
     loss, m = obj.loss(batch, make_ctx(w, batch))
     assert loss.item() == pytest.approx(1.0, abs=1e-5)  # mean(cos^2 + sin^2) with G = 0
+    assert "std" not in m
     # With a live predictor the loss depends on the rewards (target) and the stored actions (input).
     obj = build("cresp", SMALL, w)
     ctx = make_ctx(w, batch)
@@ -124,10 +127,56 @@ def test_learn_mu_trains_the_mean_of_theta():
 def test_two_copies_sum_the_copies_losses():
     # G == 0: per copy MSE = mean(cos^2 + sin^2) = 1; two copies add up to 2.
     w = make_world()
-    obj = build("cresp", {**SMALL, "aux_copies": 2}, w)
+    obj = build("cresp", {**SMALL, "aux_copies": 2, "std_weight": 0.0}, w)
     _zero_output(obj)
     batch = make_batch()
     loss, m = obj.loss(batch, make_ctx(w, batch))
     assert loss.item() == pytest.approx(2.0, abs=1e-5) and float(m["mse"]) == pytest.approx(2.0, abs=1e-5)
     with pytest.raises(ValueError, match="aux_copies"):
         CRESPConfig(aux_copies=0)
+
+
+def test_std_term_by_hand():
+    # G = 0, one state, S = 2: squared errors cos (1, 0) and sin (0, 1); each has the unbiased std
+    # sqrt(2 * 0.5^2 / 1) = 1/sqrt(2) over the two frequencies; the term is their mean.
+    pc = torch.zeros(1, 2)
+    tc, ts = torch.tensor([[1.0, 0.0]]), torch.tensor([[0.0, 1.0]])
+    loss, parts = cresp_loss(pc, pc, tc, ts, std_weight=0.01)
+    assert float(parts["std"]) == pytest.approx(1 / math.sqrt(2), abs=1e-6)
+    assert loss.item() == pytest.approx(1.0 + 0.01 / math.sqrt(2), abs=1e-6)  # MSE 0.5 + 0.5
+    # Two copies add their terms; the default CRESP loss carries it with weight 0.01.
+    loss2, parts2 = cresp_loss(torch.zeros(2, 2), torch.zeros(2, 2), tc, ts, copies=2, std_weight=0.01)
+    assert float(parts2["std"]) == pytest.approx(2 / math.sqrt(2), abs=1e-6)
+    assert CRESPConfig().std_weight == 0.01
+
+
+def test_cresp_optimizer_and_update_options():
+    c = CRESPConfig()
+    assert (c.cf_update, c.cf_update_freq, c.adam_beta2) == ("fresh_batch", 1, 0.95)
+    w = make_world()
+    obj = build("cresp", SMALL, w)
+    assert obj.separate_update and obj.fresh_batch
+    opt = obj.make_optimizer(1e-3)
+    held = {id(p) for g in opt.param_groups for p in g["params"]}
+    assert {id(p) for p in w.encoder.parameters()} <= held  # its own update steps the encoder
+    assert {id(p) for p in obj.predictor.parameters()} <= held
+    assert all(g["betas"] == (0.9, 0.95) for g in opt.param_groups)
+    joint = build("cresp", {**SMALL, "cf_update": "critic_loss", "adam_beta2": 0.999}, w)
+    assert not joint.separate_update and not joint.fresh_batch
+    held = {id(p) for g in joint.make_optimizer(1e-3).param_groups for p in g["params"]}
+    assert held.isdisjoint(id(p) for p in w.encoder.parameters())
+    every10 = build("cresp", {**SMALL, "cf_update_freq": 10}, w)
+    assert [s for s in range(25) if every10.update_due(s)] == [0, 10, 20]
+    assert not build("cresp", {**SMALL, "cf_update": "critic_batch"}, w).fresh_batch
+    for bad, match in (
+        ({"cf_update": "sometimes"}, r"cf_update='sometimes' is not one of"),
+        ({"cf_update_freq": 0}, "cf_update_freq must be a positive integer, got 0"),
+        ({"cf_update": "critic_loss", "cf_update_freq": 10}, "cf_update_freq=10 needs an update of its own"),
+        ({"adam_beta2": 1.0}, r"adam_beta2 must be in \[0, 1\), got 1.0"),
+        ({"std_weight": -1.0}, "std_weight must be >= 0, got -1.0"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            CRESPConfig(**bad)
+    unbound = make_objective("cresp", SMALL, OBS, A, FEAT)
+    with pytest.raises(RuntimeError, match="bind"):
+        unbound.make_optimizer(1e-3)

@@ -21,6 +21,7 @@ from conftest import (
     make_ctx,
     make_world,
 )
+from sarl.nets import Actor
 from sarl.objectives.base import make_objective
 from sarl.objectives.sar import VARIANTS, SARConfig, SAROptions, recompute_actions, sar_loss
 
@@ -245,7 +246,7 @@ def test_paper_gradients_reach_encoder_and_own_heads_only():
 
 def test_reference_gradients_reach_actor_trunk_projection_and_mu():
     w = make_world()
-    obj = build("sar", {**SMALL, "variant": "reference"}, w)
+    obj = build("sar", {**SMALL, "variant": "reference", "aux_actor_layer": "first_layer"}, w)
     assert obj.predictor.state_dim == w.actor.trunk[0].out_features + T  # reads the actor trunk
     _backward(obj, w, make_batch())
     assert grads_all_nonzero(w.encoder.parameters())
@@ -259,6 +260,48 @@ def test_reference_gradients_reach_actor_trunk_projection_and_mu():
     opt_params = {id(p) for g in obj.make_optimizer(5e-4).param_groups for p in g["params"]}
     assert {id(p) for p in w.actor.trunk[0].parameters()} <= opt_params
     assert not any(k.startswith("_bound") or "actor" in k for k in obj.state_dict())
+
+
+def _own_head_world() -> tuple:
+    """The tiny world with the actor's own projection on the conv maps (``actor_head="own"``)."""
+    w = make_world()
+    torch.manual_seed(5)
+    w.actor = Actor(FEAT, A, hidden_dim=16, repr_dim=w.encoder.repr_dim)
+    return w
+
+
+def _maps_ctx(w, batch):
+    ctx = make_ctx(w, batch)
+    ctx.policy_input = w.encoder.conv_maps
+    return ctx
+
+
+def test_reference_reads_the_actors_own_projection_and_trains_it():
+    w = _own_head_world()
+    obj = build("sar", {**SMALL, "variant": "reference", "aux_copies": 1}, w)
+    assert obj.options.aux_actor_layer == "projection"
+    assert obj.predictor.state_dim == FEAT + T  # the actor's feature_dim-wide projection
+    batch = make_batch()
+    for m in (w.encoder, w.actor, w.critic, obj):
+        m.zero_grad(set_to_none=True)
+    obj.loss(batch, _maps_ctx(w, batch))[0].backward()
+    assert grads_all_nonzero([*w.encoder.convs.parameters(), *w.actor.head.parameters()])
+    # The encoder's own head (the critic's projection) and the policy MLP get nothing.
+    assert all(p.grad is None for p in [*w.encoder.fc.parameters(), *w.encoder.ln.parameters()])
+    assert all(p.grad is None for p in w.actor.trunk.parameters())
+    opt_params = {id(p) for g in obj.make_optimizer(5e-4).param_groups for p in g["params"]}
+    assert {id(p) for p in w.actor.head.parameters()} <= opt_params
+    assert opt_params.isdisjoint(id(p) for p in w.actor.trunk.parameters())
+    assert not any("actor" in k for k in obj.state_dict())
+
+
+def test_projection_without_an_actor_projection_reads_the_features():
+    w = make_world()  # a shared actor head: the policy MLP reads the encoder's features
+    obj = build("sar", {**SMALL, "variant": "reference"}, w)
+    assert obj.predictor.state_dim == FEAT + T
+    _backward(obj, w, make_batch())
+    assert grads_all_nonzero(w.encoder.parameters())
+    assert all(p.grad is None for p in w.actor.parameters())
 
 
 def test_mixed_projection_with_detached_target_trains_no_projection():

@@ -15,7 +15,11 @@ Per update (docs/architecture.md, "One update"):
    its gradient is taken w.r.t. the actor's parameters only. ``obs_0`` is encoded again after the
    critic step for it (``actor_features="after_critic_step"``, DrQ's order), or the critic's
    pass from before the step is reused (``"critic_pass"``).
-6. Every ``critic_target_update_freq`` updates: EMA of Q heads (tau 0.01) and encoder (tau 0.05).
+6. An objective with ``separate_update`` (CRESP's default) adds nothing in step 4; it runs here
+   instead, on the updates it asks for: its loss on fresh augmentations of its own batch (the
+   second half of what :meth:`SACAgent.sample` draws), its own backward, a step of its own
+   optimizer alone.
+7. Every ``critic_target_update_freq`` updates: EMA of Q heads (tau 0.01) and encoder (tau 0.05).
 
 Precision: ``fp32`` is exact; ``bf16`` runs the forward passes under bf16 autocast (losses and
 optimizer state stay fp32). ``channels_last`` changes only the memory layout.
@@ -159,6 +163,7 @@ class SACAgent(nn.Module):
         self.alpha_opt = adam([self.log_alpha], lr=cfg.alpha_lr, betas=(cfg.alpha_beta1, 0.999))
         self.objective_opt = objective.make_optimizer(cfg.lr) if objective is not None else None
         self.num_updates = 0
+        self._critic_maps: torch.Tensor | None = None  # conv maps of the critic's pass (this update)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -177,10 +182,28 @@ class SACAgent(nn.Module):
         without windows)."""
         return self.objective.window_obs if self.seq_len > 1 else ()
 
+    @property
+    def _fresh_objective_batch(self) -> bool:
+        obj = self.objective
+        return obj is not None and obj.separate_update and obj.fresh_batch
+
     def sample(self, replay: ReplayBuffer) -> Batch:
         """One update's batch from ``replay`` (CPU tensors): transitions, or the objective's
-        windows with only the observation stacks it reads."""
-        return replay.sample_for(self.cfg.batch_size, self.seq_len, self.window_obs)
+        windows with only the observation stacks it reads. ``2 * batch_size`` rows when the
+        objective runs its own update on a batch of its own (:meth:`update` splits them)."""
+        n = self.cfg.batch_size * (2 if self._fresh_objective_batch else 1)
+        return replay.sample_for(n, self.seq_len, self.window_obs)
+
+    def _split_batch(self, batch: Batch, aux_batch: Batch | None) -> tuple[Batch, Batch]:
+        """``(critic's batch, objective's own batch)``: ``aux_batch`` when given; else the two
+        halves of a ``2 * batch_size``-row ``batch`` (what :meth:`sample` draws) when the
+        objective wants a batch of its own; else ``batch`` for both."""
+        if aux_batch is not None:
+            return batch, aux_batch
+        n = self.cfg.batch_size
+        if self._fresh_objective_batch and batch.obs.shape[0] == 2 * n:
+            return _rows(batch, 0, n), _rows(batch, n, 2 * n)
+        return batch, batch
 
     def _autocast(self):
         if self.cfg.precision == "bf16":
@@ -221,8 +244,12 @@ class SACAgent(nn.Module):
         return (mean if deterministic else action)[0].float().cpu().numpy()
 
     # ------------------------------------------------------------------ updating
-    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        """One gradient update on ``batch`` (on this agent's device). Returns namespaced metrics as
+    def update(self, batch: Batch, aux_batch: Batch | None = None) -> dict[str, torch.Tensor]:
+        """One gradient update on ``batch`` (on this agent's device). An objective with
+        ``separate_update`` and ``fresh_batch`` runs its own update on ``aux_batch``, or, when
+        that is ``None``, on the second half of a ``2 * batch_size``-row ``batch`` (what
+        :meth:`sample` draws; the first half feeds the critic and actor); a batch of another size
+        feeds both. Returns namespaced metrics as
         detached 0-d float32 tensors (``float(m[k])`` reads one; on a GPU that waits for the
         update, so loggers accumulate them on the device: :class:`sarl.logger.MetricMeans`).
         Actor and temperature metrics (``train/actor_loss``, ``train/alpha_loss``,
@@ -233,6 +260,9 @@ class SACAgent(nn.Module):
         """
         cfg = self.cfg
         metrics: dict[str, torch.Tensor] = {}
+        separate = self.objective is not None and self.objective.separate_update
+        if separate:
+            batch, aux_batch = self._split_batch(batch, aux_batch)
         obs = self.input_layout(batch.obs)
         obs_aug = [self.augment(obs) for _ in range(cfg.aug_m)]
 
@@ -242,6 +272,7 @@ class SACAgent(nn.Module):
         target_q = self.target_q(batch.reward, batch.not_done, nxt)
 
         # --- critic loss over M augmentations; one encoder pass for all of them
+        self._critic_maps = None
         h_all, features, actor_in = self._critic_features(obs_aug)
         with self._autocast():
             q1, q2 = self.critic(h_all, batch.action.repeat(cfg.aug_m, 1))
@@ -252,7 +283,7 @@ class SACAgent(nn.Module):
         metrics["train/q"] = q1.mean()
 
         ctx = None
-        if self.objective is not None:
+        if self.objective is not None and not separate:
             ctx = UpdateContext(
                 encoder=self.encoder,
                 target_encoder=self.target_encoder,
@@ -265,9 +296,11 @@ class SACAgent(nn.Module):
                 discount=cfg.discount,
                 policy_input=self.policy_input,
                 features_all=h_all,
+                maps_all=self._critic_maps,
             )
             total = total + self.objective.weight * self._objective_loss(batch, ctx, metrics)
-        self._step_critic_and_objective(total, metrics)
+        self._critic_maps = None
+        self._step_critic_and_objective(total, metrics, with_objective=ctx is not None)
         if ctx is not None:
             self.objective.after_update(ctx)
 
@@ -275,6 +308,10 @@ class SACAgent(nn.Module):
         if self.num_updates % cfg.actor_update_freq == 0:
             h, actor_in = self._actor_features(obs_aug[0], features, actor_in)
             metrics.update(self._update_actor(h, actor_in))
+
+        # --- an objective's own update: fresh augmentations, its own backward and optimizer
+        if separate and self.objective.update_due(self.num_updates):
+            self._separate_objective_update(aux_batch, metrics)
 
         if self.num_updates % cfg.critic_target_update_freq == 0:
             soft_update(self.critic_target, self.critic, cfg.critic_tau)
@@ -296,19 +333,53 @@ class SACAgent(nn.Module):
             metrics[f"aux/{name}/{k}"] = v
         return aux_loss
 
-    def _step_critic_and_objective(self, total: torch.Tensor, metrics: dict[str, torch.Tensor]) -> None:
-        """Check the losses are finite, then one backward and the critic's and objective's steps."""
+    def _step_critic_and_objective(
+        self, total: torch.Tensor, metrics: dict[str, torch.Tensor], with_objective: bool = True
+    ) -> None:
+        """Check the losses are finite, then one backward and the critic's and (when ``total``
+        holds its loss, ``with_objective``) the objective's steps."""
+        with_objective = with_objective and self.objective is not None
         loss_keys = ["train/critic_loss"]
-        if self.objective is not None:
+        if with_objective:
             loss_keys.append(f"aux/{self.objective.name}/loss")
         _check_finite(metrics, tuple(loss_keys))
         self.critic_opt.zero_grad(set_to_none=True)
-        if self.objective_opt is not None:
+        step_objective = with_objective and self.objective_opt is not None
+        if step_objective:
             self.objective_opt.zero_grad(set_to_none=True)
         total.backward()
         self.critic_opt.step()
-        if self.objective_opt is not None:
+        if step_objective:
             self.objective_opt.step()
+
+    def _separate_objective_update(self, batch: Batch, metrics: dict[str, torch.Tensor]) -> None:
+        """The objective's own update on ``batch``: one fresh augmentation encoded by the current
+        encoder (``ctx.features``; further copies the objective encodes itself, fresh too), its
+        loss times its weight, its own backward and a step of its optimizer alone."""
+        obs_aug = self.augment(self.input_layout(batch.obs))
+        with self._autocast():
+            maps = self.encoder.conv_maps(obs_aug)
+            features = self.encoder.head(maps).float()
+        ctx = UpdateContext(
+            encoder=self.encoder,
+            target_encoder=self.target_encoder,
+            actor=self.actor,
+            critic=self.critic,
+            augment=self.augment,
+            features=features,
+            obs_aug=obs_aug,
+            step=self.num_updates,
+            discount=self.cfg.discount,
+            policy_input=self.policy_input,
+            maps_all=maps,
+        )
+        loss = self.objective.weight * self._objective_loss(batch, ctx, metrics)
+        _check_finite(metrics, (f"aux/{self.objective.name}/loss",))
+        if self.objective_opt is not None:
+            self.objective_opt.zero_grad(set_to_none=True)
+            loss.backward()
+            self.objective_opt.step()
+        self.objective.after_update(ctx)
 
     @torch.no_grad()
     def target_q(self, reward: torch.Tensor, not_done: torch.Tensor, next_aug: torch.Tensor) -> torch.Tensor:
@@ -342,6 +413,7 @@ class SACAgent(nn.Module):
             maps = self.encoder.conv_maps(torch.cat(obs_aug))
             h_all = self.encoder.head(maps).float()
             actor_in = maps[:b].detach() if self.actor.reads_maps else None
+        self._critic_maps = maps  # for UpdateContext.maps_all (an override may leave it None)
         return h_all, h_all[:b], actor_in
 
     def _actor_features(
@@ -422,6 +494,12 @@ class SACAgent(nn.Module):
         for name, opt in opts.items():
             opt.load_state_dict(state["optimizers"][name])
         self.num_updates = int(state["num_updates"])
+
+
+def _rows(batch: Batch, start: int, stop: int) -> Batch:
+    """Rows ``start:stop`` of every field of ``batch``."""
+    values = {f.name: getattr(batch, f.name) for f in dataclasses.fields(batch)}
+    return Batch(**{k: None if v is None else v[start:stop] for k, v in values.items()})
 
 
 def _check_finite(metrics: dict[str, Any], keys: tuple[str, ...]) -> None:

@@ -4,7 +4,8 @@ An objective is a ``torch.nn.Module`` that owns its heads (and, if it wants, its
 over them), declares what it needs from the replay buffer, and returns ``(loss, metrics)`` given
 a :class:`~sarl.replay.Batch` and an :class:`UpdateContext`. The agent adds the loss to the
 critic loss so the encoder gets one backward pass, then steps the critic optimizer (encoder +
-critic) and each objective's own optimizer.
+critic) and each objective's own optimizer; an objective with ``separate_update`` runs instead as
+an update of its own after the actor step (its own augmentations, backward and optimizer step).
 
 Adding a method = adding one file with a subclass of :class:`Objective` decorated with
 :func:`register`.
@@ -49,6 +50,10 @@ class UpdateContext:
             ``features``), with grad; ``None`` when the caller has only ``features``. Objectives
             that run on several copies of each state read their extra copies here
             (:func:`augmented_copies`).
+        maps_all: ``(M*B, filters, h, w)``, the encoder's conv maps of the same M copies, the pass
+            ``features_all`` was computed from (with grad); ``None`` when the caller has none.
+            Objectives that read the actor's own projection of the maps read them here
+            (:func:`augmented_conv_maps`).
     """
 
     encoder: nn.Module
@@ -62,6 +67,7 @@ class UpdateContext:
     discount: float
     policy_input: Callable[[torch.Tensor], torch.Tensor] | None = None
     features_all: torch.Tensor | None = None
+    maps_all: torch.Tensor | None = None
 
 
 class Objective(nn.Module):
@@ -78,6 +84,14 @@ class Objective(nn.Module):
         seq_len: T, the length of the windows it needs from the buffer (1 = transitions only).
             When > 1, ``batch.seq_*`` fields are filled, windows lying wholly inside one episode.
         weight: multiplier of the returned loss in the encoder's total loss.
+        separate_update: ``False`` (default): the loss is added to the critic loss on the critic's
+            encoder pass (one backward). ``True``: the agent runs the loss as an update of its
+            own after the actor step, on fresh augmentations, with its own backward and a step of
+            this objective's optimizer only (which must then hold the encoder parameters it
+            should train), on the updates :meth:`update_due` allows.
+        fresh_batch: with ``separate_update``: the own update reads a batch of its own, the
+            second half of what the agent samples (:meth:`sarl.agent.SACAgent.sample` then draws
+            ``2 * batch_size`` rows); ``False``: the critic's batch.
     """
 
     name: ClassVar[str] = ""
@@ -92,6 +106,8 @@ class Objective(nn.Module):
         self.feature_dim = feature_dim
         self.seq_len: int = 1
         self.weight: float = 1.0
+        self.separate_update: bool = False
+        self.fresh_batch: bool = False
 
     def bind(self, agent_modules: dict[str, nn.Module]) -> None:
         """Called once by the agent after construction with its modules (``encoder``,
@@ -114,6 +130,11 @@ class Objective(nn.Module):
         ``aux/<name>/mse``). Tensors, not floats: reading a value on a GPU waits for it, so the
         trainer reads them only when it writes a log row."""
         raise NotImplementedError
+
+    def update_due(self, step: int) -> bool:
+        """With ``separate_update``: whether the agent's update number ``step`` (0, 1, ...) runs
+        this objective's own update. Default: every update."""
+        return True
 
     def after_update(self, ctx: UpdateContext) -> None:
         """Hook after optimizer steps (e.g. momentum updates). Default: nothing."""
@@ -158,6 +179,31 @@ def augmented_copies(ctx: UpdateContext, obs: torch.Tensor, copies: int) -> torc
     for c in range(1, copies):
         parts.append(extra[c * b : (c + 1) * b] if c < have else ctx.encoder(ctx.augment(obs)).to(z.dtype))
     return torch.cat(parts)
+
+
+def augmented_conv_maps(ctx: UpdateContext, obs: torch.Tensor, copies: int) -> torch.Tensor:
+    """The encoder's conv maps of ``copies`` augmented copies of each state, copy-major:
+    ``(copies*B, filters, h, w)``, with gradient.
+
+    Row block ``c`` of ``ctx.maps_all`` (the agent's one pass, the same copies as
+    ``ctx.features_all``) when it holds that block; else copy 0 is ``ctx.encoder.conv_maps`` of
+    ``ctx.obs_aug`` (the observations ``ctx.features`` came from) and copy ``c >= 1`` that of a fresh
+    ``ctx.augment(obs)`` (one encoder pass each, as :func:`augmented_copies`).
+
+    Args:
+        ctx: the update's context.
+        obs: ``(B, C, H, W)`` uint8, the un-augmented observations.
+        copies: how many copies (>= 1).
+    """
+    b = ctx.features.shape[0]
+    have = 0 if ctx.maps_all is None else ctx.maps_all.shape[0] // b
+    parts = []
+    for c in range(copies):
+        if c < have:
+            parts.append(ctx.maps_all[c * b : (c + 1) * b])
+        else:
+            parts.append(ctx.encoder.conv_maps(ctx.obs_aug if c == 0 else ctx.augment(obs)))
+    return parts[0] if copies == 1 else torch.cat(parts)
 
 
 _REGISTRY: dict[str, type[Objective]] = {}

@@ -34,6 +34,7 @@ HeadSelect = Literal["min", "max"]
 HeadRank = Literal["loss", "surrogate"]
 CopyHeads = Literal["joint", "per_copy"]
 CopyReduce = Literal["sum", "mean"]
+InfoNCERows = Literal["per_copy", "authors"]
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"swish": nn.SiLU, "relu": nn.ReLU}
 
@@ -351,6 +352,7 @@ def cf_loss(
     copies: int = 1,
     copy_heads: CopyHeads = "joint",
     infonce_copies: CopyReduce = "mean",
+    infonce_rows: InfoNCERows = "per_copy",
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """``L = sum_{k chosen heads} MSE_h + sum_{k chosen heads} C_h`` with ``C`` the cosine term
     (paper eq 12), the authors' InfoNCE, or nothing. Each term chooses its heads on its own values
@@ -367,6 +369,13 @@ def cf_loss(
     CRESP's authors). ``copy_heads="joint"`` ranks the heads once on the combined values (SAR's
     authors); ``"per_copy"`` lets each copy choose its own heads (CRESP's authors).
 
+    ``infonce_rows="authors"`` replaces the per-copy InfoNCE terms by ONE InfoNCE over the rows SAR's
+    authors' code forms: it reads the copy-major ``(C*B)`` stack as if it were state-major
+    ``(B, C)`` and keeps index 0 of each group, i.e. rows ``0, C, 2C, ..., (B-1)*C`` of the stack,
+    each paired with its own state's target (row ``n`` is state ``n mod B``). With ``C = 2`` these
+    are the even-numbered states of copy 0 then those of copy 1, so every state's target appears
+    twice among the columns. With one copy both settings are the same rows.
+
     Args:
         pred_cos, pred_sin: ``(C*B, S, H)`` (or ``(C*B, S)`` for one head) float predictions.
         target_cos, target_sin: ``(B, S)`` float targets, shared by the copies.
@@ -377,7 +386,8 @@ def cf_loss(
         head_rank: what ranks the InfoNCE heads: ``loss`` or ``surrogate``.
         copies: C.
         copy_heads: ``joint`` or ``per_copy`` (see above; no effect with one copy).
-        infonce_copies: ``mean`` or ``sum`` of the copies' InfoNCE terms.
+        infonce_copies: ``mean`` or ``sum`` of the copies' InfoNCE terms (``per_copy`` rows).
+        infonce_rows: ``per_copy`` (each copy's ``B`` states) or ``authors`` (see above).
 
     Returns:
         ``(loss, parts)``: scalar loss; ``parts`` holds detached scalars ``mse`` (the selected sum),
@@ -388,6 +398,8 @@ def cf_loss(
         raise ValueError(f"cosine_loss must be 'none', 'cosine' or 'infonce', got {cosine_loss!r}")
     if head_rank not in ("loss", "surrogate"):
         raise ValueError(f"head_rank must be 'loss' or 'surrogate', got {head_rank!r}")
+    if infonce_rows not in ("per_copy", "authors"):
+        raise ValueError(f"infonce_rows must be 'per_copy' or 'authors', got {infonce_rows!r}")
     if copy_heads not in ("joint", "per_copy") or infonce_copies not in ("sum", "mean"):
         raise ValueError(
             f"copy_heads must be 'joint' or 'per_copy' (got {copy_heads!r}) and "
@@ -413,10 +425,19 @@ def cf_loss(
         parts["cs"] = cs.detach()
         loss = loss + cs
     elif cosine_loss == "infonce":
-        terms = [
-            _infonce_terms(_infonce_logits(c, s, target_cos, target_sin, temperature))
-            for c, s in zip(pcs, pss, strict=True)
-        ]
+        if infonce_rows == "authors" and copies > 1:
+            rows = torch.arange(b, device=pc.device) * copies  # (B,): index 0 of each (B, C) group
+            st = rows % b  # the state each row holds
+            terms = [
+                _infonce_terms(
+                    _infonce_logits(pc[rows], ps[rows], target_cos[st], target_sin[st], temperature)
+                )
+            ]
+        else:
+            terms = [
+                _infonce_terms(_infonce_logits(c, s, target_cos, target_sin, temperature))
+                for c, s in zip(pcs, pss, strict=True)
+            ]
         nce_c, acc_c, sur_c = (torch.stack(t) for t in zip(*terms, strict=True))  # each (C, H)
         rank = nce_c if head_rank == "loss" else sur_c
         nce, idx = _select_over_copies(nce_c, rank, k, head_select, copy_heads, infonce_copies)

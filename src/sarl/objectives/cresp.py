@@ -6,15 +6,19 @@ sequence ``r^s = (gamma_r^k r_{t+k})_k`` at frequencies ``theta ~ N(0, I_T)``:
 ``Y = (cos, sin)(<theta, r^s>)``; the loss is the MSE on the cos and sin parts (CRESP's paper).
 Shares the CF target, predictor and losses with SAR (:mod:`sarl.objectives.cf`).
 
-CRESP has no ``variant``: its defaults are its paper's, and the options its authors' code
-(MIRALab-USTC/RL-CRESP) adds are set one by one (docs/methods/cresp.md lists them). ``head_rank``
-qualifies only that code's InfoNCE term and so defaults to that code's ranking.
+CRESP has no ``variant``: its loss defaults to its paper's, and the options its authors' code
+(MIRALab-USTC/RL-CRESP) adds to the loss are set one by one (docs/methods/cresp.md lists them).
+``head_rank`` qualifies only that code's InfoNCE term and so defaults to that code's ranking. How
+the loss is optimized follows that code by default: an update of its own after the actor step,
+on a batch of its own with fresh augmentations and its own backward (``cf_update``), every
+``cf_update_freq`` learner updates, Adam with betas (0.9, ``adam_beta2`` = 0.95) over the encoder
+and the predictor, and the loss's ``std_weight * std`` term.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 from torch import nn
@@ -29,6 +33,7 @@ from sarl.objectives.cf import (
     discounted,
     fp32,
     sample_theta,
+    select_heads,
 )
 from sarl.optim import adam
 from sarl.replay import Batch
@@ -77,7 +82,23 @@ class CRESPConfig:
     weight: float = 1.0
     """Multiplier of this loss in the encoder's total loss (CRESP: ``cf_weight`` 1)."""
     lr: float | None = None
-    """Adam learning rate of the predictor; ``None`` = the learner's."""
+    """Adam learning rate of the CF optimizer; ``None`` = the learner's."""
+    cf_update: Literal["fresh_batch", "critic_batch", "critic_loss"] = "fresh_batch"
+    """How the loss trains: ``fresh_batch``, an update of its own after the actor step on a batch
+    of its own (the second half of what the agent samples) with fresh augmentations, its own
+    backward and a step of the CF optimizer alone, which then holds the encoder too (CRESP code);
+    ``critic_batch``, the same on the critic's batch; ``critic_loss``, added to the critic loss on
+    the critic's encoder pass, one backward (the encoder stepped by the critic's optimizer)."""
+    cf_update_freq: int = 1
+    """With an update of its own: run it on every n-th learner update, the first included (CRESP
+    run.sh: 1, its cresp.yaml: 10); must be 1 with ``cf_update="critic_loss"``."""
+    adam_beta2: float = 0.95
+    """Second-moment decay of the CF optimizer's Adam, betas (0.9, adam_beta2), in [0, 1) (CRESP
+    code: AdamW (0.9, 0.95) with weight decay 0, which is Adam; 0.999: the learner's)."""
+    std_weight: float = 0.01
+    """Weight (>= 0) of the CRESP code's spread term: per copy, the standard deviation over the S
+    frequencies of the kept heads' squared errors, averaged over heads, states and (cos, sin),
+    summed over the copies (CRESP code: 0.01; its paper: 0)."""
 
     def __post_init__(self) -> None:
         if self.seq_len < 1 or self.num_theta < 1 or self.num_heads < 1 or self.aux_copies < 1:
@@ -92,6 +113,23 @@ class CRESPConfig:
             raise ValueError("CRESP options: activation is 'swish'|'relu', head_select is 'min'|'max'")
         if self.head_rank not in ("loss", "surrogate"):
             raise ValueError(f"CRESP option head_rank must be 'loss' or 'surrogate', got {self.head_rank!r}")
+        modes = ("fresh_batch", "critic_batch", "critic_loss")
+        if self.cf_update not in modes:
+            raise ValueError(f"CRESP option cf_update={self.cf_update!r} is not one of {list(modes)}")
+        if int(self.cf_update_freq) != self.cf_update_freq or self.cf_update_freq < 1:
+            raise ValueError(
+                f"CRESP option cf_update_freq must be a positive integer, got {self.cf_update_freq!r}"
+            )
+        if self.cf_update == "critic_loss" and self.cf_update_freq != 1:
+            raise ValueError(
+                f"CRESP option cf_update_freq={self.cf_update_freq} needs an update of its own: with "
+                "cf_update='critic_loss' the loss is part of every critic update; use 1 or "
+                "cf_update='fresh_batch' / 'critic_batch'"
+            )
+        if not 0.0 <= self.adam_beta2 < 1.0:
+            raise ValueError(f"CRESP option adam_beta2 must be in [0, 1), got {self.adam_beta2!r}")
+        if self.std_weight < 0:
+            raise ValueError(f"CRESP option std_weight must be >= 0, got {self.std_weight!r}")
 
 
 def cresp_loss(
@@ -106,9 +144,11 @@ def cresp_loss(
     head_select: HeadSelect = "min",
     head_rank: HeadRank = "surrogate",
     copies: int = 1,
+    std_weight: float = 0.0,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """CRESP's loss: ``MSE(G_cos, Y_cos) + MSE(G_sin, Y_sin)`` (its paper), optionally with the
-    best-``top_k``-heads selection, InfoNCE term and two copies of its code.
+    best-``top_k``-heads selection, InfoNCE term, two copies and ``std_weight`` times the spread
+    term (:func:`error_std`) of its code.
 
     Args:
         pred_cos, pred_sin: ``(C*B, S, H)`` (or ``(C*B, S)``) float, ``C`` copies copy-major.
@@ -116,11 +156,13 @@ def cresp_loss(
         cosine_loss, temperature, top_k, head_select, head_rank: as :class:`CRESPConfig`.
         copies: C. As the CRESP code: each copy ranks and selects its own heads, every term is
             summed over the copies.
+        std_weight: weight of :func:`error_std` (0: not computed).
 
     Returns:
-        ``(loss, parts)`` as :func:`sarl.objectives.cf.cf_loss`.
+        ``(loss, parts)`` as :func:`sarl.objectives.cf.cf_loss`, with ``std`` (the spread term,
+        unweighted) when ``std_weight > 0``.
     """
-    return cf_loss(
+    loss, parts = cf_loss(
         pred_cos,
         pred_sin,
         target_cos,
@@ -134,13 +176,57 @@ def cresp_loss(
         copy_heads="per_copy",
         infonce_copies="sum",
     )
+    if std_weight > 0:
+        std = error_std(
+            pred_cos, pred_sin, target_cos, target_sin, top_k=top_k, head_select=head_select, copies=copies
+        )
+        parts["std"] = std.detach()
+        loss = loss + std_weight * std
+    return loss, parts
+
+
+def error_std(
+    pred_cos: torch.Tensor,
+    pred_sin: torch.Tensor,
+    target_cos: torch.Tensor,
+    target_sin: torch.Tensor,
+    *,
+    top_k: int | None = None,
+    head_select: HeadSelect = "min",
+    copies: int = 1,
+) -> torch.Tensor:
+    """The CRESP code's spread term: for each copy, the squared errors of the ``top_k`` heads the
+    MSE keeps (ranked on each copy's per-head MSE, as :func:`cresp_loss`), their standard
+    deviation (unbiased) over the S frequencies, averaged over heads, states and (cos, sin);
+    summed over the copies.
+
+    Args:
+        pred_cos, pred_sin: ``(C*B, S, H)`` (or ``(C*B, S)``) float, ``C`` copies copy-major.
+        target_cos, target_sin: ``(B, S)`` float.
+        top_k, head_select: as :class:`CRESPConfig` (``None`` = all heads).
+        copies: C.
+
+    Returns:
+        Scalar float.
+    """
+    pc = pred_cos[..., None] if pred_cos.ndim == 2 else pred_cos
+    ps = pred_sin[..., None] if pred_sin.ndim == 2 else pred_sin
+    k = pc.shape[-1] if top_k is None else top_k
+    total = pc.new_zeros(())
+    for c, s in zip(pc.chunk(copies), ps.chunk(copies), strict=True):
+        err_cos = (c - target_cos[..., None]).pow(2)  # (B, S, H)
+        err_sin = (s - target_sin[..., None]).pow(2)
+        _, idx = select_heads(err_cos.mean((0, 1)) + err_sin.mean((0, 1)), k, head_select)
+        total = total + torch.stack([err_cos[..., idx].std(1), err_sin[..., idx].std(1)]).mean()
+    return total
 
 
 @register
 class CRESP(Objective):
     """CRESP as an objective: owns the predictor ``G`` over ``[z, flattened stored actions]``
     (per state) and raw ``theta`` (per frequency), as in the CRESP code (no embeddings), and the
-    mean ``theta_mu`` of theta (trainable only with ``learn_mu``)."""
+    mean ``theta_mu`` of theta (trainable only with ``learn_mu``). With an update of its own
+    (``cf_update`` other than ``critic_loss``) its optimizer also holds the bound encoder."""
 
     name = "cresp"
     window_obs = ()  # reads the stored actions and rewards, no window frames
@@ -153,6 +239,17 @@ class CRESP(Objective):
         t = cfg.seq_len
         self.theta_mu = nn.Parameter(torch.zeros(t), requires_grad=cfg.learn_mu)  # theta ~ N(mu, I_T)
         self.predictor = self._make_predictor(feature_dim + t * action_dim, t)
+        self.separate_update = cfg.cf_update != "critic_loss"
+        self.fresh_batch = cfg.cf_update == "fresh_batch"
+        self._bound: dict[str, nn.Module] = {}  # plain dict: bound modules stay unregistered
+
+    def bind(self, agent_modules: dict[str, nn.Module]) -> None:
+        """Keep the encoder: with an update of its own the CF optimizer steps it."""
+        self._bound = dict(agent_modules)
+
+    def update_due(self, step: int) -> bool:
+        """Every ``cf_update_freq``-th update, the first (``step`` 0) included."""
+        return step % self.cfg.cf_update_freq == 0
 
     def _make_predictor(self, state_dim: int, theta_dim: int) -> CFPredictor:
         """The CF predictor ``G`` over ``(state_dim,)`` state and ``(theta_dim,)`` theta inputs."""
@@ -160,11 +257,21 @@ class CRESP(Objective):
         return CFPredictor(state_dim, theta_dim, c.hidden_dim, c.depth, c.num_heads, c.activation)
 
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer:
-        """Adam over the predictor and, with ``learn_mu``, ``theta_mu`` (``cfg.lr`` or the learner's
-        ``lr``)."""
-        lr = self.cfg.lr if self.cfg.lr is not None else lr
-        mu = [self.theta_mu] if self.cfg.learn_mu else []
-        return adam([*self.predictor.parameters(), *mu], lr=lr)
+        """Adam, betas (0.9, ``adam_beta2``), over the predictor, ``theta_mu`` with ``learn_mu``
+        and, with an update of its own, the bound encoder (``cfg.lr`` or the learner's ``lr``)."""
+        c = self.cfg
+        lr = c.lr if c.lr is not None else lr
+        mu = [self.theta_mu] if c.learn_mu else []
+        enc: list[Any] = []
+        if self.separate_update:
+            encoder = self._bound.get("encoder")
+            if encoder is None:
+                raise RuntimeError(
+                    f"CRESP with cf_update={c.cf_update!r} steps the encoder in its own update: "
+                    "bind({'encoder': encoder, ...}) first, or use cf_update='critic_loss'"
+                )
+            enc = list(encoder.parameters())
+        return adam([*enc, *self.predictor.parameters(), *mu], lr=lr, betas=(0.9, c.adam_beta2))
 
     def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """CRESP's loss on ``batch`` (windows: ``seq_action`` ``(B, T, A)``, ``seq_reward`` ``(B, T)``,
@@ -195,5 +302,6 @@ class CRESP(Objective):
                 head_select=c.head_select,
                 head_rank=c.head_rank,
                 copies=c.aux_copies,
+                std_weight=c.std_weight,
             )
         return loss, {k: v.detach() for k, v in parts.items()}

@@ -37,8 +37,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sarl.nets import weight_init
-from sarl.objectives.base import Objective, UpdateContext, augmented_copies, register, require_windows
+from sarl.nets import Projection, weight_init
+from sarl.objectives.base import (
+    Objective,
+    UpdateContext,
+    augmented_conv_maps,
+    augmented_copies,
+    register,
+    require_windows,
+)
 from sarl.objectives.cf import (
     CFPredictor,
     HeadRank,
@@ -54,6 +61,7 @@ from sarl.replay import Batch
 
 ThetaMode = Literal["per_coordinate", "projected"]
 SARCosine = Literal["cosine", "infonce"]
+InfoNCERows = Literal["per_copy", "authors"]
 
 
 def _by_variant(paper: Any, reference: Any) -> Any:
@@ -127,13 +135,26 @@ class SARConfig:
     aux_copies: int | None = _by_variant(1, 2)
     """*variant*. Augmented copies of each state the loss runs on (paper: 1, the learner's first
     augmentation; authors' code: 2, both DrQ augmentations). MSE and cosine terms are summed over
-    the copies, InfoNCE is averaged, heads are ranked once on the combined values. Copies past the
-    first come from ``UpdateContext.features_all`` (no extra encoder pass inside the learner)."""
+    the copies, the InfoNCE rows are set by ``infonce_rows``, heads are ranked once on the combined
+    values. Copies past the first come from ``UpdateContext.features_all`` (no extra encoder pass
+    inside the learner)."""
+    infonce_rows: Literal["per_copy", "authors"] | None = _by_variant("per_copy", "authors")
+    """*variant*. The InfoNCE rows with ``aux_copies > 1``: ``per_copy``, each copy's InfoNCE over
+    its B states, averaged over the copies; ``authors``, one InfoNCE over the B rows the authors'
+    code forms (the copy-major stack read as state-major, index 0 of each state: rows 0, C, 2C, ...
+    of the stack, see :func:`~sarl.objectives.cf.cf_loss`). The same with one copy."""
     aux_trains_actor_trunk: bool | None = _by_variant(False, True)
     """*variant*. Route the predictor's state input through the actor's first trunk layer, so the
     aux loss also trains it (paper: "the auxiliary module will only train phi", no; the authors'
     aux reads the actor's own state projection and steps the actor optimizer, yes; see
     docs/methods/sar.md for how sarl maps this). Requires :meth:`SAR.bind`."""
+    aux_actor_layer: Literal["projection", "first_layer"] = "projection"
+    """With ``aux_trains_actor_trunk``, the actor layer the predictor's state input comes from:
+    ``projection``, the actor's own input projection (``Actor.head``: Linear + LayerNorm + tanh on
+    the augmented observation's conv maps, feature_dim wide: the authors' ``actor.forward_trunk``;
+    an actor without one, ``agent.actor_head="shared"``, reads the encoder's features, and so does
+    the predictor); ``first_layer``, ``relu(actor.trunk[0](z))`` on the encoder's features
+    (hidden_dim wide)."""
     # The authors' buffer discounts the reward sequence by gamma = 0.99 per step and their SAR
     # module again by discount_of_rs = 0.8: 0.99 * 0.8 per step.
     reward_discount: float | None = _by_variant(0.99, 0.99 * 0.8)
@@ -234,6 +255,7 @@ def sar_loss(
     head_select: HeadSelect = "min",
     head_rank: HeadRank = "loss",
     copies: int = 1,
+    infonce_rows: InfoNCERows = "per_copy",
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """SAR's loss: ``MSE(G_cos, Y_cos) + MSE(G_sin, Y_sin) + L_CS`` (paper eqs 11-12), or the
     authors' form (best ``top_k`` of H heads, InfoNCE instead of the cosine term, two copies).
@@ -247,8 +269,9 @@ def sar_loss(
         top_k: heads that count (``None`` = all).
         head_select: ``min`` or ``max``.
         head_rank: what ranks the InfoNCE heads: ``loss`` or the authors' ``surrogate``.
-        copies: C. As the authors' code: MSE (and cosine) summed over the copies, the InfoNCE term
-            averaged, the heads ranked once on the combined values.
+        copies: C. As the authors' code: MSE (and cosine) summed over the copies, one InfoNCE term,
+            the heads ranked once on the combined values.
+        infonce_rows: ``per_copy`` (each copy's InfoNCE, averaged) or ``authors`` (their rows).
 
     Returns:
         ``(loss, parts)`` as :func:`sarl.objectives.cf.cf_loss`.
@@ -266,6 +289,7 @@ def sar_loss(
         copies=copies,
         copy_heads="joint",
         infonce_copies="mean",
+        infonce_rows=infonce_rows,
     )
 
 
@@ -365,21 +389,36 @@ class SAR(Objective):
     # ---------------------------------------------------------------------------- agent hooks
     def bind(self, agent_modules: dict[str, nn.Module]) -> None:
         """Keep the actor (for ``aux_trains_actor_trunk``). With that option the predictor's state
-        input is the actor trunk's first hidden layer, so the predictor is rebuilt to its width."""
+        input is the actor layer ``aux_actor_layer`` names, so the predictor is rebuilt to its
+        width."""
         self._bound = dict(agent_modules)
         if self.options.aux_trains_actor_trunk:
-            first = self._actor_first_layer()
-            want = first.out_features + self.seq_len
+            layer = self._actor_layer()
+            if layer is None:  # an actor without its own projection reads the encoder's features
+                return
+            lin = layer.fc if isinstance(layer, Projection) else layer
+            want = lin.out_features + self.seq_len
             if self.predictor.state_dim != want:
-                self.predictor = self._make_predictor(want).to(first.weight.device)
+                self.predictor = self._make_predictor(want).to(lin.weight.device)
 
-    def _actor_first_layer(self) -> nn.Linear:
+    def _actor(self) -> nn.Module:
         actor = self._bound.get("actor")
         if actor is None:
             raise RuntimeError(
                 "SAR with aux_trains_actor_trunk=True needs bind({'actor': actor, ...}) before use"
             )
-        first = actor.trunk[0]
+        return actor
+
+    def _actor_layer(self) -> nn.Module | None:
+        """The actor layer the aux loss trains: its projection (``None`` when it has none) or
+        its trunk's first Linear (``aux_actor_layer``)."""
+        if self.options.aux_actor_layer == "projection":
+            head = getattr(self._actor(), "head", None)
+            return head if isinstance(head, Projection) else None
+        return self._actor_first_layer()
+
+    def _actor_first_layer(self) -> nn.Linear:
+        first = self._actor().trunk[0]
         if not isinstance(first, nn.Linear):
             raise TypeError(f"actor.trunk[0] must be an nn.Linear, got {type(first).__name__}")
         return first
@@ -390,11 +429,12 @@ class SAR(Objective):
         return {"updates_per_step": n} if n != 1 else {}
 
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer:
-        """Adam over the owned trainable parameters, plus the actor trunk's first Linear with
-        ``aux_trains_actor_trunk`` (authors' code: the aux step also steps the actor's trunk)."""
+        """Adam over the owned trainable parameters, plus the actor layer the aux loss reads with
+        ``aux_trains_actor_trunk`` (authors' code: the aux step also steps the actor's projection)."""
         params = [p for p in self.parameters() if p.requires_grad]
-        if self.options.aux_trains_actor_trunk:
-            params += list(self._actor_first_layer().parameters())
+        layer = self._actor_layer() if self.options.aux_trains_actor_trunk else None
+        if layer is not None:
+            params += list(layer.parameters())
         return adam(params, lr=self.cfg.lr if self.cfg.lr is not None else lr)
 
     # ---------------------------------------------------------------------------- the loss
@@ -404,13 +444,28 @@ class SAR(Objective):
         x = actions.flatten(1)
         return self.action_proj(x) if self.action_proj is not None else x
 
-    def state_input(self, features: torch.Tensor, rewards: torch.Tensor) -> torch.Tensor:
-        """The predictor's per-state input ``[z, embed(r)]``: ``(B, F)``, ``(B, T)`` -> ``(B, F' + T)``.
-        With ``aux_trains_actor_trunk``, ``z = relu(actor.trunk[0](features))`` (bound actor)."""
+    def state_input(
+        self, features: torch.Tensor | None, rewards: torch.Tensor, maps: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The predictor's per-state input ``[z, embed(r)]``: ``(N, F)``, ``(N, T)`` -> ``(N, F' + T)``.
+
+        ``z = features`` (the encoder's), except with ``aux_trains_actor_trunk``:
+        ``z = actor.head(maps)`` for ``aux_actor_layer="projection"`` when the actor has its own
+        projection (``maps``: the ``(N, filters, h, w)`` conv maps; ``features`` unused), or
+        ``z = relu(actor.trunk[0](features))`` for ``"first_layer"``."""
         z = features
-        if self.options.aux_trains_actor_trunk:
+        if self._reads_actor_projection():
+            if maps is None:
+                raise ValueError("SAR aux_actor_layer='projection' needs the conv maps of the copies")
+            z = self._actor_layer()(maps)
+        elif self.options.aux_trains_actor_trunk and self.options.aux_actor_layer == "first_layer":
             z = F.relu(self._actor_first_layer()(features))
         return torch.cat([z, self.reward_embed(rewards)], dim=-1)
+
+    def _reads_actor_projection(self) -> bool:
+        """Whether the predictor reads the actor's own projection of the conv maps."""
+        o = self.options
+        return bool(o.aux_trains_actor_trunk) and isinstance(self._actor_layer(), Projection)
 
     def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """SAR's loss on ``batch`` (T-step windows; ``seq_obs`` ``(B, T, C, H, W)`` uint8,
@@ -426,7 +481,13 @@ class SAR(Objective):
             raise ValueError(
                 f"ctx.features has {ctx.features.shape[0]} rows for a batch of {batch.seq_obs.shape[0]}"
             )
-        z = augmented_copies(ctx, batch.obs, o.aux_copies)  # (C*B, F), copy-major
+        if self._reads_actor_projection():  # the actor's projection reads the copies' conv maps
+            maps = augmented_conv_maps(ctx, batch.obs, o.aux_copies)  # (C*B, filters, h, w)
+            z = None
+        else:
+            maps = None
+            z = augmented_copies(ctx, batch.obs, o.aux_copies)  # (C*B, F), copy-major
+        ref = ctx.features  # where fp32 turns autocast off
 
         # Paper eq 5 / authors' code: current policy on the stored, un-augmented observations.
         actions = recompute_actions(
@@ -442,15 +503,15 @@ class SAR(Objective):
             actions, rewards = actions * m[..., None], rewards * m
         rewards = discounted(rewards, o.reward_discount)
 
-        with fp32(z):  # theta and the target in fp32 even under bf16 autocast
+        with fp32(ref):  # theta and the target in fp32 even under bf16 autocast
             theta = sample_theta(o.num_theta, self.theta_mu, o.theta_std)  # (S, D)
             t_cos, t_sin = cf_target(theta, self.action_features(actions), o.target_scale)  # (B, S)
         if o.target_detach:
             t_cos, t_sin = t_cos.detach(), t_sin.detach()
 
-        state_in = self.state_input(z, rewards.repeat(o.aux_copies, 1))
+        state_in = self.state_input(z, rewards.repeat(o.aux_copies, 1), maps)
         p_cos, p_sin = self.predictor(state_in, self.theta_embed(theta))  # (C*B, S, H)
-        with fp32(z):
+        with fp32(ref):
             loss, parts = sar_loss(
                 p_cos.float(),
                 p_sin.float(),
@@ -462,6 +523,7 @@ class SAR(Objective):
                 head_select=o.head_select,
                 head_rank=o.head_rank,
                 copies=o.aux_copies,
+                infonce_rows=o.infonce_rows,
             )
         metrics = {k: v.detach() for k, v in parts.items()}
         metrics["target_cos_mean"] = t_cos.detach().mean()
