@@ -137,7 +137,7 @@ def main() -> None:
                 "batch_size": args.batch_size,
                 "fast": args.fast,
                 "wall_s": round(time.time() - t0, 1),
-                "fps": round(summary["fps"], 1),
+                "fps": round(summary["process_frames_per_s"], 1),
                 "run_dir": str(run_dir),
             }
             for bg, by_frame in evals.items():

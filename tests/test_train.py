@@ -36,6 +36,8 @@ def test_training_run_writes_a_complete_run_directory(tmp_path):
     run = tmp_path / "run"
     summary = train(tiny_cfg(env=tiny_env(render_quality="full")), run)  # the benchmark's images
     assert summary["steps"] == 130 and summary["frames"] == 1040 and summary["updates"] == 30
+    # one name per rate: the summary's counts every frame of the process (docs/run_directory.md)
+    assert summary["process_frames_per_s"] > 0 and "fps" not in summary
     assert json.loads((run / "status.json").read_text())["state"] == "finished"
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["env"]["task"] == TASK and cfg["agent"]["batch_size"] == 16

@@ -587,7 +587,9 @@ class _Trainer:
             "steps": self.step,
             "episodes": self.episode,
             "updates": self.agent.num_updates,
-            "fps": (self.step - step_start) * ar / max(elapsed, 1e-9),
+            # All frames this process stepped (random seed frames included) per second of it;
+            # the progress bar's frame/s leaves the seed frames out (docs/run_directory.md).
+            "process_frames_per_s": (self.step - step_start) * ar / max(elapsed, 1e-9),
             "wall_time": self._wall(),
             "eval": dict(self.last_eval),
         }
