@@ -361,9 +361,15 @@ def _figure_in_records(record: dict[str, Any], run: Path, dest: Path, root: Path
     return {**record, "tsne_png": None}
 
 
-def export_records(run: str | os.PathLike, dest: str | os.PathLike, root: str | os.PathLike) -> list[Path]:
+def export_records(
+    run: str | os.PathLike,
+    dest: str | os.PathLike,
+    root: str | os.PathLike,
+    extra: dict[str, bytes] | None = None,
+) -> list[Path]:
     """Copy the record of run directory ``run`` (:data:`RECORD_FILES` that exist) to ``dest``,
-    with machine paths made relative to ``root`` (JSON files); returns the files written.
+    with machine paths made relative to ``root`` (JSON files), and write the ``extra`` files
+    (name -> bytes, e.g. the final weights); returns the files written.
     invariance.json keeps the figure it names only if the figure is in the records too
     (:func:`_figure_in_records`).
 
@@ -375,6 +381,13 @@ def export_records(run: str | os.PathLike, dest: str | os.PathLike, root: str | 
         raise FileNotFoundError(f"{run} is not a sarl run directory ({CONFIG} missing)")
     planned: list[tuple[Path, bytes]] = []
     differ: list[str] = []
+
+    def planned_or_differs(target: Path, data: bytes) -> None:
+        if not target.exists():
+            planned.append((target, data))
+        elif target.read_bytes() != data:
+            differ.append(str(target))
+
     for name in RECORD_FILES:
         src = run / name
         if not src.is_file():
@@ -386,11 +399,9 @@ def export_records(run: str | os.PathLike, dest: str | os.PathLike, root: str | 
             data = (json.dumps(_scrub(obj, root), indent=2, sort_keys=True) + "\n").encode()
         else:
             data = src.read_bytes()
-        target = dest / name
-        if not target.exists():
-            planned.append((target, data))
-        elif target.read_bytes() != data:
-            differ.append(str(target))
+        planned_or_differs(dest / name, data)
+    for name, data in (extra or {}).items():
+        planned_or_differs(dest / name, data)
     if differ:
         raise FileExistsError(
             f"{', '.join(differ)} exist and differ from the files in {run}; nothing was exported "

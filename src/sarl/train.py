@@ -33,7 +33,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -225,15 +225,35 @@ def build_agent(
     return SACAgent(obs_shape, action_dim, with_agent_overrides(cfg.agent, objective), objective, device)
 
 
-def load_agent(run_dir: str | os.PathLike, device: str = "cpu") -> tuple[SACAgent, TrainConfig]:
-    """The agent of ``run_dir``'s newest usable checkpoint and the run's config (for eval and
-    analysis)."""
+def load_agent(
+    run_dir: str | os.PathLike, device: str = "cpu", prefer: Literal["auto", "checkpoint"] = "auto"
+) -> tuple[SACAgent, TrainConfig]:
+    """The agent of ``run_dir`` and the run's config (for eval and analysis): from its newest
+    usable checkpoint when it has one, else (``prefer="auto"``) from the final weights its
+    records keep (:data:`sarl.weights.WEIGHTS`, float16: a records folder works on its own).
+
+    Raises:
+        FileNotFoundError: neither a checkpoint nor a weights file (``prefer="checkpoint"``: no
+            checkpoint).
+    """
+    from sarl.weights import WEIGHTS, load_weights
+
     rd = rundir.RunDir(run_dir)
     cfg = rd.read_config()
     dev = resolve_device(device)
-    state = CheckpointStore(rd.checkpoints).latest_state(map_location=dev)
-    agent = build_agent(cfg, tuple(state["obs_shape"]), int(state["action_dim"]), dev)
-    agent.load_full_state_dict(state["agent"])
+    store = CheckpointStore(rd.checkpoints)
+    weights = rd.path / WEIGHTS
+    if store.has_checkpoint() or prefer == "checkpoint" or not weights.is_file():
+        if not store.has_checkpoint() and prefer == "auto":
+            raise FileNotFoundError(
+                f"{rd.path} has no checkpoint ({rd.checkpoints}) and no {WEIGHTS}: nothing to load "
+                f"(sarl records writes {WEIGHTS} into a run's records from its checkpoint)"
+            )
+        state = store.latest_state(map_location=dev)
+        agent = build_agent(cfg, tuple(state["obs_shape"]), int(state["action_dim"]), dev)
+        agent.load_full_state_dict(state["agent"])
+    else:
+        agent = load_weights(weights, lambda shape, adim: build_agent(cfg, shape, adim, dev), dev)
     agent.eval()
     return agent, cfg
 

@@ -4,6 +4,9 @@ Each run directory under ``RUNS_ROOT`` (config.json + eval.csv) is copied to the
 place under ``DEST`` with only its record (:data:`sarl.rundir.RECORD_FILES`: config, meta,
 status, summary, train.csv, eval.csv, invariance.json; no checkpoints, buffers or videos), and
 machine paths made relative, so ``sarl report DEST`` rebuilds tables and curves on any machine.
+The final encoder, actor and critic go along as ``weights.safetensors`` (float16, from the run's
+newest checkpoint: :mod:`sarl.weights`), so ``sarl eval DEST/...`` and ``sarl tsne DEST/...``
+work from the records alone.
 A run's invariance.json keeps the name of the t-SNE figure it was drawn in only if that figure
 is under ``DEST`` too, with the same bytes (copy it there first); otherwise the name is None.
 """
@@ -24,7 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Export; prints one line per run. A run whose exported files differ from its record is left
     as it is and named in the error raised after every other run is exported."""
+    from sarl.checkpoint import CheckpointStore
     from sarl.rundir import RunDir, export_records, find_runs
+    from sarl.weights import WEIGHTS, weights_from_checkpoint
 
     root = args.runs_root
     runs = find_runs(root)
@@ -38,8 +43,15 @@ def run(args: argparse.Namespace) -> int:
         if state != "finished" and not args.all:
             print(f"skipped  {rel} ({state}; --all exports it anyway)")
             continue
+        extra = {}
+        if CheckpointStore(RunDir(run).checkpoints).has_checkpoint():
+            extra[WEIGHTS] = weights_from_checkpoint(run)
+        elif (run / WEIGHTS).is_file():  # a records folder exported again
+            extra[WEIGHTS] = (run / WEIGHTS).read_bytes()
+        else:
+            print(f"no weights {rel}: no checkpoint to take them from")
         try:
-            written = export_records(run, args.out / rel, root)
+            written = export_records(run, args.out / rel, root, extra=extra)
         except FileExistsError as e:
             print(f"differs  {rel}: left as it is")
             conflicts.append(str(e))

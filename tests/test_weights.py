@@ -1,0 +1,106 @@
+"""A run's records carry its final weights: a records folder evaluates and analyses on its own,
+as the run it came from does."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import tiny_cfg
+from sarl.train import load_agent, train
+from sarl.weights import WEIGHTS, load_weights, read_metadata, weights_bytes
+
+pytestmark = [pytest.mark.slow, pytest.mark.rendering]
+
+
+def _sarl(*args: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    return subprocess.run(
+        [sys.executable, "-m", "sarl.cli", *args], capture_output=True, text=True, timeout=600, env=env
+    )
+
+
+def test_records_keep_final_weights_that_evaluate_and_analyse_as_the_run(tmp_path: Path):
+    runs = tmp_path / "runs"
+    run = runs / "cartpole-swingup" / "drq" / "seed3"
+    train(tiny_cfg(), run)
+    rec_root = tmp_path / "results"
+    proc = _sarl("records", str(runs), "--out", str(rec_root))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    record = rec_root / "cartpole-swingup" / "drq" / "seed3"
+    assert (record / WEIGHTS).is_file() and not (record / "checkpoints").exists()
+
+    # The file: float16 encoder, actor and critic, nothing else; the same bytes when exported again.
+    from safetensors import safe_open
+
+    with safe_open(str(record / WEIGHTS), framework="pt") as f:
+        keys = list(f.keys())
+        assert {k.split(".")[0] for k in keys} == {"encoder", "actor", "critic"}
+        assert all(f.get_tensor(k).dtype in (torch.float16, torch.int64) for k in keys)
+    meta = read_metadata(record / WEIGHTS)
+    ran, _ = load_agent(run)
+    assert meta["obs_shape"] == list(ran.obs_shape) and meta["num_updates"] == ran.num_updates
+    assert _sarl("records", str(runs), "--out", str(rec_root)).returncode == 0  # a no-op
+    # Loaded, each parameter is the run's rounded to float16.
+    kept, _ = load_agent(record)
+    for name in ("encoder", "actor", "critic"):
+        for (k, a), b in zip(
+            getattr(ran, name).state_dict().items(), getattr(kept, name).state_dict().values(), strict=True
+        ):
+            torch.testing.assert_close(b, a.half().float(), rtol=0, atol=0, msg=k)
+
+    # sarl eval works on the records folder alone; same episodes, returns within float16's rounding.
+    outs = []
+    for d in (run, record):
+        proc = _sarl("eval", str(d), "--episodes", "1", "--backgrounds", "unseen")
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        outs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    assert outs[1]["mean_return"] == pytest.approx(outs[0]["mean_return"], rel=0.02, abs=1.0)
+
+    # The same invariance and probe over the same states, from the run and from its records.
+    states = tmp_path / "states.npz"
+    scores = []
+    for d, name in ((run, "a"), (record, "b")):
+        proc = _sarl(
+            "tsne", str(d), "--episodes", "1", "--backgrounds", "2", "--max-states", "12",
+            "--perplexity", "5", "--states-file", str(states), "--no-run-files", "--no-progress",
+            "--out", str(tmp_path / f"{name}.png"),
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        (r,) = json.loads((tmp_path / f"{name}.json").read_text())["runs"]
+        scores.append((r["invariance_score"], r["probe_r2"]))
+    np.testing.assert_allclose(scores[1], scores[0], rtol=5e-3, atol=5e-3)
+
+
+def test_a_run_without_checkpoint_or_weights_is_a_clear_error(tmp_path: Path):
+    run = tmp_path / "run"
+    train(tiny_cfg(frames=8 * 110, eval_every_frames=8 * 110), run)
+    import shutil
+
+    shutil.rmtree(run / "checkpoints")
+    with pytest.raises(FileNotFoundError, match="no checkpoint .* and no weights.safetensors"):
+        load_agent(run)
+    (run / WEIGHTS).write_bytes(b"junk")
+    with pytest.raises(ValueError, match="not a readable safetensors file"):
+        load_agent(run)
+
+
+def test_weights_that_do_not_fit_the_agent_are_refused(tmp_path: Path):
+    from sarl.config import AgentConfig, default_config
+    from sarl.train import build_agent
+
+    cpu = torch.device("cpu")
+    small = default_config("cartpole-swingup", "drq")
+    agent = build_agent(small, (9, 16, 16), 1, cpu)
+    path = tmp_path / WEIGHTS
+    path.write_bytes(weights_bytes(agent, (9, 16, 16), 1))
+    other = small.__class__(**{**small.__dict__, "agent": AgentConfig(hidden_dim=32)})
+    with pytest.raises((ValueError, RuntimeError)):
+        load_weights(path, lambda s, a: build_agent(other, s, a, cpu), cpu)
