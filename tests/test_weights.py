@@ -104,3 +104,53 @@ def test_weights_that_do_not_fit_the_agent_are_refused(tmp_path: Path):
     other = small.__class__(**{**small.__dict__, "agent": AgentConfig(hidden_dim=32)})
     with pytest.raises((ValueError, RuntimeError)):
         load_weights(path, lambda s, a: build_agent(other, s, a, cpu), cpu)
+
+
+def test_masked_views_put_one_grey_on_background_pixels_of_each_frame():
+    from sarl.report.tsne import MASK_VALUE, masked_views
+
+    obs = np.arange(2 * 6 * 2 * 2, dtype=np.uint8).reshape(2, 6, 2, 2)  # 2 views, 2 frames of RGB
+    masks = np.zeros((1, 2, 2, 2), bool)  # one state, its 2 frames
+    masks[0, 0, 0, 1] = True  # frame 0, pixel (0, 1)
+    masks[0, 1, 1, 0] = True  # frame 1, pixel (1, 0)
+    out = masked_views(obs, np.array([0, 0]), masks)
+    expected = obs.copy()
+    expected[:, 0:3, 0, 1] = MASK_VALUE
+    expected[:, 3:6, 1, 0] = MASK_VALUE
+    np.testing.assert_array_equal(out, expected)
+    assert obs[0, 0, 0, 1] == 1  # the input is not changed
+
+
+def test_controls_separate_a_background_invariant_input_from_the_unseen_views(tmp_path: Path):
+    """``sarl tsne --controls``: a random encoder and the run's encoder on masked views (every
+    pixel where a background can show set to one grey) score invariance near 0, far below the
+    same encoders on the unseen views; clean renders get the probe only."""
+    from sarl.report.tsne import dilate
+
+    m = np.zeros((1, 4, 4), bool)
+    m[0, 0, 0] = True
+    np.testing.assert_array_equal(dilate(m)[0], [[1, 1, 0, 0], [1, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]])
+    run = tmp_path / "runs" / "cartpole-swingup" / "drq" / "seed3"
+    train(tiny_cfg(), run)
+    out = tmp_path / "c.png"
+    proc = _sarl(
+        "tsne", str(run), "--episodes", "2", "--backgrounds", "3", "--max-states", "12",
+        "--perplexity", "5", "--no-run-files", "--no-progress", "--out", str(out),
+        "--controls", "random", "masked", "clean",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads(out.with_suffix(".json").read_text())
+    (own,) = doc["runs"]
+    rows = {(c["encoder"], c["input"]): c for c in doc["controls"]}
+    assert set(rows) == {
+        ("drq seed 3", "masked"), ("drq seed 3", "clean"),
+        ("random", "unseen"), ("random", "masked"), ("random", "clean"),
+    }  # fmt: skip
+    for enc, unseen in (
+        ("drq seed 3", own["invariance_score"]),
+        ("random", rows[("random", "unseen")]["invariance_score"]),
+    ):
+        masked = rows[(enc, "masked")]["invariance_score"]
+        assert masked < 0.01 and unseen > 0.2, (enc, masked, unseen)
+        assert np.isnan(rows[(enc, "clean")]["invariance_score"])  # one rendering per state
+        assert np.isfinite(rows[(enc, "clean")]["probe_r2"])

@@ -448,6 +448,29 @@ class DMCSimulator:
         obs = self._env.task.get_observation(self.physics)
         return np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in obs.values()])
 
+    def background_masks(self, states: list[np.ndarray]) -> np.ndarray:
+        """Where a background can show in each state's image: ``(len(states), S, S)`` bool, True
+        on pixels that a segmentation render of the state calls sky (nothing drawn, which with
+        the skybox includes a floor of alpha 0) or a plane geom (floors, reacher's walls). Every
+        other pixel shows the agent, whatever the video (but for its one-pixel antialiased edge).
+        The env's own simulation state is restored bit-exactly afterwards."""
+        self._check_open()
+        mj = self._mujoco
+        model, data = self.physics.model.ptr, self.physics.data.ptr
+        planes = np.flatnonzero(np.asarray(self.physics.model.geom_type) == mj.mjtGeom.mjGEOM_PLANE)
+        mj.mj_copyData(self._backup_data, model, data)
+        masks = []
+        try:
+            for s in states:
+                self.physics.set_state(np.asarray(s, dtype=np.float64))
+                self.physics.forward()
+                seg = np.array(self._camera.render(segmentation=True), copy=True)
+                plane = (seg[..., 1] == mj.mjtObj.mjOBJ_GEOM) & np.isin(seg[..., 0], planes)
+                masks.append((seg[..., 0] == -1) | plane)
+        finally:
+            mj.mj_copyData(data, model, self._backup_data)
+        return np.stack(masks) if masks else np.zeros((0, self.image_size, self.image_size), bool)
+
     def render_stack(
         self, states: list[np.ndarray], video: int, start_frame: int, direction: int = 1
     ) -> np.ndarray:

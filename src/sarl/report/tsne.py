@@ -340,6 +340,51 @@ def analyse_latents(
     }
 
 
+#: The known-answer controls of ``--controls`` (docs/analysis.md, "Does the measure measure?").
+CONTROLS: tuple[str, ...] = ("random", "masked", "clean")
+
+#: The grey that ``masked`` puts on every pixel where a background can show.
+MASK_VALUE = 128
+
+
+def masked_views(obs: np.ndarray, state_ids: np.ndarray, masks: np.ndarray) -> np.ndarray:
+    """``obs`` (rows as from :func:`render_views`) with every pixel where a background can show
+    set to :data:`MASK_VALUE`: ``masks[state, frame]`` (per frame of each state's stack: from
+    :func:`control_inputs`) on all three channels of that frame. The renderings of one state are
+    then the same image: an input background-invariant by construction."""
+    n, c, h, w = obs.shape
+    frames = c // 3
+    out = obs.copy().reshape(n, frames, 3, h, w)
+    m = np.broadcast_to(masks[state_ids][:, :, None], out.shape)
+    out[m] = MASK_VALUE
+    return out.reshape(n, c, h, w)
+
+
+def dilate(masks: np.ndarray) -> np.ndarray:
+    """``masks`` (``(..., H, W)`` bool) grown by one pixel into its 8 neighbours."""
+    h, w = masks.shape[-2:]
+    pad = [(0, 0)] * (masks.ndim - 2) + [(1, 1), (1, 1)]
+    padded = np.pad(masks, pad)
+    grown = np.zeros_like(masks)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            grown |= padded[..., 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+    return grown
+
+
+def control_inputs(env: Any, states: States, controls: Sequence[str]) -> dict[str, Any]:
+    """What the controls need from the env: the background masks of every state's stack, grown
+    by one pixel over the agent's antialiased edge (``masked``), and every state rendered with no
+    background (``clean``, ``(N, C, H, W)``)."""
+    out: dict[str, Any] = {}
+    if "masked" in controls:
+        masks = np.stack([env.background_masks(list(stack)) for stack in states.stacks])
+        out["masks"] = dilate(masks)  # the agent's antialiased edge mixes in the background too
+    if "clean" in controls:
+        out["clean"] = np.stack([env.render_stack(stack, -1, 0) for stack in states.stacks])
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # CLI
 # --------------------------------------------------------------------------------------------
@@ -393,6 +438,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the runs drawn in the figure, in this order (default: every RUN_DIR); the others get "
         "their invariance score and probe only",
     )
+    parser.add_argument(
+        "--controls",
+        nargs="+",
+        choices=CONTROLS,
+        default=[],
+        help="also measure encoders and inputs whose answer is known (docs/analysis.md): random "
+        "(a freshly initialised encoder of the first run's config), masked (every encoder on the "
+        "same views with every pixel where a background can show set to one grey), clean (every "
+        "encoder on the states rendered without a background: the probe only); into <out>.json's "
+        "'controls', with --states shared",
+    )
     parser.add_argument("--no-run-files", action="store_true", help=f"do not write RUN_DIR/{INVARIANCE_FILE}")
     parser.add_argument("--force", action="store_true", help="replace existing output files")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
@@ -435,6 +491,10 @@ def _check_args(args: argparse.Namespace) -> tuple[list[Path], list[int], Path, 
     would be replaced."""
     if args.episodes < 1 or args.max_states < 3:
         raise ValueError("--episodes must be >= 1 and --max-states >= 3")
+    if args.controls and args.states != "shared":
+        raise ValueError(
+            "--controls measures encoders on the shared states: use --states shared (the default)"
+        )
     if args.states_file is not None and args.states != "shared":
         raise ValueError("--states-file keeps shared states: use it with --states shared (the default)")
     run_dirs = [Path(d) for d in args.run_dirs]
@@ -452,14 +512,20 @@ def _check_args(args: argparse.Namespace) -> tuple[list[Path], list[int], Path, 
 
 
 def _write_outputs(
-    out: Path, out_json: Path, png: bytes, results: list[dict[str, Any]], run_files: bool
+    out: Path,
+    out_json: Path,
+    png: bytes,
+    results: list[dict[str, Any]],
+    run_files: bool,
+    controls: list[dict[str, Any]] | None = None,
 ) -> None:
     """The figure, the JSON of all runs and (``run_files``) each run's ``invariance.json``. A
     run's file that already holds the same result but for its ``created`` time (the same call
     again, on the same machine) is kept as it is, so records exported from it still match."""
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, png)
-    write_atomic(out_json, (json.dumps({"runs": results}, indent=2, default=_json_default) + "\n").encode())
+    doc: dict[str, Any] = {"runs": results, **({"controls": controls} if controls else {})}
+    write_atomic(out_json, (json.dumps(doc, indent=2, default=_json_default) + "\n").encode())
     if run_files:
         for r in results:
             path = Path(r["run_dir"]) / INVARIANCE_FILE
@@ -515,6 +581,7 @@ def run(args: argparse.Namespace) -> int:
                         agent, env, args.episodes, cfg.env.frame_stack, args.max_states, not args.no_progress
                     )
                 obs, sid, _ = render_views(env, states, videos, not args.no_progress)
+                extras = control_inputs(env, states, args.controls)
                 policy_run = saved.policy if saved is not None else str(d)
                 if states_file is not None and saved is None:
                     policy_run = f"{cfg.env.task}/{cfg.method}/seed{cfg.seed}"
@@ -553,19 +620,56 @@ def run(args: argparse.Namespace) -> int:
                 "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             }
         )
+    controls = _controls(args, loaded, shared, extras) if args.controls else None
     png = tsne_png(
         [panels[i] for i in order],
         f"t-SNE of latents; each state rendered over {len(shared[3])} unseen backgrounds "
         "(grey links join renderings of one state)",
     )
-    _write_outputs(out, out_json, png, results, run_files=not args.no_run_files)
+    _write_outputs(out, out_json, png, results, run_files=not args.no_run_files, controls=controls)
     for r in results:
         print(
             f"{r['run_dir']}: invariance {r['invariance_score']:.3f}, probe R^2 {r['probe_r2']:.3f} "
             f"({r['num_states']} states x {r['num_backgrounds']} backgrounds)"
         )
+    for c in controls or []:
+        print(f"control {c['encoder']} on {c['input']}: invariance {c['invariance_score']:.3f}, "
+              f"probe R^2 {c['probe_r2']:.3f}")  # fmt: skip
     print(f"wrote {out} and {out_json}")
     return 0
+
+
+def _controls(
+    args: argparse.Namespace, loaded: list[tuple[Path, Any, Any]], shared: Any, extras: dict[str, Any]
+) -> list[dict[str, Any]]:
+    """The ``--controls`` rows: each encoder (the runs', and a random one with ``random``) on
+    each input (the unseen views, and the masked and clean ones when asked), but the runs' own
+    encoders on the unseen views (their results)."""
+    import torch
+
+    from sarl.train import build_agent
+
+    states, obs, sid, *_ = shared
+    inputs: dict[str, tuple[np.ndarray, np.ndarray]] = {"unseen": (obs, sid)}
+    if "masks" in extras:
+        inputs["masked"] = (masked_views(obs, sid, extras["masks"]), sid)
+    if "clean" in extras:
+        inputs["clean"] = (extras["clean"], np.arange(len(states.stacks)))
+    encoders = [(f"{cfg.method} seed {cfg.seed}", str(d), agent.encoder) for d, agent, cfg in loaded]
+    if "random" in args.controls:
+        _, first, cfg = loaded[0]
+        torch.manual_seed(args.seed)
+        fresh = build_agent(cfg, first.obs_shape, first.action_dim, torch.device(args.device))
+        encoders.append(("random", None, fresh.encoder))
+    rows = []
+    for label, run_dir, encoder in encoders:
+        for name, (views, ids) in inputs.items():
+            if name == "unseen" and run_dir is not None:
+                continue  # a run's own result
+            latents = encode_observations(encoder, views, device=args.device)
+            res = analyse_latents(latents, ids, states.true_states, states.episodes, seed=args.seed)
+            rows.append({"encoder": label, "run_dir": run_dir, "input": name, **res})
+    return rows
 
 
 def _json_default(o: Any) -> Any:
