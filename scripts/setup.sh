@@ -29,5 +29,8 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   # torch first and pinned: the CPU wheel (a plain 'torch' would pull a multi-GB CUDA build).
   .venv/bin/python -m pip install -q "torch==2.13.0"
   .venv/bin/python -m pip install -q -e ".[all]"
+  # the extras (sb3, torchrl, ...) must leave the pinned CPU torch in place
+  .venv/bin/python -c "import torch, sys; v = torch.__version__; sys.exit(0 if v.startswith('2.13.0') else \
+    f'[setup] torch {v} replaced the pinned 2.13.0: an extra pulled another torch')"
   touch "$stamp"
 fi

@@ -3,10 +3,15 @@
 ``SarlGymEnv`` exposes ``Box(0, 255, (3 * stack, H, W), uint8)`` observations and
 ``Box(-1, 1, (action_dim,), float32)`` actions, and the gymnasium 5-tuple ``step``. ``reset(seed=s)``
 reseeds the wrapped env (its ``reseed`` method) or rebuilds it through ``env_factory``.
+
+:func:`register_envs` (run by ``import sarl``) registers ``sarl/<domain>-<task>-v0`` for every
+dm_control suite task, so ``gymnasium.make("sarl/cartpole-swingup-v0", split="unseen",
+image_size=64)`` builds :func:`make_gym_env` of that config (docs/envs.md, "Gymnasium ids").
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from typing import Any, Literal
 
@@ -81,3 +86,157 @@ def make_gym_env(cfg: EnvConfig, split: Literal["train", "unseen"] = "train", se
     from sarl.envs import make_env
 
     return SarlGymEnv(make_env(cfg, split, seed), env_factory=lambda s: make_env(cfg, split, s))
+
+
+# --------------------------------------------------------------------------------------------
+# Gymnasium ids
+# --------------------------------------------------------------------------------------------
+
+#: Namespace of sarl's Gymnasium ids: ``sarl/<domain>-<task>-v0``.
+GYM_NAMESPACE = "sarl"
+
+#: Version of every registered id.
+GYM_VERSION = 0
+
+#: Every dm_control suite task (dm_control 1.0.52's ``suite.ALL_TASKS``) as ``domain-task``,
+#: written out so that registering the ids imports neither dm_control nor MuJoCo;
+#: ``tests/test_gym_ids.py`` checks it against the installed suite.
+DMC_SUITE_TASKS: tuple[str, ...] = (
+    "acrobot-swingup",
+    "acrobot-swingup_sparse",
+    "ball_in_cup-catch",
+    "cartpole-balance",
+    "cartpole-balance_sparse",
+    "cartpole-swingup",
+    "cartpole-swingup_sparse",
+    "cartpole-three_poles",
+    "cartpole-two_poles",
+    "cheetah-run",
+    "dog-fetch",
+    "dog-run",
+    "dog-stand",
+    "dog-trot",
+    "dog-walk",
+    "finger-spin",
+    "finger-turn_easy",
+    "finger-turn_hard",
+    "fish-swim",
+    "fish-upright",
+    "hopper-hop",
+    "hopper-stand",
+    "humanoid-run",
+    "humanoid-run_pure_state",
+    "humanoid-stand",
+    "humanoid-walk",
+    "humanoid_CMU-run",
+    "humanoid_CMU-stand",
+    "humanoid_CMU-walk",
+    "lqr-lqr_2_1",
+    "lqr-lqr_6_2",
+    "manipulator-bring_ball",
+    "manipulator-bring_peg",
+    "manipulator-insert_ball",
+    "manipulator-insert_peg",
+    "pendulum-swingup",
+    "point_mass-easy",
+    "point_mass-hard",
+    "quadruped-escape",
+    "quadruped-fetch",
+    "quadruped-run",
+    "quadruped-walk",
+    "reacher-easy",
+    "reacher-hard",
+    "stacker-stack_2",
+    "stacker-stack_4",
+    "swimmer-swimmer15",
+    "swimmer-swimmer6",
+    "walker-run",
+    "walker-stand",
+    "walker-walk",
+)
+
+
+def gym_id(task: str) -> str:
+    """The Gymnasium id of ``task`` (``domain-task``): ``sarl/<task>-v0``."""
+    return f"{GYM_NAMESPACE}/{task}-v{GYM_VERSION}"
+
+
+def make_registered(
+    task: str,
+    split: Literal["train", "unseen"] = "train",
+    seed: int = 0,
+    render_mode: str | None = None,
+    **env_fields: Any,
+) -> SarlGymEnv:
+    """The entry point of every ``sarl/<task>-v0`` id: ``gymnasium.make(id, **kwargs)`` calls it
+    with the id's ``task`` and the caller's keywords.
+
+    Args:
+        task: ``domain-task``, fixed by the id.
+        split: ``train`` (training backgrounds) or ``unseen`` (held-out backgrounds).
+        seed: seed of physics, backgrounds and distractions until ``reset(seed=...)``.
+        render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns the latest frame).
+        **env_fields: any :class:`~sarl.config.EnvConfig` field except ``task`` (``compositing``,
+            ``backgrounds``, ``video_dir``, ``image_size``, ``frame_stack``, ``action_repeat``,
+            ``camera_distraction``, ``color_distraction``, ``render_quality``...), type- and
+            range-checked as a config file's.
+
+    Raises:
+        TypeError: an unknown keyword (the message lists the valid ones; TorchRL's ``GymEnv``
+            reads this error to drop its ``frameskip`` keyword).
+        ValueError: a bad value, split or render mode.
+    """
+    import dataclasses
+
+    from sarl.config import check_fields
+
+    if render_mode not in (None, "rgb_array"):
+        raise ValueError(f"render_mode={render_mode!r} is not valid; valid: [None, 'rgb_array']")
+    if split not in ("train", "unseen"):
+        raise ValueError(f"split={split!r} is not valid; valid: ['train', 'unseen']")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed={seed!r} must be an integer")
+    names = [f.name for f in dataclasses.fields(EnvConfig) if f.name != "task"]
+    unknown = sorted(set(env_fields) - set(names))
+    if unknown:
+        what = f"keyword argument {unknown[0]!r}" if len(unknown) == 1 else f"keyword arguments {unknown}"
+        raise TypeError(
+            f"{gym_id(task)} got an unexpected {what}; valid: split, seed, render_mode and the "
+            f"EnvConfig fields {names}"
+        )
+    values = check_fields(EnvConfig, env_fields, "env")
+    cfg = EnvConfig(task=task, **values)
+    global _MADE_IN_PID
+    if _MADE_IN_PID is not None and _MADE_IN_PID != os.getpid():
+        raise RuntimeError(
+            f"{gym_id(task)}: this process was forked from one (pid {_MADE_IN_PID}) that had already "
+            "made a sarl env, and MuJoCo's renderer hangs in such a child (its GL state does not "
+            "survive fork). Start the workers with spawn or forkserver instead: "
+            "gymnasium.make_vec(id, n, vectorization_mode='async', vector_kwargs={'context': 'spawn'}) "
+            "or AsyncVectorEnv(env_fns, context='spawn')"
+        )
+    env = make_gym_env(cfg, split, int(seed))
+    _MADE_IN_PID = os.getpid()
+    return env
+
+
+#: The process that made a sarl env through :func:`make_registered` (``None``: none yet); a
+#: forked child sees its parent's value and refuses to render (see :func:`make_registered`).
+_MADE_IN_PID: int | None = None
+
+
+def register_envs() -> list[str]:
+    """Register ``sarl/<task>-v0`` with Gymnasium for every task of :data:`DMC_SUITE_TASKS` (the
+    paper's six among them); ids already registered are left as they are. Each id's entry point
+    is the string ``"sarl.envs.gym:make_registered"``: nothing of MuJoCo or dm_control is imported
+    until ``gymnasium.make``. Episodes end by truncation after the task's 1000 physics steps (the
+    env's own limit; no ``TimeLimit`` wrapper is added). Returns the ids."""
+    from gymnasium.envs.registration import register, registry
+
+    ids = []
+    for task in DMC_SUITE_TASKS:
+        env_id = gym_id(task)
+        if env_id not in registry:
+            register(id=env_id, entry_point="sarl.envs.gym:make_registered", kwargs={"task": task})
+        ids.append(env_id)
+    return ids
