@@ -85,7 +85,7 @@ def test_a_run_without_checkpoint_or_weights_is_a_clear_error(tmp_path: Path):
     import shutil
 
     shutil.rmtree(run / "checkpoints")
-    with pytest.raises(FileNotFoundError, match="no checkpoint .* and no weights.safetensors"):
+    with pytest.raises(FileNotFoundError, match="no checkpoint and no weights.safetensors"):
         load_agent(run)
     (run / WEIGHTS).write_bytes(b"junk")
     with pytest.raises(ValueError, match="not a readable safetensors file"):

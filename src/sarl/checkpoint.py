@@ -382,6 +382,24 @@ class CheckpointStore:
                 f"counters say {int(state['transitions'])}"
             )
 
+    def steps(self) -> list[int]:
+        """Agent steps of the complete checkpoints, newest first."""
+        return [int(_CKPT_RE.match(c.name).group(1)) for c in self.checkpoints()]
+
+    def state_at(self, step: int, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+        """The payload of the checkpoint at agent step ``step``, verified, without the replay
+        buffer; ``CheckpointError`` naming the steps kept if there is none, or if it is damaged."""
+        ckpt = self.root / f"ckpt-{int(step):09d}"
+        if not ckpt.is_dir():
+            raise CheckpointError(
+                f"no checkpoint at agent step {step} in {self.root}; it keeps steps {self.steps() or 'none'}"
+            )
+        try:
+            self.verify(ckpt, chunks=False)
+            return load_checkpoint(ckpt / STATE_NAME, map_location=map_location)
+        except (ValueError, KeyError, TypeError, OSError) as e:
+            raise CheckpointError(f"checkpoint {ckpt} cannot be used: {e}") from e
+
     def latest_state(self, map_location: str | torch.device = "cpu") -> dict[str, Any]:
         """The newest usable checkpoint's payload, without the replay buffer (for evaluation and
         analysis)."""

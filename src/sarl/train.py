@@ -226,15 +226,20 @@ def build_agent(
 
 
 def load_agent(
-    run_dir: str | os.PathLike, device: str = "cpu", prefer: Literal["auto", "checkpoint"] = "auto"
+    run_dir: str | os.PathLike,
+    device: str = "cpu",
+    prefer: Literal["auto", "checkpoint", "weights"] | int = "auto",
 ) -> tuple[SACAgent, TrainConfig]:
-    """The agent of ``run_dir`` and the run's config (for eval and analysis): from its newest
-    usable checkpoint when it has one, else (``prefer="auto"``) from the final weights its
-    records keep (:data:`sarl.weights.WEIGHTS`, float16: a records folder works on its own).
+    """The agent of ``run_dir`` and the run's config (for eval and analysis).
+
+    ``prefer``: ``auto``, the newest usable checkpoint when the run has one, else the final
+    weights its records keep (:data:`sarl.weights.WEIGHTS`, float16: a records folder works on
+    its own); ``checkpoint``, the newest usable checkpoint; ``weights``, the weights file; an
+    int, the checkpoint at that agent step.
 
     Raises:
-        FileNotFoundError: neither a checkpoint nor a weights file (``prefer="checkpoint"``: no
-            checkpoint).
+        FileNotFoundError: what ``prefer`` asks for is not there.
+        sarl.checkpoint.CheckpointError: no usable checkpoint (or none at that step).
     """
     from sarl.weights import WEIGHTS, load_weights
 
@@ -243,17 +248,21 @@ def load_agent(
     dev = resolve_device(device)
     store = CheckpointStore(rd.checkpoints)
     weights = rd.path / WEIGHTS
-    if store.has_checkpoint() or prefer == "checkpoint" or not weights.is_file():
-        if not store.has_checkpoint() and prefer == "auto":
+    use_weights = prefer == "weights" or (prefer == "auto" and not store.has_checkpoint())
+    if use_weights:
+        if not weights.is_file():
             raise FileNotFoundError(
-                f"{rd.path} has no checkpoint ({rd.checkpoints}) and no {WEIGHTS}: nothing to load "
-                f"(sarl records writes {WEIGHTS} into a run's records from its checkpoint)"
+                f"{rd.path} has no {'checkpoint and no ' if prefer == 'auto' else ''}{WEIGHTS}: "
+                f"nothing to load (sarl records writes {WEIGHTS} into a run's records from its checkpoint)"
             )
-        state = store.latest_state(map_location=dev)
+        agent = load_weights(weights, lambda shape, adim: build_agent(cfg, shape, adim, dev), dev)
+    else:
+        if isinstance(prefer, int):
+            state = store.state_at(prefer, map_location=dev)
+        else:
+            state = store.latest_state(map_location=dev)
         agent = build_agent(cfg, tuple(state["obs_shape"]), int(state["action_dim"]), dev)
         agent.load_full_state_dict(state["agent"])
-    else:
-        agent = load_weights(weights, lambda shape, adim: build_agent(cfg, shape, adim, dev), dev)
     agent.eval()
     return agent, cfg
 

@@ -1,40 +1,106 @@
-"""``sarl eval RUN_DIR``: evaluate a run's latest checkpoint."""
+"""``sarl eval RUN_DIR``: evaluate a trained agent, under the run's distraction or any other.
+
+The agent (the newest checkpoint, one at a given agent step, or the final weights a records
+folder keeps: ``--checkpoint``) plays ``--episodes`` episodes on the ``--backgrounds`` split of
+the run's environment, changed by ``--set env.FIELD=VALUE``: another background source or folder,
+the other compositing, camera and colour distractions, no background at all
+(``env.backgrounds=none``). What would change the agent itself (the task, image size, frame stack,
+action repeat) is refused. Each call writes one JSON under ``RUN_DIR/evals/``, named by its
+condition and a time stamp, never over another; ``sarl report`` tabulates a run's scores over the
+conditions it was evaluated on.
+"""
 
 from __future__ import annotations
 
 import argparse
 import datetime as _dt
 import json
+import re
 from pathlib import Path
 
 import numpy as np
 
+#: Env fields an evaluation may not change: the agent's networks and inputs depend on them.
+AGENT_FIELDS: tuple[str, ...] = ("task", "image_size", "frame_stack", "action_repeat")
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``sarl eval``."""
-    p.add_argument("run_dir", type=Path, help="a run directory written by sarl train")
-    p.add_argument("--backgrounds", choices=["train", "unseen"], default="unseen")
+    p.add_argument("run_dir", type=Path, help="a run directory written by sarl train, or its records")
+    p.add_argument("--backgrounds", choices=["train", "unseen"], default="unseen", help="the split")
     p.add_argument("--episodes", type=int, default=10)
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="env.FIELD=VALUE",
+        help="evaluate under another distraction, e.g. env.compositing=paste, env.camera_distraction=0.5, "
+        "env.backgrounds=davis --set env.video_dir=DIR, env.backgrounds=none (repeatable)",
+    )
+    p.add_argument(
+        "--checkpoint",
+        default="auto",
+        help="auto (the newest checkpoint, else the records' weights.safetensors; default), weights, "
+        "or the agent step of a checkpoint the run keeps",
+    )
     p.add_argument("--video", action="store_true", help="save the first episode as mp4")
     p.add_argument("--seed", type=int, default=None, help="environment seed (default: run seed + 30000)")
     p.add_argument("--device", default="cpu")
 
 
+def condition_of(split: str, sets: list[str]) -> str:
+    """A file-name-safe name of an evaluation condition: the split, then each override
+    (``unseen``, ``unseen+compositing=paste+camera_distraction=0.5``)."""
+    parts = [split] + [s.removeprefix("env.") for s in sets]
+    return re.sub(r"[^A-Za-z0-9_.=+-]", "_", "+".join(parts))
+
+
+def _checked_sets(sets: list[str]) -> list[str]:
+    for item in sets:
+        key = item.split("=", 1)[0]
+        if not key.startswith("env.") or "=" not in item:
+            raise ValueError(
+                f"--set {item!r}: sarl eval changes only the environment (env.FIELD=VALUE, e.g. "
+                "env.compositing=paste); the agent is the run's"
+            )
+        if key.removeprefix("env.") in AGENT_FIELDS:
+            raise ValueError(
+                f"--set {item!r} would change the agent's inputs ({', '.join(AGENT_FIELDS)} are "
+                "the run's): evaluate under another distraction instead, or train a new run"
+            )
+    return sorted(sets)
+
+
+def _checkpoint(value: str) -> str | int:
+    if value in ("auto", "weights"):
+        return value
+    try:
+        return int(value)
+    except ValueError:
+        raise ValueError(f"--checkpoint {value!r}: use auto, weights or an agent step (an integer)") from None
+
+
 def run(args: argparse.Namespace) -> int:
     """Evaluate; prints a JSON line and writes it under RUN_DIR/evals/ (never overwriting)."""
+    from sarl.config import apply_overrides
     from sarl.envs import make_env
     from sarl.rundir import EVALS, write_json
     from sarl.train import evaluate, load_agent
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    agent, cfg = load_agent(args.run_dir, device=args.device)
+    sets = _checked_sets(args.sets)
+    source = _checkpoint(args.checkpoint)
+    agent, cfg = load_agent(args.run_dir, device=args.device, prefer=source)
+    cfg = apply_overrides(cfg, sets)  # validated as any config, before anything is written
     seed = cfg.seed + 30_000 if args.seed is None else args.seed
     env = make_env(cfg.env, args.backgrounds, seed=seed)
+    condition = condition_of(args.backgrounds, sets)
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out_dir = args.run_dir / EVALS
     out_dir.mkdir(exist_ok=True)
-    video = out_dir / f"{args.backgrounds}_{stamp}.mp4" if args.video else None
+    video = out_dir / f"{condition}_{stamp}.mp4" if args.video else None
     try:
         rows = evaluate(agent, env, args.episodes, video)
     finally:
@@ -43,6 +109,9 @@ def run(args: argparse.Namespace) -> int:
     result = {
         "run_dir": str(args.run_dir),
         "backgrounds": args.backgrounds,
+        "condition": condition,
+        "env_overrides": sets,
+        "checkpoint": source,
         "episodes": rows,
         "mean_return": float(np.mean(returns)),
         "std_return": float(np.std(returns)),
@@ -50,6 +119,6 @@ def run(args: argparse.Namespace) -> int:
         "seed": seed,
         "video": str(video) if video else None,
     }
-    write_json(out_dir / f"{args.backgrounds}_{stamp}.json", result)
+    write_json(out_dir / f"{condition}_{stamp}.json", result)
     print(json.dumps({k: v for k, v in result.items() if k != "episodes"}))
     return 0

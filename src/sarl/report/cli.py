@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import json
 import math
 import os
 import re
@@ -205,6 +206,7 @@ def build_report(
         _videos_section,
         _driving_section,
         _invariance_section,
+        _conditions_section,
     ):
         blocks += section(ctx)
     return blocks
@@ -634,6 +636,50 @@ def _invariance_section(ctx: _Context) -> list[Block]:
         ),
         Table(["Task", "Method", "Seed", "Invariance score", "Probe R^2", "States", "Backgrounds"], rows),
         Table(["Task", "Method", "Invariance score", "Probe R^2", "Runs"], summary),
+    ]
+
+
+def read_conditions(run: Path) -> dict[str, dict[str, object]]:
+    """The latest ``sarl eval`` result of each condition in ``run/evals/`` (condition -> JSON);
+    files written before conditions had names count under their split."""
+    out: dict[str, tuple[str, dict[str, object]]] = {}
+    for path in sorted((run / "evals").glob("*.json")):
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if not isinstance(doc, dict) or "mean_return" not in doc:
+            continue
+        cond = str(doc.get("condition") or doc.get("backgrounds") or "?")
+        if cond not in out or path.name > out[cond][0]:  # names end in a sortable time stamp
+            out[cond] = (path.name, doc)
+    return {c: d for c, (_, d) in out.items()}
+
+
+def _conditions_section(ctx: _Context) -> list[Block]:
+    """Each run's ``sarl eval`` scores over the conditions it was evaluated on (train on one
+    distraction, test on many)."""
+    found = {r.path: read_conditions(r.path) for r in ctx.runs}
+    conditions = sorted({c for by in found.values() for c in by})
+    if not conditions:
+        return []
+    rows = []
+    for r in sorted(ctx.runs, key=lambda r: (ctx.tasks.index(r.task), ctx.methods.index(r.method), r.seed)):
+        by = found[r.path]
+        if not by:
+            continue
+        cells = []
+        for c in conditions:
+            d = by.get(c)
+            cells.append(f"{float(d['mean_return']):.1f} (n={len(d.get('episodes') or [])})" if d else "—")
+        rows.append([r.task, r.method, str(r.seed), *cells])
+    return [
+        Heading("Evaluations by condition (`sarl eval`)", 2),
+        Paragraph(
+            "Mean return of each run's latest `sarl eval` per condition (its `evals/` folder): the "
+            "split, then every `--set env.…` it changed; n = episodes."
+        ),
+        Table(["Task", "Method", "Seed", *conditions], rows),
     ]
 
 
