@@ -284,8 +284,11 @@ def test_sigterm_and_sigint_checkpoint_and_exit_interrupted(tmp_path, sig):
         assert proc.poll() is None, proc.stderr.read().decode()
         time.sleep(0.2)
     proc.send_signal(sig)
+    time.sleep(0.2)
+    proc.send_signal(sig)  # a second one while the first is handled changes nothing
     assert proc.wait(timeout=120) == 75  # EXIT_INTERRUPTED
-    assert "interrupted by" in proc.stderr.read().decode()
+    err = proc.stderr.read().decode()
+    assert "interrupted by" in err and "Traceback" not in err, err
     status = json.loads((run / "status.json").read_text())
     assert status["state"] == "interrupted" and "--resume" in status["message"]
     step = latest_payload(run)["counters"]["step"]
@@ -298,11 +301,72 @@ def test_sigterm_and_sigint_checkpoint_and_exit_interrupted(tmp_path, sig):
         timeout=600,
     )
     assert rc.returncode == 0, rc.stderr
+    assert f"resuming {run} from frame {8 * step} (checkpoint ckpt-{step:09d})" in rc.stderr
     status = json.loads((run / "status.json").read_text())
     assert status["state"] == "finished" and status["step"] == 250
     assert load_replay(run).num_transitions_added == 250  # one transition per agent step
     eps = [int(r["episode"]) for r in read_csv(run / "train.csv")]
     assert eps == list(range(len(eps)))  # no episode twice
+
+
+@pytest.mark.heavy
+def test_two_signals_during_an_evaluation_then_the_resume_does_it_again_whole(tmp_path):
+    """Two SIGTERMs 0.2 s apart in the middle of an evaluation (its first episode's video is
+    written, three of its eight episodes are left): a checkpoint, status interrupted, exit 75, no
+    eval.csv row of it; the resume does that evaluation again, whole, at the same frame."""
+    run = tmp_path / "run"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    args = [
+        "train", "--task", TASK, "--method", "drq", "--seed", "5", "--no-progress",
+        "--frames", str(8 * 140), "--run-dir", str(run),
+        *tiny_sets(seed_steps=100, eval_every_frames=8 * 130, eval_episodes=4,
+                   checkpoint_every_frames=8 * 125, num_threads=1, save_video=True),
+    ]  # fmt: skip
+    proc = subprocess.Popen(_cli(args), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    first_video = run / "videos" / f"eval_train_{8 * 130}.mp4"
+    deadline = time.time() + 300
+    while time.time() < deadline and not first_video.exists():
+        assert proc.poll() is None, proc.stderr.read().decode()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=120) == 75
+    err = proc.stderr.read().decode()
+    assert "Traceback" not in err, err
+    status = json.loads((run / "status.json").read_text())
+    assert status["state"] == "interrupted" and status["step"] == 130
+    assert latest_payload(run)["counters"]["eval_pending"] is True
+    assert not (run / "eval.csv").exists() or not read_csv(run / "eval.csv")
+    rc = subprocess.run(
+        _cli(["train", "--resume", "--run-dir", str(run), "--no-progress"]),
+        env=env, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert rc.returncode == 0, rc.stderr
+    assert f"from frame {8 * 130}" in rc.stderr and "its evaluation there is done again" in rc.stderr
+    rows = read_csv(run / "eval.csv")
+    at = [(r["background"], int(r["episode"])) for r in rows if int(r["frame"]) == 8 * 130]
+    assert sorted(at) == [(bg, i) for bg in ("train", "unseen") for i in range(4)]
+
+
+def test_resume_without_a_checkpoint_says_it_starts_over(tmp_path):
+    run = tmp_path / "run"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    base = ["train", "--task", TASK, "--method", "drq", "--no-progress", "--run-dir", str(run)]
+    sets = tiny_sets(seed_steps=50, eval_episodes=0, num_threads=1)
+    rc = subprocess.run(
+        _cli([*base, "--frames", "400", *sets]), env=env, capture_output=True, text=True, timeout=300
+    )
+    assert rc.returncode == 0, rc.stderr
+    import shutil
+
+    shutil.rmtree(run / "checkpoints")  # as if the process had died before its first checkpoint
+    rc = subprocess.run(
+        _cli(["train", "--resume", "--run-dir", str(run), "--no-progress"]),
+        env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert rc.returncode == 0, rc.stderr
+    assert "has no checkpoint yet: starting over from frame 0" in rc.stderr
 
 
 def test_nan_loss_stops_with_a_clear_message_and_keeps_the_last_checkpoint(tmp_path, capsys):

@@ -71,5 +71,20 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def console() -> int:
+    """The ``sarl`` console script: :func:`main`, and after an interrupted run (exit status 75,
+    its checkpoint written) SIGTERM and SIGINT ignored while the process exits. The interpreter's
+    shutdown puts handled signals back to their default action, so a second signal arriving then
+    would otherwise kill the process with no exit status of its own."""
+    rc = main()
+    train = sys.modules.get("sarl.train")  # (imported by every command that trains)
+    if train is not None and rc == train.EXIT_INTERRUPTED:
+        import signal
+
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, signal.SIG_IGN)
+    return rc
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())

@@ -21,6 +21,7 @@ Reliability (``README.md``, "Reliability"):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as _dt
 import json
@@ -32,6 +33,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
 
@@ -120,15 +122,24 @@ def _meta(device: torch.device) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------- evaluation
+class EvaluationInterrupted(Exception):
+    """:func:`evaluate` stopped part way because its ``should_stop`` said so."""
+
+
 def evaluate(
-    agent: SACAgent, env: Any, episodes: int, video_path: Path | None = None
+    agent: SACAgent,
+    env: Any,
+    episodes: int,
+    video_path: Path | None = None,
+    should_stop: Callable[[], bool] | None = None,
 ) -> list[dict[str, Any]]:
     """Run ``episodes`` deterministic episodes; returns one dict per episode.
 
     Each dict has ``return``, ``length``, ``video`` (the background video or driving scenery the
     episode showed, when the env's info names it) and, when the environment reports them at
     episode end in ``info["episode_metrics"]`` (driving), those metrics. The first episode is written to
-    ``video_path`` (mp4) when given.
+    ``video_path`` (mp4) when given. ``should_stop`` is asked before every step: when it says
+    so, :class:`EvaluationInterrupted` is raised and nothing is returned.
     """
     results = []
     for ep in range(episodes):
@@ -136,6 +147,8 @@ def evaluate(
         frames = [obs[-3:]] if (video_path is not None and ep == 0) else None
         ret, length, info, shown = 0.0, 0, {}, None
         while True:
+            if should_stop is not None and should_stop():
+                raise EvaluationInterrupted(f"evaluation stopped in episode {ep + 1} of {episodes}")
             res = env.step(agent.act(obs, deterministic=True))
             obs, ret, length, info = res.obs, ret + res.reward, length + 1, res.info
             if shown is None:  # the background video (DMC) or scenery (driving) of the episode
@@ -277,20 +290,27 @@ class _Signals:
     """SIGTERM/SIGINT set a flag the loop checks once per agent step (installed in the main
     thread only; elsewhere, e.g. a Ray trial thread, signals keep their default action)."""
 
+    #: Set once a run begins to stop on a signal: a handler outside (``sarl train``'s) then lets
+    #: any later signal pass, so the stop ends with its checkpoint and exit status.
+    stopping = False
+
     def __init__(self) -> None:
         self.received: int | None = None
         self._old: dict[int, Any] = {}
 
     def __enter__(self) -> _Signals:
+        _Signals.stopping = False
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
                 self._old[sig] = signal.signal(sig, self._handle)
         return self
 
     def _handle(self, signum: int, _frame: Any) -> None:
-        if self.received is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt  # a second Ctrl-C: stop now, without a checkpoint
-        self.received = signum
+        # The first signal stops the run at the next agent step (or evaluation step), with a
+        # checkpoint; any later one, while that is under way, changes nothing.
+        if self.received is None:
+            self.received = signum
+        _Signals.stopping = True
 
     def __exit__(self, *exc: Any) -> None:
         for sig, old in self._old.items():
@@ -375,15 +395,24 @@ class _Trainer:
         self.eval_log = CSVLog(self.rd.eval_csv)
         self.store = CheckpointStore(self.rd.checkpoints)
         self.restored_from: str | None = None
+        self.eval_pending = False  # an evaluation begun and not finished (kept in checkpoints)
+        self._should_stop: Callable[[], bool] | None = None
         if resume:
             self.train_log.repair()  # a line torn by a kill in the middle of a write
             self.eval_log.repair()
         if resume and self.store.has_checkpoint():
             self._restore()
+            again = "; its evaluation there is done again" if self.eval_pending else ""
+            print(
+                f"sarl: resuming {self.rd.path} from frame {self.step * self.action_repeat} "
+                f"(checkpoint {self.restored_from}){again}",
+                file=sys.stderr,
+            )
         elif resume:
             # Killed before its first checkpoint: start over, dropping any rows logged so far.
             self.train_log.truncate_after(0)
             self.eval_log.truncate_after(0)
+            print(f"sarl: {self.rd.path} has no checkpoint yet: starting over from frame 0", file=sys.stderr)
         self.rd.write_config(cfg)
         meta = _meta(self.device)
         if self.restored_from is not None:
@@ -416,6 +445,7 @@ class _Trainer:
                 "next_eval": self.next_eval,
                 "next_ckpt": self.next_ckpt,
                 "wall_time": self._wall(),
+                "eval_pending": self.eval_pending,
             },
             "rng": rng_state(),
             "action_rng": _json(self.action_rng.bit_generator.state),
@@ -463,6 +493,7 @@ class _Trainer:
         self.step, self.episode = int(c["step"]), int(c["episode"])
         self.next_eval, self.next_ckpt = int(c["next_eval"]), int(c["next_ckpt"])
         self.wall_base = float(c.get("wall_time", 0.0))  # checkpoints before 2026-12-15 lack it
+        self.eval_pending = bool(c.get("eval_pending", False))
         set_rng_state(state["rng"])
         self.action_rng.bit_generator.state = _unjson(state["action_rng"])
         streams = _unjson(state.get("env_streams", "{}"))
@@ -491,10 +522,24 @@ class _Trainer:
 
     # -- evaluation
     def run_eval(self, bar: TrainBar | None) -> None:
+        """One evaluation on every set, written to eval.csv whole or not at all: when the run is
+        stopped part way (:class:`EvaluationInterrupted`), the evaluation envs' streams go back to
+        where it began and :attr:`eval_pending` stays set, so a resume does it again, whole."""
         frame = self.step * self.action_repeat
-        for bg, env in self.eval_envs.items():
-            video = self.rd.video(bg, frame) if self.cfg.save_video else None
-            rows = evaluate(self.agent, env, self.cfg.eval_episodes, video)
+        streams = {bg: env.rng_state() for bg, env in self.eval_envs.items() if hasattr(env, "rng_state")}
+        self.eval_pending = True
+        done = []
+        try:
+            for bg, env in self.eval_envs.items():
+                video = self.rd.video(bg, frame) if self.cfg.save_video else None
+                rows = evaluate(self.agent, env, self.cfg.eval_episodes, video, self._should_stop)
+                done.append((bg, rows, video))
+        except EvaluationInterrupted:
+            for bg, state in streams.items():
+                self.eval_envs[bg].set_rng_state(state)
+            raise
+        self.eval_pending = False
+        for bg, rows, video in done:
             for i, r in enumerate(rows):  # "background": the set; "video": what the episode showed
                 row = {"frame": frame, "step": self.step, "background": bg, "episode": i, **r}
                 self.eval_log.write(row)
@@ -559,30 +604,42 @@ class _Trainer:
             while self.next_ckpt <= frame:
                 self.next_ckpt += cfg.checkpoint_every_frames
 
-    def _loop(self, bar: TrainBar | None) -> None:
+    def _loop(self, bar: TrainBar | None, signals: _Signals) -> None:
         metrics = MetricMeans()
         obs, ep = None, _Episode()
-        with _Signals() as signals:
-            while self.step < self.total_steps:
-                if signals.received is not None:
-                    self.checkpoint()
-                    raise RunInterrupted(self.run_dir, signals.received, self.step * self.action_repeat)
-                if obs is None:
-                    obs, ep = self.env.reset(), _Episode()
-                    self.replay.add_first(obs)
-                _, res = self._act_and_step(obs, metrics)
-                obs = res.obs
-                ep.ret, ep.length = ep.ret + res.reward, ep.length + 1
-                if bar is not None:
-                    bar.advance(self.action_repeat)
-                if res.done:
-                    self._log_episode(ep, metrics)
-                    obs = None
-                self._after_step(obs is None, bar)
-            if obs is not None:
-                # Budget ended mid-episode: checkpoint anyway so eval/analysis can load the agent;
-                # a later resume with more frames restarts the episode.
+
+        def stop_if_signalled() -> None:
+            if signals.received is not None:
                 self.checkpoint()
+                raise RunInterrupted(self.run_dir, signals.received, self.step * self.action_repeat)
+
+        self._should_stop = lambda: signals.received is not None
+        if self.eval_pending:  # stopped in the middle of an evaluation: do it again, whole
+            with contextlib.suppress(EvaluationInterrupted):
+                self.run_eval(bar)
+            stop_if_signalled()
+        while self.step < self.total_steps:
+            stop_if_signalled()
+            if obs is None:
+                obs, ep = self.env.reset(), _Episode()
+                self.replay.add_first(obs)
+            _, res = self._act_and_step(obs, metrics)
+            obs = res.obs
+            ep.ret, ep.length = ep.ret + res.reward, ep.length + 1
+            if bar is not None:
+                bar.advance(self.action_repeat)
+            if res.done:
+                self._log_episode(ep, metrics)
+                obs = None
+            try:
+                self._after_step(obs is None, bar)
+            except EvaluationInterrupted:
+                stop_if_signalled()
+        stop_if_signalled()
+        if obs is not None:
+            # Budget ended mid-episode: checkpoint anyway so eval/analysis can load the agent;
+            # a later resume with more frames restarts the episode.
+            self.checkpoint()
 
     def run(self) -> dict[str, Any]:
         cfg, ar = self.cfg, self.action_repeat
@@ -592,19 +649,25 @@ class _Trainer:
             bar = TrainBar(desc, self.total_steps * ar, self.step * ar, cfg.seed_steps * ar)
         self._status("running")
         self.t_start, step_start = time.time(), self.step
-        try:
-            self._loop(bar)
-        except RunInterrupted as e:
-            self._status("interrupted", str(e))
-            raise
-        except NonFiniteLossError as e:
-            self._status("failed", f"{e} (last good checkpoint kept)")
-            raise
-        except BaseException as e:
-            self._status("failed", f"{type(e).__name__}: {e}")
-            raise
-        finally:
-            self._close(bar)
+        # The handlers stay on until the run's status is written: a second signal while the
+        # first one's checkpoint is being written changes nothing.
+        with _Signals() as signals:
+            try:
+                self._loop(bar, signals)
+            except RunInterrupted as e:
+                self._status("interrupted", str(e))
+                raise
+            except NonFiniteLossError as e:
+                self._status("failed", f"{e} (last good checkpoint kept)")
+                raise
+            except KeyboardInterrupt as e:  # a signal outside sarl's handlers: not a failure
+                self._status("interrupted", f"KeyboardInterrupt {e}".strip())
+                raise
+            except BaseException as e:
+                self._status("failed", f"{type(e).__name__}: {e}")
+                raise
+            finally:
+                self._close(bar)
         elapsed = time.time() - self.t_start
         self._status("finished")
         old = self.rd.path / rundir.SUMMARY

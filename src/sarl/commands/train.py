@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
+import sys
 from pathlib import Path
 
 from sarl.config import EnvConfig, TrainConfig, apply_overrides, default_config
@@ -103,22 +105,37 @@ def run(args: argparse.Namespace) -> int:
     """Train; prints the summary JSON. Exit status :data:`sarl.train.EXIT_INTERRUPTED` after
     SIGTERM/SIGINT (a checkpoint was written: ``--resume`` continues); 2 with one line on a
     non-finite loss (status.json says failed, the last good checkpoint stays)."""
-    import sys
 
     from sarl.agent import NonFiniteLossError
     from sarl.envs import make_env  # noqa: F401  (fail early on a broken GL set-up)
     from sarl.objectives.base import validate_config
-    from sarl.train import EXIT_INTERRUPTED, RunInterrupted, train
+    from sarl.train import EXIT_INTERRUPTED, RunInterrupted, _Signals, train
 
     cfg = validate_config(config_from_args(args))
     run_dir = args.run_dir or Path("runs") / cfg.env.task / cfg.method / f"seed{cfg.seed}"
+
+    def late(signum: int, _frame: object) -> None:
+        # Outside the training loop: a signal stops set-up at once; one after the run began
+        # stopping (its checkpoint written, the process about to exit) changes nothing.
+        if not _Signals.stopping:
+            raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    old = {sig: signal.signal(sig, late) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         summary = train(cfg, run_dir, resume=args.resume)
     except RunInterrupted as e:
+        # (``late`` stays until the process exits: see :func:`sarl.cli.console`)
         print(f"sarl train: interrupted by {e}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as e:
+        print(f"sarl train: stopped by {e} during set-up, before the first agent step", file=sys.stderr)
         return EXIT_INTERRUPTED
     except NonFiniteLossError as e:  # the run's outcome, with what to change: no traceback
         print(f"sarl train: error: {e}", file=sys.stderr)
         return 2
+    finally:
+        if not _Signals.stopping:
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
     print(json.dumps(summary))
     return 0
