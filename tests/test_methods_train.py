@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
 
 from sarl.config import PAPER_TASKS, AgentConfig, EnvConfig, TrainConfig
+from sarl.objectives.sar import SARConfig
 from sarl.train import load_agent, train
 
 pytestmark = [pytest.mark.slow, pytest.mark.rendering]
@@ -55,8 +57,30 @@ def test_sar_reference_variant_trains_two_updates_per_step(tmp_path):
     )
     summary = train(cfg, tmp_path / "run")
     assert summary["updates"] == 2 * (24 - 16)
-    # config.json keeps what was asked; meta.json says what the method changed in the learner
+    # config.json holds what ran: the learner field the variant decided, every option, the repeat
     saved = json.loads((tmp_path / "run" / "config.json").read_text())
-    meta = json.loads((tmp_path / "run" / "meta.json").read_text())
-    assert saved["agent"]["updates_per_step"] == 1
-    assert meta["method_agent_overrides"] == ["updates_per_step: 1 -> 2"]
+    assert saved["config_format"] == 2 and saved["env"]["action_repeat"] == 8
+    assert saved["agent"]["updates_per_step"] == 2
+    opts = saved["method_options"]
+    assert set(opts) == {f.name for f in dataclasses.fields(SARConfig)}
+    assert (opts["variant"], opts["num_theta"], opts["num_heads"], opts["top_k"]) == ("reference", 16, 7, 5)
+    assert (opts["theta_mode"], opts["projection_dim"], opts["updates_per_step"]) == ("projected", 5, 2)
+
+
+def test_a_learner_field_set_by_the_user_wins_over_the_variant(tmp_path):
+    """``agent.updates_per_step=1`` with the reference variant (which asks for 2) runs 1: a value
+    set is kept even when it equals the plain default."""
+    cfg = TrainConfig(
+        env=EnvConfig(task="cartpole-swingup", image_size=64),
+        agent=AgentConfig(hidden_dim=32, num_filters=8, batch_size=8, updates_per_step=1),
+        method="sar",
+        method_options={"variant": "reference", "num_theta": 16},
+        frames=20 * 8,
+        seed_steps=16,
+        eval_episodes=0,
+        progress=False,
+        num_threads=1,
+    )
+    assert train(cfg, tmp_path / "run")["updates"] == 20 - 16
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved["agent"]["updates_per_step"] == 1 and saved["method_options"]["updates_per_step"] == 2

@@ -8,7 +8,8 @@ import json
 import pytest
 
 from sarl.cli import main as cli_main
-from sarl.config import TrainConfig, apply_overrides
+from sarl.config import TrainConfig, apply_overrides, to_dict, train_config_from_dict
+from sarl.objectives.base import resolve_config
 from sarl.rundir import RunDir, config_diff, export_records, keep_stored_precision, resume_conflicts
 
 
@@ -22,8 +23,36 @@ def test_config_diff_names_nested_fields_and_method_options():
     ]
 
 
+def test_a_config_file_written_as_asked_reads_back_as_it_ran(tmp_path):
+    """A config.json without ``config_format`` (written before files held what ran) of a SAR
+    reference run: its ``agent.updates_per_step=1`` was the default, which let the variant run 2;
+    it resolves to 2 and to the task's action repeat, and a resume asking for the same experiment
+    with the defaults left open, or in the resolved form, conflicts with nothing."""
+    old = to_dict(apply_overrides(TrainConfig(), ["method_options.variant=reference"]))
+    assert old["agent"]["updates_per_step"] is None and old["env"]["action_repeat"] is None
+    old["agent"]["updates_per_step"] = 1  # (what such a file holds)
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    stored = RunDir(tmp_path).read_config()
+    assert stored.agent.updates_per_step is None
+    ran = resolve_config(stored)
+    assert (ran.agent.updates_per_step, ran.env.action_repeat, ran.method_options["top_k"]) == (2, 8, 5)
+    asked = apply_overrides(TrainConfig(), ["method_options.variant=reference"])
+    assert resume_conflicts(stored, asked, resolve_config) == []
+    assert resume_conflicts(stored, ran, resolve_config) == []
+    assert resume_conflicts(stored, asked) == []  # (unresolved: the same ask)
+    # the current layout keeps a set 1, and a set 1 differs from what the variant runs
+    one = apply_overrides(asked, ["agent.updates_per_step=1"])
+    assert one.agent.updates_per_step == 1
+    assert resume_conflicts(stored, one, resolve_config) == ["agent.updates_per_step: 2 -> 1"]
+    RunDir(tmp_path / "new").prepare(ran, resume=False)
+    written = json.loads((tmp_path / "new" / "config.json").read_text())
+    assert written["config_format"] == 2 and RunDir(tmp_path / "new").read_config() == ran
+    with pytest.raises(ValueError, match="config_format 7 is not one this sarl reads"):
+        train_config_from_dict({**written, "config_format": 7})
+
+
 def test_resume_conflicts_ignore_exactly_the_resumable_fields():
-    base = TrainConfig()
+    base = apply_overrides(TrainConfig(), ["env.backgrounds=folder", "env.video_dir=/data/videos"])
     ok = apply_overrides(
         base,
         [
@@ -43,7 +72,7 @@ def test_resume_conflicts_ignore_exactly_the_resumable_fields():
     )
     assert resume_conflicts(base, bad) == [
         "agent.precision: 'fp32' -> 'bf16'",
-        "env.backgrounds: 'builtin' -> 'davis'",
+        "env.backgrounds: 'folder' -> 'davis'",
         "method_options.num_theta: <unset> -> 64",
         "seed: 1 -> 2",
     ]
@@ -82,7 +111,7 @@ def _fake_run(root, name="cartpole-swingup/drq/seed1"):
     rd.write_summary({"run_dir": str(rd.path), "frames": 1000})
     rd.write_status("finished", 1000, 125, 1000)
     rd.eval_csv.write_text("frame,step,background,episode,return,length\n1000,125,train,0,5.0,125\n")
-    (rd.checkpoints / "ckpt-000000125").mkdir()
+    (rd.checkpoints / "replay-000000.npz").write_bytes(b"a replay chunk")  # no checkpoint: no weights
     return rd
 
 

@@ -213,8 +213,10 @@ class AgentConfig:
     """DrQ K: augmentations of the next observation averaged in the critic target."""
     aug_m: int = 2
     """DrQ M: augmentations of the observation averaged in the critic loss."""
-    updates_per_step: int = 1
-    """Gradient updates per agent step after the seed steps (the authors' SAR code: 2)."""
+    updates_per_step: int | None = None
+    """Gradient updates per agent step after the seed steps; ``None`` takes the method's: 1, and 2
+    for SAR's ``reference`` variant (the authors' code; its option ``updates_per_step``). A value
+    set here wins over the method's."""
     precision: Literal["fp32", "bf16", "auto"] = "fp32"
     """``fp32`` is exact; ``bf16`` runs the forward passes under bf16 autocast, which only pays
     where the hardware computes bf16 (CPUs with AMX or AVX512-BF16, Ampere and newer GPUs;
@@ -328,6 +330,18 @@ ADDED_ENV_FIELDS: dict[str, Any] = {
 }
 
 
+#: Layout of a run's config.json (its ``config_format`` key). 2: the config as it ran (every
+#: default the task or method decides made concrete, ``sarl.objectives.base.resolve_config``).
+#: Files without the key (1) hold what was asked: their ``agent.updates_per_step=1`` was then the
+#: default, which let the method decide (SAR reference: 2), and reads back as ``None``.
+CONFIG_FORMAT = 2
+
+
+def config_file_dict(cfg: TrainConfig) -> dict[str, Any]:
+    """What a run's config.json holds: ``config_format`` (:data:`CONFIG_FORMAT`) and every field."""
+    return {"config_format": CONFIG_FORMAT, **to_dict(cfg)}
+
+
 def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
     """Inverse of :func:`to_dict` for :class:`TrainConfig`, validated (:func:`validate`);
     unknown keys and bad values raise ``ValueError``. A removed agent field written by an older
@@ -335,6 +349,12 @@ def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
     section written before a field existed gets that run's behaviour (:data:`ADDED_AGENT_FIELDS`,
     :data:`ADDED_ENV_FIELDS`)."""
     d = dict(d)
+    fmt = d.pop("config_format", 1)
+    if fmt not in (1, CONFIG_FORMAT):
+        raise ValueError(
+            f"config_format {fmt!r} is not one this sarl reads (1 or {CONFIG_FORMAT}): the file was "
+            "written by another version of sarl"
+        )
     env_d = d.pop("env", {})
     if env_d and env_d.get("task") != "driving":  # a written DMC section: fill in fields added since
         env_d = {**ADDED_ENV_FIELDS, **env_d}
@@ -342,6 +362,8 @@ def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
     agent_d = _drop_removed(d.pop("agent", {}))
     if agent_d:  # a written section (every field): fill in those added after it was written
         agent_d = {**ADDED_AGENT_FIELDS, **agent_d}
+    if fmt == 1 and agent_d.get("updates_per_step") == 1:
+        agent_d["updates_per_step"] = None  # (then the default: the method decided)
     agent = _build(AgentConfig, agent_d, "agent")
     return validate(_build(TrainConfig, {**d, "env": env, "agent": agent}, "train"))
 
@@ -385,7 +407,7 @@ def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
     Examples: ``agent.batch_size=128``, ``env.backgrounds=davis``, ``frames=40000``,
     ``method_options.variant=reference``.
     """
-    d = to_dict(cfg)
+    d = config_file_dict(cfg)  # (the current layout: an updates_per_step=1 here was set)
     for item in overrides:
         if "=" not in item:
             raise ValueError(f"override {item!r} is not of the form key=value (e.g. agent.lr=1e-3)")

@@ -5,7 +5,7 @@ A run directory is the interface between ``sarl train`` (which writes it), ``sar
 it) and the tests. This module is the only place that names its files::
 
     RUN_DIR/
-      config.json      the resolved TrainConfig (every field)
+      config.json      the TrainConfig as it ran (every field, every default made concrete)
       meta.json        git revision, package versions, machine, command; one entry per resume
       status.json      {"state": running|finished|failed|interrupted, "frame", "step", ...}
       summary.json     written when the run finishes
@@ -26,11 +26,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sarl.config import TrainConfig, to_dict, train_config_from_dict
+from sarl.config import TrainConfig, config_file_dict, to_dict, train_config_from_dict
 from sarl.files import atomic_path, write_atomic, write_json
 
 __all__ = [
@@ -122,10 +123,16 @@ def keep_stored_precision(stored: TrainConfig, asked: TrainConfig) -> TrainConfi
     return dataclasses.replace(asked, agent=agent)
 
 
-def resume_conflicts(stored: TrainConfig, asked: TrainConfig) -> list[str]:
+def resume_conflicts(
+    stored: TrainConfig, asked: TrainConfig, resolve: Callable[[TrainConfig], TrainConfig] | None = None
+) -> list[str]:
     """The differences between a run's stored config and the one it would be resumed with that a
     resume may not make (every field but :data:`RESUMABLE_FIELDS`), after
-    :func:`keep_stored_precision`."""
+    :func:`keep_stored_precision`, and after ``resolve`` of both (the trainer's
+    ``sarl.objectives.base.resolve_config``: a config.json holds what ran, a resume may ask with
+    the defaults left open)."""
+    if resolve is not None:
+        stored, asked = resolve(stored), resolve(asked)
     a, b = to_dict(stored), to_dict(keep_stored_precision(stored, asked))
     for k in RESUMABLE_FIELDS:
         *sections, name = k.split(".")
@@ -211,7 +218,7 @@ class RunDir:
             raise ValueError(f"{self.config_path} is corrupt or not a sarl config: {e}") from e
 
     def write_config(self, cfg: TrainConfig) -> None:
-        write_json(self.config_path, to_dict(cfg))
+        write_json(self.config_path, config_file_dict(cfg))
 
     # -- status
     def read_status(self) -> Status | None:
@@ -281,7 +288,9 @@ class RunDir:
         return self.path / INVARIANCE
 
     # -- creating / resuming
-    def check(self, cfg: TrainConfig, resume: bool) -> None:
+    def check(
+        self, cfg: TrainConfig, resume: bool, resolve: Callable[[TrainConfig], TrainConfig] | None = None
+    ) -> None:
         """What :meth:`prepare` refuses, checked without writing anything.
 
         Raises:
@@ -292,7 +301,7 @@ class RunDir:
             FileNotFoundError: resuming a directory that is not a run.
         """
         if resume:
-            diff = resume_conflicts(self.read_config(), cfg)
+            diff = resume_conflicts(self.read_config(), cfg, resolve)
             if diff:
                 raise ValueError(
                     f"cannot resume {self.path} with a different experiment: {'; '.join(diff)} "
@@ -305,10 +314,12 @@ class RunDir:
                 f"or choose another --run-dir (sarl never overwrites a run)"
             )
 
-    def prepare(self, cfg: TrainConfig, resume: bool) -> None:
+    def prepare(
+        self, cfg: TrainConfig, resume: bool, resolve: Callable[[TrainConfig], TrainConfig] | None = None
+    ) -> None:
         """Create a new run directory, or check that ``cfg`` may resume the one there (raises as
         :meth:`check`)."""
-        self.check(cfg, resume)
+        self.check(cfg, resume, resolve)
         if resume:
             return
         # config.json first: from here on the directory is a run that --resume can continue.

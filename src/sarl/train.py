@@ -47,7 +47,7 @@ from sarl.checkpoint import CheckpointError, CheckpointStore, rng_state, set_rng
 from sarl.config import TrainConfig
 from sarl.logger import CSVLog, MetricMeans, TensorBoardLog
 from sarl.machine import cpu_model
-from sarl.objectives.base import make_objective, validate_config, with_agent_overrides
+from sarl.objectives.base import make_objective, resolve_config, validate_config, with_agent_overrides
 from sarl.progress import TrainBar
 from sarl.replay import Batch, ReplayBuffer
 
@@ -321,12 +321,12 @@ class _Trainer:
     def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool):
         from sarl.envs import make_env
 
-        cfg = validate_config(cfg)
+        cfg = resolve_config(validate_config(cfg))  # as it runs: what config.json holds
         self.rd = rundir.RunDir(run_dir)
         self.device = resolve_device(cfg.device)
         cfg = self._run_precision(cfg, resume)
         self.cfg, self.run_dir = cfg, run_dir
-        self.rd.check(cfg, resume)  # refuse before building anything; write nothing yet
+        self.rd.check(cfg, resume, resolve_config)  # refuse before building anything; write nothing yet
         tune_allocator()
         if cfg.num_threads:
             torch.set_num_threads(cfg.num_threads)
@@ -344,7 +344,7 @@ class _Trainer:
         except BaseException:
             self._close_envs()
             raise
-        self.rd.prepare(cfg, resume)
+        self.rd.prepare(cfg, resume, resolve_config)
         try:
             self._init_run(cfg, resume)
         except BaseException as e:
@@ -417,9 +417,6 @@ class _Trainer:
         meta = _meta(self.device)
         if self.restored_from is not None:
             meta["checkpoint"] = self.restored_from
-        overrides = rundir.config_diff(dataclasses.asdict(cfg.agent), dataclasses.asdict(self.agent.cfg))
-        if overrides:  # what the method changed in the learner (config.json keeps what was asked)
-            meta["method_agent_overrides"] = overrides
         self.rd.append_meta(meta, resumed=resume)
         self.tb = TensorBoardLog(self.rd / rundir.TENSORBOARD) if cfg.tensorboard else None
         self.wandb = None

@@ -21,7 +21,7 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-from sarl.config import AgentConfig, TrainConfig, check_fields, validate
+from sarl.config import AgentConfig, TrainConfig, check_fields, did_you_mean, validate
 from sarl.optim import adam
 from sarl.replay import WINDOW_OBS, Batch
 
@@ -114,10 +114,16 @@ class Objective(nn.Module):
         ``target_encoder``, ``actor``, ``critic``, ``critic_target``). Override to keep
         references (e.g. SAR's ``reference`` variant trains the actor trunk)."""
 
-    def agent_overrides(self) -> dict[str, Any]:
-        """AgentConfig fields this method's variant requires (e.g. SAR ``reference`` uses
-        ``{"updates_per_step": 2}``). The trainer applies them unless the user set the field."""
+    @classmethod
+    def agent_overrides_for(cls, cfg: Any) -> dict[str, Any]:
+        """The learner fields these options decide (e.g. SAR ``reference``:
+        ``{"updates_per_step": 2}``), for those the user left to the method
+        (:data:`METHOD_AGENT_DEFAULTS`, :func:`with_agent_overrides`). Default: none."""
         return {}
+
+    def agent_overrides(self) -> dict[str, Any]:
+        """:meth:`agent_overrides_for` this objective's options."""
+        return type(self).agent_overrides_for(self.cfg)
 
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer | None:
         """The optimizer over this objective's own parameters (``None`` if it has none)."""
@@ -234,20 +240,28 @@ def make_objective(
 
     Returns ``None`` for ``drq``. Raises ``ValueError`` naming the valid methods / fields.
     """
+    _check_names(method, options)
+    if method == "drq":
+        return None
+    cls = _REGISTRY[method]
+    return cls(cls.Config(**options), obs_shape, action_dim, feature_dim)
+
+
+def _check_names(method: str, options: dict[str, Any]) -> None:
+    """``ValueError`` for an unknown method or option name, with the closest valid names."""
     _import_builtin()
     if method == "drq":
         if options:
             raise ValueError(f"method 'drq' takes no method options, got {sorted(options)}")
-        return None
+        return
     if method not in _REGISTRY:
-        raise ValueError(f"unknown method {method!r}; valid methods: {available_methods()}")
-    cls = _REGISTRY[method]
-    names = {f.name for f in dataclasses.fields(cls.Config)}
-    unknown = sorted(set(options) - names)
+        valid = available_methods()
+        raise ValueError(f"unknown method {method!r}; {did_you_mean(method, valid)}valid methods: {valid}")
+    names = sorted(f.name for f in dataclasses.fields(_REGISTRY[method].Config))
+    unknown = sorted(set(options) - set(names))
     if unknown:
-        raise ValueError(f"unknown option(s) {unknown} for method {method!r}; valid: {sorted(names)}")
-    cfg = cls.Config(**options)
-    return cls(cfg, obs_shape, action_dim, feature_dim)
+        hint = did_you_mean(unknown[0], names)
+        raise ValueError(f"unknown option(s) {unknown} for method {method!r}; {hint}valid: {names}")
 
 
 def check_method_options(method: str, options: dict[str, Any]) -> None:
@@ -255,31 +269,58 @@ def check_method_options(method: str, options: dict[str, Any]) -> None:
     the right types and ranges (:func:`sarl.config.check_fields` over the method's ``Config``),
     and whatever the ``Config`` itself checks. Builds no networks."""
 
-    _import_builtin()
+    _check_names(method, options)
     if method == "drq":
-        if options:
-            raise ValueError(f"method 'drq' takes no method options, got {sorted(options)}")
         return
-    if method not in _REGISTRY:
-        raise ValueError(f"unknown method {method!r}; valid methods: {available_methods()}")
     cls = _REGISTRY[method].Config
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(options) - names)
-    if unknown:
-        raise ValueError(f"unknown option(s) {unknown} for method {method!r}; valid: {sorted(names)}")
     cls(**check_fields(cls, options, "method_options"))
 
 
-def with_agent_overrides(agent_cfg: AgentConfig, objective: Objective | None) -> AgentConfig:
-    """``agent_cfg`` with the objective's learner overrides (e.g. SAR ``reference``: two updates
-    per step) applied to the fields the user left at their defaults."""
-    if objective is None:
-        return agent_cfg
-    defaults = type(agent_cfg)()
-    over = {
-        k: v for k, v in objective.agent_overrides().items() if getattr(agent_cfg, k) == getattr(defaults, k)
-    }
-    return dataclasses.replace(agent_cfg, **over) if over else agent_cfg
+#: AgentConfig fields whose ``None`` means "the method's": filled in by
+#: :func:`with_agent_overrides` (an objective's :meth:`Objective.agent_overrides`, else this value).
+METHOD_AGENT_DEFAULTS: dict[str, Any] = {"updates_per_step": 1}
+
+
+#: AgentConfig fields whose ``None`` means "the method's": :func:`with_agent_overrides` fills them
+#: in with an objective's :meth:`Objective.agent_overrides_for`, else with this value.
+METHOD_AGENT_DEFAULTS: dict[str, Any] = {"updates_per_step": 1}
+
+
+def with_agent_overrides(agent_cfg: AgentConfig, objective: Objective | dict[str, Any] | None) -> AgentConfig:
+    """``agent_cfg`` with every field left to the method (``None``, :data:`METHOD_AGENT_DEFAULTS`)
+    made concrete: the objective's learner override (:meth:`Objective.agent_overrides`, or such a
+    dict; e.g. SAR ``reference``: two updates per step), else the plain default. A value the user
+    set is kept, whatever the method prefers."""
+    over = objective.agent_overrides() if isinstance(objective, Objective) else dict(objective or {})
+    fill = {k: over.get(k, d) for k, d in METHOD_AGENT_DEFAULTS.items() if getattr(agent_cfg, k) is None}
+    return dataclasses.replace(agent_cfg, **fill) if fill else agent_cfg
+
+
+def resolved_method_options(method: str, options: dict[str, Any]) -> dict[str, Any]:
+    """Every option of ``method`` with the value it runs with: its ``Config`` defaults, the
+    variant's where it has variants (SAR), ``options`` over them. ``{}`` for ``drq``. Raises as
+    :func:`check_method_options`."""
+    check_method_options(method, options)
+    if method == "drq":
+        return {}
+    opts = _REGISTRY[method].Config(**options)
+    opts = opts.resolved() if hasattr(opts, "resolved") else opts
+    return dataclasses.asdict(opts)
+
+
+def resolve_config(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` as it runs: the action repeat (the task's preset where ``None``), every method
+    option (:func:`resolved_method_options`) and every learner field the method decides
+    (:func:`with_agent_overrides`) made concrete. What a run's config.json holds. Idempotent, so
+    a stored config and the one a resume asks for compare field by field after it."""
+    options = resolved_method_options(cfg.method, dict(cfg.method_options))
+    over = {}
+    if cfg.method != "drq":
+        cls = _REGISTRY[cfg.method]
+        over = cls.agent_overrides_for(cls.Config(**options))
+    env = dataclasses.replace(cfg.env, action_repeat=cfg.env.resolved_action_repeat)
+    agent = with_agent_overrides(cfg.agent, over)
+    return dataclasses.replace(cfg, env=env, agent=agent, method_options=options)
 
 
 def validate_config(cfg: TrainConfig) -> TrainConfig:

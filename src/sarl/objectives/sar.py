@@ -162,7 +162,8 @@ class SARConfig:
     (paper variant: the learner's 0.99; authors' code: 0.99 * 0.8 = 0.792)."""
     updates_per_step: int | None = _by_variant(1, 2)
     """*variant*. Gradient updates per environment step the agent should run (paper: 1; authors'
-    code: 2 batches per step, critic and aux each twice); passed on by :meth:`SAR.agent_overrides`."""
+    code: 2 batches per step, critic and aux each twice); passed on by :meth:`SAR.agent_overrides`
+    to the learner's ``agent.updates_per_step`` where that is left unset (``None``)."""
 
     def __post_init__(self) -> None:
         self.resolved()  # fail at construction on a bad option
@@ -423,9 +424,10 @@ class SAR(Objective):
             raise TypeError(f"actor.trunk[0] must be an nn.Linear, got {type(first).__name__}")
         return first
 
-    def agent_overrides(self) -> dict[str, Any]:
+    @classmethod
+    def agent_overrides_for(cls, cfg: SARConfig) -> dict[str, Any]:
         """``{"updates_per_step": n}`` when the options ask for more than one update per step."""
-        n = self.options.updates_per_step
+        n = cfg.resolved().updates_per_step
         return {"updates_per_step": n} if n != 1 else {}
 
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer:

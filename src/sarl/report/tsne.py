@@ -27,6 +27,7 @@ Besides the PNG it writes ``<out>.json`` with each run's invariance score and li
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as _dt
 import json
 import math
@@ -38,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from sarl import rundir
-from sarl.config import ADDED_ENV_FIELDS
+from sarl.config import ADDED_ENV_FIELDS, EnvConfig, to_dict
 from sarl.report.invariance import encode_observations, invariance_score, linear_probe_r2
 from sarl.report.tables import INVARIANCE_FILE
 from sarl.rundir import RunDir, config_diff, write_atomic
@@ -303,9 +304,17 @@ def load_states(path: str | Path) -> SavedStates:
     )
 
 
+def env_as_run(env: EnvConfig) -> dict[str, Any]:
+    """``env`` as a JSON dict with the action repeat it runs (a run's config.json holds the
+    concrete value, one written before that ``None`` for the task's preset): what runs and
+    states files are compared by."""
+    ran = dataclasses.replace(env, action_repeat=env.resolved_action_repeat)
+    return json.loads(json.dumps(to_dict(ran)))
+
+
 def _check_saved_env(path: Path, saved: SavedStates, env_cfg: dict[str, Any], names: Sequence[str]) -> None:
     """The runs' env config and backgrounds must be those the saved states were made on."""
-    diff = config_diff(saved.env, env_cfg)
+    diff = config_diff(env_as_run(EnvConfig(**saved.env)), env_cfg)
     if diff:
         raise ValueError(
             f"the states in {path} were collected on another env config (in the file -> here: "
@@ -546,14 +555,13 @@ def _same_result(path: Path, new: dict[str, Any]) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``sarl tsne``."""
-    from sarl.config import to_dict
     from sarl.envs import make_env
     from sarl.train import load_agent
 
     run_dirs, order, out, out_json = _check_args(args)
     loaded = [(d, *load_agent(d, device=args.device)) for d in run_dirs]
     if args.states == "shared":
-        envs = {json.dumps(to_dict(cfg.env), sort_keys=True) for _, _, cfg in loaded}
+        envs = {json.dumps(env_as_run(cfg.env), sort_keys=True) for _, _, cfg in loaded}
         if len(envs) > 1:
             raise ValueError(
                 "--states shared needs runs with the same env config (task, backgrounds, image "
@@ -571,7 +579,7 @@ def run(args: argparse.Namespace) -> int:
             env = make_env(cfg.env, "unseen", seed=args.seed)
             try:
                 names = list(getattr(env, "video_names", None) or map(str, range(env.num_videos)))
-                env_cfg = json.loads(json.dumps(to_dict(cfg.env)))  # as a file would hold it
+                env_cfg = env_as_run(cfg.env)  # as a file would hold it
                 if saved is not None:
                     _check_saved_env(states_file, saved, env_cfg, names)
                     states, videos = saved.states, saved.videos
