@@ -55,8 +55,33 @@ def test_a_setting_the_run_does_not_use_is_refused_before_anything_is_written(tm
         (["--set", "env.compositing=paste", "--set", "env.skybox_size=100"], "used only by env.compositing"),
         (["--set", "agent.batchsize=64"], "unknown field 'batchsize'; did you mean 'batch_size'?"),
         (["--task", "cartpole-swingupp"], "did you mean 'cartpole-swingup'"),
+        (["--method", "sarr"], "unknown method 'sarr'; did you mean 'sar'?"),
+        (["--set", "method_options.num_thetaa=3"], "did you mean 'num_theta'"),
     ]
     for args, message in cases:
         proc = _run("-m", "sarl.cli", "train", *args, "--run-dir", str(run), timeout=120)
         assert proc.returncode == 2 and message in proc.stderr, proc.stderr[-1500:]
         assert "Traceback" not in proc.stderr and not run.exists()
+
+
+def test_a_grid_sweep_dry_run_as_docs_analysis_shows_it(tmp_path: Path):
+    """docs/analysis.md's ``sarl sweep ... --grid agent.lr=1e-3,5e-4 --dry-run``: six runs planned,
+    in a folder per value; nothing written."""
+    runs = tmp_path / "runs"
+    proc = _run(
+        "-m", "sarl.cli", "sweep", "--methods", "drq", "--tasks", "cartpole-swingup", "--seeds", "1-3",
+        "--grid", "agent.lr=1e-3,5e-4", "--dry-run", "--runs-dir", str(runs), timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = proc.stdout.strip().splitlines()
+    assert rows[-1] == "6 runs: 6 planned"
+    assert (
+        sum("drq agent.lr=1e-3" in r for r in rows) == 3 and sum("drq agent.lr=5e-4" in r for r in rows) == 3
+    )
+    assert not runs.exists()
+    bad = _run(
+        "-m", "sarl.cli", "sweep", "--methods", "drq", "--tasks", "cartpole-swingup", "--seeds", "1",
+        "--grid", "agent.lr=1e-3,0", "--runs-dir", str(runs), timeout=120,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "agent.lr=0" in bad.stderr and "out of range" in bad.stderr
+    assert not runs.exists()

@@ -73,6 +73,84 @@ def test_plan_runs_and_seed_parsing(tmp_path: Path):
         sweep.parse_seeds(["3-1"])
 
 
+def test_a_grid_gives_a_run_per_point_labelled_and_validated_before_any_starts(tmp_path: Path):
+    grid = ["agent.lr=1e-3,5e-4", "sar:method_options.num_theta=64,128"]
+    specs = sweep.plan_runs(["sar", "drq"], ["cartpole-swingup"], [1, 2], tmp_path, grid=grid)
+    assert [s.label for s in specs[:6]] == [
+        "cartpole-swingup/sar/agent.lr=1e-3+method_options.num_theta=64/seed1",
+        "cartpole-swingup/sar/agent.lr=1e-3+method_options.num_theta=128/seed1",
+        "cartpole-swingup/sar/agent.lr=5e-4+method_options.num_theta=64/seed1",
+        "cartpole-swingup/sar/agent.lr=5e-4+method_options.num_theta=128/seed1",
+        "cartpole-swingup/drq/agent.lr=1e-3/seed1",
+        "cartpole-swingup/drq/agent.lr=5e-4/seed1",
+    ]
+    assert len(specs) == 12 and [s.seed for s in specs[6:]] == [2] * 6
+    s = specs[1]
+    assert (s.cfg.agent.lr, s.cfg.method_options, s.cfg.label) == (
+        1e-3,
+        {"num_theta": 128},
+        "sar agent.lr=1e-3 method_options.num_theta=128",
+    )
+    assert (
+        Path(s.run_dir)
+        == (
+            tmp_path / "cartpole-swingup" / "sar" / "agent.lr=1e-3+method_options.num_theta=128" / "seed1"
+        ).absolute()
+    )
+    (d,) = sweep.plan_runs(
+        ["drq"], ["cartpole-swingup"], [1], tmp_path, sets=["label=x"], grid=["seed_steps=7"]
+    )
+    assert (d.cfg.seed_steps, d.cfg.label) == (7, "x seed_steps=7")
+    for bad, why in [
+        (["agent.lr=1e-3,-1"], "out of range"),
+        (["agent.lrr=1e-3"], "did you mean 'lr'"),
+        (["agent.lr"], "not of the form KEY=V1,V2"),
+        (["agent.lr=1e-3,,2e-3"], "non-empty values"),
+        (["agent.lr=1e-3,1e-3"], "repeated"),
+        (["agent.lr=1e-3", "sar:agent.lr=2e-3"], "agent.lr twice"),
+    ]:
+        with pytest.raises(ValueError, match=why):
+            sweep.plan_runs(["sar", "drq"], ["cartpole-swingup"], [1], tmp_path, grid=bad)
+    with pytest.raises(ValueError, match="in --grid and in --set"):
+        sweep.plan_runs(
+            ["sar"], ["cartpole-swingup"], [1], tmp_path, sets=["agent.lr=1"], grid=["agent.lr=2,3"]
+        )
+    # a value out of range for one method's runs only fails the whole plan, nothing written
+    with pytest.raises(ValueError, match="num_theta"):
+        sweep.run_sweep(
+            ["sar", "drq"], ["cartpole-swingup"], [1], runs_dir=tmp_path / "r", train_fn=fake_train,
+            grid=["sar:method_options.num_theta=8,0"], progress=False,
+        )  # fmt: skip
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_grid_sweep_runs_each_point_and_the_report_shows_them_by_label(tmp_path: Path):
+    runs = tmp_path / "runs"
+    out = sweep.run_sweep(
+        ["drq"], ["cartpole-swingup"], [1, 2], runs_dir=runs, frames=2000, workers=2, train_fn=fake_train,
+        progress=False, grid=["agent.lr=1e-3,5e-4"],
+    )  # fmt: skip
+    assert [(o.spec.label, o.state) for o in out] == [
+        ("cartpole-swingup/drq/agent.lr=1e-3/seed1", "finished"),
+        ("cartpole-swingup/drq/agent.lr=5e-4/seed1", "finished"),
+        ("cartpole-swingup/drq/agent.lr=1e-3/seed2", "finished"),
+        ("cartpole-swingup/drq/agent.lr=5e-4/seed2", "finished"),
+    ]
+    from sarl.report import tables
+
+    loaded, warnings = tables.load_runs(runs)
+    assert not warnings
+    assert sorted((r.method, r.seed, r.config["agent"]["lr"]) for r in loaded) == [
+        ("drq agent.lr=1e-3", 1, 1e-3), ("drq agent.lr=1e-3", 2, 1e-3),
+        ("drq agent.lr=5e-4", 1, 5e-4), ("drq agent.lr=5e-4", 2, 5e-4),
+    ]  # fmt: skip
+    again = sweep.run_sweep(
+        ["drq"], ["cartpole-swingup"], [1, 2], runs_dir=runs, frames=2000, workers=2, train_fn=fake_train,
+        progress=False, grid=["agent.lr=1e-3,5e-4"],
+    )  # fmt: skip
+    assert {o.action for o in again} == {"skip"}
+
+
 def test_local_pool_runs_then_skips_then_resumes(tmp_path: Path, capsys):
     runs = tmp_path / "runs"
     kw = dict(runs_dir=runs, frames=3000, workers=2, train_fn=fake_train, progress=False)

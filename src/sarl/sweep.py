@@ -41,7 +41,7 @@ from sarl.checkpoint import CheckpointStore
 from sarl.config import TrainConfig, apply_overrides, default_config
 from sarl.errors import SetupError
 from sarl.logger import last_logged_frame
-from sarl.objectives.base import validate_config
+from sarl.objectives.base import resolve_config, validate_config
 from sarl.progress import frame_bar
 from sarl.rundir import RunDir, resume_conflicts
 
@@ -64,6 +64,9 @@ class RunSpec:
     cfg: TrainConfig
     record_dir: str | None = None
     """Absolute path where a finished record of this run would stand for it (``--recorded``)."""
+    point: str = ""
+    """Its point of the sweep's ``--grid``, e.g. ``agent.lr=0.001+agent.batch_size=128`` (empty
+    without a grid): a folder of its own, and in its report label (:func:`plan_runs`)."""
 
     @property
     def lock_path(self) -> Path:
@@ -73,8 +76,8 @@ class RunSpec:
 
     @property
     def label(self) -> str:
-        """``task/method/seedN``."""
-        return f"{self.task}/{self.method}/seed{self.seed}"
+        """``task/method/seedN``, ``task/method/POINT/seedN`` for a point of a grid."""
+        return "/".join([self.task, self.method, *([self.point] if self.point else []), f"seed{self.seed}"])
 
 
 @dataclass
@@ -113,9 +116,57 @@ class RunOutcome:
 # --------------------------------------------------------------------------------------------
 
 
-def run_dir_for(runs_dir: str | os.PathLike, task: str, method: str, seed: int) -> Path:
-    """``<runs_dir>/<task>/<method>/seed<seed>`` (absolute)."""
-    return (Path(runs_dir) / task / method / f"seed{seed}").absolute()
+def run_dir_for(runs_dir: str | os.PathLike, task: str, method: str, seed: int, point: str = "") -> Path:
+    """``<runs_dir>/<task>/<method>/seed<seed>``, or ``.../<method>/<point>/seed<seed>`` for a
+    point of a grid (absolute)."""
+    return (Path(runs_dir) / task / method / point / f"seed{seed}").absolute()
+
+
+@dataclass(frozen=True)
+class GridAxis:
+    """One ``--grid [METHOD:]KEY=V1,V2,...``: a config key and its values (as written)."""
+
+    method: str | None
+    key: str
+    values: tuple[str, ...]
+
+
+def parse_grid(items: Sequence[str], sets: Sequence[str] = ()) -> list[GridAxis]:
+    """``["agent.lr=1e-3,5e-4", "sar:method_options.num_theta=64,128"]`` -> the grid's axes.
+
+    Values are split at commas (so a value cannot hold one). Raises ``ValueError`` for an item
+    without ``=``, an empty or repeated value, a key on two axes, or a key also given by ``--set``
+    for the same runs (say it once)."""
+    axes: list[GridAxis] = []
+    for item in items:
+        method, kv = split_set(item)
+        if "=" not in kv:
+            raise ValueError(f"--grid {item!r} is not of the form KEY=V1,V2 (e.g. agent.lr=1e-3,5e-4)")
+        key, raw = kv.split("=", 1)
+        values = tuple(v.strip() for v in raw.split(","))
+        if not key or any(not v for v in values):
+            raise ValueError(
+                f"--grid {item!r}: a key and non-empty values are needed (e.g. agent.lr=1e-3,5e-4)"
+            )
+        if len(set(values)) != len(values):
+            raise ValueError(f"--grid {item!r}: a value is repeated")
+        for a in axes:
+            if a.key == key and (a.method is None or method is None or a.method == method):
+                raise ValueError(f"--grid gives {key} twice: one axis per key (its values after one '=')")
+        for m, kv_set in map(split_set, sets):
+            if kv_set.split("=", 1)[0] == key and (m is None or method is None or m == method):
+                raise ValueError(f"{key} is in --grid and in --set: give it once")
+        axes.append(GridAxis(method, key, values))
+    return axes
+
+
+def grid_points(axes: Sequence[GridAxis], method: str) -> list[list[str]]:
+    """The ``key=value`` lists of ``method``'s points: the product of the axes that apply to it
+    (in the order given), ``[[]]`` (one point, no grid) when none does."""
+    import itertools
+
+    mine = [a for a in axes if a.method is None or a.method == method]
+    return [list(p) for p in itertools.product(*([f"{a.key}={v}" for v in a.values] for a in mine))]
 
 
 def plan_runs(
@@ -127,11 +178,17 @@ def plan_runs(
     sets: Sequence[str] = (),
     threads_per_run: int | None = None,
     recorded: str | os.PathLike | None = None,
+    grid: Sequence[str] = (),
 ) -> list[RunSpec]:
-    """The sweep's runs, seed-major: seed 1 of every (task, method) first, then seed 2, and so on
-    (tasks, then methods, in the order given). A sweep that runs fewer runs at a time than it has,
-    stopped part way, thus leaves whole seeds of every method to compare, not all seeds of some
-    methods and none of the others.
+    """The sweep's runs, seed-major: seed 1 of every (task, method, grid point) first, then seed
+    2, and so on (tasks, then methods, then points, in the order given). A sweep that runs fewer
+    runs at a time than it has, stopped part way, thus leaves whole seeds of every method to
+    compare, not all seeds of some methods and none of the others.
+
+    ``grid``: ``[METHOD:]KEY=V1,V2,...`` items (:func:`parse_grid`); a method's runs are the
+    product of the axes that apply to it. A point's runs get ``KEY=V`` like a set, a folder of
+    their own (:func:`run_dir_for`) and the label ``"<label or method> KEY=V ..."``, which
+    ``sarl report`` shows them by.
 
     Each config is ``default_config(task, method, seed)`` (the paper's settings for the task,
     driving's included) with ``frames`` and ``sets`` applied (``apply_overrides``); a set written
@@ -159,20 +216,32 @@ def plan_runs(
         defaults.append("progress=false")
     if threads_per_run is not None and "num_threads" not in set_keys:
         defaults.append(f"num_threads={int(threads_per_run)}")
+    axes = parse_grid(grid, sets)
     specs = []
     for seed in seeds:
         for task in tasks:
             for method in methods:
-                cfg = default_config(task, method, int(seed))
-                if frames is not None:
-                    cfg = replace(cfg, frames=int(frames))
                 mine = [kv for m, kv in map(split_set, sets) if m is None or m == method]
-                cfg = validate_config(apply_overrides(cfg, [*defaults, *mine]))
-                d = run_dir_for(runs_dir, task, method, int(seed))
-                rec = None if recorded is None else str(run_dir_for(recorded, task, method, int(seed)))
-                specs.append(
-                    RunSpec(method=method, task=task, seed=int(seed), run_dir=str(d), cfg=cfg, record_dir=rec)
-                )
+                for point in grid_points(axes, method):
+                    cfg = default_config(task, method, int(seed))
+                    if frames is not None:
+                        cfg = replace(cfg, frames=int(frames))
+                    cfg = validate_config(apply_overrides(cfg, [*defaults, *mine, *point]))
+                    name = "+".join(point)
+                    if name:
+                        cfg = replace(cfg, label=f"{cfg.label or method} {' '.join(point)}")
+                    d = run_dir_for(runs_dir, task, method, int(seed), name)
+                    rec = (
+                        None
+                        if recorded is None
+                        else str(run_dir_for(recorded, task, method, int(seed), name))
+                    )
+                    specs.append(
+                        RunSpec(
+                            method=method, task=task, seed=int(seed), run_dir=str(d), cfg=cfg,
+                            record_dir=rec, point=name,
+                        )
+                    )  # fmt: skip
     return specs
 
 
@@ -187,12 +256,12 @@ def split_set(item: str) -> tuple[str | None, str]:
 
 def config_conflicts(run_dir: Path, cfg: TrainConfig) -> list[str]:
     """Differences between the run's stored config and ``cfg`` that a resume may not make
-    (:func:`sarl.rundir.resume_conflicts`; stored -> asked)."""
+    (:func:`sarl.rundir.resume_conflicts`, both resolved; stored -> asked)."""
     try:
         stored = RunDir(run_dir).read_config()
     except (OSError, ValueError) as e:
         return [f"config.json is unreadable: {e}"]
-    return resume_conflicts(stored, cfg)
+    return resume_conflicts(stored, cfg, resolve_config)
 
 
 def decide(spec: RunSpec) -> tuple[str, str]:
@@ -709,11 +778,13 @@ def run_sweep(
     train_fn: TrainFn | None = None,
     progress: bool = True,
     recorded: str | os.PathLike | None = None,
+    grid: Sequence[str] = (),
 ) -> list[RunOutcome]:
-    """Run every (method, task, seed) not yet finished; returns one outcome per run (plan order).
+    """Run every (method, task, seed, grid point) not yet finished; returns one outcome per run
+    (plan order).
 
     Args:
-        methods, tasks, seeds: the grid.
+        methods, tasks, seeds: what to run.
         runs_dir: root of the run directories.
         frames: frames per run (``None``: the TrainConfig default).
         sets: ``key=value`` config overrides applied to every run.
@@ -727,6 +798,8 @@ def run_sweep(
         progress: show a tqdm bar over the runs' frames (:class:`SweepProgress`).
         recorded: a folder of records (``sarl records --out``): runs that have a finished record
             there and no directory under ``runs_dir`` are not trained (``recorded``).
+        grid: ``[METHOD:]KEY=V1,V2,...`` items: a run per point of their product
+            (:func:`plan_runs`).
     """
     if engine not in ("local", "ray"):
         raise ValueError(f"--engine must be 'local' or 'ray', got {engine!r}")
@@ -738,7 +811,8 @@ def run_sweep(
         from sarl.train import train as train_fn
     runs_dir = Path(runs_dir)
     ncpu = os.cpu_count() or 1
-    n_runs = len(methods) * len(tasks) * len(seeds)
+    axes = parse_grid(grid, sets)
+    n_runs = sum(len(grid_points(axes, m)) for m in methods) * len(tasks) * len(seeds)
     if engine == "local":
         # Share the cores between concurrent runs (unless --set num_threads=... says otherwise).
         pool = max(1, min(workers or ncpu, n_runs))
@@ -746,7 +820,7 @@ def run_sweep(
     else:
         threads = max(1, int(cpus_per_trial))
     specs = plan_runs(
-        methods, tasks, seeds, runs_dir, frames, sets, threads_per_run=threads, recorded=recorded
+        methods, tasks, seeds, runs_dir, frames, sets, threads_per_run=threads, recorded=recorded, grid=grid
     )
     runs_dir.mkdir(parents=True, exist_ok=True)
     settled, todo, first_action = _settle(specs)
@@ -780,7 +854,7 @@ def format_outcomes(outcomes: Sequence[RunOutcome]) -> str:
     rows = [header] + [
         (
             o.spec.task,
-            o.spec.method,
+            f"{o.spec.method} {o.spec.point}".strip(),
             str(o.spec.seed),
             o.action,
             o.state,
@@ -835,6 +909,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="config override for every run, e.g. agent.batch_size=128; METHOD:key=value for one method's "
         "runs only, e.g. sar:method_options.num_theta=128 (repeatable)",
     )
+    parser.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="a run per value, e.g. agent.lr=1e-3,5e-4 (repeatable: a run per point of the product; "
+        "METHOD:KEY=... for one method's runs). Each point has its folder METHOD/KEY=V/seedN and the "
+        "report label 'METHOD KEY=V'",
+    )
     parser.add_argument("--runs-dir", default="runs", help="root of the run directories (default: runs)")
     parser.add_argument(
         "--workers",
@@ -872,7 +955,14 @@ def run(args: argparse.Namespace) -> int:
     methods, tasks, seeds = _split(args.methods), _split(args.tasks), parse_seeds(args.seeds)
     if args.dry_run:
         specs = plan_runs(
-            methods, tasks, seeds, args.runs_dir, args.frames, args.sets, recorded=args.recorded
+            methods,
+            tasks,
+            seeds,
+            args.runs_dir,
+            args.frames,
+            args.sets,
+            recorded=args.recorded,
+            grid=args.grid,
         )
         outcomes = [RunOutcome(s, *_dry(s)) for s in specs]
         print(format_outcomes(outcomes))
@@ -894,6 +984,7 @@ def run(args: argparse.Namespace) -> int:
         max_failures=args.max_failures,
         progress=not args.no_progress,
         recorded=args.recorded,
+        grid=args.grid,
     )
     print(format_outcomes(outcomes))
     if any(o.state == "interrupted" for o in outcomes):
