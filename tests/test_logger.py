@@ -88,7 +88,12 @@ def test_atomic_writes_get_the_mode_of_a_plain_open(tmp_path):
     write_atomic(tmp_path / "a", "x")
     with atomic_path(tmp_path / "b.mp4") as tmp:
         tmp.write_bytes(b"x")
-    for p in (tmp_path / "a", tmp_path / "b.mp4"):
+    import numpy as np
+    from safetensors.numpy import save_file
+
+    with atomic_path(tmp_path / "c.safetensors") as tmp:  # replaces the file, made 0600
+        save_file({"x": np.zeros(2)}, str(tmp))
+    for p in (tmp_path / "a", tmp_path / "b.mp4", tmp_path / "c.safetensors"):
         assert stat.S_IMODE(os.stat(p).st_mode) == stat.S_IMODE(os.stat(plain).st_mode) == FILE_MODE
     assert FILE_MODE == 0o666 & ~UMASK
 

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import stat
 
 import pytest
 
 from sarl.config import PAPER_TASKS, AgentConfig, EnvConfig, TrainConfig
+from sarl.files import FILE_MODE
 from sarl.objectives.sar import SARConfig
 from sarl.train import load_agent, train
 
@@ -65,6 +67,10 @@ def test_sar_reference_variant_trains_two_updates_per_step(tmp_path):
     assert set(opts) == {f.name for f in dataclasses.fields(SARConfig)}
     assert (opts["variant"], opts["num_theta"], opts["num_heads"], opts["top_k"]) == ("reference", 16, 7, 5)
     assert (opts["theta_mode"], opts["projection_dim"], opts["updates_per_step"]) == ("projected", 5, 2)
+    # every file the run wrote, replay chunks included, has the mode a plain open gives
+    files = [f for f in (tmp_path / "run").rglob("*") if f.is_file()]
+    assert any(f.suffix == ".safetensors" for f in files)
+    assert {f.name: stat.S_IMODE(f.stat().st_mode) for f in files} == {f.name: FILE_MODE for f in files}
 
 
 def test_a_learner_field_set_by_the_user_wins_over_the_variant(tmp_path):
