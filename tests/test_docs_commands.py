@@ -56,6 +56,7 @@ def test_a_setting_the_run_does_not_use_is_refused_before_anything_is_written(tm
         (["--set", "agent.batchsize=64"], "unknown field 'batchsize'; did you mean 'batch_size'?"),
         (["--task", "cartpole-swingupp"], "did you mean 'cartpole-swingup'"),
         (["--method", "sarr"], "unknown method 'sarr'; did you mean 'sar'?"),
+        (["--set", "seed_steps=4"], "seed_steps=4 is too few for sar, which samples windows of T=5"),
         (["--set", "method_options.num_thetaa=3"], "did you mean 'num_theta'"),
     ]
     for args, message in cases:

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
+import pytest
 import torch
 
 from conftest import FEAT, OBS, A, B, T, make_batch
+from sarl.config import TrainConfig
 from sarl.objectives.base import available_methods, make_objective
 
 
@@ -26,3 +30,26 @@ def test_helper_batch_overlapping_windows_share_slots():
     b = make_batch(overlapping=True)
     assert torch.equal(b.seq_obs[0, 1], b.seq_obs[1, 0])
     assert b.seq_index.unique().numel() == B + T - 1
+
+
+@pytest.mark.parametrize(
+    "method, window", [("drq", 1), ("sar", 5), ("cresp", 5), ("curl", 1), ("dbc", 1)]
+)  # fmt: skip
+def test_replay_rules_between_fields_are_refused_before_a_run_starts(method, window):
+    """Updates start after seed_steps agent steps and sample windows of T transitions (SAR and
+    CRESP: seq_len 5) inside one episode, which a buffer of T + frame_stack slots can hold: the
+    smallest such settings pass, one less is refused with what to set."""
+    from sarl.objectives.base import validate_config
+
+    ok = TrainConfig(method=method, seed_steps=window, replay_capacity=window + 3)
+    assert validate_config(ok) == ok
+    with pytest.raises(
+        ValueError, match=f"seed_steps={window - 1} is too few for {method}.*seed_steps >= {window}"
+    ):
+        validate_config(dataclasses.replace(ok, seed_steps=window - 1))
+    with pytest.raises(
+        ValueError, match=f"replay_capacity={window + 2} is too small.*at least T \\+ frame_stack"
+    ):
+        validate_config(dataclasses.replace(ok, replay_capacity=window + 2))
+    if window > 1:  # a shorter window fits fewer seed steps
+        assert validate_config(dataclasses.replace(ok, seed_steps=2, method_options={"seq_len": 2}))

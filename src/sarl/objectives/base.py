@@ -121,6 +121,12 @@ class Objective(nn.Module):
         (:data:`METHOD_AGENT_DEFAULTS`, :func:`with_agent_overrides`). Default: none."""
         return {}
 
+    @classmethod
+    def window_length_for(cls, cfg: Any) -> int:
+        """T, the length of the windows these options make the objective sample (1: transitions
+        only): what :func:`validate_config` checks the replay settings against."""
+        return 1
+
     def agent_overrides(self) -> dict[str, Any]:
         """:meth:`agent_overrides_for` this objective's options."""
         return type(self).agent_overrides_for(self.cfg)
@@ -329,7 +335,32 @@ def validate_config(cfg: TrainConfig) -> TrainConfig:
     write or compute anything."""
     cfg = validate(cfg)
     check_method_options(cfg.method, dict(cfg.method_options))
+    _check_replay_rules(cfg)
     return cfg
+
+
+def _check_replay_rules(cfg: TrainConfig) -> None:
+    """The rules between the learner's replay and the method's windows, refused before a run
+    starts rather than at its first update: updates start after ``seed_steps`` agent steps and
+    need a window of T transitions inside one episode by then; the buffer holds one when its
+    capacity is at least T + frame_stack slots."""
+    t = 1
+    if cfg.method != "drq":
+        cls = _REGISTRY[cfg.method]
+        t = cls.window_length_for(cls.Config(**cfg.method_options))
+    windows = f"windows of T={t} transitions" if t > 1 else "transitions"
+    if cfg.seed_steps < t:
+        fix = f"; or method_options.seq_len <= {cfg.seed_steps}" if t > 1 and cfg.seed_steps >= 1 else ""
+        raise ValueError(
+            f"seed_steps={cfg.seed_steps} is too few for {cfg.method}, which samples {windows}: its "
+            f"first update, after seed_steps agent steps, needs one in the buffer. Set seed_steps >= {t}{fix}"
+        )
+    need = t + cfg.env.frame_stack
+    if cfg.replay_capacity < need:
+        raise ValueError(
+            f"replay_capacity={cfg.replay_capacity} is too small for {cfg.method}, which samples {windows} "
+            f"of {cfg.env.frame_stack}-frame stacks: it needs at least T + frame_stack = {need} slots"
+        )
 
 
 def _import_builtin() -> None:

@@ -232,6 +232,11 @@ class CRESP(Objective):
     window_obs = ()  # reads the stored actions and rewards, no window frames
     Config = CRESPConfig
 
+    @classmethod
+    def window_length_for(cls, cfg: CRESPConfig) -> int:
+        """T = ``seq_len``: windows of the T rewards (and actions) that follow each state."""
+        return cfg.seq_len
+
     def __init__(self, cfg: CRESPConfig, obs_shape: tuple[int, ...], action_dim: int, feature_dim: int):
         super().__init__(cfg, obs_shape, action_dim, feature_dim)
         self.seq_len = cfg.seq_len

@@ -425,6 +425,11 @@ class SAR(Objective):
         return first
 
     @classmethod
+    def window_length_for(cls, cfg: SARConfig) -> int:
+        """T = ``seq_len``: windows of the T actions (and rewards) that follow each state."""
+        return cfg.resolved().seq_len
+
+    @classmethod
     def agent_overrides_for(cls, cfg: SARConfig) -> dict[str, Any]:
         """``{"updates_per_step": n}`` when the options ask for more than one update per step."""
         n = cfg.resolved().updates_per_step
