@@ -71,6 +71,7 @@ def test_sar_vs_drq_script_runs_its_sweep_then_tsne_and_records(tmp_path: Path):
                 "status.json",
                 "summary.json",
                 "train.csv",
+                "weights.safetensors",
             ]
         ), names
         inv = json.loads((rec / "invariance.json").read_text())

@@ -437,7 +437,7 @@ def test_sar_reference_predictor_reads_the_actors_projection_as_the_authors(monk
     _, _, tc, ts = seen_loss["args"]
     theirs = _their_actor_state(w, views)  # (C*B, feature_dim)
     assert theirs.shape[1] == w.actor.head.fc.out_features
-    assert float((state_in[:, : theirs.shape[1]] - theirs).detach().abs().max()) < 1e-6
+    assert float((state_in[:, : theirs.shape[1]] - theirs).detach().abs().max()) < 1e-5  # (fp32 conv orders)
     # Their loss on their actor state: the same predictor, reward embedding, theta and targets.
     pc, ps = forward(torch.cat([theirs, state_in[:, theirs.shape[1] :]], -1), theta_in)
     authors = sar_authors(pc, ps, tc, ts, copies=copies, k=5, temperature=0.1)

@@ -45,7 +45,9 @@ def make_env(cfg: EnvConfig, split: Literal["train", "unseen"], seed: int) -> Pi
         from sarl.envs.driving import make_driving_env
 
         return make_driving_env(cfg, split, seed)
-    from sarl.envs.dmc import DMCEnv
+    from sarl.envs.dmc import DMCEnv, check_task
+
+    check_task(cfg.task)  # (either family: an unknown name lists driving too)
     from sarl.quiet import known_noise_filtered
 
     with known_noise_filtered():  # dm_control's model compile warnings (sarl.quiet.KNOWN_NOISE)
