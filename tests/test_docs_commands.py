@@ -86,3 +86,14 @@ def test_a_grid_sweep_dry_run_as_docs_analysis_shows_it(tmp_path: Path):
     )  # fmt: skip
     assert bad.returncode == 2 and "agent.lr=0" in bad.stderr and "out of range" in bad.stderr
     assert not runs.exists()
+
+
+def test_the_readmes_python_snippet_runs_as_shown():
+    """README.md's one Python block (a Gymnasium id of the benchmark), run as a script: the
+    observation it prints is the one its comment says."""
+    import re
+
+    (code,) = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+    proc = _run("-c", code, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip() == "(9, 84, 84) uint8"

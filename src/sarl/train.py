@@ -3,7 +3,7 @@
 The run directory is :mod:`sarl.rundir` (``docs/run_directory.md``). One agent step =
 ``action_repeat`` frames; ``frame = step * action_repeat`` is logged with every record.
 
-Reliability (``README.md``, "Reliability"):
+Reliability (docs/run_directory.md, "Faults"):
 
 * Checkpoints (:class:`sarl.checkpoint.CheckpointStore`) are written at episode ends, every
   ``checkpoint_every_frames`` or ``checkpoint_every_minutes`` of wall time, whichever comes first;
