@@ -312,6 +312,19 @@ def test_runs_written_before_actor_features_existed_load_as_they_ran(tmp_path):
     assert resume_conflicts(loaded, cfg) == ["agent.actor_features: 'critic_pass' -> 'after_critic_step'"]
 
 
+def test_committed_records_load_with_the_actor_they_ran():
+    """results/anchor_shared_actor_head's configs predate agent.actor_head: its actor read the
+    critic's features ("shared"); results/anchor's name "own"; neither names actor_features (the
+    critic's pass)."""
+    root = Path(__file__).resolve().parents[1] / "results"
+    for name, head in [("anchor_shared_actor_head", "shared"), ("anchor", "own")]:
+        dirs = sorted({p.parent for p in (root / name).rglob("config.json")})
+        assert dirs
+        for d in dirs:
+            agent = RunDir(d).read_config().agent
+            assert (agent.actor_head, agent.actor_features) == (head, "critic_pass"), d
+
+
 def test_run_configs_written_with_the_removed_share_encoder_passes_field_still_load(tmp_path):
     # Every config.json written before the field's removal holds share_encoder_passes (true unless
     # a run asked for the naive path, now benchmarks/naive.py's): true is dropped, false refused.

@@ -125,7 +125,7 @@ class EnvConfig:
     video_frames_per_step: int | None = None
     """Background video frames advanced per agent step; ``None`` takes the action repeat, as the
     paper's code (the Distracting Control Suite moves one frame per physics step and the action
-    repeat wraps it). ``1``: one frame per observation (sarl's behaviour before this field)."""
+    repeat wraps it). ``1``: one frame per observation."""
     video_direction: Literal["random", "forward"] = "random"
     """Playback direction at each reset: ``random`` (+1 or -1, as the Distracting Control Suite)
     or ``forward``. Either way playback bounces at both ends of the video."""
@@ -192,15 +192,15 @@ class AgentConfig:
     """What the actor reads: ``own``, the detached conv maps through the actor's own Linear +
     LayerNorm + tanh, trained by the actor loss (DrQ, SAC-AE and the SAR authors' code share the
     convolutions only); ``shared``, the encoder's detached features (Linear, LayerNorm and tanh
-    trained by the critic and the objective only; sarl's layout before this field)."""
+    trained by the critic and the objective only; what ``results/anchor_shared_actor_head`` ran)."""
     actor_features: Literal["after_critic_step", "critic_pass"] = "after_critic_step"
     """Which encoder pass the actor step reads: ``after_critic_step``, the first augmentation
     encoded again by the stepped encoder (DrQ's and the SAR authors' order; one more encoder pass
     over the batch on actor updates, +5% per update); ``critic_pass``, the (detached) conv maps and
     features of the critic's own pass, from before the critic step (no extra pass; DrQ-v2 also
-    reuses its pre-step conv output, but applies the stepped critic's projection; every sarl run
-    before this field). tests/test_drq_fidelity.py checks both against DrQ's update written out
-    by hand."""
+    reuses its pre-step conv output, but applies the stepped critic's projection; what the records
+    of ``results/anchor``, ``anchor_shared_actor_head`` and ``fast_vs_fp32`` ran).
+    tests/test_drq_fidelity.py checks both against DrQ's update written out by hand."""
     log_std_min: float = -5.0
     """Lower bound of the actor's log standard deviation (tanh-squashed into [min, max])."""
     log_std_max: float = 2.0
@@ -318,7 +318,9 @@ REMOVED_AGENT_FIELDS: dict[str, tuple[Any, str]] = {
 #: Agent fields added after runs were already written, with the behaviour those runs had (their
 #: config.json lacks the field): :func:`train_config_from_dict` fills it in, so an old run
 #: reports and resumes as what it was, not as the new default.
-ADDED_AGENT_FIELDS: dict[str, Any] = {"actor_features": "critic_pass"}
+#: (``actor_head``: ``results/anchor_shared_actor_head``; ``actor_features``: that, ``anchor`` and
+#: ``fast_vs_fp32``.)
+ADDED_AGENT_FIELDS: dict[str, Any] = {"actor_head": "shared", "actor_features": "critic_pass"}
 
 #: The same for the env section: every run written before these fields existed pasted its
 #: backgrounds over the frame and cycled a permutation of the evaluation videos (the records
