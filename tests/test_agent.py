@@ -12,10 +12,11 @@ import torch
 import torch.nn.functional as F
 
 from conftest import benchmark_module
-from sarl.agent import NonFiniteLossError, SACAgent, native_bf16, resolve_precision
+from sarl.agent import NonFiniteLossError, SACAgent, check_finite_losses, native_bf16, resolve_precision
 from sarl.augment import random_shift
 from sarl.checkpoint import load_checkpoint, save_checkpoint
 from sarl.config import AgentConfig, TrainConfig, apply_overrides, to_dict, train_config_from_dict
+from sarl.logger import MetricMeans
 from sarl.replay import Batch
 from sarl.rundir import RunDir, resume_conflicts
 
@@ -229,15 +230,26 @@ def test_checkpoint_loads_with_weights_only_and_rejects_garbage(tmp_path):
         load_checkpoint(tmp_path / "none.pt")
 
 
-def test_nan_loss_raises_and_applies_nothing():
+def test_a_nan_loss_is_found_in_the_metrics_and_in_their_means_without_a_wait_per_update():
+    """``update`` reads nothing back (no host sync); a NaN reward makes the critic loss NaN, which
+    :func:`check_finite_losses` finds in that update's metrics and in their means over several
+    updates (as the trainer's log row holds them). Finite losses pass; other keys are not losses."""
     agent = SACAgent(OBS, A, SMALL)
+    means = MetricMeans()
+    good = agent.update(make_batch())
+    check_finite_losses(good)
+    means.add(good)
     b = make_batch()
     b.reward[0] = float("nan")
-    before = _params(agent)
-    with pytest.raises(NonFiniteLossError, match="non-finite"):
-        agent.update(b)
-    assert not any(_changed(before, agent))
-    assert agent.num_updates == 0
+    bad = agent.update(b)
+    assert agent.num_updates == 2
+    with pytest.raises(NonFiniteLossError, match=r"non-finite loss \{'train/critic_loss': nan.* at step 9"):
+        check_finite_losses(bad, " at step 9")
+    means.add(bad)
+    means.add(good)
+    with pytest.raises(NonFiniteLossError, match="train/critic_loss"):
+        check_finite_losses(means.peek())
+    check_finite_losses({"train/q": float("inf"), "train/critic_loss": 1.0})
 
 
 def test_bf16_fast_path_matches_fp32_losses():

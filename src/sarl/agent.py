@@ -30,7 +30,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import nullcontext
 from typing import Any
 
@@ -48,7 +48,7 @@ from sarl.replay import Batch, ReplayBuffer
 
 
 class NonFiniteLossError(RuntimeError):
-    """A loss became NaN or infinite; the update was not applied."""
+    """A loss became NaN or infinite (:func:`check_finite_losses`)."""
 
 
 def resolve_device(device: str) -> torch.device:
@@ -253,10 +253,9 @@ class SACAgent(nn.Module):
         detached 0-d float32 tensors (``float(m[k])`` reads one; on a GPU that waits for the
         update, so loggers accumulate them on the device: :class:`sarl.logger.MetricMeans`).
         Actor and temperature metrics (``train/actor_loss``, ``train/alpha_loss``,
-        ``train/alpha``, ``train/entropy``) are present only on actor updates.
-
-        Raises:
-            NonFiniteLossError: a loss is NaN/inf (nothing was stepped).
+        ``train/alpha``, ``train/entropy``) are present only on actor updates. A NaN or inf loss
+        is not looked for here, which would wait on the device at every update: pass the metrics,
+        or their means, to :func:`check_finite_losses` when you read them.
         """
         cfg = self.cfg
         metrics: dict[str, torch.Tensor] = {}
@@ -336,13 +335,9 @@ class SACAgent(nn.Module):
     def _step_critic_and_objective(
         self, total: torch.Tensor, metrics: dict[str, torch.Tensor], with_objective: bool = True
     ) -> None:
-        """Check the losses are finite, then one backward and the critic's and (when ``total``
-        holds its loss, ``with_objective``) the objective's steps."""
+        """One backward and the critic's and (when ``total`` holds its loss, ``with_objective``)
+        the objective's steps."""
         with_objective = with_objective and self.objective is not None
-        loss_keys = ["train/critic_loss"]
-        if with_objective:
-            loss_keys.append(f"aux/{self.objective.name}/loss")
-        _check_finite(metrics, tuple(loss_keys))
         self.critic_opt.zero_grad(set_to_none=True)
         step_objective = with_objective and self.objective_opt is not None
         if step_objective:
@@ -374,7 +369,6 @@ class SACAgent(nn.Module):
             maps_all=maps,
         )
         loss = self.objective.weight * self._objective_loss(batch, ctx, metrics)
-        _check_finite(metrics, (f"aux/{self.objective.name}/loss",))
         if self.objective_opt is not None:
             self.objective_opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -443,10 +437,6 @@ class SACAgent(nn.Module):
         q = torch.min(q1, q2).float()
         actor_loss = (self.alpha.detach() * logp - q).mean()
         alpha_loss = (self.alpha * (-logp - self.target_entropy).detach()).mean()
-        _check_finite(
-            {"train/actor_loss": actor_loss, "train/alpha_loss": alpha_loss},
-            ("train/actor_loss", "train/alpha_loss"),
-        )
         # Gradient w.r.t. the actor's parameters ONLY: encoder and critic get nothing from this loss.
         actor_params = [p for p in self.actor.parameters() if p.requires_grad]
         grads = torch.autograd.grad(actor_loss, actor_params)
@@ -502,11 +492,15 @@ def _rows(batch: Batch, start: int, stop: int) -> Batch:
     return Batch(**{k: None if v is None else v[start:stop] for k, v in values.items()})
 
 
-def _check_finite(metrics: dict[str, Any], keys: tuple[str, ...]) -> None:
-    bad = [k for k in keys if not torch.isfinite(torch.as_tensor(metrics[k])).all()]
+def check_finite_losses(metrics: Mapping[str, Any], where: str = "") -> None:
+    """Raise :class:`NonFiniteLossError` if a loss of ``metrics`` (a key ending in ``loss``; one
+    update's metrics, or their means over many, in which a NaN or inf stays one) is not finite.
+    :meth:`SACAgent.update` leaves this to its caller, so that an update never waits on the
+    device: the trainer checks the means of each log row before writing it, and before each
+    evaluation and checkpoint (``where`` says which updates they cover)."""
+    bad = {k: float(v) for k, v in metrics.items() if k.endswith("loss") and not math.isfinite(float(v))}
     if bad:
-        vals = {k: float(torch.as_tensor(metrics[k]).detach()) for k in bad}
         raise NonFiniteLossError(
-            f"non-finite loss {vals}; the update was not applied. Try a lower learning rate "
-            f"(agent.lr), fp32 precision, or check the rewards/observations."
+            f"non-finite loss {bad}{where}. Try a lower learning rate (agent.lr), fp32 precision, "
+            "or check the rewards/observations."
         )

@@ -132,9 +132,13 @@ class MetricMeans:
 
     def pop(self) -> dict[str, float]:
         """Means since the last call (one read per key), then reset; ``{}`` if nothing was added."""
-        out = {k: float(v) / self._counts[k] for k, v in self._sums.items()}
+        out = self.peek()
         self._sums, self._counts = {}, {}
         return out
+
+    def peek(self) -> dict[str, float]:
+        """Means since the last :meth:`pop`, which goes on accumulating."""
+        return {k: float(v) / self._counts[k] for k, v in self._sums.items()}
 
     def __len__(self) -> int:
         return len(self._sums)

@@ -41,7 +41,14 @@ import numpy as np
 import torch
 
 from sarl import rundir
-from sarl.agent import NonFiniteLossError, SACAgent, native_bf16, resolve_device, resolve_precision
+from sarl.agent import (
+    NonFiniteLossError,
+    SACAgent,
+    check_finite_losses,
+    native_bf16,
+    resolve_device,
+    resolve_precision,
+)
 from sarl.allocator import tune_allocator
 from sarl.checkpoint import CheckpointError, CheckpointStore, rng_state, set_rng_state
 from sarl.config import TrainConfig
@@ -397,6 +404,7 @@ class _Trainer:
         self.restored_from: str | None = None
         self.eval_pending = False  # an evaluation begun and not finished (kept in checkpoints)
         self._should_stop: Callable[[], bool] | None = None
+        self._metrics: MetricMeans | None = None  # the update metrics since the last log row
         if resume:
             self.train_log.repair()  # a line torn by a kill in the middle of a write
             self.eval_log.repair()
@@ -456,7 +464,15 @@ class _Trainer:
         """Seconds of training so far, over every process of the run (kept in checkpoints)."""
         return self.wall_base + time.time() - self.t_start
 
+    def _check_losses(self) -> None:
+        """:func:`~sarl.agent.check_finite_losses` over the updates since the last log row: run
+        before anything that writes their effect (a log row, an evaluation, a checkpoint), so a
+        NaN stops the run with no record or checkpoint of them."""
+        if self._metrics is not None:
+            check_finite_losses(self._metrics.peek(), f" in the updates before agent step {self.step}")
+
     def checkpoint(self) -> None:
+        self._check_losses()
         self.last_ckpt_time = time.monotonic()
         self.store.save(self._payload(), self.step, self.replay)
         self._status("running")  # status.json follows the run: the frame of its newest checkpoint
@@ -522,6 +538,7 @@ class _Trainer:
         """One evaluation on every set, written to eval.csv whole or not at all: when the run is
         stopped part way (:class:`EvaluationInterrupted`), the evaluation envs' streams go back to
         where it began and :attr:`eval_pending` stays set, so a resume does it again, whole."""
+        self._check_losses()
         frame = self.step * self.action_repeat
         streams = {bg: env.rng_state() for bg, env in self.eval_envs.items() if hasattr(env, "rng_state")}
         self.eval_pending = True
@@ -562,6 +579,8 @@ class _Trainer:
             res = self.env.step(action)
         else:
             action = self.agent.act(obs)
+            if not np.isfinite(action).all():  # (read on the host anyway) weights gone NaN?
+                self._check_losses()
             pending = self.env.step_async(action) if self.overlap else None
             for _ in range(self.agent.cfg.updates_per_step):
                 metrics.add(self.agent.update(self.sample_batch()))
@@ -572,6 +591,7 @@ class _Trainer:
 
     def _log_episode(self, ep: _Episode, metrics: MetricMeans) -> None:
         frame = self.step * self.action_repeat
+        self._check_losses()
         row = {
             "frame": frame,
             "step": self.step,
@@ -602,7 +622,7 @@ class _Trainer:
                 self.next_ckpt += cfg.checkpoint_every_frames
 
     def _loop(self, bar: TrainBar | None, signals: _Signals) -> None:
-        metrics = MetricMeans()
+        metrics = self._metrics = MetricMeans()
         obs, ep = None, _Episode()
 
         def stop_if_signalled() -> None:
