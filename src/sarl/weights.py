@@ -64,14 +64,6 @@ def read_metadata(path: str | os.PathLike) -> dict[str, object]:
     return json.loads(raw)
 
 
-def weights_from_checkpoint(run_dir: str | os.PathLike) -> bytes:
-    """:func:`weights_bytes` of the agent in ``run_dir``'s newest usable checkpoint."""
-    from sarl.train import load_agent
-
-    agent, _ = load_agent(run_dir, prefer="checkpoint")
-    return weights_bytes(agent, agent.obs_shape, agent.action_dim)
-
-
 def load_weights(path: str | os.PathLike, build: object, device: torch.device) -> SACAgent:
     """An agent from a weights file: ``build(obs_shape, action_dim)`` makes it, the kept modules
     are loaded (upcast to each parameter's dtype), the rest stays as built.

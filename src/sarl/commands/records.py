@@ -29,7 +29,8 @@ def run(args: argparse.Namespace) -> int:
     as it is and named in the error raised after every other run is exported."""
     from sarl.checkpoint import CheckpointStore
     from sarl.rundir import RunDir, export_records, find_runs
-    from sarl.weights import WEIGHTS, weights_from_checkpoint
+    from sarl.train import load_agent
+    from sarl.weights import WEIGHTS, weights_bytes
 
     root = args.runs_root
     runs = find_runs(root)
@@ -45,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
             continue
         extra = {}
         if CheckpointStore(RunDir(run).checkpoints).has_checkpoint():
-            extra[WEIGHTS] = weights_from_checkpoint(run)
+            agent, _ = load_agent(run, prefer="checkpoint")  # (its newest usable checkpoint)
+            extra[WEIGHTS] = weights_bytes(agent, agent.obs_shape, agent.action_dim)
         elif (run / WEIGHTS).is_file():  # a records folder exported again
             extra[WEIGHTS] = (run / WEIGHTS).read_bytes()
         else:
