@@ -97,3 +97,36 @@ def test_the_readmes_python_snippet_runs_as_shown():
     proc = _run("-c", code, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.strip() == "(9, 84, 84) uint8"
+
+
+def test_docs_config_md_is_what_sarl_settings_prints():
+    """docs/config.md is generated from the declarations (``sarl settings > docs/config.md``):
+    stale when a setting, range, default or doc changes without it."""
+    proc = _run("-m", "sarl.cli", "settings", timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout == (ROOT / "docs" / "config.md").read_text(), (
+        "docs/config.md is stale: run `sarl settings > docs/config.md`"
+    )
+    rows = {ln.split(" | ")[0].strip("| `") for ln in proc.stdout.splitlines() if ln.startswith("| `")}
+    assert {"env.image_size", "agent.lr", "frames", "num_theta", "cf_update"} <= rows
+
+
+def test_every_range_and_resumable_field_comes_from_its_declaration():
+    import dataclasses
+
+    from sarl.config import RANGES, RESUMABLE_FIELDS, AgentConfig, EnvConfig, TrainConfig
+
+    declared = {
+        prefix + f.name: f.metadata
+        for cls, prefix in ((EnvConfig, "env."), (AgentConfig, "agent."), (TrainConfig, ""))
+        for f in dataclasses.fields(cls)
+    }
+    assert RANGES == {k: m["range"] for k, m in declared.items() if "range" in m}
+    assert set(RESUMABLE_FIELDS) == {k for k, m in declared.items() if m.get("resumable")}
+    assert RANGES["env.image_size"] == (8, None, False, False) and RANGES["agent.lr"] == (
+        0.0,
+        None,
+        True,
+        False,
+    )
+    assert {"frames", "label", "env.video_dir"} <= set(RESUMABLE_FIELDS) and "seed" not in RESUMABLE_FIELDS

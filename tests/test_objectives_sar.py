@@ -48,7 +48,7 @@ def test_options_are_defined_once_as_config_fields():
     # The per-variant table is read from the fields: every variant field defaults to None and
     # carries both values; resolving fills exactly those fields (and projection_dim).
     fields = {f.name: f for f in dataclasses.fields(SARConfig)}
-    variant_fields = {n for n, f in fields.items() if f.metadata}
+    variant_fields = {n for n, f in fields.items() if "paper" in f.metadata}
     assert variant_fields == set(VARIANTS["paper"])
     assert {"head_rank", "aux_copies", "theta_mode", "top_k", "updates_per_step"} <= variant_fields
     for n in variant_fields:

@@ -1,4 +1,4 @@
-"""The ``sarl`` command: ``sarl train | eval | sweep | report | tsne | records | page``.
+"""The ``sarl`` command: ``sarl train | eval | sweep | report | tsne | records | page | settings``.
 
 Each subcommand lives in its own module exposing ``add_arguments(parser)`` and ``run(args) -> int``;
 modules are imported only when their subcommand runs, so ``sarl --help`` stays fast.
@@ -21,6 +21,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tsne": ("sarl.report.tsne", "t-SNE of latents over swapped backgrounds, one panel per run"),
     "records": ("sarl.commands.records", "copy the records of finished runs (no checkpoints) for results/"),
     "page": ("sarl.report.page", "fill a markdown page's marked tables from sarl reports (--check: verify)"),
+    "settings": (
+        "sarl.commands.settings",
+        "every setting: type, default, valid values, resume, doc (docs/config.md)",
+    ),
 }
 
 

@@ -14,6 +14,33 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+
+def setting(
+    default: Any,
+    *,
+    at_least: float | None = None,
+    above: float | None = None,
+    at_most: float | None = None,
+    below: float | None = None,
+    resumable: bool = False,
+) -> Any:
+    """A config field declared once: its default, its range (``at_least``/``above`` and
+    ``at_most``/``below``; none: any value of its type) and whether a resume may change it. Its
+    type and choices are its annotation (``Literal[...]``), its doc the docstring under it:
+    validation (:func:`check_fields`), :data:`RANGES`, :data:`RESUMABLE_FIELDS` and
+    ``sarl settings`` (docs/config.md) all read them from here."""
+    if at_least is not None and above is not None or at_most is not None and below is not None:
+        raise ValueError("a range has one lower and one upper bound")
+    lo = at_least if at_least is not None else above
+    hi = at_most if at_most is not None else below
+    meta: dict[str, Any] = {}
+    if lo is not None or hi is not None:
+        meta["range"] = (lo, hi, above is not None, below is not None)
+    if resumable:
+        meta["resumable"] = True
+    return field(default=default, metadata=meta)
+
+
 # --------------------------------------------------------------------------------------------
 # Per-task presets (paper Table 2; docs/envs.md)
 # --------------------------------------------------------------------------------------------
@@ -85,7 +112,7 @@ class EnvConfig:
 
     task: str = "cartpole-swingup"
     """``domain-task`` name of a dm_control suite task (e.g. ``cheetah-run``), or ``driving``."""
-    image_size: int = 84
+    image_size: int = setting(84, at_least=8)
     """Height and width of each rendered frame, in pixels."""
     render_quality: Literal["full", "draft"] = "full"
     """MuJoCo rendering: ``full``, dm_control's images with shadows and floor reflections (what
@@ -94,17 +121,17 @@ class EnvConfig:
     runs. Draft images differ from the benchmark's: scores of draft runs compare with no
     published number.
     dm_control tasks only (the driving simulator draws its own images)."""
-    frame_stack: int = 3
+    frame_stack: int = setting(3, at_least=1)
     """Number of consecutive RGB frames stacked along channels (3 -> 9 channels)."""
-    action_repeat: int | None = None
+    action_repeat: int | None = setting(None, at_least=1)
     """Physics steps per agent step; ``None`` takes the task's preset (:data:`ACTION_REPEAT`)."""
     backgrounds: Literal["builtin", "davis", "folder", "none"] = "builtin"
     """Video source behind the agent: generated built-ins, a DAVIS 2017 folder, any folder of
     videos, or ``none`` (plain dm_control rendering)."""
-    video_dir: str | None = None
+    video_dir: str | None = setting(None, resumable=True)
     """DAVIS root (``davis``) or a folder of mp4s / frame folders (``folder``). For ``davis`` the
     environment variable ``SARL_DAVIS_DIR`` is used when this is unset."""
-    num_train_videos: int = 2
+    num_train_videos: int = setting(2, at_least=1)
     """How many videos the agent trains on (alternated episode by episode)."""
     compositing: Literal["skybox", "paste"] = "skybox"
     """How the background video gets into the image. ``skybox`` (the paper's benchmark, as the
@@ -114,15 +141,15 @@ class EnvConfig:
     pixel-aligned, replaces every pixel that the segmentation calls sky, and is blended into
     every plane geom's pixels (floors and reacher's walls) at ``ground_alpha``. docs/envs.md
     shows both."""
-    skybox_size: int | None = None
+    skybox_size: int | None = setting(None, at_least=16, at_most=SUITE_SKYBOX_SIZE)
     """Side of the square skybox texture face, in texels (``compositing='skybox'`` only);
     ``None`` takes :func:`skybox_size_for` the image size (200 at 84 px; the Suite's is 800,
     whose 84-px renders differ from these by 0.9/255 on average, docs/envs.md)."""
-    ground_alpha: float | None = None
+    ground_alpha: float | None = setting(None, at_least=0.0, at_most=1.0)
     """Opacity of the floor over the background; ``None`` takes the domain's preset."""
     dynamic: bool = True
     """Play the background video on during an episode (False: one still frame per episode)."""
-    video_frames_per_step: int | None = None
+    video_frames_per_step: int | None = setting(None, at_least=0)
     """Background video frames advanced per agent step; ``None`` takes the action repeat, as the
     paper's code (the Distracting Control Suite moves one frame per physics step and the action
     repeat wraps it). ``1``: one frame per observation."""
@@ -137,9 +164,9 @@ class EnvConfig:
     with replacement from the seeded background stream, as the Distracting Control Suite; or
     ``permutation``, a seeded permutation of the videos played in turn (k episodes show k
     different videos). Training episodes alternate over the training videos either way."""
-    camera_distraction: float = 0.0
+    camera_distraction: float = setting(0.0, at_least=0.0, at_most=1.0)
     """Scale of the Distracting Control Suite's camera distraction (0 = off, 1 = its max)."""
-    color_distraction: float = 0.0
+    color_distraction: float = setting(0.0, at_least=0.0, at_most=1.0)
     """Scale of the Distracting Control Suite's colour distraction (0 = off, 1 = its max)."""
 
     @property
@@ -164,29 +191,29 @@ class EnvConfig:
 class AgentConfig:
     """SAC from pixels with DrQ augmentation (paper Table 2; docs/methods/drq.md)."""
 
-    feature_dim: int = 50
+    feature_dim: int = setting(50, at_least=1)
     """Encoder output size (Linear -> LayerNorm -> tanh)."""
-    num_filters: int = 32
+    num_filters: int = setting(32, at_least=1)
     """Filters in each of the encoder's 4 conv layers (3x3, strides 2,1,1,1)."""
-    hidden_dim: int = 1024
+    hidden_dim: int = setting(1024, at_least=1)
     """Width of the actor's and each critic head's two hidden layers."""
-    lr: float = 5e-4
+    lr: float = setting(5e-4, above=0.0)
     """Adam learning rate of encoder, actor and critic."""
-    alpha_lr: float = 5e-4
+    alpha_lr: float = setting(5e-4, above=0.0)
     """Adam learning rate of the temperature."""
-    alpha_beta1: float = 0.5
+    alpha_beta1: float = setting(0.5, at_least=0.0, below=1.0)
     """Adam beta1 of the temperature optimizer."""
-    init_temperature: float = 0.1
+    init_temperature: float = setting(0.1, above=0.0)
     """Initial SAC temperature alpha."""
-    discount: float = 0.99
+    discount: float = setting(0.99, at_least=0.0, at_most=1.0)
     """Discount gamma."""
-    critic_tau: float = 0.01
+    critic_tau: float = setting(0.01, above=0.0, at_most=1.0)
     """EMA rate of the target critic heads."""
-    encoder_tau: float = 0.05
+    encoder_tau: float = setting(0.05, above=0.0, at_most=1.0)
     """EMA rate of the target encoder."""
-    actor_update_freq: int = 2
+    actor_update_freq: int = setting(2, at_least=1)
     """Update actor and temperature every this many updates."""
-    critic_target_update_freq: int = 2
+    critic_target_update_freq: int = setting(2, at_least=1)
     """Update the EMA targets every this many updates."""
     actor_head: Literal["own", "shared"] = "own"
     """What the actor reads: ``own``, the detached conv maps through the actor's own Linear +
@@ -205,15 +232,15 @@ class AgentConfig:
     """Lower bound of the actor's log standard deviation (tanh-squashed into [min, max])."""
     log_std_max: float = 2.0
     """Upper bound of the actor's log standard deviation."""
-    batch_size: int = 256
+    batch_size: int = setting(256, at_least=1)
     """Transitions per update."""
-    aug_pad: int = 4
+    aug_pad: int = setting(4, at_least=0)
     """Random-shift padding (replicate-pad then random crop back to size)."""
-    aug_k: int = 2
+    aug_k: int = setting(2, at_least=1)
     """DrQ K: augmentations of the next observation averaged in the critic target."""
-    aug_m: int = 2
+    aug_m: int = setting(2, at_least=1)
     """DrQ M: augmentations of the observation averaged in the critic loss."""
-    updates_per_step: int | None = None
+    updates_per_step: int | None = setting(None, at_least=1)
     """Gradient updates per agent step after the seed steps; ``None`` takes the method's: 1, and 2
     for SAR's ``reference`` variant (the authors' code; its option ``updates_per_step``). A value
     set here wins over the method's."""
@@ -238,46 +265,46 @@ class TrainConfig:
     """Representation objective: ``sar``, ``drq`` (none), ``curl``, ``cresp`` or ``dbc``."""
     method_options: dict[str, Any] = field(default_factory=dict)
     """Overrides of the method's own config fields (e.g. ``{"variant": "reference"}``)."""
-    seed: int = 1
+    seed: int = setting(1, at_least=0)
     """Seed of environment, networks, replay sampling and backgrounds."""
-    label: str = ""
+    label: str = setting("", resumable=True)
     """Name of this configuration in reports (``sarl report`` groups runs by it); empty: the
     method's name. E.g. ``drq-fp32`` beside ``drq-fast`` when comparing paths of one method."""
-    frames: int = 500_000
+    frames: int = setting(500_000, at_least=1, resumable=True)
     """Environment frames to train for (agent steps x action repeat)."""
-    seed_steps: int = 1000
+    seed_steps: int = setting(1000, at_least=0)
     """Agent steps of uniformly random actions before updates start (driving preset: 100)."""
-    eval_every_frames: int = 10_000
+    eval_every_frames: int = setting(10_000, at_least=1, resumable=True)
     """Evaluate every this many frames (and once at the end)."""
-    eval_episodes: int = 10
+    eval_episodes: int = setting(10, at_least=0, resumable=True)
     """Episodes per evaluation, on the training and on the unseen backgrounds each (0: none)."""
-    replay_capacity: int = 100_000
+    replay_capacity: int = setting(100_000, at_least=2)
     """Replay capacity in slots (observations: one per transition plus one per episode start,
     :mod:`sarl.replay`)."""
-    save_video: bool = True
+    save_video: bool = setting(True, resumable=True)
     """Save the first episode of each evaluation (per background set) as mp4."""
-    checkpoint_every_frames: int = 50_000
+    checkpoint_every_frames: int = setting(50_000, at_least=1, resumable=True)
     """Write a resumable checkpoint (with the replay buffer) every this many frames, or sooner by
     :attr:`checkpoint_every_minutes` (checkpoints are written at episode ends)."""
-    checkpoint_every_minutes: float | None = 10.0
+    checkpoint_every_minutes: float | None = setting(10.0, at_least=0.0, resumable=True)
     """Also checkpoint at the first episode end after this many minutes of wall time since the
     last checkpoint (``None``: by frames only), so a kill loses at most this much work."""
-    device: str = "auto"
+    device: str = setting("auto", resumable=True)
     """``auto`` (CUDA when present, else CPU), ``cpu``, ``cuda`` or ``cuda:N``."""
     overlap_env: Literal["auto", "on", "off"] = "auto"
     """Step the training environment on its own thread while the update runs (same data order
     as sequential). ``auto``: on with CUDA (the CPU's cores are busy with the update anyway)."""
-    num_threads: int | None = None
+    num_threads: int | None = setting(None, at_least=1, resumable=True)
     """Torch intra-op threads on CPU; ``None`` leaves torch's default."""
-    tensorboard: bool = False
+    tensorboard: bool = setting(False, resumable=True)
     """Also log to TensorBoard (needs the ``tensorboard`` extra)."""
-    wandb: bool = False
+    wandb: bool = setting(False, resumable=True)
     """Also log to Weights & Biases (needs the ``wandb`` extra): train.csv's metrics, each
     evaluation, the resolved config and the eval videos. Offline (files under ``RUN_DIR/wandb``)
     unless ``WANDB_MODE`` says otherwise or an API key and the network are there."""
-    wandb_project: str = "sarl"
+    wandb_project: str = setting("sarl", resumable=True)
     """W&B project; the run's name is its run directory's last three parts (task/method/seedN)."""
-    progress: bool = True
+    progress: bool = setting(True, resumable=True)
     """Show a progress bar (frames/s, ETA, last eval returns)."""
 
 
@@ -437,59 +464,29 @@ def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
 # Validation: every field's type and range, checked before anything is written or run
 # --------------------------------------------------------------------------------------------
 
-#: Allowed ranges, by ``section.field`` (``(lo, hi, lo_open, hi_open)``; None = unbounded).
-#: Fields not listed only have their type checked.
-RANGES: dict[str, tuple[float | None, float | None, bool, bool]] = {
-    "env.image_size": (8, None, False, False),
-    "env.frame_stack": (1, None, False, False),
-    "env.action_repeat": (1, None, False, False),
-    "env.num_train_videos": (1, None, False, False),
-    "env.ground_alpha": (0.0, 1.0, False, False),
-    "env.skybox_size": (16, SUITE_SKYBOX_SIZE, False, False),
-    "env.video_frames_per_step": (0, None, False, False),
-    "env.camera_distraction": (0.0, 1.0, False, False),
-    "env.color_distraction": (0.0, 1.0, False, False),
-    "agent.feature_dim": (1, None, False, False),
-    "agent.num_filters": (1, None, False, False),
-    "agent.hidden_dim": (1, None, False, False),
-    "agent.lr": (0.0, None, True, False),
-    "agent.alpha_lr": (0.0, None, True, False),
-    "agent.alpha_beta1": (0.0, 1.0, False, True),
-    "agent.init_temperature": (0.0, None, True, False),
-    "agent.discount": (0.0, 1.0, False, False),
-    "agent.critic_tau": (0.0, 1.0, True, False),
-    "agent.encoder_tau": (0.0, 1.0, True, False),
-    "agent.actor_update_freq": (1, None, False, False),
-    "agent.critic_target_update_freq": (1, None, False, False),
-    "agent.batch_size": (1, None, False, False),
-    "agent.aug_pad": (0, None, False, False),
-    "agent.aug_k": (1, None, False, False),
-    "agent.aug_m": (1, None, False, False),
-    "agent.updates_per_step": (1, None, False, False),
-    "frames": (1, None, False, False),
-    "seed": (0, None, False, False),
-    "seed_steps": (0, None, False, False),
-    "eval_every_frames": (1, None, False, False),
-    "eval_episodes": (0, None, False, False),
-    "replay_capacity": (2, None, False, False),
-    "checkpoint_every_frames": (1, None, False, False),
-    "checkpoint_every_minutes": (0.0, None, False, False),
-    "num_threads": (1, None, False, False),
-    # method options (whichever methods have them)
-    "method_options.num_theta": (1, None, False, False),
-    "method_options.seq_len": (1, None, False, False),
-    "method_options.hidden_dim": (1, None, False, False),
-    "method_options.depth": (1, None, False, False),
-    "method_options.projection_dim": (1, None, False, False),
-    "method_options.num_heads": (1, None, False, False),
-    "method_options.top_k": (1, None, False, False),
-    "method_options.weight": (0.0, None, False, False),
-    "method_options.lr": (0.0, None, True, False),
-    "method_options.temperature": (0.0, None, True, False),
-    "method_options.theta_std": (0.0, None, True, False),
-    "method_options.reward_discount": (0.0, 1.0, False, False),
-    "method_options.updates_per_step": (1, None, False, False),
-}
+
+def _declared_ranges() -> dict[str, tuple[float | None, float | None, bool, bool]]:
+    out = {}
+    for cls, section in ((EnvConfig, "env."), (AgentConfig, "agent."), (TrainConfig, "")):
+        for f in dataclasses.fields(cls):
+            if "range" in f.metadata:
+                out[section + f.name] = f.metadata["range"]
+    return out
+
+
+#: Allowed ranges, by ``section.field`` (``(lo, hi, lo_open, hi_open)``; None = unbounded), read
+#: from the fields' declarations (:func:`setting`). Fields not listed only have their type checked.
+RANGES: dict[str, tuple[float | None, float | None, bool, bool]] = _declared_ranges()
+
+#: The fields a resume may change (declared ``resumable``): they change how long a run goes, how
+#: it is watched, where it computes, how often it saves and where its videos are mounted, not the
+#: experiment.
+RESUMABLE_FIELDS: tuple[str, ...] = tuple(
+    section + f.name
+    for cls, section in ((TrainConfig, ""), (EnvConfig, "env."))
+    for f in dataclasses.fields(cls)
+    if f.metadata.get("resumable")
+)
 
 
 def check_value(where: str, value: Any, hint: Any) -> Any:
@@ -575,8 +572,8 @@ def check_fields(cls: type, values: dict[str, Any], section: str) -> dict[str, A
             continue
         where = f"{section}.{f.name}" if section else f.name
         out[f.name] = check_value(where, values[f.name], hints[f.name])
-        if where in RANGES:
-            check_range(where, out[f.name], RANGES[where])
+        if "range" in f.metadata:
+            check_range(where, out[f.name], f.metadata["range"])
     return out
 
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sarl.config import TrainConfig, config_file_dict, to_dict, train_config_from_dict
+from sarl.config import RESUMABLE_FIELDS, TrainConfig, config_file_dict, to_dict, train_config_from_dict
 from sarl.files import atomic_path, write_atomic, write_json
 
 __all__ = [
@@ -63,16 +63,6 @@ WANDB = "wandb"
 
 #: States of status.json. ``interrupted``: stopped by SIGTERM/SIGINT after writing a checkpoint.
 STATES: tuple[str, ...] = ("running", "finished", "failed", "interrupted")
-
-#: Config fields a resume may change: they do not change the experiment, only how long it runs,
-#: how it is watched, where it computes, how often it saves and where its videos are mounted
-#: (``env.video_dir``: sarl does not compare the videos' content). Every other field (task, method,
-#: method options, seed, backgrounds, learner, ...) must match the stored config.
-RESUMABLE_FIELDS: tuple[str, ...] = (
-    "frames", "eval_every_frames", "eval_episodes", "save_video", "device", "num_threads", "progress",
-    "tensorboard", "wandb", "wandb_project", "checkpoint_every_frames", "checkpoint_every_minutes", "label",
-    "env.video_dir",
-)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------- writing

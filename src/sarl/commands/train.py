@@ -47,7 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=[],
         metavar="KEY=VALUE",
         help="override any config field, e.g. agent.batch_size=128, eval_episodes=5, "
-        "method_options.num_theta=128 (repeatable)",
+        "method_options.num_theta=128 (repeatable); every field with its type, range and doc: "
+        "sarl settings (docs/config.md)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 

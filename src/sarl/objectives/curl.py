@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from sarl.config import setting
 from sarl.objectives.base import Objective, UpdateContext, register
 from sarl.objectives.cf import fp32
 from sarl.optim import adam
@@ -28,9 +29,9 @@ from sarl.replay import Batch
 class CURLConfig:
     """CURL's hyperparameters (CURL's paper and code, MishaLaskin/curl)."""
 
-    weight: float = 1.0
+    weight: float = setting(1.0, at_least=0.0)
     """Multiplier of the contrastive loss in the encoder's total loss (CURL: 1)."""
-    lr: float | None = 1e-3
+    lr: float | None = setting(1e-3, above=0.0)
     """Adam learning rate of ``W`` (CURL code: its contrastive optimizer uses ``encoder_lr`` 1e-3);
     ``None`` = the learner's. The encoder itself keeps the learner's lr (see docs/methods/curl.md)."""
 

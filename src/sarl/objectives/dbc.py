@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from sarl.config import setting
 from sarl.nets import weight_init
 from sarl.objectives.base import Objective, UpdateContext, register
 from sarl.objectives.cf import fp32
@@ -61,9 +62,9 @@ class DBCConfig:
     next observation (DBC itself uses no augmentation)."""
     discount: float | None = None
     """gamma of the bisimulation target; ``None`` = the learner's discount (DBC: 0.99)."""
-    weight: float = 1.0
+    weight: float = setting(1.0, at_least=0.0)
     """Multiplier of the total DBC loss in the encoder's total loss."""
-    lr: float | None = 1e-3
+    lr: float | None = setting(1e-3, above=0.0)
     """Adam learning rate of the transition model and reward decoder (DBC code: ``decoder_lr``
     1e-3); ``None`` = the learner's. The encoder keeps the learner's lr."""
 

@@ -37,6 +37,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from sarl.config import setting
 from sarl.nets import Projection, weight_init
 from sarl.objectives.base import (
     Objective,
@@ -64,9 +65,11 @@ SARCosine = Literal["cosine", "infonce"]
 InfoNCERows = Literal["per_copy", "authors"]
 
 
-def _by_variant(paper: Any, reference: Any) -> Any:
-    """A *variant* field: default ``None`` = the variant's value; both values live in its metadata."""
-    return dataclasses.field(default=None, metadata={"paper": paper, "reference": reference})
+def _by_variant(paper: Any, reference: Any, **bounds: float) -> Any:
+    """A *variant* field: default ``None`` = the variant's value; both values live in its metadata
+    beside its range (``bounds``, as :func:`sarl.config.setting`)."""
+    meta = {**setting(None, **bounds).metadata, "paper": paper, "reference": reference}
+    return dataclasses.field(default=None, metadata=meta)
 
 
 @dataclass(frozen=True)
@@ -78,36 +81,36 @@ class SARConfig:
     variant: Literal["paper", "reference"] = "paper"
     """``paper`` (the paper's equations) or ``reference`` (the authors' released code); only sets
     the defaults of the *variant* fields below."""
-    seq_len: int = 5
+    seq_len: int = setting(5, at_least=1)
     """T, steps per action/reward sequence (paper Table 2: 5)."""
-    num_theta: int = 256
+    num_theta: int = setting(256, at_least=1)
     """S, frequency vectors theta drawn per update (256 in the DMC runs)."""
     action_mode: Literal["sample", "mean"] = "sample"
     """How the current policy recomputes a^s (paper eq 5): ``sample`` a ~ pi(.|o) as the authors'
     code does, or its ``mean`` tanh(mu(o))."""
-    hidden_dim: int = 1024
+    hidden_dim: int = setting(1024, at_least=1)
     """Width of the predictor's hidden layers (authors' code: 1024; the paper is silent)."""
-    depth: int = 2
+    depth: int = setting(2, at_least=1)
     """Hidden layers of the predictor (authors' code: 2)."""
     activation: Literal["swish", "relu"] = "swish"
     """Predictor non-linearity (authors' code: Swish; the paper is silent)."""
-    theta_std: float = 1.0
+    theta_std: float = setting(1.0, above=0.0)
     """sigma of theta ~ N(mu, sigma^2) (paper: N(0, 1); authors' code: fixed at 1)."""
-    temperature: float = 0.1
+    temperature: float = setting(0.1, above=0.0)
     """InfoNCE temperature when ``cosine_loss="infonce"`` (authors' code: 0.1)."""
     head_select: Literal["min", "max"] = "min"
     """Which ``top_k`` heads count: the best (``min`` loss; the authors' default ``opt_mode``) or
     the worst (``max``; the authors' run.sh passes ``--opt_mode max``)."""
-    weight: float = 1.0
+    weight: float = setting(1.0, at_least=0.0)
     """Multiplier of this loss in the encoder's total loss (paper: L = L_MSE + L_CS + ...)."""
-    lr: float | None = None
+    lr: float | None = setting(None, above=0.0)
     """Adam learning rate of the predictor (and its other parameters); ``None`` = the learner's
     (5e-4, as the authors' ``extr_lr``)."""
     theta_mode: Literal["per_coordinate", "projected"] | None = _by_variant("per_coordinate", "projected")
     """*variant*. ``per_coordinate``: theta in R^{T x |A|}, one frequency per action coordinate and
     step (paper eq 6); ``projected``: actions go through a learned Linear(T*|A| -> projection_dim)
     and theta has projection_dim entries (authors' code)."""
-    projection_dim: int | None = None
+    projection_dim: int | None = setting(None, at_least=1)
     """*variant* (dependent). Output size of the action projection (authors' code: 5); only with
     ``theta_mode="projected"``, where it defaults to 5."""
     target_detach: bool | None = _by_variant(True, False)
@@ -118,9 +121,9 @@ class SARConfig:
     learn_mu: bool | None = _by_variant(False, True)
     """*variant*. Learn the mean mu of theta by the same loss (authors' ``min_mu``, sigma fixed at
     1) instead of the fixed N(0, 1) (paper)."""
-    num_heads: int | None = _by_variant(1, 7)
+    num_heads: int | None = _by_variant(1, 7, at_least=1)
     """*variant*. H, (cos, sin) output pairs of the predictor (paper: 1; authors' code: 7)."""
-    top_k: int | None = _by_variant(1, 5)
+    top_k: int | None = _by_variant(1, 5, at_least=1)
     """*variant*. Heads whose losses count, chosen per term by ``head_select`` (paper: 1; authors'
     code: the 5 best). Unset with an explicit ``num_heads``: all heads."""
     cosine_loss: Literal["cosine", "infonce"] | None = _by_variant("cosine", "infonce")
@@ -157,10 +160,10 @@ class SARConfig:
     (hidden_dim wide)."""
     # The authors' buffer discounts the reward sequence by gamma = 0.99 per step and their SAR
     # module again by discount_of_rs = 0.8: 0.99 * 0.8 per step.
-    reward_discount: float | None = _by_variant(0.99, 0.99 * 0.8)
+    reward_discount: float | None = _by_variant(0.99, 0.99 * 0.8, at_least=0.0, at_most=1.0)
     """*variant*. gamma_r of the reward sequence, discounted gamma_r^k before its embedding
     (paper variant: the learner's 0.99; authors' code: 0.99 * 0.8 = 0.792)."""
-    updates_per_step: int | None = _by_variant(1, 2)
+    updates_per_step: int | None = _by_variant(1, 2, at_least=1)
     """*variant*. Gradient updates per environment step the agent should run (paper: 1; authors'
     code: 2 batches per step, critic and aux each twice); passed on by :meth:`SAR.agent_overrides`
     to the learner's ``agent.updates_per_step`` where that is left unset (``None``)."""
