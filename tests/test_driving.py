@@ -435,3 +435,47 @@ def test_cameras_see_a_car_in_the_right_view() -> None:
         per_view = [int(diff[:, i * w : (i + 1) * w].sum()) for i in range(5)]
         assert int(np.argmax(per_view)) == k, (yaw, per_view)
         assert per_view[k] > 50
+
+
+def test_driving_settings_are_config_fields_the_environment_only_defaults(tmp_path, monkeypatch) -> None:
+    """Backend, horizon and CARLA's server are env fields: those left unset take the environment
+    variables when a run resolves its config, which config.json then records, and a resume or a
+    sweep that would run another simulator is refused, the field named."""
+    from sarl.config import apply_overrides, default_config
+    from sarl.envs.driving.common import resolve_driving
+    from sarl.objectives.base import resolve_config, validate_config
+    from sarl.rundir import RunDir, resume_conflicts
+
+    plain = EnvConfig(task="driving")
+    assert resolve_driving(plain, {}) == EnvConfig(
+        task="driving", driving_backend="highway", driving_horizon=1000
+    )
+    env = {
+        "SARL_DRIVING_BACKEND": "carla",
+        "CARLA_HOST": "sim",
+        "CARLA_PORT": "3000",
+        "SARL_DRIVING_HORIZON": "50",
+    }
+    g = resolve_driving(plain, env)
+    assert (g.driving_backend, g.driving_horizon, g.carla_host, g.carla_port, g.carla_timeout_s) == (
+        "carla", 50, "sim", 3000, 10.0,
+    )  # fmt: skip
+    mine = EnvConfig(task="driving", driving_backend="carla", carla_port=4000, driving_horizon=7)
+    assert (resolve_driving(mine, env).carla_port, resolve_driving(mine, env).driving_horizon) == (4000, 7)
+    with pytest.raises(ValueError, match="SARL_DRIVING_HORIZON must be an integer"):
+        resolve_driving(plain, {"SARL_DRIVING_HORIZON": "long"})
+    with pytest.raises(ValueError, match="SARL_CARLA_TIMEOUT must be a number"):
+        resolve_driving(plain, {"SARL_DRIVING_BACKEND": "carla", "SARL_CARLA_TIMEOUT": "soon"})
+    # a run records what it resolved; another simulator later is another experiment
+    asked = validate_config(default_config("driving", "sar"))
+    RunDir(tmp_path / "run").prepare(resolve_config(asked), resume=False)
+    stored = RunDir(tmp_path / "run").read_config()
+    assert (stored.env.driving_backend, stored.env.driving_horizon) == ("highway", 1000)
+    assert resume_conflicts(stored, asked, resolve_config) == []
+    monkeypatch.setenv("SARL_DRIVING_BACKEND", "carla")
+    assert "env.driving_backend: 'highway' -> 'carla'" in resume_conflicts(stored, asked, resolve_config)
+    # each family refuses the other's fields
+    with pytest.raises(ValueError, match="a driving setting, which the DeepMind Control task"):
+        validate_config(apply_overrides(default_config("cartpole-swingup"), ["env.driving_horizon=50"]))
+    with pytest.raises(ValueError, match="a CARLA setting, which env.driving_backend='highway'"):
+        validate_config(apply_overrides(asked, ["env.driving_backend=highway", "env.carla_port=2001"]))

@@ -168,6 +168,19 @@ class EnvConfig:
     """Scale of the Distracting Control Suite's camera distraction (0 = off, 1 = its max)."""
     color_distraction: float = setting(0.0, at_least=0.0, at_most=1.0)
     """Scale of the Distracting Control Suite's colour distraction (0 = off, 1 = its max)."""
+    driving_backend: Literal["highway", "carla"] | None = None
+    """Driving only: ``highway``, the embedded highway-env stand-in, or ``carla``, a CARLA server;
+    ``None`` takes the environment variable ``SARL_DRIVING_BACKEND``, else ``highway``."""
+    driving_horizon: int | None = setting(None, at_least=1)
+    """Driving only: episode horizon in simulator steps; ``None`` takes ``SARL_DRIVING_HORIZON``,
+    else 1000 (the paper's)."""
+    carla_host: str | None = setting(None, resumable=True)
+    """Driving on CARLA only: the server's host; ``None`` takes ``CARLA_HOST``, else 127.0.0.1."""
+    carla_port: int | None = setting(None, at_least=1, at_most=65535, resumable=True)
+    """Driving on CARLA only: the server's port; ``None`` takes ``CARLA_PORT``, else 2000."""
+    carla_timeout_s: float | None = setting(None, above=0.0, resumable=True)
+    """Driving on CARLA only: the client's connection timeout in seconds; ``None`` takes
+    ``SARL_CARLA_TIMEOUT``, else 10."""
 
     @property
     def resolved_action_repeat(self) -> int:
@@ -577,6 +590,11 @@ def check_fields(cls: type, values: dict[str, Any], section: str) -> dict[str, A
     return out
 
 
+#: Env fields that only the driving task reads (a DeepMind Control task refuses a value).
+DRIVING_ONLY_ENV_FIELDS: tuple[str, ...] = (
+    "driving_backend", "driving_horizon", "carla_host", "carla_port", "carla_timeout_s",
+)  # fmt: skip
+
 #: Env fields that only DeepMind Control tasks read (the driving task refuses other values).
 DMC_ONLY_ENV_FIELDS: tuple[str, ...] = (
     "compositing", "skybox_size", "ground_alpha", "video_frames_per_step", "video_direction",
@@ -609,6 +627,19 @@ def validate(cfg: TrainConfig) -> TrainConfig:
                 raise ValueError(
                     f"env.{name}={env[name]!r} is a DeepMind Control setting, which the driving task "
                     f"does not use: drop it (its default is {getattr(defaults, name)!r})"
+                )
+        carla = [n for n in ("carla_host", "carla_port", "carla_timeout_s") if env[n] is not None]
+        if env["driving_backend"] == "highway" and carla:
+            raise ValueError(
+                f"env.{carla[0]} is a CARLA setting, which env.driving_backend='highway' (the "
+                "stand-in) does not use: drop it or set env.driving_backend=carla"
+            )
+    else:
+        for name in DRIVING_ONLY_ENV_FIELDS:
+            if env[name] is not None:
+                raise ValueError(
+                    f"env.{name}={env[name]!r} is a driving setting, which the DeepMind Control task "
+                    f"{env['task']!r} does not use: drop it"
                 )
     if env["skybox_size"] is not None and env["compositing"] != "skybox":
         raise ValueError(

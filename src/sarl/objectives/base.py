@@ -315,7 +315,8 @@ def resolved_method_options(method: str, options: dict[str, Any]) -> dict[str, A
 
 
 def resolve_config(cfg: TrainConfig) -> TrainConfig:
-    """``cfg`` as it runs: the action repeat (the task's preset where ``None``), every method
+    """``cfg`` as it runs: the action repeat (the task's preset where ``None``), driving's backend,
+    horizon and CARLA server (:func:`sarl.envs.driving.common.resolve_driving`), every method
     option (:func:`resolved_method_options`) and every learner field the method decides
     (:func:`with_agent_overrides`) made concrete. What a run's config.json holds. Idempotent, so
     a stored config and the one a resume asks for compare field by field after it."""
@@ -325,6 +326,10 @@ def resolve_config(cfg: TrainConfig) -> TrainConfig:
         cls = _REGISTRY[cfg.method]
         over = cls.agent_overrides_for(cls.Config(**options))
     env = dataclasses.replace(cfg.env, action_repeat=cfg.env.resolved_action_repeat)
+    if env.task == "driving":  # the backend, horizon and server the environment variables name
+        from sarl.envs.driving.common import resolve_driving
+
+        env = resolve_driving(env)
     agent = with_agent_overrides(cfg.agent, over)
     return dataclasses.replace(cfg, env=env, agent=agent, method_options=options)
 

@@ -281,8 +281,11 @@ def _backgrounds(config: dict) -> str:
     written before ``env.compositing`` existed pasted (:data:`sarl.config.ADDED_ENV_FIELDS`)."""
     env = config.get("env") or {}
     source = env.get("backgrounds", "builtin")
-    if source == "none" or env.get("task") == "driving":
-        return str(source if source == "none" else "driving")
+    if env.get("task") == "driving":  # the simulator (a config without the field: not recorded)
+        sim = {"highway": "highway-env stand-in", "carla": "CARLA"}.get(env.get("driving_backend"), "")
+        return ", ".join(x for x in ("none" if source == "none" else "driving", sim) if x)
+    if source == "none":
+        return "none"
     return f"{source}, {env.get('compositing', ADDED_ENV_FIELDS['compositing'])}"
 
 

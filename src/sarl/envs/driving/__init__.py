@@ -33,9 +33,8 @@ from .common import (  # noqa: E402
     DRIVING_SEED_STEPS,
     EPISODE_METRIC_KEYS,
     EpisodeLimits,
-    carla_address,
     check_split,
-    resolve_backend,
+    resolve_driving,
 )
 
 __all__ = [
@@ -47,6 +46,7 @@ __all__ = [
     "EPISODE_METRIC_KEYS",
     "EpisodeLimits",
     "make_driving_env",
+    "resolve_driving",
 ]
 
 
@@ -72,9 +72,10 @@ def make_driving_env(cfg: EnvConfig, split: Literal["train", "unseen"], seed: in
         split: ``train`` or ``unseen`` distraction sets (disjoint).
         seed: seeds traffic, weather sequences and scenery order.
 
-    The backend comes from ``SARL_DRIVING_BACKEND`` (``highway`` default, ``carla``); CARLA's address
-    from ``CARLA_HOST``/``CARLA_PORT`` and its connection timeout from ``SARL_CARLA_TIMEOUT`` (s, 10).
-    The horizon is ``SARL_DRIVING_HORIZON`` simulator steps if set (default 1000).
+    The backend, the horizon and CARLA's address and timeout are ``cfg``'s driving fields; those
+    left ``None`` come from the environment variables :func:`resolve_driving` reads
+    (``SARL_DRIVING_BACKEND``, ``SARL_DRIVING_HORIZON``, ``CARLA_HOST``, ``CARLA_PORT``,
+    ``SARL_CARLA_TIMEOUT``), as a run resolves them into its config.json.
     """
     if cfg.task != "driving":
         raise ValueError(f"make_driving_env needs env.task='driving', got {cfg.task!r}")
@@ -95,12 +96,8 @@ def make_driving_env(cfg: EnvConfig, split: Literal["train", "unseen"], seed: in
         )
     repeat = cfg.action_repeat if cfg.action_repeat is not None else DRIVING_ACTION_REPEAT
     distractions = _distractions(cfg)
-    raw = os.environ.get("SARL_DRIVING_HORIZON", str(DRIVING_HORIZON))
-    try:
-        horizon = int(raw)
-    except ValueError:
-        raise ValueError(f"SARL_DRIVING_HORIZON must be an integer (simulator steps), got {raw!r}") from None
-    limits = EpisodeLimits(horizon=horizon)
+    cfg = resolve_driving(cfg)
+    limits = EpisodeLimits(horizon=cfg.driving_horizon)
     common = {
         "image_size": cfg.image_size,
         "frame_stack": cfg.frame_stack,
@@ -109,16 +106,12 @@ def make_driving_env(cfg: EnvConfig, split: Literal["train", "unseen"], seed: in
         "distractions": distractions,
         "dynamic": cfg.dynamic,
     }
-    if resolve_backend() == "carla":
+    if cfg.driving_backend == "carla":
         from .carla_env import CarlaDrivingEnv
 
-        host, port = carla_address()
-        raw = os.environ.get("SARL_CARLA_TIMEOUT", "10")
-        try:
-            timeout = float(raw)
-        except ValueError:
-            raise ValueError(f"SARL_CARLA_TIMEOUT must be a number of seconds, got {raw!r}") from None
-        return CarlaDrivingEnv(split, seed, host=host, port=port, timeout_s=timeout, **common)
+        return CarlaDrivingEnv(
+            split, seed, host=cfg.carla_host, port=cfg.carla_port, timeout_s=cfg.carla_timeout_s, **common
+        )
     from .highway import HighwayDrivingEnv
 
     return HighwayDrivingEnv(split, seed, num_train_sceneries=cfg.num_train_videos, **common)

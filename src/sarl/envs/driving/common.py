@@ -18,11 +18,12 @@ import re
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from sarl.config import EnvConfig
 from sarl.errors import SetupError
 
 # --------------------------------------------------------------------------------------------
@@ -601,6 +602,42 @@ def carla_address(environ: dict[str, str] | None = None) -> tuple[str, int]:
     return host, port
 
 
+def resolve_driving(cfg: EnvConfig, environ: dict[str, str] | None = None) -> EnvConfig:
+    """``cfg`` with its driving fields made concrete: the backend (``SARL_DRIVING_BACKEND``, else
+    ``highway``), the horizon (``SARL_DRIVING_HORIZON``, else :data:`DRIVING_HORIZON`) and, for
+    CARLA, the server's address and the client's timeout (``CARLA_HOST``, ``CARLA_PORT``,
+    ``SARL_CARLA_TIMEOUT``, else 127.0.0.1:2000 and 10 s), where ``cfg`` leaves them ``None``.
+    What a driving run's config.json records."""
+    env = os.environ if environ is None else environ
+    backend = cfg.driving_backend or resolve_backend(env)
+    horizon = cfg.driving_horizon
+    if horizon is None:
+        raw = env.get("SARL_DRIVING_HORIZON", str(DRIVING_HORIZON))
+        try:
+            horizon = int(raw)
+        except ValueError:
+            msg = f"SARL_DRIVING_HORIZON must be an integer of simulator steps, got {raw!r}"
+            raise ValueError(msg) from None
+        if horizon < 1:
+            raise ValueError(f"SARL_DRIVING_HORIZON must be >= 1, got {horizon}")
+    carla: dict[str, Any] = {}
+    if backend == "carla":
+        host, port = carla_address(env)
+        timeout = cfg.carla_timeout_s
+        if timeout is None:
+            raw = env.get("SARL_CARLA_TIMEOUT", "10")
+            try:
+                timeout = float(raw)
+            except ValueError:
+                raise ValueError(f"SARL_CARLA_TIMEOUT must be a number of seconds, got {raw!r}") from None
+        carla = {
+            "carla_host": cfg.carla_host if cfg.carla_host is not None else host,
+            "carla_port": cfg.carla_port if cfg.carla_port is not None else port,
+            "carla_timeout_s": timeout,
+        }
+    return replace(cfg, driving_backend=backend, driving_horizon=horizon, **carla)
+
+
 def parse_carla_version(v: str) -> tuple[int, int, int]:
     """``"0.9.16"`` -> ``(0, 9, 16)``; suffixes such as ``-dirty`` or ``-3-g1a2b`` are ignored."""
     m = re.match(r"\s*v?(\d+)\.(\d+)(?:\.(\d+))?", str(v))
@@ -635,8 +672,8 @@ def no_server_message(host: str, port: int, timeout_s: float, detail: str = "") 
     return (
         f"no CARLA server answered at {host}:{port} within {timeout_s:g}s; start one with "
         f"./CarlaUE4.sh -RenderOffScreen (CARLA {CARLA_VERSION}) on that machine, point sarl at it with "
-        f"CARLA_HOST/CARLA_PORT, or unset SARL_DRIVING_BACKEND to use the embedded highway-env "
-        f"stand-in{tail}"
+        f"env.carla_host/env.carla_port (or CARLA_HOST/CARLA_PORT), or use the embedded highway-env "
+        f"stand-in (env.driving_backend=highway, unset SARL_DRIVING_BACKEND){tail}"
     )
 
 
