@@ -19,6 +19,7 @@ import pytest
 
 from conftest import calls, fake_train, inject_failures, tiny_sets
 from sarl import sweep
+from sarl.commands import sweep as sweep_cli
 from sarl.checkpoint import CheckpointStore
 
 
@@ -68,9 +69,9 @@ def test_plan_runs_and_seed_parsing(tmp_path: Path):
         sweep.plan_runs(["sar"], ["cheetah-run"], [1], tmp_path, sets=["agent.nope=1"])
     with pytest.raises(ValueError, match="duplicate seeds"):
         sweep.plan_runs(["sar"], ["cheetah-run"], [1, 1], tmp_path)
-    assert sweep.parse_seeds(["1-3", "5", "7,8"]) == [1, 2, 3, 5, 7, 8]
+    assert sweep_cli.parse_seeds(["1-3", "5", "7,8"]) == [1, 2, 3, 5, 7, 8]
     with pytest.raises(ValueError, match="bad seed"):
-        sweep.parse_seeds(["3-1"])
+        sweep_cli.parse_seeds(["3-1"])
 
 
 def test_a_grid_gives_a_run_per_point_labelled_and_validated_before_any_starts(tmp_path: Path):
@@ -295,7 +296,7 @@ def test_runs_with_a_finished_record_are_not_trained_again(tmp_path: Path, capsy
         *("--runs-dir", str(new), "--recorded", str(rec), "--dry-run"),
     )
     capsys.readouterr()
-    assert sweep.run(args) == 0
+    assert sweep_cli.run(args) == 0
     rows = [line.split()[:6] for line in capsys.readouterr().out.splitlines()[1:3]]
     assert rows == [
         ["cheetah-run", "sar", "1", "recorded", "skipped", "2000"],
@@ -305,7 +306,7 @@ def test_runs_with_a_finished_record_are_not_trained_again(tmp_path: Path, capsy
 
 def _parse(*argv: str) -> argparse.Namespace:
     p = argparse.ArgumentParser()
-    sweep.add_arguments(p)
+    sweep_cli.add_arguments(p)
     return p.parse_args(list(argv))
 
 
@@ -365,7 +366,7 @@ def test_cli_dry_run_and_errors(tmp_path: Path, capsys):
         str(tmp_path),
         "--dry-run",
     )
-    assert sweep.run(args) == 0
+    assert sweep_cli.run(args) == 0
     text = capsys.readouterr().out
     assert text.count("new") == 4 and "4 runs: 4 planned" in text
     rows = [line.split() for line in text.splitlines()[1:5]]  # no run has a frame yet: "-"
@@ -377,16 +378,16 @@ def test_cli_dry_run_and_errors(tmp_path: Path, capsys):
     (Path(spec.run_dir) / "train.csv").write_text("frame,step,episode\n504,63,0\n")
     with sweep._run_lock(spec.lock_path) as got:
         assert got
-        assert sweep.run(args) == 0
+        assert sweep_cli.run(args) == 0
     text = capsys.readouterr().out
     busy = [line for line in text.splitlines() if " busy " in line]
     assert len(busy) == 1 and busy[0].split()[:6] == ["cartpole-swingup", "drq", "2", "busy", "busy", "504"]
     assert busy[0].endswith("another process trains it now (it holds .seed2.lock)")
     assert "4 runs: 1 busy, 3 planned" in text
-    assert sweep.run(args) == 0  # the lock released: the sweep would start it (no config.json yet)
+    assert sweep_cli.run(args) == 0  # the lock released: the sweep would start it (no config.json yet)
     assert "4 runs: 4 planned" in capsys.readouterr().out
     with pytest.raises(ValueError, match="--ray-address needs --engine ray"):
-        sweep.run(
+        sweep_cli.run(
             _parse("--methods", "sar", "--tasks", "cartpole-swingup", "--seeds", "1", "--ray-address", "x:1")
         )
     with pytest.raises(ValueError, match="workers"):

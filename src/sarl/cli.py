@@ -16,7 +16,7 @@ from sarl.errors import SetupError
 COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("sarl.commands.train", "train an agent; writes a run directory"),
     "eval": ("sarl.commands.evaluate", "evaluate a run's checkpoint on train or unseen backgrounds"),
-    "sweep": ("sarl.sweep", "run methods x tasks x seeds (local pool or Ray)"),
+    "sweep": ("sarl.commands.sweep", "run methods x tasks x seeds (local pool or Ray)"),
     "report": ("sarl.report.cli", "tables, curves, decay and IQM from run directories"),
     "tsne": ("sarl.report.tsne", "t-SNE of latents over swapped backgrounds, one panel per run"),
     "records": ("sarl.commands.records", "copy the records of finished runs (no checkpoints) for results/"),
