@@ -13,7 +13,7 @@ import pytest
 
 from conftest import tiny_sets
 from sarl.checkpoint import CheckpointStore
-from sarl.report import cli as report_cli
+from sarl.commands import report as report_cmd
 from sarl.report import tables
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,8 +93,8 @@ def test_sar_vs_drq_script_runs_its_sweep_then_tsne_and_records(tmp_path: Path):
         assert r.state == "finished" and set(r.evals) == {"train", "unseen"}
         assert r.evals["unseen"].frames.tolist() == [8 * 130] and r.evals["unseen"].episodes.tolist() == [1]
     p = argparse.ArgumentParser()
-    report_cli.add_arguments(p)
-    assert report_cli.run(p.parse_args([str(out), "--bootstrap-reps", "20"])) == 0
+    report_cmd.add_arguments(p)
+    assert report_cmd.run(p.parse_args([str(out), "--bootstrap-reps", "20"])) == 0
     assert "| cartpole-swingup | sar | 1 | finished 1 |" in (out / "report" / "report.md").read_text()
 
     # A new machine: no runs directory, only the records. Asked for seeds 1 and 2, the script

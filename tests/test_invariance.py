@@ -18,6 +18,7 @@ import pytest
 import torch
 from torch import nn
 
+from sarl.commands import tsne as tsne_cmd
 from sarl.report import invariance, tsne
 
 SIZE = 32
@@ -225,7 +226,7 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
         runs.append(d)
     out = tmp_path / "fig" / "tsne.png"
     parser = argparse.ArgumentParser()
-    tsne.add_arguments(parser)
+    tsne_cmd.add_arguments(parser)
     argv = [str(d) for d in runs] + [
         "--episodes",
         "1",
@@ -239,7 +240,7 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
         "5",
     ]
     capsys.readouterr()
-    assert tsne.run(parser.parse_args(argv)) == 0
+    assert tsne_cmd.run(parser.parse_args(argv)) == 0
     err = capsys.readouterr().err  # the bars of the (shared) collection and rendering, once
     assert err.count("collect states") >= 1 and "1/1" in err and "24/24" in err  # 12 states x 2
     assert out.read_bytes()[:4] == b"\x89PNG"
@@ -250,7 +251,7 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
         assert 0.0 <= r["invariance_score"] and math.isfinite(r["probe_r2"])
         assert json.loads((d / "invariance.json").read_text())["invariance_score"] == r["invariance_score"]
     with pytest.raises(FileExistsError, match="--force"):
-        tsne.run(parser.parse_args(argv))
+        tsne_cmd.run(parser.parse_args(argv))
 
     # --panels: the figure draws the SAR run only; both runs get the same numbers as above (same
     # states, same seed), the DrQ entry names no figure, and no run file is rewritten
@@ -259,7 +260,7 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
     argv_panels = argv[: argv.index("--out")] + ["--out", str(only), "--perplexity", "5"]
     argv_panels += ["--panels", str(runs[1]), "--no-run-files", "--no-progress"]
     capsys.readouterr()
-    assert tsne.run(parser.parse_args(argv_panels)) == 0
+    assert tsne_cmd.run(parser.parse_args(argv_panels)) == 0
     assert "render views" not in capsys.readouterr().err
     again = json.loads(only.with_suffix(".json").read_text())["runs"]
     assert [r["invariance_score"] for r in again] == [r["invariance_score"] for r in summary["runs"]]
@@ -277,7 +278,7 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
     states_file = tmp_path / "results" / "tsne_states.npz"
     argv_file = argv[: argv.index("--out")] + ["--perplexity", "5", "--no-run-files"]
     argv_file += ["--states-file", str(states_file), "--out", str(tmp_path / "fig" / "file.png")]
-    assert tsne.run(parser.parse_args(argv_file)) == 0
+    assert tsne_cmd.run(parser.parse_args(argv_file)) == 0
     first = json.loads((tmp_path / "fig" / "file.json").read_text())["runs"]
     assert [r["invariance_score"] for r in first] == [r["invariance_score"] for r in summary["runs"]]
     assert {r["states_from"] for r in first} == {f"{TASK}/drq/seed1"}
@@ -290,7 +291,7 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
     sar_alone[sar_alone.index("--episodes") + 1] = "3"  # ignored: the file says how the states were made
     sar_alone[sar_alone.index("--out") + 1] = str(tmp_path / "fig" / "sar_file.png")
     capsys.readouterr()
-    assert tsne.run(parser.parse_args(sar_alone)) == 0
+    assert tsne_cmd.run(parser.parse_args(sar_alone)) == 0
     assert "collect states" not in capsys.readouterr().err
     (r,) = json.loads((tmp_path / "fig" / "sar_file.json").read_text())["runs"]
     assert (r["invariance_score"], r["probe_r2"]) == (first[1]["invariance_score"], first[1]["probe_r2"])
@@ -307,19 +308,19 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
         ValueError,
         match=rf"another env config \(in the file -> here: image_size: {TINY_IMAGE + 4} -> {TINY_IMAGE}\)",
     ):
-        tsne.run(parser.parse_args(bad))
+        tsne_cmd.run(parser.parse_args(bad))
     other.write_bytes(b"not a states file")
     with pytest.raises(ValueError, match="is not a sarl tsne states file"):
-        tsne.run(parser.parse_args(bad))
+        tsne_cmd.run(parser.parse_args(bad))
     with pytest.raises(ValueError, match="--states shared"):
-        tsne.run(parser.parse_args([*bad, "--states", "own"]))
+        tsne_cmd.run(parser.parse_args([*bad, "--states", "own"]))
 
 
 def test_panels_must_be_among_the_runs_and_distinct(tmp_path: Path):
     a, b = tmp_path / "a", tmp_path / "b"
-    assert tsne._panel_order([a, b], None) == [0, 1]
-    assert tsne._panel_order([a, b], [str(b), str(tmp_path / "x" / ".." / "a")]) == [1, 0]
+    assert tsne_cmd._panel_order([a, b], None) == [0, 1]
+    assert tsne_cmd._panel_order([a, b], [str(b), str(tmp_path / "x" / ".." / "a")]) == [1, 0]
     with pytest.raises(ValueError, match=r"--panels .*c is not one of the RUN_DIRs"):
-        tsne._panel_order([a, b], [str(tmp_path / "c")])
+        tsne_cmd._panel_order([a, b], [str(tmp_path / "c")])
     with pytest.raises(ValueError, match="twice"):
-        tsne._panel_order([a, b], [str(a), str(a)])
+        tsne_cmd._panel_order([a, b], [str(a), str(a)])

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from sarl.commands import page as page_cmd
 from sarl.report import page
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,8 +45,8 @@ Runs directory `x`. Generated 2026-12-17T00:00:00.
 
 def _run(*argv: str) -> int:
     p = argparse.ArgumentParser()
-    page.add_arguments(p)
-    return page.run(p.parse_args(list(argv)))
+    page_cmd.add_arguments(p)
+    return page_cmd.run(p.parse_args(list(argv)))
 
 
 def test_report_tables_are_keyed_by_heading_path():
@@ -141,12 +142,12 @@ def test_a_committed_report_rebuilds_from_its_records(tmp_path: Path):
     docs/results/anchor_drq_order/report.md again, all but its time stamp: the page's numbers
     trace to the records. (The other experiments' reports rebuild the same way; this one, of two
     runs, is the cheapest to check.)"""
-    from sarl.report import cli as report_cli
+    from sarl.commands import report as report_cmd
 
     p = argparse.ArgumentParser()
-    report_cli.add_arguments(p)
+    report_cmd.add_arguments(p)
     args = p.parse_args([str(ROOT / "results" / "anchor_drq_order"), "--out", str(tmp_path / "rep")])
-    assert report_cli.run(args) == 0
+    assert report_cmd.run(args) == 0
 
     def body(path: Path) -> list[str]:
         lines = path.read_text().splitlines()

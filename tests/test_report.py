@@ -18,10 +18,11 @@ import numpy as np
 import pytest
 from rliable import library as rly
 
+from sarl.commands import report as report_cmd
 from sarl.config import EnvConfig, TrainConfig, to_dict
 from sarl.report import aggregates, tables
-from sarl.report import cli as report_cli
-from sarl.report.cli import write_files
+from sarl.report import build as report_build
+from sarl.report.build import write_files
 from sarl.report.html import to_markdown
 
 FRAMES = (1000, 2000, 3000)
@@ -31,8 +32,8 @@ DRIVING = ("distance", "reached_horizon", "mean_abs_steer", "mean_brake", "crash
 def report(*argv: str) -> int:
     """Run ``sarl report`` with ``argv`` (its own parser: the other subcommands need not exist)."""
     parser = argparse.ArgumentParser()
-    report_cli.add_arguments(parser)
-    return report_cli.run(parser.parse_args(list(argv)))
+    report_cmd.add_arguments(parser)
+    return report_cmd.run(parser.parse_args(list(argv)))
 
 
 def write_run(
@@ -294,7 +295,7 @@ def test_learning_curves_grid(runs_dir: Path):
 
 def test_every_evaluation_section_lists_each_seed_and_the_seed_mean(runs_dir: Path):
     runs, _ = tables.load_runs(runs_dir)
-    md = to_markdown(report_cli.build_report(runs, str(runs_dir), reps=20))
+    md = to_markdown(report_build.build_report(runs, str(runs_dir), reps=20))
     section = md[md.index("## Every evaluation") : md.index("## Generalization")]
     table = section[section.index("### cartpole-swingup, sar, unseen backgrounds") :]
     lines = table.splitlines()[2:7]
@@ -398,11 +399,11 @@ def test_report_cli_writes_self_contained_files_and_refuses_overwrite(runs_dir: 
 
 def test_runs_table_names_the_compositing_of_old_and_new_configs():
     new = to_dict(TrainConfig(env=EnvConfig(compositing="paste", backgrounds="davis"), method="sar"))
-    assert report_cli._backgrounds(new) == "davis, paste"
+    assert report_build._backgrounds(new) == "davis, paste"
     old = to_dict(TrainConfig(method="sar"))
     del old["env"]["compositing"]  # written before the field: pasted
-    assert report_cli._backgrounds(old) == "builtin, paste"
-    assert report_cli._backgrounds(to_dict(TrainConfig(env=EnvConfig(backgrounds="none")))) == "none"
+    assert report_build._backgrounds(old) == "builtin, paste"
+    assert report_build._backgrounds(to_dict(TrainConfig(env=EnvConfig(backgrounds="none")))) == "none"
 
 
 def test_report_cli_errors(tmp_path: Path):
@@ -478,7 +479,7 @@ def test_wall_time_sums_the_processes_of_a_resumed_run(tmp_path: Path):
     )
     r = tables.load_run(run)
     assert r.wall_time == pytest.approx(53.0) and r.meta["cpu"] == "Test CPU"
-    md = to_markdown(report_cli.build_report([r], "runs", reps=20))
+    md = to_markdown(report_build.build_report([r], "runs", reps=20))
     # frames 3000 in 53 s; 3 processes; the revisions in order, each once
     row = "| cartpole-swingup | drq | 1 | 3000 | 0.01 h | 56.6 | cpu: Test CPU, 1 thread(s) | 3 | "
     row += "aaaaaaa, bbbbbbb+dirty |"
@@ -492,13 +493,13 @@ def test_wall_time_without_records(tmp_path: Path):
     run = write_run(tmp_path, "cartpole-swingup", "drq", 1, {"unseen": [1, 2, 3]})
     r = tables.load_run(run)
     assert r.wall_time is None and r.meta == {}
-    md = to_markdown(report_cli.build_report([r], "runs", reps=20))
+    md = to_markdown(report_build.build_report([r], "runs", reps=20))
     assert "| cartpole-swingup | drq | 1 | 3000 | — | — | — | 1 | — |" in md
 
 
 def test_few_runs_and_no_width_intervals_are_explained(runs_dir: Path, tmp_path: Path):
     runs, _ = tables.load_runs(runs_dir)
-    md = to_markdown(report_cli.build_report(runs, str(runs_dir), reps=200))
+    md = to_markdown(report_build.build_report(runs, str(runs_dir), reps=200))
     # drq has 2 seeds on both tasks, sar 2 on cheetah-run: 3 distinct resamples of 2 runs
     assert (
         "Few runs: the smallest (task, method) group has 2 run(s) "
@@ -516,7 +517,7 @@ def test_few_runs_and_no_width_intervals_are_explained(runs_dir: Path, tmp_path:
         write_run(many, "cartpole-swingup", "sar", s, {"unseen": [10.0 * s]}, frames=(1000,))
         write_run(many, "cartpole-swingup", "drq", s, {"unseen": [10.0 * s + 5.0]}, frames=(1000,))
     runs, _ = tables.load_runs(many)
-    md = to_markdown(report_cli.build_report(runs, str(many), reps=200))
+    md = to_markdown(report_build.build_report(runs, str(many), reps=200))
     assert "Few runs" not in md and "no width" not in md
 
 

@@ -374,7 +374,6 @@ def test_records_made_before_the_skybox_read_as_pasted_everywhere():
     import json
     from pathlib import Path
 
-    from sarl.config import to_dict
     from sarl.report import tsne
     from sarl.rundir import config_diff
 
@@ -383,4 +382,5 @@ def test_records_made_before_the_skybox_read_as_pasted_everywhere():
     assert (cfg.env.compositing, cfg.env.eval_video_choice) == ("paste", "permutation")
     saved = tsne.load_states(root / "tsne_states.npz")
     assert saved.env["compositing"] == "paste"
-    assert config_diff(saved.env, json.loads(json.dumps(to_dict(cfg.env)))) == []
+    # (as `sarl tsne` compares them: fields added since, and the action repeat, filled in)
+    assert config_diff(tsne.env_as_run(EnvConfig(**saved.env)), tsne.env_as_run(cfg.env)) == []

@@ -19,8 +19,8 @@ import pytest
 
 from conftest import calls, fake_train, inject_failures, tiny_sets
 from sarl import sweep
-from sarl.commands import sweep as sweep_cli
 from sarl.checkpoint import CheckpointStore
+from sarl.commands import sweep as sweep_cli
 
 
 def test_plan_runs_and_seed_parsing(tmp_path: Path):

@@ -17,10 +17,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("sarl.commands.train", "train an agent; writes a run directory"),
     "eval": ("sarl.commands.evaluate", "evaluate a run's checkpoint on train or unseen backgrounds"),
     "sweep": ("sarl.commands.sweep", "run methods x tasks x seeds (local pool or Ray)"),
-    "report": ("sarl.report.cli", "tables, curves, decay and IQM from run directories"),
-    "tsne": ("sarl.report.tsne", "t-SNE of latents over swapped backgrounds, one panel per run"),
+    "report": ("sarl.commands.report", "tables, curves, decay and IQM from run directories"),
+    "tsne": ("sarl.commands.tsne", "t-SNE of latents over swapped backgrounds, one panel per run"),
     "records": ("sarl.commands.records", "copy the records of finished runs (no checkpoints) for results/"),
-    "page": ("sarl.report.page", "fill a markdown page's marked tables from sarl reports (--check: verify)"),
+    "page": (
+        "sarl.commands.page",
+        "fill a markdown page's marked tables from sarl reports (--check: verify)",
+    ),
     "settings": (
         "sarl.commands.settings",
         "every setting: type, default, valid values, resume, doc (docs/config.md)",

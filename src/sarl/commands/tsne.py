@@ -1,0 +1,324 @@
+"""``sarl tsne RUN_DIR...``: the t-SNE figure and the invariance score and probe of each run's
+encoder (:mod:`sarl.report.tsne`), its command line."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sarl import rundir
+from sarl.report.invariance import encode_observations
+from sarl.report.tables import INVARIANCE_FILE
+from sarl.report.tsne import (
+    CONTROLS,
+    Panel,
+    SavedStates,
+    States,
+    _check_saved_env,
+    analyse_latents,
+    collect_states,
+    control_inputs,
+    env_as_run,
+    load_states,
+    masked_views,
+    render_views,
+    save_states,
+    tsne_embed,
+    tsne_png,
+)
+from sarl.rundir import RunDir, write_atomic
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``sarl tsne``."""
+    parser.add_argument(
+        "run_dirs", nargs="+", metavar="RUN_DIR", help="runs to compare (e.g. a SAR and a DrQ run)"
+    )
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=10,
+        help="episodes collected with the policy (default 10: the probe's 5 folds of 2)",
+    )
+    parser.add_argument(
+        "--backgrounds",
+        type=int,
+        default=3,
+        help="unseen background videos each state is rendered over (default 3)",
+    )
+    parser.add_argument(
+        "--max-states",
+        type=int,
+        default=300,
+        help="states kept, evenly spaced over the episodes (default 300)",
+    )
+    parser.add_argument(
+        "--states",
+        choices=("shared", "own"),
+        default="shared",
+        help="shared: collect once with the first run's policy (default); own: per run",
+    )
+    parser.add_argument(
+        "--states-file",
+        metavar="FILE",
+        help="keep the shared states in FILE: collect and write it if absent, else load it "
+        "(the same states for runs analysed on other days or machines; with --states shared)",
+    )
+    parser.add_argument("--out", default="tsne.png", help="output PNG (default tsne.png); JSON beside it")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of env, video choice, t-SNE and probe split"
+    )
+    parser.add_argument("--perplexity", type=float, default=30.0, help="t-SNE perplexity (default 30)")
+    parser.add_argument("--device", default="cpu", help="device of the encoders (default cpu)")
+    parser.add_argument(
+        "--panels",
+        nargs="+",
+        metavar="RUN_DIR",
+        help="the runs drawn in the figure, in this order (default: every RUN_DIR); the others get "
+        "their invariance score and probe only",
+    )
+    parser.add_argument(
+        "--controls",
+        nargs="+",
+        choices=CONTROLS,
+        default=[],
+        help="also measure encoders and inputs whose answer is known (docs/analysis.md): random "
+        "(a freshly initialised encoder of the first run's config), masked (every encoder on the "
+        "same views with every pixel where a background can show set to one grey), clean (every "
+        "encoder on the states rendered without a background: the probe only); into <out>.json's "
+        "'controls', with --states shared",
+    )
+    parser.add_argument("--no-run-files", action="store_true", help=f"do not write RUN_DIR/{INVARIANCE_FILE}")
+    parser.add_argument("--force", action="store_true", help="replace existing output files")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
+
+
+def _pick_videos(env: Any, n: int, seed: int) -> list[int]:
+    nv = int(getattr(env, "num_videos", 0))
+    if nv < 2:
+        raise ValueError(
+            f"the unseen split has {nv} background video(s); the analysis needs at least 2 "
+            "(use backgrounds builtin/davis/folder, not none)"
+        )
+    if n < 2:
+        raise ValueError("--backgrounds must be >= 2 (renderings of a state over different backgrounds)")
+    rng = np.random.default_rng(seed)
+    return sorted(int(v) for v in rng.choice(nv, size=min(n, nv), replace=False))
+
+
+def _panel_order(run_dirs: list[Path], panels: Sequence[str] | None) -> list[int]:
+    """Indices into ``run_dirs`` of the runs drawn, in ``panels`` order (``None``: all, as given)."""
+    if panels is None:
+        return list(range(len(run_dirs)))
+    where = {d.resolve(): i for i, d in enumerate(run_dirs)}
+    order = []
+    for p in panels:
+        i = where.get(Path(p).resolve())
+        if i is None:
+            raise ValueError(
+                f"--panels {p} is not one of the RUN_DIRs ({', '.join(map(str, run_dirs))}); "
+                "a panel must be a run the command analyses"
+            )
+        if i in order:
+            raise ValueError(f"--panels names {p} twice; give each run once")
+        order.append(i)
+    return order
+
+
+def _check_args(args: argparse.Namespace) -> tuple[list[Path], list[int], Path, Path]:
+    """``(run_dirs, panel_order, out, out_json)`` after checking the arguments and that no output
+    would be replaced."""
+    if args.episodes < 1 or args.max_states < 3:
+        raise ValueError("--episodes must be >= 1 and --max-states >= 3")
+    if args.controls and args.states != "shared":
+        raise ValueError(
+            "--controls measures encoders on the shared states: use --states shared (the default)"
+        )
+    if args.states_file is not None and args.states != "shared":
+        raise ValueError("--states-file keeps shared states: use it with --states shared (the default)")
+    run_dirs = [Path(d) for d in args.run_dirs]
+    for d in run_dirs:
+        if not RunDir(d).is_run():
+            raise FileNotFoundError(f"{d} is not a run directory (no {rundir.CONFIG})")
+    order = _panel_order(run_dirs, args.panels)
+    out = Path(args.out)
+    out_json = out.with_suffix(".json")
+    targets = [out, out_json] + ([] if args.no_run_files else [d / INVARIANCE_FILE for d in run_dirs])
+    existing = [str(p) for p in targets if p.exists()]
+    if existing and not args.force:
+        raise FileExistsError(f"{', '.join(existing)} exist(s); pass --force to replace")
+    return run_dirs, order, out, out_json
+
+
+def _write_outputs(
+    out: Path,
+    out_json: Path,
+    png: bytes,
+    results: list[dict[str, Any]],
+    run_files: bool,
+    controls: list[dict[str, Any]] | None = None,
+) -> None:
+    """The figure, the JSON of all runs and (``run_files``) each run's ``invariance.json``. A
+    run's file that already holds the same result but for its ``created`` time (the same call
+    again, on the same machine) is kept as it is, so records exported from it still match."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(out, png)
+    doc: dict[str, Any] = {"runs": results, **({"controls": controls} if controls else {})}
+    write_atomic(out_json, (json.dumps(doc, indent=2, default=_json_default) + "\n").encode())
+    if run_files:
+        for r in results:
+            path = Path(r["run_dir"]) / INVARIANCE_FILE
+            text = json.dumps(r, indent=2, default=_json_default) + "\n"
+            if not _same_result(path, json.loads(text)):
+                write_atomic(path, text.encode())
+
+
+def _same_result(path: Path, new: dict[str, Any]) -> bool:
+    """Whether ``path`` holds the result ``new`` (as read back from JSON) but for its ``created``
+    time."""
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(old, dict) and {**old, "created": None} == {**new, "created": None}
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``sarl tsne``."""
+    from sarl.envs import make_env
+    from sarl.train import load_agent
+
+    run_dirs, order, out, out_json = _check_args(args)
+    loaded = [(d, *load_agent(d, device=args.device)) for d in run_dirs]
+    if args.states == "shared":
+        envs = {json.dumps(env_as_run(cfg.env), sort_keys=True) for _, _, cfg in loaded}
+        if len(envs) > 1:
+            raise ValueError(
+                "--states shared needs runs with the same env config (task, backgrounds, image "
+                "size...); these differ. Use --states own"
+            )
+
+    panels: dict[int, Panel] = {}
+    results = []
+    shared: tuple[States, np.ndarray, np.ndarray, list[int], list[str], str] | None = None
+    states_file = Path(args.states_file) if args.states_file is not None else None
+    saved = load_states(states_file) if states_file is not None and states_file.exists() else None
+    episodes = saved.episodes if saved is not None else args.episodes
+    for i, (d, agent, cfg) in enumerate(loaded):
+        if shared is None or args.states == "own":
+            env = make_env(cfg.env, "unseen", seed=args.seed)
+            try:
+                names = list(getattr(env, "video_names", None) or map(str, range(env.num_videos)))
+                env_cfg = env_as_run(cfg.env)  # as a file would hold it
+                if saved is not None:
+                    _check_saved_env(states_file, saved, env_cfg, names)
+                    states, videos = saved.states, saved.videos
+                else:
+                    videos = _pick_videos(env, args.backgrounds, args.seed)
+                    states = collect_states(
+                        agent, env, args.episodes, cfg.env.frame_stack, args.max_states, not args.no_progress
+                    )
+                obs, sid, _ = render_views(env, states, videos, not args.no_progress)
+                extras = control_inputs(env, states, args.controls)
+                policy_run = saved.policy if saved is not None else str(d)
+                if states_file is not None and saved is None:
+                    policy_run = f"{cfg.env.task}/{cfg.method}/seed{cfg.seed}"
+                    saved = SavedStates(
+                        states, videos, [names[v] for v in videos], env_cfg, policy_run, episodes
+                    )
+                    save_states(states_file, saved)
+                shared = (states, obs, sid, videos, [names[v] for v in videos], policy_run)
+            finally:
+                env.close()
+        states, obs, sid, videos, video_names, policy_run = shared
+        latents = encode_observations(agent.encoder, obs, device=args.device)
+        res = analyse_latents(latents, sid, states.true_states, states.episodes, seed=args.seed)
+        if i in order:  # the embedding costs seconds per run: only for the runs drawn
+            points = tsne_embed(latents, seed=args.seed, perplexity=args.perplexity)
+            title = (
+                f"{cfg.method} — {cfg.env.task} seed {cfg.seed}\n"
+                f"invariance {res['invariance_score']:.3f}, probe R² {res['probe_r2']:.3f}"
+            )
+            panels[i] = Panel(title, points, states.rewards[sid], sid)
+        results.append(
+            {
+                "run_dir": str(d),
+                "task": cfg.env.task,
+                "method": cfg.method,
+                "seed": cfg.seed,
+                **res,
+                "num_states": len(states.stacks),
+                "num_backgrounds": len(videos),
+                "episodes": episodes,
+                "split": "unseen",
+                "videos": video_names,
+                "states_from": policy_run,
+                **({"states_file": states_file.name} if states_file is not None else {}),
+                "tsne_png": str(out.resolve()) if i in order else None,
+                "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            }
+        )
+    controls = _controls(args, loaded, shared, extras) if args.controls else None
+    png = tsne_png(
+        [panels[i] for i in order],
+        f"t-SNE of latents; each state rendered over {len(shared[3])} unseen backgrounds "
+        "(grey links join renderings of one state)",
+    )
+    _write_outputs(out, out_json, png, results, run_files=not args.no_run_files, controls=controls)
+    for r in results:
+        print(
+            f"{r['run_dir']}: invariance {r['invariance_score']:.3f}, probe R^2 {r['probe_r2']:.3f} "
+            f"({r['num_states']} states x {r['num_backgrounds']} backgrounds)"
+        )
+    for c in controls or []:
+        print(f"control {c['encoder']} on {c['input']}: invariance {c['invariance_score']:.3f}, "
+              f"probe R^2 {c['probe_r2']:.3f}")  # fmt: skip
+    print(f"wrote {out} and {out_json}")
+    return 0
+
+
+def _controls(
+    args: argparse.Namespace, loaded: list[tuple[Path, Any, Any]], shared: Any, extras: dict[str, Any]
+) -> list[dict[str, Any]]:
+    """The ``--controls`` rows: each encoder (the runs', and a random one with ``random``) on
+    each input (the unseen views, and the masked and clean ones when asked), but the runs' own
+    encoders on the unseen views (their results)."""
+    import torch
+
+    from sarl.train import build_agent
+
+    states, obs, sid, *_ = shared
+    inputs: dict[str, tuple[np.ndarray, np.ndarray]] = {"unseen": (obs, sid)}
+    if "masks" in extras:
+        inputs["masked"] = (masked_views(obs, sid, extras["masks"]), sid)
+    if "clean" in extras:
+        inputs["clean"] = (extras["clean"], np.arange(len(states.stacks)))
+    encoders = [(f"{cfg.method} seed {cfg.seed}", str(d), agent.encoder) for d, agent, cfg in loaded]
+    if "random" in args.controls:
+        _, first, cfg = loaded[0]
+        torch.manual_seed(args.seed)
+        fresh = build_agent(cfg, first.obs_shape, first.action_dim, torch.device(args.device))
+        encoders.append(("random", None, fresh.encoder))
+    rows = []
+    for label, run_dir, encoder in encoders:
+        for name, (views, ids) in inputs.items():
+            if name == "unseen" and run_dir is not None:
+                continue  # a run's own result
+            latents = encode_observations(encoder, views, device=args.device)
+            res = analyse_latents(latents, ids, states.true_states, states.episodes, seed=args.seed)
+            rows.append({"encoder": label, "run_dir": run_dir, "input": name, **res})
+    return rows
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        v = o.item()
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
