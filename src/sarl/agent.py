@@ -42,7 +42,7 @@ from torch import nn
 from sarl.augment import random_shift
 from sarl.config import AgentConfig
 from sarl.nets import Actor, Critic, Encoder
-from sarl.objectives.base import Objective, UpdateContext
+from sarl.objectives.base import Objective, UpdateContext, with_agent_overrides
 from sarl.optim import adam
 from sarl.replay import Batch, ReplayBuffer
 
@@ -120,7 +120,9 @@ class SACAgent(nn.Module):
     ):
         super().__init__()
         self.device = torch.device(device)
-        # precision "auto" becomes this device's faster one, fixed for the agent's life
+        # precision "auto" becomes this device's faster one, fixed for the agent's life; the fields
+        # left to the method (updates_per_step) take the objective's values
+        cfg = with_agent_overrides(cfg, objective)
         self.cfg = dataclasses.replace(cfg, precision=resolve_precision(cfg.precision, self.device))
         self.obs_shape = tuple(obs_shape)
         self.action_dim = action_dim

@@ -282,11 +282,6 @@ def check_method_options(method: str, options: dict[str, Any]) -> None:
     cls(**check_fields(cls, options, "method_options"))
 
 
-#: AgentConfig fields whose ``None`` means "the method's": filled in by
-#: :func:`with_agent_overrides` (an objective's :meth:`Objective.agent_overrides`, else this value).
-METHOD_AGENT_DEFAULTS: dict[str, Any] = {"updates_per_step": 1}
-
-
 #: AgentConfig fields whose ``None`` means "the method's": :func:`with_agent_overrides` fills them
 #: in with an objective's :meth:`Objective.agent_overrides_for`, else with this value.
 METHOD_AGENT_DEFAULTS: dict[str, Any] = {"updates_per_step": 1}
