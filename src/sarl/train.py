@@ -505,7 +505,7 @@ class _Trainer:
         c = state["counters"]
         self.step, self.episode = int(c["step"]), int(c["episode"])
         self.next_eval, self.next_ckpt = int(c["next_eval"]), int(c["next_ckpt"])
-        self.wall_base = float(c.get("wall_time", 0.0))  # checkpoints before 2026-12-15 lack it
+        self.wall_base = float(c.get("wall_time", 0.0))  # (older checkpoints lack it)
         self.eval_pending = bool(c.get("eval_pending", False))
         set_rng_state(state["rng"])
         self.action_rng.bit_generator.state = _unjson(state["action_rng"])
