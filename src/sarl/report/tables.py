@@ -159,10 +159,10 @@ def read_wall_time(path: Path) -> float | None:
     """Seconds of training recorded in ``train.csv``, summed over the run's processes.
 
     ``wall_time`` goes on across resumes (the checkpoint keeps it) and the last row holds the
-    total. In older records (results/anchor's) it counted from the start of the process that wrote
-    the row and started again from 0 after a resume; for those the total is the sum of the last
-    ``wall_time`` of each stretch where it keeps growing (a stretch whose first row is above the
-    previous stretch's last is then missed). The time a killed process spent after its last
+    total. In older records (some of those under results/) it counted from the start of the
+    process that wrote the row and started again from 0 after a resume; for those the total is the
+    sum of the last ``wall_time`` of each stretch where it keeps growing (a stretch whose first row
+    is above the previous stretch's last is then missed). The time a killed process spent after its last
     checkpoint is not in the records and not counted. ``None`` when the file or the
     column is missing or holds no number.
     """
