@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The main job on the embedded default: set up (idempotent), train SAR on cartpole-swingup over the
 # built-in distracting backgrounds at a small budget (6 min on 2 CPU cores with AMX, where --fast
-# computes in bf16; about 4x that on a CPU without bf16 hardware: README), then write a report.
+# computes in bf16; about 4x that on a CPU without bf16 hardware: docs/performance.md), then
+# write a report.
 # Usage: bash scripts/quickstart.sh [extra `sarl train` arguments, e.g. --frames 50000]
 set -euo pipefail
 cd "$(dirname "$0")/.."
