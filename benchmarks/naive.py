@@ -36,7 +36,6 @@ from sarl.objectives.base import (
     UpdateContext,
     check_method_options,
     make_objective,
-    with_agent_overrides,
 )
 from sarl.objectives.cf import CFPredictor
 from sarl.objectives.cresp import CRESP
@@ -143,4 +142,4 @@ def build_naive_agent(
     objective = make_naive_objective(
         cfg.method, dict(cfg.method_options), obs_shape, action_dim, cfg.agent.feature_dim
     )
-    return NaiveSACAgent(obs_shape, action_dim, with_agent_overrides(cfg.agent, objective), objective, device)
+    return NaiveSACAgent(obs_shape, action_dim, cfg.agent, objective, device)

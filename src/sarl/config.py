@@ -478,28 +478,24 @@ def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
 # --------------------------------------------------------------------------------------------
 
 
-def _declared_ranges() -> dict[str, tuple[float | None, float | None, bool, bool]]:
-    out = {}
-    for cls, section in ((EnvConfig, "env."), (AgentConfig, "agent."), (TrainConfig, "")):
-        for f in dataclasses.fields(cls):
-            if "range" in f.metadata:
-                out[section + f.name] = f.metadata["range"]
-    return out
+#: Every config section with the prefix its fields take in ``--set`` and in :data:`RANGES`.
+SECTIONS: tuple[tuple[type, str], ...] = ((TrainConfig, ""), (EnvConfig, "env."), (AgentConfig, "agent."))
+
+
+def _declared(key: str) -> dict[str, Any]:
+    """``{"section.field": its metadata[key]}`` for every field declared with ``key``."""
+    fields = ((prefix + f.name, f) for cls, prefix in SECTIONS for f in dataclasses.fields(cls))
+    return {name: f.metadata[key] for name, f in fields if key in f.metadata}
 
 
 #: Allowed ranges, by ``section.field`` (``(lo, hi, lo_open, hi_open)``; None = unbounded), read
 #: from the fields' declarations (:func:`setting`). Fields not listed only have their type checked.
-RANGES: dict[str, tuple[float | None, float | None, bool, bool]] = _declared_ranges()
+RANGES: dict[str, tuple[float | None, float | None, bool, bool]] = _declared("range")
 
 #: The fields a resume may change (declared ``resumable``): they change how long a run goes, how
 #: it is watched, where it computes, how often it saves and where its videos are mounted, not the
 #: experiment.
-RESUMABLE_FIELDS: tuple[str, ...] = tuple(
-    section + f.name
-    for cls, section in ((TrainConfig, ""), (EnvConfig, "env."))
-    for f in dataclasses.fields(cls)
-    if f.metadata.get("resumable")
-)
+RESUMABLE_FIELDS: tuple[str, ...] = tuple(_declared("resumable"))
 
 
 def check_value(where: str, value: Any, hint: Any) -> Any:

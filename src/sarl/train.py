@@ -54,7 +54,7 @@ from sarl.checkpoint import CheckpointError, CheckpointStore, rng_state, set_rng
 from sarl.config import TrainConfig
 from sarl.logger import CSVLog, MetricMeans, TensorBoardLog
 from sarl.machine import cpu_model
-from sarl.objectives.base import make_objective, resolve_config, validate_config, with_agent_overrides
+from sarl.objectives.base import make_objective, resolve_config, validate_config
 from sarl.progress import TrainBar
 from sarl.replay import Batch, ReplayBuffer
 
@@ -242,7 +242,7 @@ def build_agent(
     objective = make_objective(
         cfg.method, dict(cfg.method_options), obs_shape, action_dim, cfg.agent.feature_dim
     )
-    return SACAgent(obs_shape, action_dim, with_agent_overrides(cfg.agent, objective), objective, device)
+    return SACAgent(obs_shape, action_dim, cfg.agent, objective, device)
 
 
 def load_agent(
@@ -464,12 +464,15 @@ class _Trainer:
         """Seconds of training so far, over every process of the run (kept in checkpoints)."""
         return self.wall_base + time.time() - self.t_start
 
-    def _check_losses(self) -> None:
-        """:func:`~sarl.agent.check_finite_losses` over the updates since the last log row: run
-        before anything that writes their effect (a log row, an evaluation, a checkpoint), so a
-        NaN stops the run with no record or checkpoint of them."""
-        if self._metrics is not None:
-            check_finite_losses(self._metrics.peek(), f" in the updates before agent step {self.step}")
+    def _check_losses(self, means: dict[str, float] | None = None) -> None:
+        """:func:`~sarl.agent.check_finite_losses` over the updates since the last log row (their
+        ``means`` when the caller has read them already): run before anything that writes their
+        effect (a log row, an evaluation, a checkpoint), so a NaN stops the run with no record or
+        checkpoint of them."""
+        if means is None and self._metrics is not None:
+            means = self._metrics.peek()
+        if means:
+            check_finite_losses(means, f" in the updates before agent step {self.step}")
 
     def checkpoint(self) -> None:
         self._check_losses()
@@ -591,7 +594,8 @@ class _Trainer:
 
     def _log_episode(self, ep: _Episode, metrics: MetricMeans) -> None:
         frame = self.step * self.action_repeat
-        self._check_losses()
+        means = metrics.pop()
+        self._check_losses(means)
         row = {
             "frame": frame,
             "step": self.step,
@@ -600,7 +604,7 @@ class _Trainer:
             "episode_length": ep.length,
             "fps": ep.length * self.action_repeat / max(time.time() - ep.start, 1e-9),
             "wall_time": self._wall(),
-            **metrics.pop(),
+            **means,
         }
         self.train_log.write(row)
         if self.tb is not None:

@@ -297,29 +297,20 @@ def with_agent_overrides(agent_cfg: AgentConfig, objective: Objective | dict[str
     return dataclasses.replace(agent_cfg, **fill) if fill else agent_cfg
 
 
-def resolved_method_options(method: str, options: dict[str, Any]) -> dict[str, Any]:
-    """Every option of ``method`` with the value it runs with: its ``Config`` defaults, the
-    variant's where it has variants (SAR), ``options`` over them. ``{}`` for ``drq``. Raises as
-    :func:`check_method_options`."""
-    check_method_options(method, options)
-    if method == "drq":
-        return {}
-    opts = _REGISTRY[method].Config(**options)
-    opts = opts.resolved() if hasattr(opts, "resolved") else opts
-    return dataclasses.asdict(opts)
-
-
 def resolve_config(cfg: TrainConfig) -> TrainConfig:
     """``cfg`` as it runs: the action repeat (the task's preset where ``None``), driving's backend,
     horizon and CARLA server (:func:`sarl.envs.driving.common.resolve_driving`), every method
-    option (:func:`resolved_method_options`) and every learner field the method decides
+    option (its ``Config`` defaults and, for SAR, the variant's) and every learner field the method decides
     (:func:`with_agent_overrides`) made concrete. What a run's config.json holds. Idempotent, so
     a stored config and the one a resume asks for compare field by field after it."""
-    options = resolved_method_options(cfg.method, dict(cfg.method_options))
-    over = {}
+    check_method_options(cfg.method, dict(cfg.method_options))
+    options: dict[str, Any] = {}
+    over: dict[str, Any] = {}
     if cfg.method != "drq":
         cls = _REGISTRY[cfg.method]
-        over = cls.agent_overrides_for(cls.Config(**options))
+        opts = cls.Config(**cfg.method_options)
+        opts = opts.resolved() if hasattr(opts, "resolved") else opts  # (SAR: the variant's values)
+        options, over = dataclasses.asdict(opts), cls.agent_overrides_for(opts)
     env = dataclasses.replace(cfg.env, action_repeat=cfg.env.resolved_action_repeat)
     if env.task == "driving":  # the backend, horizon and server the environment variables name
         from sarl.envs.driving.common import resolve_driving
