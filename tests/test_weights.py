@@ -154,3 +154,40 @@ def test_controls_separate_a_background_invariant_input_from_the_unseen_views(tm
         assert masked < 0.01 and unseen > 0.2, (enc, masked, unseen)
         assert np.isnan(rows[(enc, "clean")]["invariance_score"])  # one rendering per state
         assert np.isfinite(rows[(enc, "clean")]["probe_r2"])
+
+
+def test_tsne_measures_a_clean_run_under_backgrounds_it_never_saw(tmp_path: Path):
+    """``sarl tsne --set env.FIELD=VALUE``: a run trained without backgrounds measured over the
+    built-in unseen videos, as ``sarl eval --set`` evaluates it; its own invariance.json is not
+    written from another environment, and fields the agent's inputs depend on stay the run's."""
+    from conftest import tiny_env
+
+    run = tmp_path / "runs" / "cartpole-swingup" / "drq" / "seed3"
+    train(tiny_cfg(env=tiny_env(backgrounds="none")), run)
+    out = tmp_path / "c.png"
+    common = ("tsne", str(run), "--episodes", "2", "--max-states", "12", "--perplexity", "5",
+              "--no-progress", "--out", str(out))  # fmt: skip
+    plain = _sarl(*common, "--no-run-files")
+    assert (
+        plain.returncode == 2 and "--set env.backgrounds=builtin" in plain.stderr
+    )  # no backgrounds of its own
+    proc = _sarl(*common, "--set", "env.backgrounds=builtin")
+    assert proc.returncode == 2 and "--no-run-files" in proc.stderr and not out.exists()
+    proc = _sarl(*common, "--set", "env.image_size=64", "--no-run-files")
+    assert proc.returncode == 2 and "agent's inputs" in proc.stderr and not out.exists()
+    proc = _sarl(*common, "--set", "env.backgrounds=builtin", "--no-run-files", "--controls", "masked")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    doc = json.loads(out.with_suffix(".json").read_text())
+    (res,) = doc["runs"]
+    assert res["env_overrides"] == ["env.backgrounds=builtin"] and res["num_backgrounds"] == 3
+    assert res["invariance_score"] > 0.2 and doc["controls"][0]["invariance_score"] < 0.01
+    assert not (run / "invariance.json").exists()
+    # <out>.md: the same numbers, as a report whose table `sarl page` copies into a page.
+    from sarl.report.page import report_tables
+
+    (table,) = report_tables(out.with_suffix(".md").read_text())["Encoders"]
+    assert (
+        table[2] == f"| drq seed 3 | {run} | unseen | {res['invariance_score']:.3f} | {res['probe_r2']:.3f} |"
+    )
+    masked = doc["controls"][0]
+    assert table[3].startswith(f"| drq seed 3 | {run} | masked | {masked['invariance_score']:.3f} |")

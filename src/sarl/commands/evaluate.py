@@ -56,18 +56,20 @@ def condition_of(split: str, sets: list[str]) -> str:
     return re.sub(r"[^A-Za-z0-9_.=+-]", "_", "+".join(parts))
 
 
-def _checked_sets(sets: list[str]) -> list[str]:
+def checked_env_sets(sets: list[str], command: str = "sarl eval") -> list[str]:
+    """``sets`` sorted, after checking that each is an ``env.FIELD=VALUE`` that leaves the agent's
+    inputs (:data:`AGENT_FIELDS`) as the run's."""
     for item in sets:
         key = item.split("=", 1)[0]
         if not key.startswith("env.") or "=" not in item:
             raise ValueError(
-                f"--set {item!r}: sarl eval changes only the environment (env.FIELD=VALUE, e.g. "
+                f"--set {item!r}: {command} changes only the environment (env.FIELD=VALUE, e.g. "
                 "env.compositing=paste); the agent is the run's"
             )
         if key.removeprefix("env.") in AGENT_FIELDS:
             raise ValueError(
                 f"--set {item!r} would change the agent's inputs ({', '.join(AGENT_FIELDS)} are "
-                "the run's): evaluate under another distraction instead, or train a new run"
+                "the run's): change the distraction instead, or train a new run"
             )
     return sorted(sets)
 
@@ -90,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    sets = _checked_sets(args.sets)
+    sets = checked_env_sets(args.sets)
     source = _checkpoint(args.checkpoint)
     agent, cfg = load_agent(args.run_dir, device=args.device, prefer=source)
     cfg = apply_overrides(cfg, sets)  # validated as any config, before anything is written

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from sarl import rundir
+from sarl.commands.evaluate import checked_env_sets
 from sarl.report.invariance import encode_observations
 from sarl.report.tables import INVARIANCE_FILE
 from sarl.report.tsne import (
@@ -95,6 +96,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "encoder on the states rendered without a background: the probe only); into <out>.json's "
         "'controls', with --states shared",
     )
+    parser.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="env.FIELD=VALUE",
+        help="measure every run under another distraction than its own, as sarl eval --set: e.g. a "
+        "run trained without backgrounds on the built-in videos (env.backgrounds=builtin); with "
+        "--no-run-files (repeatable)",
+    )
     parser.add_argument("--no-run-files", action="store_true", help=f"do not write RUN_DIR/{INVARIANCE_FILE}")
     parser.add_argument("--force", action="store_true", help="replace existing output files")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
@@ -105,7 +116,8 @@ def _pick_videos(env: Any, n: int, seed: int) -> list[int]:
     if nv < 2:
         raise ValueError(
             f"the unseen split has {nv} background video(s); the analysis needs at least 2 "
-            "(use backgrounds builtin/davis/folder, not none)"
+            "(use backgrounds builtin/davis/folder, not none; a run trained without backgrounds is "
+            "measured over the built-in videos with --set env.backgrounds=builtin --no-run-files)"
         )
     if n < 2:
         raise ValueError("--backgrounds must be >= 2 (renderings of a state over different backgrounds)")
@@ -143,6 +155,12 @@ def _check_args(args: argparse.Namespace) -> tuple[list[Path], list[int], Path, 
         )
     if args.states_file is not None and args.states != "shared":
         raise ValueError("--states-file keeps shared states: use it with --states shared (the default)")
+    if args.sets and not args.no_run_files:
+        raise ValueError(
+            "--set measures the runs under another environment than their own, so their "
+            f"{INVARIANCE_FILE} would not describe them: add --no-run-files (the results go to "
+            "<out>.json)"
+        )
     run_dirs = [Path(d) for d in args.run_dirs]
     for d in run_dirs:
         if not RunDir(d).is_run():
@@ -150,7 +168,8 @@ def _check_args(args: argparse.Namespace) -> tuple[list[Path], list[int], Path, 
     order = _panel_order(run_dirs, args.panels)
     out = Path(args.out)
     out_json = out.with_suffix(".json")
-    targets = [out, out_json] + ([] if args.no_run_files else [d / INVARIANCE_FILE for d in run_dirs])
+    targets = [out, out_json, out.with_suffix(".md")]
+    targets += [] if args.no_run_files else [d / INVARIANCE_FILE for d in run_dirs]
     existing = [str(p) for p in targets if p.exists()]
     if existing and not args.force:
         raise FileExistsError(f"{', '.join(existing)} exist(s); pass --force to replace")
@@ -172,12 +191,46 @@ def _write_outputs(
     write_atomic(out, png)
     doc: dict[str, Any] = {"runs": results, **({"controls": controls} if controls else {})}
     write_atomic(out_json, (json.dumps(doc, indent=2, default=_json_default) + "\n").encode())
+    write_atomic(out.with_suffix(".md"), numbers_markdown(results, controls or []).encode())
     if run_files:
         for r in results:
             path = Path(r["run_dir"]) / INVARIANCE_FILE
             text = json.dumps(r, indent=2, default=_json_default) + "\n"
             if not _same_result(path, json.loads(text)):
                 write_atomic(path, text.encode())
+
+
+def _number(x: float | None) -> str:
+    return "—" if x is None or not math.isfinite(x) else f"{x:.3f}"
+
+
+def numbers_markdown(results: list[dict[str, Any]], controls: list[dict[str, Any]]) -> str:
+    """The numbers of one call as a markdown report (``<out>.md``): what was measured, then one
+    table row per encoder and input, the runs' own on the unseen views first, then the
+    controls'. Its ``## Encoders`` table is what ``sarl page`` copies into a page."""
+    first = results[0]
+    overrides = ", ".join(first.get("env_overrides", [])) or "none (each run's own environment)"
+    lines = [
+        "# Invariance score and linear probe",
+        "",
+        f"{first['num_states']} states, from {first['episodes']} episodes of the policy of "
+        f"{first['states_from']}, each rendered over {first['num_backgrounds']} unseen "
+        f"backgrounds ({', '.join(map(str, first['videos']))}). Environment changes: {overrides}. "
+        "Invariance: mean distance between one state's renderings over mean distance between "
+        "different states' (0 = background-invariant; — with one rendering per state). Probe: "
+        "cross-validated R^2 of the task's state from the latent (docs/analysis.md).",
+        "",
+        "## Encoders",
+        "",
+        "| encoder | run | input | invariance | probe R^2 |",
+        "|---|---|---|---:|---:|",
+    ]
+    rows = [(f"{r['method']} seed {r['seed']}", r["run_dir"], "unseen", r) for r in results]
+    rows += [(c["encoder"], c["run_dir"] or "—", c["input"], c) for c in controls]
+    for encoder, run_dir, view, r in rows:
+        inv, r2 = _number(r["invariance_score"]), _number(r["probe_r2"])
+        lines.append(f"| {encoder} | {run_dir} | {view} | {inv} | {r2} |")
+    return "\n".join(lines) + "\n"
 
 
 def _same_result(path: Path, new: dict[str, Any]) -> bool:
@@ -192,11 +245,16 @@ def _same_result(path: Path, new: dict[str, Any]) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``sarl tsne``."""
+    from sarl.config import apply_overrides
     from sarl.envs import make_env
     from sarl.train import load_agent
 
     run_dirs, order, out, out_json = _check_args(args)
-    loaded = [(d, *load_agent(d, device=args.device)) for d in run_dirs]
+    sets = checked_env_sets(args.sets, "sarl tsne")
+    loaded = []
+    for d in run_dirs:
+        agent, cfg = load_agent(d, device=args.device)
+        loaded.append((d, agent, apply_overrides(cfg, sets)))  # the env it is measured on
     if args.states == "shared":
         envs = {json.dumps(env_as_run(cfg.env), sort_keys=True) for _, _, cfg in loaded}
         if len(envs) > 1:
@@ -258,6 +316,7 @@ def run(args: argparse.Namespace) -> int:
                 "num_backgrounds": len(videos),
                 "episodes": episodes,
                 "split": "unseen",
+                **({"env_overrides": sets} if sets else {}),
                 "videos": video_names,
                 "states_from": policy_run,
                 **({"states_file": states_file.name} if states_file is not None else {}),
@@ -280,7 +339,7 @@ def run(args: argparse.Namespace) -> int:
     for c in controls or []:
         print(f"control {c['encoder']} on {c['input']}: invariance {c['invariance_score']:.3f}, "
               f"probe R^2 {c['probe_r2']:.3f}")  # fmt: skip
-    print(f"wrote {out} and {out_json}")
+    print(f"wrote {out}, {out_json} and {out.with_suffix('.md')}")
     return 0
 
 
