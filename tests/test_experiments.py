@@ -115,3 +115,67 @@ def test_sar_vs_drq_script_runs_its_sweep_then_tsne_and_records(tmp_path: Path):
         inv = json.loads((task / method / "seed2" / "invariance.json").read_text())
         assert inv["seed"] == 2 and inv["states_from"] == "cartpole-swingup/sar/seed1"
     assert not (tmp_path / "new_runs" / "cartpole-swingup" / "sar" / "seed1").exists()
+
+
+@pytest.mark.heavy
+@pytest.mark.slow
+@pytest.mark.rendering
+def test_encoder_controls_script_trains_the_clean_runs_then_measures_every_encoder(tmp_path: Path):
+    """``bash experiments/encoder_controls.sh`` at test size: ``anchor.sh`` trains the two clean
+    DrQ runs its records lack (exported with their weights), then one ``sarl tsne`` measures
+    them, a random encoder, their masked and clean inputs and the comparison's recorded runs
+    over the built-in unseen backgrounds, on one set of states. A second call trains nothing and
+    writes the same table."""
+    from conftest import tiny_cfg
+    from sarl.report.page import report_tables
+    from sarl.train import train
+
+    sarl = tmp_path / "sarl"  # this interpreter's sarl; `sarl tsne` on 2 episodes and 24 states
+    sarl.write_text(
+        f'#!/bin/sh\nif [ "$1" = tsne ]; then shift; set -- tsne --episodes 2 --max-states 24 "$@"; fi\n'
+        f'exec "{sys.executable}" -m sarl.cli "$@"\n'
+    )
+    sarl.chmod(0o755)
+    env = {**os.environ, "SARL": str(sarl), "OMP_NUM_THREADS": "1"}
+    source, comparison, out = tmp_path / "anchor", tmp_path / "comparison", tmp_path / "controls"
+    train(tiny_cfg(seed=1), tmp_path / "cmp" / "cartpole-swingup" / "drq" / "seed1")  # builtin videos
+    rec = subprocess.run(
+        [str(sarl), "records", str(tmp_path / "cmp"), "--out", str(comparison)],
+        capture_output=True,
+        text=True,
+    )
+    assert rec.returncode == 0, rec.stderr[-2000:]
+    cmd = [
+        *("bash", str(ROOT / "experiments" / "encoder_controls.sh")),
+        *("--runs-dir", str(tmp_path / "runs"), "--results-dir", str(out), "--no-progress"),
+        *("--frames", str(8 * 130), "--workers", "2"),
+        *tiny_sets(
+            seed_steps=100, eval_every_frames=8 * 130, eval_episodes=1, save_video=False, num_threads=1
+        ),
+    ]
+    env.update(SOURCE=str(source), COMPARISON=str(comparison))
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "2 finished" in done.stdout
+    clean = [source / "cartpole-swingup" / "drq" / f"seed{s}" for s in (4, 5)]
+    for run in clean:
+        assert (run / "weights.safetensors").is_file()
+        assert json.loads((run / "config.json").read_text())["env"]["backgrounds"] == "none"
+    doc = json.loads((out / "controls.json").read_text())
+    assert [r["run_dir"] for r in doc["runs"]] == [
+        *map(str, clean),
+        str(comparison / "cartpole-swingup/drq/seed1"),
+    ]
+    assert {r["states_from"] for r in doc["runs"]} == {"cartpole-swingup/drq/seed4"}
+    assert all(r["env_overrides"] == ["env.backgrounds=builtin"] for r in doc["runs"])
+    rows = {(c["encoder"], c["input"]) for c in doc["controls"]}
+    assert {("random", "unseen"), ("random", "masked"), ("random", "clean")} <= rows
+    assert {("drq seed 4", "clean"), ("drq seed 5", "masked"), ("drq seed 1", "clean")} <= rows
+    (table,) = report_tables((out / "controls.md").read_text())["Encoders"]
+    assert len(table) == 2 + len(doc["runs"]) + len(doc["controls"])
+    assert (out / "tsne_states.npz").is_file() and (out / "controls.png").is_file()
+
+    again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "finished" not in again.stdout  # nothing trained (no sweep ran)
+    assert report_tables((out / "controls.md").read_text())["Encoders"] == [table]

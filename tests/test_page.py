@@ -130,10 +130,12 @@ def test_sarl_page_says_what_is_wrong_with_a_marker(tmp_path: Path):
     assert doc.read_text() == "<!-- table: nowhere/report.md | Cost -->\n<!-- end table -->\n"
 
 
-def test_the_results_page_holds_its_reports_tables(capsys):
-    """docs/results.md: every marked table is its committed report's, and every mean ± std and
-    CI of its prose is in one of them (`sarl page docs/results.md` fixes the first)."""
-    assert _run(str(ROOT / "docs" / "results.md"), "--check") == 0, capsys.readouterr().out
+@pytest.mark.parametrize("page", ["results.md", "analysis.md"])
+def test_the_results_pages_hold_their_reports_tables(page: str, capsys):
+    """docs/results.md and docs/analysis.md: every marked table is its committed report's, and
+    every mean ± std and CI of their prose is in one of them (`sarl page docs/PAGE` fixes the
+    first)."""
+    assert _run(str(ROOT / "docs" / page), "--check") == 0, capsys.readouterr().out
 
 
 @pytest.mark.slow

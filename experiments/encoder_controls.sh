@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# Does the measure measure? The invariance score and the linear probe (docs/analysis.md) of
+# encoders whose answer is known, all on one shared set of states of cartpole-swingup, rendered
+# over 3 of its unseen built-in backgrounds with the default (skybox) compositing:
+#   (a) a randomly initialised encoder (`--controls random`);
+#   (b) every encoder on views whose background pixels are one grey (`masked`: invariant by
+#       construction, so its invariance must read ~0);
+#   (c) the final encoders of well-trained clean DrQ runs: the anchor's DrQ-order runs, seeds 4
+#       and 5 (results/anchor_drq_order, trained first by `anchor.sh --variant reencode` where
+#       their records have no weights yet), over the unseen backgrounds they never saw
+#       (`--set env.backgrounds=builtin`) and on clean renders (`clean`: their probe must be
+#       clearly above the random encoder's);
+#   (d) the final SAR and DrQ encoders of the comparison at 100k frames
+#       (results/sar_vs_drq_100k), those whose records hold weights.
+# The states are collected with the policy of the first run, kept in tsne_states.npz, and read
+# back by every later call, so rows added later (more seeds, (d)) are measured on the same states.
+# Records: results/encoder_controls/ (controls.md: the table docs/analysis.md shows; controls.json:
+# every number; controls.png: the t-SNE of the runs over the unseen backgrounds; tsne_states.npz).
+# Deterministic for a machine (seed 0): a second call rewrites the same files.
+# SOURCE=DIR: the clean records (default results/anchor_drq_order); COMPARISON=DIR: (d)'s
+# (default results/sar_vs_drq_100k). Other arguments go to anchor.sh's sweep (e.g. --workers 2
+# --set num_threads=1).
+source "$(dirname "$0")/common.sh"
+OUT=${RESULTS:-results/encoder_controls}
+SOURCE=${SOURCE:-results/anchor_drq_order}; COMPARISON=${COMPARISON:-results/sar_vs_drq_100k}
+SEEDS=(4 5)
+need=()
+for s in "${SEEDS[@]}"; do
+  [ -e "$SOURCE/cartpole-swingup/drq/seed$s/weights.safetensors" ] || need+=("$s")
+done
+if [ ${#need[@]} -gt 0 ]; then
+  SARL="$SARL" bash experiments/anchor.sh --variant reencode --seeds "${need[@]}" \
+    --runs-dir "${RUNS:-runs/anchor_drq_order}" --results-dir "$SOURCE" "${EXTRA[@]}"
+fi
+runs=()
+for s in "${SEEDS[@]}"; do runs+=("$SOURCE/cartpole-swingup/drq/seed$s"); done
+panels=("${runs[0]}")  # the figure: the first clean run, and the first SAR and DrQ run of (d)
+shopt -s nullglob
+for m in sar drq; do
+  found=("$COMPARISON"/cartpole-swingup/$m/seed*/weights.safetensors)
+  for w in "${found[@]}"; do runs+=("$(dirname "$w")"); done
+  if [ ${#found[@]} -gt 0 ]; then panels+=("$(dirname "${found[0]}")"); fi
+done
+mkdir -p "$OUT"
+"$SARL" tsne "${runs[@]}" --panels "${panels[@]}" --set env.backgrounds=builtin --no-run-files \
+  --controls random masked clean --states-file "$OUT/tsne_states.npz" --out "$OUT/controls.png" --force
