@@ -146,6 +146,23 @@ def test_linear_probe_never_sees_a_held_out_state_or_episode():
     assert invariance.linear_probe_r2(lat, y, sid, alpha=1e-3)["r2"] > 0.9  # by states: leaks
 
 
+def test_linear_probe_chooses_its_penalty_without_seeing_a_held_out_episode():
+    """The penalty is chosen as the probe is scored: by held-out episodes. Each state's latent is
+    a random 30-d vector, the same under its 3 renderings (as on views whose background is one
+    grey), and its target a random number: nothing to learn. A penalty chosen by leaving out one
+    row at a time sees every held-out row's twin renderings and picks the smallest, and the
+    out-of-fold R^2 falls far below 0 (-1.1 here); chosen by episodes, it is the largest and
+    R^2 stays near 0."""
+    rng = np.random.default_rng(0)
+    sid = np.repeat(np.arange(60), 3)
+    episodes = np.repeat(np.arange(10), 6)
+    lat = rng.normal(size=(60, 30))[sid]
+    y = rng.normal(size=(60, 2))[sid]
+    r = invariance.linear_probe_r2(lat, y, sid, groups=episodes[sid])
+    assert r["alpha"] == max(invariance.PROBE_ALPHAS) and -0.1 < r["r2"] < 0.05, r
+    assert len(r["r2_dims"]) == 2 and np.mean(r["r2_dims"]) == pytest.approx(r["r2"])
+
+
 def test_link_segments_and_tsne():
     pts = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [5.0, 5.0], [6.0, 6.0]])
     ids = np.array([0, 0, 0, 1, 1])

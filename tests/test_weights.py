@@ -186,8 +186,8 @@ def test_tsne_measures_a_clean_run_under_backgrounds_it_never_saw(tmp_path: Path
     from sarl.report.page import report_tables
 
     (table,) = report_tables(out.with_suffix(".md").read_text())["Encoders"]
-    assert (
-        table[2] == f"| drq seed 3 | {run} | unseen | {res['invariance_score']:.3f} | {res['probe_r2']:.3f} |"
-    )
+    dims = " ".join(f"{v:.2f}" for v in res["probe_r2_dims"])
+    row = f"| drq seed 3 | {run} | unseen | {res['invariance_score']:.3f} | {res['probe_r2']:.3f} | {dims} |"
+    assert table[2] == row and len(res["probe_r2_dims"]) == 5  # cart position, cos, sin; 2 velocities
     masked = doc["controls"][0]
     assert table[3].startswith(f"| drq seed 3 | {run} | masked | {masked['invariance_score']:.3f} |")

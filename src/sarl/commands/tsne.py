@@ -218,18 +218,20 @@ def numbers_markdown(results: list[dict[str, Any]], controls: list[dict[str, Any
         f"backgrounds ({', '.join(map(str, first['videos']))}). Environment changes: {overrides}. "
         "Invariance: mean distance between one state's renderings over mean distance between "
         "different states' (0 = background-invariant; — with one rendering per state). Probe: "
-        "cross-validated R^2 of the task's state from the latent (docs/analysis.md).",
+        "cross-validated R^2 of the task's state from the latent, the mean over the state's "
+        "dimensions (the task's observation, in its order) and each one (docs/analysis.md).",
         "",
         "## Encoders",
         "",
-        "| encoder | run | input | invariance | probe R^2 |",
-        "|---|---|---|---:|---:|",
+        "| encoder | run | input | invariance | probe R^2 | per state dimension |",
+        "|---|---|---|---:|---:|---|",
     ]
     rows = [(f"{r['method']} seed {r['seed']}", r["run_dir"], "unseen", r) for r in results]
     rows += [(c["encoder"], c["run_dir"] or "—", c["input"], c) for c in controls]
     for encoder, run_dir, view, r in rows:
         inv, r2 = _number(r["invariance_score"]), _number(r["probe_r2"])
-        lines.append(f"| {encoder} | {run_dir} | {view} | {inv} | {r2} |")
+        dims = " ".join(f"{v:.2f}" for v in r.get("probe_r2_dims", []))
+        lines.append(f"| {encoder} | {run_dir} | {view} | {inv} | {r2} | {dims} |")
     return "\n".join(lines) + "\n"
 
 
@@ -284,7 +286,7 @@ def run(args: argparse.Namespace) -> int:
                         agent, env, args.episodes, cfg.env.frame_stack, args.max_states, not args.no_progress
                     )
                 obs, sid, _ = render_views(env, states, videos, not args.no_progress)
-                extras = control_inputs(env, states, args.controls)
+                extras = _control_inputs(env, cfg.env, states, args.controls, args.seed)
                 policy_run = saved.policy if saved is not None else str(d)
                 if states_file is not None and saved is None:
                     policy_run = f"{cfg.env.task}/{cfg.method}/seed{cfg.seed}"
@@ -341,6 +343,26 @@ def run(args: argparse.Namespace) -> int:
               f"probe R^2 {c['probe_r2']:.3f}")  # fmt: skip
     print(f"wrote {out}, {out_json} and {out.with_suffix('.md')}")
     return 0
+
+
+def _control_inputs(
+    env: Any, env_cfg: Any, states: States, controls: Sequence[str], seed: int
+) -> dict[str, Any]:
+    """:func:`~sarl.report.tsne.control_inputs`, the clean renders made by the task without
+    backgrounds (``env_cfg`` with ``backgrounds="none"``)."""
+    import dataclasses
+
+    from sarl.envs import make_env
+
+    if "clean" not in controls:
+        return control_inputs(env, states, controls)
+    clean_env = make_env(
+        dataclasses.replace(env_cfg, backgrounds="none", video_dir=None), "unseen", seed=seed
+    )
+    try:
+        return control_inputs(env, states, controls, clean_env)
+    finally:
+        clean_env.close()
 
 
 def _controls(

@@ -13,15 +13,16 @@ Inputs are the latents of renderings of the same physical states over several ba
 - **Linear probe R^2**: ridge regression of the standardised true state from the standardised
   latent, cross-validated over folds of states (given ``groups`` = episode ids, of episodes):
   all renderings of a held-out state are held out together, so a test state is never seen
-  under another background. R^2 of every row's out-of-fold prediction, averaged uniformly over
-  the state's dimensions.
+  under another background, and the ridge penalty is chosen by the same folds one level down
+  (nested). R^2 of every row's out-of-fold prediction, per state dimension and averaged
+  uniformly over them.
 
 Definitions are repeated in ``docs/analysis.md``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -90,6 +91,33 @@ PROBE_ALPHAS: tuple[float, ...] = tuple(float(a) for a in np.logspace(-3, 3, 13)
 PROBE_FOLDS = 5
 
 
+def _ridge_fit_predict(x: np.ndarray, y: np.ndarray, x_test: np.ndarray, alpha: float) -> np.ndarray:
+    """Ridge regression with an unpenalised intercept, fitted on ``(x, y)``, predicting ``x_test``."""
+    xm, ym = x.mean(axis=0), y.mean(axis=0)
+    xc = x - xm
+    w = np.linalg.solve(xc.T @ xc + alpha * np.eye(x.shape[1]), xc.T @ (y - ym))
+    return (x_test - xm) @ w + ym
+
+
+def _choose_alpha(x: np.ndarray, y: np.ndarray, fold: np.ndarray, alphas: Sequence[float]) -> float:
+    """The penalty of ``alphas`` with the least squared error over ``fold``'s folds, each predicted
+    by a ridge fitted on the others (the smallest such penalty on a tie). With one fold only, the
+    rows' efficient leave-one-out error (``RidgeCV``) decides instead."""
+    folds = np.unique(fold)
+    if folds.size < 2:
+        from sklearn.linear_model import RidgeCV
+
+        return float(RidgeCV(alphas=alphas).fit(x, y).alpha_)
+    errors = []
+    for a in alphas:
+        sse = 0.0
+        for f in folds:
+            held = fold == f
+            sse += float(((_ridge_fit_predict(x[~held], y[~held], x[held], a) - y[held]) ** 2).sum())
+        errors.append(sse)
+    return float(alphas[int(np.argmin(errors))])
+
+
 def linear_probe_r2(
     latents: np.ndarray,
     targets: np.ndarray,
@@ -105,11 +133,14 @@ def linear_probe_r2(
     else a state id. The units, shuffled with ``seed``, are dealt into ``k = min(folds, units)``
     folds, and each fold's rows are predicted by a ridge fitted on the other folds' rows: latents
     and targets standardised with those rows' mean/std (latent dimensions constant there are
-    dropped), the penalty ``alpha`` or, when None, chosen among :data:`PROBE_ALPHAS` by efficient
-    leave-one-out on them (``RidgeCV``). So every row is predicted once, by a model that never saw
-    its state (nor, with groups, its episode) under any background. R^2 is
-    ``sklearn.metrics.r2_score`` of all rows' out-of-fold predictions, averaged uniformly over the
-    target dimensions that vary: each dimension's variance is taken over all rows, so a held-out
+    dropped), the penalty ``alpha`` or, when None, chosen among :data:`PROBE_ALPHAS` the same way
+    one level down (nested): each of the other folds held out in turn, the penalty with the least
+    squared error over them. So every row is predicted once, by a model that never saw its state
+    (nor, with groups, its episode) under any background, with a penalty chosen without it too.
+    (Leaving out one row at a time to choose it would not do: a state's other renderings, nearly
+    the same latent and the same target, stay in, and the smallest penalty wins.) R^2 is
+    ``sklearn.metrics.r2_score`` of all rows' out-of-fold predictions, per target dimension that
+    varies and their mean: each dimension's variance is taken over all rows, so a held-out
     episode that barely moves one dimension (a pole left hanging) does not swamp the score, as an
     R^2 on one held-out quarter of the episodes did (-34 on one dimension of a real run).
 
@@ -119,14 +150,14 @@ def linear_probe_r2(
         state_ids: ``(N,)`` int.
         groups: ``(N,)`` int or None, coarser hold-out units (episodes).
         folds: the most folds (at least 2).
-        alpha: ridge penalty (None: cross-validated within each fold's training rows).
+        alpha: ridge penalty (None: chosen by the nested cross-validation above).
         seed: seed of the fold assignment.
 
     Returns:
-        ``{"r2", "split", "folds", "rows", "dims", "alpha"}``; ``alpha`` is the median of the
-        folds' penalties.
+        ``{"r2", "r2_dims", "split", "folds", "rows", "dims", "alpha"}``; ``r2_dims`` holds the
+        R^2 of each target dimension that varies, ``r2`` their mean; ``alpha`` is the median of
+        the folds' penalties.
     """
-    from sklearn.linear_model import Ridge, RidgeCV
     from sklearn.metrics import r2_score
 
     x = np.asarray(latents, dtype=np.float64)
@@ -152,7 +183,7 @@ def linear_probe_r2(
     keep = y.std(axis=0) > 1e-8
     info = {"split": split, "folds": int(k), "rows": int(x.shape[0]), "dims": int(keep.sum())}
     if not keep.any():
-        return {"r2": float("nan"), **info, "alpha": float("nan")}
+        return {"r2": float("nan"), "r2_dims": [], **info, "alpha": float("nan")}
     y = y[:, keep]
     pred = np.empty_like(y)
     alphas = []
@@ -166,12 +197,17 @@ def linear_probe_r2(
             pred[test] = mu
             continue
         xz = (x[:, xkeep] - xmu[xkeep]) / xsd[xkeep]
-        model = RidgeCV(alphas=PROBE_ALPHAS) if alpha is None else Ridge(alpha=alpha)
-        model.fit(xz[train], (y[train] - mu) / sd)
-        pred[test] = model.predict(xz[test]).reshape(-1, y.shape[1]) * sd + mu
-        alphas.append(float(model.alpha_) if alpha is None else float(alpha))
-    r2 = r2_score(y, pred, multioutput="uniform_average")
-    return {"r2": float(r2), **info, "alpha": float(np.median(alphas)) if alphas else float("nan")}
+        yz = (y[train] - mu) / sd
+        a = _choose_alpha(xz[train], yz, fold[train], PROBE_ALPHAS) if alpha is None else float(alpha)
+        pred[test] = _ridge_fit_predict(xz[train], yz, xz[test], a) * sd + mu
+        alphas.append(a)
+    dims = r2_score(y, pred, multioutput="raw_values")
+    return {
+        "r2": float(np.mean(dims)),
+        "r2_dims": [float(v) for v in dims],
+        **info,
+        "alpha": float(np.median(alphas)) if alphas else float("nan"),
+    }
 
 
 def encode_observations(

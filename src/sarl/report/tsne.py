@@ -339,6 +339,7 @@ def analyse_latents(
         "same_state_distance": inv["same_state_distance"],
         "different_state_distance": inv["different_state_distance"],
         "probe_r2": probe["r2"],
+        "probe_r2_dims": probe["r2_dims"],
         "probe_split": probe["split"],
         "probe_folds": probe["folds"],
         "probe_alpha": probe["alpha"],
@@ -377,14 +378,21 @@ def dilate(masks: np.ndarray) -> np.ndarray:
     return grown
 
 
-def control_inputs(env: Any, states: States, controls: Sequence[str]) -> dict[str, Any]:
-    """What the controls need from the env: the background masks of every state's stack, grown
-    by one pixel over the agent's antialiased edge (``masked``), and every state rendered with no
-    background (``clean``, ``(N, C, H, W)``)."""
+def control_inputs(
+    env: Any, states: States, controls: Sequence[str], clean_env: Any = None
+) -> dict[str, Any]:
+    """What the controls need: the background masks of every state's stack on ``env``, grown by
+    one pixel over the agent's antialiased edge (``masked``), and every state rendered by
+    ``clean_env`` (``clean``, ``(N, C, H, W)``): the same task made with ``backgrounds="none"``,
+    so with the model's own sky and opaque floor, as a run trained without backgrounds sees it.
+    (``env.render_stack(stack, -1, ...)`` is not that: with the skybox compositing it keeps the
+    see-through floor.)"""
     out: dict[str, Any] = {}
     if "masked" in controls:
         masks = np.stack([env.background_masks(list(stack)) for stack in states.stacks])
         out["masks"] = dilate(masks)  # the agent's antialiased edge mixes in the background too
     if "clean" in controls:
-        out["clean"] = np.stack([env.render_stack(stack, -1, 0) for stack in states.stacks])
+        if clean_env is None:
+            raise ValueError("the clean control renders on the task without backgrounds: pass clean_env")
+        out["clean"] = np.stack([clean_env.render_stack(stack, -1, 0) for stack in states.stacks])
     return out
