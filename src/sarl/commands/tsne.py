@@ -245,10 +245,43 @@ def _same_result(path: Path, new: dict[str, Any]) -> bool:
     return isinstance(old, dict) and {**old, "created": None} == {**new, "created": None}
 
 
+def _views(
+    args: argparse.Namespace, run_dir: Path, agent: Any, cfg: Any, states_file: Path | None, saved: Any
+) -> tuple[tuple[States, np.ndarray, np.ndarray, list[int], list[str], str], dict[str, Any], Any]:
+    """``(shared, extras, saved)``: the states (``saved``'s, else collected with this run's
+    policy and, with a ``states_file``, written to it), their renderings over the unseen
+    backgrounds, and what the controls need (:func:`_control_inputs`)."""
+    from sarl.envs import make_env
+
+    env = make_env(cfg.env, "unseen", seed=args.seed)
+    try:
+        names = list(getattr(env, "video_names", None) or map(str, range(env.num_videos)))
+        env_cfg = env_as_run(cfg.env)  # as a file would hold it
+        if saved is not None:
+            _check_saved_env(states_file, saved, env_cfg, names)
+            states, videos = saved.states, saved.videos
+        else:
+            videos = _pick_videos(env, args.backgrounds, args.seed)
+            states = collect_states(
+                agent, env, args.episodes, cfg.env.frame_stack, args.max_states, not args.no_progress
+            )
+        obs, sid, _ = render_views(env, states, videos, not args.no_progress)
+        extras = _control_inputs(env, cfg.env, states, args.controls, args.seed)
+        policy_run = saved.policy if saved is not None else str(run_dir)
+        if states_file is not None and saved is None:
+            policy_run = f"{cfg.env.task}/{cfg.method}/seed{cfg.seed}"
+            saved = SavedStates(
+                states, videos, [names[v] for v in videos], env_cfg, policy_run, args.episodes
+            )
+            save_states(states_file, saved)
+        return (states, obs, sid, videos, [names[v] for v in videos], policy_run), extras, saved
+    finally:
+        env.close()
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``sarl tsne``."""
     from sarl.config import apply_overrides
-    from sarl.envs import make_env
     from sarl.train import load_agent
 
     run_dirs, order, out, out_json = _check_args(args)
@@ -273,30 +306,7 @@ def run(args: argparse.Namespace) -> int:
     episodes = saved.episodes if saved is not None else args.episodes
     for i, (d, agent, cfg) in enumerate(loaded):
         if shared is None or args.states == "own":
-            env = make_env(cfg.env, "unseen", seed=args.seed)
-            try:
-                names = list(getattr(env, "video_names", None) or map(str, range(env.num_videos)))
-                env_cfg = env_as_run(cfg.env)  # as a file would hold it
-                if saved is not None:
-                    _check_saved_env(states_file, saved, env_cfg, names)
-                    states, videos = saved.states, saved.videos
-                else:
-                    videos = _pick_videos(env, args.backgrounds, args.seed)
-                    states = collect_states(
-                        agent, env, args.episodes, cfg.env.frame_stack, args.max_states, not args.no_progress
-                    )
-                obs, sid, _ = render_views(env, states, videos, not args.no_progress)
-                extras = _control_inputs(env, cfg.env, states, args.controls, args.seed)
-                policy_run = saved.policy if saved is not None else str(d)
-                if states_file is not None and saved is None:
-                    policy_run = f"{cfg.env.task}/{cfg.method}/seed{cfg.seed}"
-                    saved = SavedStates(
-                        states, videos, [names[v] for v in videos], env_cfg, policy_run, episodes
-                    )
-                    save_states(states_file, saved)
-                shared = (states, obs, sid, videos, [names[v] for v in videos], policy_run)
-            finally:
-                env.close()
+            shared, extras, saved = _views(args, d, agent, cfg, states_file, saved)
         states, obs, sid, videos, video_names, policy_run = shared
         latents = encode_observations(agent.encoder, obs, device=args.device)
         res = analyse_latents(latents, sid, states.true_states, states.episodes, seed=args.seed)
