@@ -53,3 +53,20 @@ def test_replay_rules_between_fields_are_refused_before_a_run_starts(method, win
         validate_config(dataclasses.replace(ok, replay_capacity=window + 2))
     if window > 1:  # a shorter window fits fewer seed steps
         assert validate_config(dataclasses.replace(ok, seed_steps=2, method_options={"seq_len": 2}))
+
+
+def test_the_characteristic_function_options_are_declared_once_for_sar_and_cresp():
+    """SAR's and CRESP's shared options are CFOptions' fields, not redeclared copies: one type,
+    default, range and doc each."""
+    import dataclasses
+
+    from sarl.objectives.cf import CFOptions
+    from sarl.objectives.cresp import CRESPConfig
+    from sarl.objectives.sar import SARConfig
+
+    shared = CFOptions.__dataclass_fields__
+    assert len(shared) == 10
+    for cls in (SARConfig, CRESPConfig):
+        assert all(cls.__dataclass_fields__[name] is f for name, f in shared.items()), cls
+    assert dataclasses.asdict(SARConfig(num_theta=8))["num_theta"] == 8
+    assert CRESPConfig(lr=1e-3).lr == 1e-3

@@ -41,7 +41,17 @@ def run(args: argparse.Namespace) -> int:
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """``{field: its docstring}`` for the attribute docstrings of a dataclass's source."""
+    """``{field: its docstring}`` for the attribute docstrings of a dataclass's source and of the
+    dataclasses it extends (a field declared in a base class, :class:`~sarl.objectives.cf.CFOptions`,
+    documented there)."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if klass is not object and dataclasses.is_dataclass(klass):
+            docs.update(_own_field_docs(klass))
+    return docs
+
+
+def _own_field_docs(cls: type) -> dict[str, str]:
     tree = ast.parse(inspect.getsource(cls))
     body = tree.body[0].body  # type: ignore[attr-defined]
     docs = {}

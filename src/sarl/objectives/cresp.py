@@ -26,6 +26,7 @@ from torch import nn
 from sarl.config import setting
 from sarl.objectives.base import Objective, UpdateContext, augmented_copies, register, require_windows
 from sarl.objectives.cf import (
+    CFOptions,
     CFPredictor,
     HeadRank,
     HeadSelect,
@@ -41,23 +42,11 @@ from sarl.replay import Batch
 
 
 @dataclass(frozen=True)
-class CRESPConfig:
+class CRESPConfig(CFOptions):
     """CRESP's hyperparameters (its paper and its authors' code, MIRALab-USTC/RL-CRESP)."""
 
-    seq_len: int = setting(5, at_least=1)
-    """T, length of the reward (and action) sequence (CRESP: 5)."""
-    num_theta: int = setting(256, at_least=1)
-    """S, frequency vectors per update (CRESP code: ``omega_num_sample`` 256)."""
     reward_discount: float = setting(0.9, at_least=0.0, at_most=1.0)
     """gamma_r, the reward sequence is weighted gamma_r^k (CRESP code: ``rsd_discount`` 0.9)."""
-    hidden_dim: int = setting(1024, at_least=1)
-    """Width of the predictor's hidden layers (CRESP code: 1024)."""
-    depth: int = setting(2, at_least=1)
-    """Hidden layers of the predictor (CRESP code: 2)."""
-    activation: Literal["swish", "relu"] = "swish"
-    """Predictor non-linearity (CRESP code: Swish)."""
-    theta_std: float = setting(1.0, above=0.0)
-    """sigma of theta ~ N(mu, sigma^2 I)."""
     learn_mu: bool = False
     """Learn the mean mu of theta by the same loss (CRESP run.sh: ``omega_cf_output_mode=min_mu``,
     sigma fixed at 1) instead of the fixed N(0, I) (paper; CRESP code's default)."""
@@ -67,12 +56,8 @@ class CRESPConfig:
     """(cos, sin) output pairs (paper: 1; CRESP code: 7)."""
     top_k: int | None = setting(None, at_least=1)
     """Heads whose losses count (``None`` = all; CRESP code: 5 best of 7)."""
-    head_select: Literal["min", "max"] = "min"
-    """Which ``top_k`` heads count: best (``min``) or worst (``max``)."""
     cosine_loss: Literal["none", "infonce"] = "none"
     """Extra term: ``none`` (the paper's MSE only) or the CRESP code's InfoNCE over the batch."""
-    temperature: float = setting(0.1, above=0.0)
-    """InfoNCE temperature (CRESP code: ``cf_temp`` 0.1; its run.sh: 0.01)."""
     head_rank: Literal["loss", "surrogate"] = "surrogate"
     """What ranks the InfoNCE heads for ``top_k``: the CRESP code's stand-in value (cross-entropy
     minus the mean softmax entropy, ``surrogate``; same gradient per head) or the cross-entropy
@@ -80,10 +65,6 @@ class CRESPConfig:
     aux_copies: int = 1
     """Augmented copies of each state the loss runs on (1: the learner's first augmentation; CRESP
     code: 2). Each copy chooses its own heads and the copies' losses are summed, as the CRESP code."""
-    weight: float = setting(1.0, at_least=0.0)
-    """Multiplier of this loss in the encoder's total loss (CRESP: ``cf_weight`` 1)."""
-    lr: float | None = setting(None, above=0.0)
-    """Adam learning rate of the CF optimizer; ``None`` = the learner's."""
     cf_update: Literal["fresh_batch", "critic_batch", "critic_loss"] = "fresh_batch"
     """How the loss trains: ``fresh_batch``, an update of its own after the actor step on a batch
     of its own (the second half of what the agent samples) with fresh augmentations, its own

@@ -48,6 +48,7 @@ from sarl.objectives.base import (
     require_windows,
 )
 from sarl.objectives.cf import (
+    CFOptions,
     CFPredictor,
     HeadRank,
     HeadSelect,
@@ -73,7 +74,7 @@ def _by_variant(paper: Any, reference: Any, **bounds: float) -> Any:
 
 
 @dataclass(frozen=True)
-class SARConfig:
+class SARConfig(CFOptions):
     """SAR's hyperparameters. Fields marked *variant* default to ``None`` = the variant's value
     (:data:`VARIANTS`, read from each field's ``_by_variant(paper, reference)``); set them to mix
     the paper's and the authors' choices."""
@@ -81,31 +82,9 @@ class SARConfig:
     variant: Literal["paper", "reference"] = "paper"
     """``paper`` (the paper's equations) or ``reference`` (the authors' released code); only sets
     the defaults of the *variant* fields below."""
-    seq_len: int = setting(5, at_least=1)
-    """T, steps per action/reward sequence (paper Table 2: 5)."""
-    num_theta: int = setting(256, at_least=1)
-    """S, frequency vectors theta drawn per update (256 in the DMC runs)."""
     action_mode: Literal["sample", "mean"] = "sample"
     """How the current policy recomputes a^s (paper eq 5): ``sample`` a ~ pi(.|o) as the authors'
     code does, or its ``mean`` tanh(mu(o))."""
-    hidden_dim: int = setting(1024, at_least=1)
-    """Width of the predictor's hidden layers (authors' code: 1024; the paper is silent)."""
-    depth: int = setting(2, at_least=1)
-    """Hidden layers of the predictor (authors' code: 2)."""
-    activation: Literal["swish", "relu"] = "swish"
-    """Predictor non-linearity (authors' code: Swish; the paper is silent)."""
-    theta_std: float = setting(1.0, above=0.0)
-    """sigma of theta ~ N(mu, sigma^2) (paper: N(0, 1); authors' code: fixed at 1)."""
-    temperature: float = setting(0.1, above=0.0)
-    """InfoNCE temperature when ``cosine_loss="infonce"`` (authors' code: 0.1)."""
-    head_select: Literal["min", "max"] = "min"
-    """Which ``top_k`` heads count: the best (``min`` loss; the authors' default ``opt_mode``) or
-    the worst (``max``; the authors' run.sh passes ``--opt_mode max``)."""
-    weight: float = setting(1.0, at_least=0.0)
-    """Multiplier of this loss in the encoder's total loss (paper: L = L_MSE + L_CS + ...)."""
-    lr: float | None = setting(None, above=0.0)
-    """Adam learning rate of the predictor (and its other parameters); ``None`` = the learner's
-    (5e-4, as the authors' ``extr_lr``)."""
     theta_mode: Literal["per_coordinate", "projected"] | None = _by_variant("per_coordinate", "projected")
     """*variant*. ``per_coordinate``: theta in R^{T x |A|}, one frequency per action coordinate and
     step (paper eq 6); ``projected``: actions go through a learned Linear(T*|A| -> projection_dim)
