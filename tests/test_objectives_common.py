@@ -70,3 +70,30 @@ def test_the_characteristic_function_options_are_declared_once_for_sar_and_cresp
         assert all(cls.__dataclass_fields__[name] is f for name, f in shared.items()), cls
     assert dataclasses.asdict(SARConfig(num_theta=8))["num_theta"] == 8
     assert CRESPConfig(lr=1e-3).lr == 1e-3
+
+
+def test_a_method_is_one_file_the_registry_finds(tmp_path, monkeypatch):
+    """A module beside the built-in objectives that registers an Objective is a method: listed,
+    built, its options checked, with no other file naming it."""
+    import sys
+
+    import sarl.objectives as package
+    from sarl.objectives import base
+
+    (tmp_path / "toy.py").write_text(
+        "from dataclasses import dataclass\n"
+        "from sarl.objectives.base import Objective, register\n\n\n"
+        "@register\nclass Toy(Objective):\n    name = 'toy'\n\n"
+        "    @dataclass(frozen=True)\n    class Config:\n        scale: float = 1.0\n"
+    )
+    monkeypatch.setattr(package, "__path__", [*package.__path__, str(tmp_path)])
+    monkeypatch.setattr(base, "_REGISTRY", dict(base._REGISTRY))
+    monkeypatch.delitem(sys.modules, "sarl.objectives.toy", raising=False)
+    try:
+        assert "toy" in base.available_methods()
+        toy = base.make_objective("toy", {"scale": 2.0}, (9, 8, 8), 1, 50)
+        assert type(toy).__name__ == "Toy" and toy.cfg.scale == 2.0
+        with pytest.raises(ValueError, match="unknown option.*'scal'.*did you mean 'scale'"):
+            base.check_method_options("toy", {"scal": 2.0})
+    finally:
+        sys.modules.pop("sarl.objectives.toy", None)

@@ -7,8 +7,9 @@ critic loss so the encoder gets one backward pass, then steps the critic optimiz
 critic) and each objective's own optimizer; an objective with ``separate_update`` runs instead as
 an update of its own after the actor step (its own augmentations, backward and optimizer step).
 
-Adding a method = adding one file with a subclass of :class:`Objective` decorated with
-:func:`register`.
+Adding a method = adding one file to this package with a subclass of :class:`Objective`
+decorated with :func:`register`: every module here is imported when the methods are first asked
+for, and no other file names a method.
 """
 
 from __future__ import annotations
@@ -355,8 +356,12 @@ def _check_replay_rules(cfg: TrainConfig) -> None:
 
 
 def _import_builtin() -> None:
-    # Importing the modules registers them; kept lazy so base.py has no import cycle.
+    """Import every module of this package: a method's module registers it (:func:`register`),
+    so adding a method is adding its file. Kept lazy so base.py has no import cycle."""
     import importlib
+    import pkgutil
 
-    for mod in ("sar", "cresp", "curl", "dbc"):
-        importlib.import_module(f"sarl.objectives.{mod}")
+    import sarl.objectives as package
+
+    for mod in pkgutil.iter_modules(package.__path__):
+        importlib.import_module(f"{package.__name__}.{mod.name}")
