@@ -9,7 +9,8 @@ an update of its own after the actor step (its own augmentations, backward and o
 
 Adding a method = adding one file to this package with a subclass of :class:`Objective`
 decorated with :func:`register`: every module here is imported when the methods are first asked
-for, and no other file names a method.
+for, so no list of methods elsewhere needs the new one (the report draws the paper's methods in
+the paper's order and any other after them).
 """
 
 from __future__ import annotations
