@@ -340,7 +340,7 @@ def test_the_two_actor_orders_differ_only_in_the_actor_step(monkeypatch):
 
 
 def test_unknown_actor_features_is_refused():
-    with pytest.raises(ValueError, match=r"actor_features 'later'.*critic_pass"):
+    with pytest.raises(ValueError, match=r"agent.actor_features='later' is not valid.*critic_pass"):
         SACAgent(OBS, A, dataclasses.replace(DRQ, actor_features="later"))
 
 

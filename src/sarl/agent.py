@@ -40,7 +40,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sarl.augment import random_shift
-from sarl.config import AgentConfig
+from sarl.config import AgentConfig, check_fields
 from sarl.nets import Actor, Critic, Encoder
 from sarl.objectives.base import Objective, UpdateContext, with_agent_overrides
 from sarl.optim import adam
@@ -126,12 +126,7 @@ class SACAgent(nn.Module):
         self.cfg = dataclasses.replace(cfg, precision=resolve_precision(cfg.precision, self.device))
         self.obs_shape = tuple(obs_shape)
         self.action_dim = action_dim
-        if cfg.actor_head not in ("shared", "own"):
-            raise ValueError(f"unknown actor_head {cfg.actor_head!r}; valid: ['shared', 'own']")
-        if cfg.actor_features not in ("critic_pass", "after_critic_step"):
-            raise ValueError(
-                f"unknown actor_features {cfg.actor_features!r}; valid: ['critic_pass', 'after_critic_step']"
-            )
+        check_fields(AgentConfig, dataclasses.asdict(cfg), "agent")  # the declarations' rules
         self.encoder = Encoder(self.obs_shape, cfg.feature_dim, cfg.num_filters)
         own = self.encoder.repr_dim if cfg.actor_head == "own" else None
         self.actor = Actor(

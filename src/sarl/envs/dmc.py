@@ -27,11 +27,12 @@ the physics of an episode.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, Literal
 
 import numpy as np
 
-from sarl.config import EnvConfig, did_you_mean, ground_alpha_for
+from sarl.config import EnvConfig, check_fields, did_you_mean, ground_alpha_for
 from sarl.envs.backgrounds import load_videos
 from sarl.envs.distract import CameraDistraction, ColorDistraction, Compositor
 from sarl.envs.rendering import DEBIAN_PACKAGES, ensure_gl_backend
@@ -79,29 +80,13 @@ def valid_dmc_tasks() -> list[str]:
 
 
 def check_dmc_config(cfg: EnvConfig, split: str) -> None:
-    """Raise ``ValueError`` naming the first invalid setting of ``cfg`` (or ``split``) for a DMC env."""
+    """Raise ``ValueError`` naming the first invalid setting of ``cfg`` (or ``split``) for a DMC
+    env: each field's type, range and choices as its declaration in :mod:`sarl.config` gives
+    them (:func:`~sarl.config.check_fields`, what a run's config goes through), so an env built
+    directly from an ``EnvConfig`` is held to the same rules."""
     if split not in ("train", "unseen"):
         raise ValueError(f"split {split!r} is not valid; valid: ['train', 'unseen']")
-    if cfg.image_size < 8:
-        raise ValueError(f"image_size must be >= 8, got {cfg.image_size}")
-    if cfg.frame_stack < 1:
-        raise ValueError(f"frame_stack must be >= 1, got {cfg.frame_stack}")
-    if cfg.resolved_action_repeat < 1:
-        raise ValueError(f"action_repeat must be >= 1, got {cfg.resolved_action_repeat}")
-    if cfg.resolved_video_frames_per_step < 0:
-        raise ValueError(f"video_frames_per_step must be >= 0, got {cfg.video_frames_per_step}")
-    if cfg.video_direction not in ("random", "forward"):
-        raise ValueError(f"unknown video_direction {cfg.video_direction!r}; valid: ['random', 'forward']")
-    if cfg.compositing not in ("skybox", "paste"):
-        raise ValueError(f"unknown compositing {cfg.compositing!r}; valid: ['skybox', 'paste']")
-    if cfg.eval_video_choice not in ("random", "permutation"):
-        raise ValueError(
-            f"unknown eval_video_choice {cfg.eval_video_choice!r}; valid: ['random', 'permutation']"
-        )
-    if cfg.backgrounds not in ("builtin", "davis", "folder", "none"):
-        raise ValueError(
-            f"unknown backgrounds {cfg.backgrounds!r}; valid: ['builtin', 'davis', 'folder', 'none']"
-        )
+    check_fields(EnvConfig, dataclasses.asdict(cfg), "env")
 
 
 class DMCEnv(FrameStack):

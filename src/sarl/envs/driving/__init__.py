@@ -14,6 +14,7 @@ See docs/driving.md.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from typing import Literal
 
@@ -23,7 +24,7 @@ from typing import Literal
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
-from ...config import EnvConfig  # noqa: E402
+from ...config import EnvConfig, check_fields  # noqa: E402
 from ..base import PixelEnv  # noqa: E402
 from .common import (  # noqa: E402
     DRIVING_ACTION_REPEAT,
@@ -90,10 +91,7 @@ def make_driving_env(cfg: EnvConfig, split: Literal["train", "unseen"], seed: in
             f"env.render_quality={cfg.render_quality!r} is a MuJoCo rendering option; the driving "
             "simulator draws its own images (leave it at 'full')"
         )
-    if cfg.image_size < 8 or cfg.frame_stack < 1:
-        raise ValueError(
-            f"need image_size >= 8 and frame_stack >= 1, got {cfg.image_size}, {cfg.frame_stack}"
-        )
+    check_fields(EnvConfig, dataclasses.asdict(cfg), "env")  # each field's declared rules
     repeat = cfg.action_repeat if cfg.action_repeat is not None else DRIVING_ACTION_REPEAT
     distractions = _distractions(cfg)
     cfg = resolve_driving(cfg)
