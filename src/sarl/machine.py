@@ -1,9 +1,16 @@
-"""What machine a run or a benchmark ran on, without importing torch (the rendering benchmarks
-and meta.json both name the CPU the same way)."""
+"""What a run or a benchmark ran on: the machine, without importing torch (the rendering
+benchmarks and meta.json both name the CPU the same way), and for a run's meta.json the code
+revision, the packages and the device (:func:`run_meta`, which imports torch when called)."""
 
 from __future__ import annotations
 
+import datetime as _dt
+import os
 import platform
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
 
 
 def parse_cpuinfo(text: str) -> str | None:
@@ -42,3 +49,62 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def git_revision() -> dict[str, Any]:
+    """The git revision sarl runs from and whether its tracked files have changes (``unknown``
+    outside a checkout)."""
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
+        ).stdout.strip()
+        dirty = (
+            subprocess.run(
+                ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                capture_output=True,
+                text=True,
+                timeout=10,
+            ).stdout.strip()
+            != ""
+        )
+    except (OSError, subprocess.SubprocessError):
+        rev, dirty = "", False
+    return {"revision": rev or "unknown", "dirty": dirty}
+
+
+def package_versions() -> dict[str, str]:
+    """The installed versions of sarl and the packages its results depend on."""
+    from importlib import metadata
+
+    out = {}
+    for name in ("sarl", "torch", "numpy", "mujoco", "dm-control", "gymnasium", "highway-env", "carla"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def run_meta(device: Any, bf16_hardware: bool) -> dict[str, Any]:
+    """What a run ran on (meta.json, one entry per process): the code, packages, machine and
+    device (a ``torch.device``; ``bf16_hardware``: whether it computes bf16 natively), the
+    command and when it started."""
+    import torch
+
+    return {
+        "git": git_revision(),
+        "packages": package_versions(),
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "host": platform.node(),
+        "cpu": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "device": str(device),
+        "cuda_device": torch.cuda.get_device_name(device) if device.type == "cuda" else None,
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "bf16_hardware": bf16_hardware,
+        "torch_threads": torch.get_num_threads(),
+        "command": sys.argv,
+        "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+    }

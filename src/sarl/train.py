@@ -23,13 +23,10 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import datetime as _dt
 import json
 import os
-import platform
 import random
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -52,8 +49,10 @@ from sarl.agent import (
 from sarl.allocator import tune_allocator
 from sarl.checkpoint import CheckpointError, CheckpointStore, rng_state, set_rng_state
 from sarl.config import TrainConfig
+from sarl.envs.wrappers import EnvThread
+from sarl.evaluation import EvaluationInterrupted, eval_envs, evaluate
 from sarl.logger import CSVLog, MetricMeans, TensorBoardLog
-from sarl.machine import cpu_model
+from sarl.machine import cpu_model, run_meta
 from sarl.objectives.base import make_objective, resolve_config, validate_config
 from sarl.progress import TrainBar
 from sarl.replay import Batch, ReplayBuffer
@@ -75,159 +74,6 @@ class RunInterrupted(Exception):
 
     def __reduce__(self) -> tuple:  # picklable across processes (sweep workers)
         return type(self), (self.run_dir, self.signum, self.frame)
-
-
-def _git_revision() -> dict[str, Any]:
-    here = Path(__file__).resolve().parent
-    try:
-        rev = subprocess.run(
-            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
-        ).stdout.strip()
-        dirty = (
-            subprocess.run(
-                ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
-                capture_output=True,
-                text=True,
-                timeout=10,
-            ).stdout.strip()
-            != ""
-        )
-    except (OSError, subprocess.SubprocessError):
-        rev, dirty = "", False
-    return {"revision": rev or "unknown", "dirty": dirty}
-
-
-def _package_versions() -> dict[str, str]:
-    from importlib import metadata
-
-    out = {}
-    for name in ("sarl", "torch", "numpy", "mujoco", "dm-control", "gymnasium", "highway-env", "carla"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            pass
-    return out
-
-
-def _meta(device: torch.device) -> dict[str, Any]:
-    return {
-        "git": _git_revision(),
-        "packages": _package_versions(),
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "host": platform.node(),
-        "cpu": cpu_model(),
-        "cpu_count": os.cpu_count(),
-        "device": str(device),
-        "cuda_device": torch.cuda.get_device_name(device) if device.type == "cuda" else None,
-        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-        "bf16_hardware": native_bf16(device),
-        "torch_threads": torch.get_num_threads(),
-        "command": sys.argv,
-        "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-    }
-
-
-# ---------------------------------------------------------------------------------- evaluation
-class EvaluationInterrupted(Exception):
-    """:func:`evaluate` stopped part way because its ``should_stop`` said so."""
-
-
-def evaluate(
-    agent: SACAgent,
-    env: Any,
-    episodes: int,
-    video_path: Path | None = None,
-    should_stop: Callable[[], bool] | None = None,
-) -> list[dict[str, Any]]:
-    """Run ``episodes`` deterministic episodes; returns one dict per episode.
-
-    Each dict has ``return``, ``length``, ``video`` (the background video or driving scenery the
-    episode showed, when the env's info names it) and, when the environment reports them at
-    episode end in ``info["episode_metrics"]`` (driving), those metrics. The first episode is written to
-    ``video_path`` (mp4) when given. ``should_stop`` is asked before every step: when it says
-    so, :class:`EvaluationInterrupted` is raised and nothing is returned.
-    """
-    results = []
-    for ep in range(episodes):
-        obs = env.reset()
-        frames = [obs[-3:]] if (video_path is not None and ep == 0) else None
-        ret, length, info, shown = 0.0, 0, {}, None
-        while True:
-            if should_stop is not None and should_stop():
-                raise EvaluationInterrupted(f"evaluation stopped in episode {ep + 1} of {episodes}")
-            res = env.step(agent.act(obs, deterministic=True))
-            obs, ret, length, info = res.obs, ret + res.reward, length + 1, res.info
-            if shown is None:  # the background video (DMC) or scenery (driving) of the episode
-                shown = info.get("background", info.get("scenery"))
-            if frames is not None:
-                frames.append(obs[-3:])
-            if res.done:
-                break
-        row: dict[str, Any] = {"return": ret, "length": length}
-        if shown is not None:
-            row["video"] = str(shown)
-        for k, v in (info.get("episode_metrics") or {}).items():
-            row[k] = float(v)
-        results.append(row)
-        if frames is not None:
-            write_video(video_path, frames)
-    return results
-
-
-def write_video(path: Path, frames: list[np.ndarray], scale: int = 4, fps: int = 30) -> None:
-    """Write ``(3, H, W)`` uint8 frames as an mp4, upscaled ``scale`` x (nearest)."""
-    import imageio.v2 as imageio
-
-    hwc = [np.repeat(np.repeat(f.transpose(1, 2, 0), scale, 0), scale, 1) for f in frames]
-    with rundir.atomic_path(path) as tmp:
-        imageio.mimwrite(tmp, hwc, fps=fps, macro_block_size=1)
-
-
-class EnvThread:
-    """Runs every call of one environment on a dedicated thread (its GL context lives there), so
-    the training loop can step it while an update runs: ``step_async(a)`` returns a future.
-
-    Safe because the update samples the buffer before the new transition is added, exactly as in
-    the sequential order (act -> update -> step -> add).
-    """
-
-    def __init__(self, factory: Any):
-        from concurrent.futures import ThreadPoolExecutor
-
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sarl-env")
-        self.env = self._pool.submit(factory).result()
-        self.obs_shape, self.action_dim = self.env.obs_shape, self.env.action_dim
-        self.action_repeat = self.env.action_repeat
-
-    def reset(self) -> np.ndarray:
-        return self._pool.submit(self.env.reset).result()
-
-    def step_async(self, action: np.ndarray) -> Any:
-        return self._pool.submit(self.env.step, action)
-
-    def step(self, action: np.ndarray) -> Any:
-        return self.step_async(action).result()
-
-    def close(self) -> None:
-        try:
-            self._pool.submit(self.env.close).result()
-        finally:
-            self._pool.shutdown(wait=True)
-
-
-def eval_envs(cfg: TrainConfig) -> dict[str, Any]:
-    """The evaluation environments by background set: ``train`` and ``unseen`` (their own
-    seeds), or one ``clean`` env when ``backgrounds="none"`` (both sets would show the same
-    images: evaluating twice would cost twice the time for the same numbers)."""
-    from sarl.envs import make_env
-
-    if cfg.env.backgrounds == "none":
-        return {"clean": make_env(cfg.env, "train", seed=cfg.seed + 10_000)}
-    return {
-        "train": make_env(cfg.env, "train", seed=cfg.seed + 10_000),
-        "unseen": make_env(cfg.env, "unseen", seed=cfg.seed + 20_000),
-    }
 
 
 # ---------------------------------------------------------------------------------- building
@@ -422,7 +268,7 @@ class _Trainer:
             self.eval_log.truncate_after(0)
             print(f"sarl: {self.rd.path} has no checkpoint yet: starting over from frame 0", file=sys.stderr)
         self.rd.write_config(cfg)
-        meta = _meta(self.device)
+        meta = run_meta(self.device, native_bf16(self.device))
         if self.restored_from is not None:
             meta["checkpoint"] = self.restored_from
         self.rd.append_meta(meta, resumed=resume)

@@ -87,8 +87,9 @@ def run(args: argparse.Namespace) -> int:
     """Evaluate; prints a JSON line and writes it under RUN_DIR/evals/ (never overwriting)."""
     from sarl.config import apply_overrides
     from sarl.envs import make_env
+    from sarl.evaluation import evaluate
     from sarl.rundir import EVALS, write_json
-    from sarl.train import evaluate, load_agent
+    from sarl.train import load_agent
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")

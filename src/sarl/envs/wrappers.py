@@ -19,6 +19,9 @@ The simulators: :class:`sarl.envs.dmc.DMCSimulator`,
 have itself from the environment it wraps, so an env's analysis hooks (``env.physics``,
 ``env.render_stack``, ``env.rng_state``, ...) stay reachable through the stack; assigning an
 attribute on a wrapper sets it on the wrapper only.
+
+:class:`EnvThread` runs a whole environment on a thread of its own, so the training loop can step
+it while an update runs.
 """
 
 from __future__ import annotations
@@ -214,3 +217,35 @@ class FrameStack(_Wrapper):
         if not self._frames:
             raise RuntimeError("FrameStack.latest_frame() before reset()")
         return self._frames[-1].transpose(1, 2, 0).copy()
+
+
+class EnvThread:
+    """Runs every call of one environment on a dedicated thread (its GL context lives there), so
+    the training loop can step it while an update runs: ``step_async(a)`` returns a future.
+
+    Safe because the update samples the buffer before the new transition is added, exactly as in
+    the sequential order (act -> update -> step -> add).
+    """
+
+    def __init__(self, factory: Any):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sarl-env")
+        self.env = self._pool.submit(factory).result()
+        self.obs_shape, self.action_dim = self.env.obs_shape, self.env.action_dim
+        self.action_repeat = self.env.action_repeat
+
+    def reset(self) -> np.ndarray:
+        return self._pool.submit(self.env.reset).result()
+
+    def step_async(self, action: np.ndarray) -> Any:
+        return self._pool.submit(self.env.step, action)
+
+    def step(self, action: np.ndarray) -> Any:
+        return self.step_async(action).result()
+
+    def close(self) -> None:
+        try:
+            self._pool.submit(self.env.close).result()
+        finally:
+            self._pool.shutdown(wait=True)
