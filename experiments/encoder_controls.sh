@@ -5,17 +5,18 @@
 #   (a) a randomly initialised encoder (`--controls random`);
 #   (b) every encoder on views whose background pixels are one grey (`masked`: invariant by
 #       construction, so its invariance must read ~0);
-#   (c) the final encoders of well-trained clean DrQ runs: the anchor's DrQ-order runs, seeds 4
-#       and 5 (results/anchor_drq_order, trained first by `anchor.sh --variant reencode` where
-#       their records have no weights yet), over the unseen backgrounds they never saw
-#       (`--set env.backgrounds=builtin`) and on clean renders (`clean`: their probe must be
-#       clearly above the random encoder's);
+#   (c) the final encoders of clean DrQ runs: the anchor's DrQ-order runs, seeds 4 and 5
+#       (results/anchor_drq_order, trained first by `anchor.sh --variant reencode` where their
+#       records have no weights yet) and seed 5 carried on further (below), over the unseen
+#       backgrounds they never saw (`--set env.backgrounds=builtin`) and on clean renders
+#       (`clean`: a well-trained encoder's probe must be clearly above the random one's);
 #   (d) the final SAR and DrQ encoders of the comparison at 100k frames
 #       (results/sar_vs_drq_100k), those whose records hold weights.
 # The states are collected with the policy of the first run, kept in tsne_states.npz, and read
 # back by every later call, so rows added later (more seeds, (d)) are measured on the same states.
 # Records: results/encoder_controls/ (controls.md: the table docs/analysis.md shows; controls.json:
-# every number; controls.png: the t-SNE of the runs over the unseen backgrounds; tsne_states.npz).
+# every number; controls.png: the t-SNE of the runs over the unseen backgrounds; tsne_states.npz;
+# longer/: the records of seed 5 carried on).
 # Deterministic for a machine (seed 0): a second call rewrites the same files.
 # SOURCE=DIR: the clean records (default results/anchor_drq_order); COMPARISON=DIR: (d)'s
 # (default results/sar_vs_drq_100k). Other arguments go to anchor.sh's sweep (e.g. --workers 2
@@ -34,6 +35,20 @@ if [ ${#need[@]} -gt 0 ]; then
 fi
 runs=()
 for s in "${SEEDS[@]}"; do runs+=("$SOURCE/cartpole-swingup/drq/seed$s"); done
+# (c) asks for a clean run returning >= 700: seeds 4 and 5 ended at 339.7 and 592.1 at 100,000
+# frames, so seed 5 is carried on to LONGER_FRAMES (default 120,000): a copy of its run directory
+# resumed from its last checkpoint, recorded under $OUT/longer (the anchor's records keep the run
+# at 100,000).
+LONGER_FRAMES=${LONGER_FRAMES:-120000}
+longer="$OUT/longer/cartpole-swingup/drq/seed5"
+if [ ! -e "$longer/weights.safetensors" ]; then
+  base=${RUNS:-runs/anchor_drq_order}
+  src="$base/cartpole-swingup/drq/seed5"; dst="${base}_longer/cartpole-swingup/drq/seed5"
+  if [ ! -e "$dst" ]; then mkdir -p "$(dirname "$dst")"; cp -a "$src" "$dst"; fi
+  "$SARL" train --resume --run-dir "$dst" --frames "$LONGER_FRAMES" --set num_threads=1
+  "$SARL" records "${base}_longer" --out "$OUT/longer"
+fi
+runs+=("$longer")
 panels=("${runs[0]}")  # the figure: the first clean run, and the first SAR and DrQ run of (d)
 shopt -s nullglob
 for m in sar drq; do

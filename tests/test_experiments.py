@@ -122,8 +122,8 @@ def test_sar_vs_drq_script_runs_its_sweep_then_tsne_and_records(tmp_path: Path):
 @pytest.mark.rendering
 def test_encoder_controls_script_trains_the_clean_runs_then_measures_every_encoder(tmp_path: Path):
     """``bash experiments/encoder_controls.sh`` at test size: ``anchor.sh`` trains the two clean
-    DrQ runs its records lack (exported with their weights), then one ``sarl tsne`` measures
-    them, a random encoder, their masked and clean inputs and the comparison's recorded runs
+    DrQ runs its records lack (exported with their weights), a copy of seed 5 is carried on
+    further, then one ``sarl tsne`` measures them, a random encoder, their masked and clean inputs and the comparison's recorded runs
     over the built-in unseen backgrounds, on one set of states. A second call trains nothing and
     writes the same table."""
     from conftest import tiny_cfg
@@ -153,7 +153,7 @@ def test_encoder_controls_script_trains_the_clean_runs_then_measures_every_encod
             seed_steps=100, eval_every_frames=8 * 130, eval_episodes=1, save_video=False, num_threads=1
         ),
     ]
-    env.update(SOURCE=str(source), COMPARISON=str(comparison))
+    env.update(SOURCE=str(source), COMPARISON=str(comparison), LONGER_FRAMES=str(8 * 195))
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900, cwd=tmp_path)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "2 finished" in done.stdout
@@ -161,9 +161,14 @@ def test_encoder_controls_script_trains_the_clean_runs_then_measures_every_encod
     for run in clean:
         assert (run / "weights.safetensors").is_file()
         assert json.loads((run / "config.json").read_text())["env"]["backgrounds"] == "none"
+    longer = out / "longer" / "cartpole-swingup" / "drq" / "seed5"  # seed 5 carried on
+    assert json.loads((longer / "summary.json").read_text())["frames"] == 8 * 195
+    assert (longer / "weights.safetensors").is_file()
+    assert json.loads((clean[1] / "summary.json").read_text())["frames"] == 8 * 130  # as trained
     doc = json.loads((out / "controls.json").read_text())
     assert [r["run_dir"] for r in doc["runs"]] == [
         *map(str, clean),
+        str(longer),
         str(comparison / "cartpole-swingup/drq/seed1"),
     ]
     assert {r["states_from"] for r in doc["runs"]} == {"cartpole-swingup/drq/seed4"}
