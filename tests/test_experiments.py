@@ -123,9 +123,9 @@ def test_sar_vs_drq_script_runs_its_sweep_then_tsne_and_records(tmp_path: Path):
 def test_encoder_controls_script_trains_the_clean_runs_then_measures_every_encoder(tmp_path: Path):
     """``bash experiments/encoder_controls.sh`` at test size: ``anchor.sh`` trains the two clean
     DrQ runs its records lack (exported with their weights), a copy of seed 5 is carried on
-    further, then one ``sarl tsne`` measures them, a random encoder, their masked and clean inputs and the comparison's recorded runs
-    over the built-in unseen backgrounds, on one set of states. A second call trains nothing and
-    writes the same table."""
+    further, then one ``sarl tsne`` measures them, a random encoder, their masked and clean
+    inputs and the comparison's recorded runs over the built-in unseen backgrounds, on one set
+    of states. A second call trains nothing and writes the same table."""
     from conftest import tiny_cfg
     from sarl.report.page import report_tables
     from sarl.train import train
