@@ -6,13 +6,10 @@ import argparse
 import re
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
-from sarl.logger import last_logged_frame
-from sarl.rundir import RunDir
 from sarl.sweep.engines import format_outcomes, run_sweep
-from sarl.sweep.execute import _lock_held
-from sarl.sweep.plan import RunOutcome, RunSpec, _done_frame, _status, decide, plan_runs
+from sarl.sweep.execute import dry_run_outcome
+from sarl.sweep.plan import plan_runs
 
 
 def _split(values: Sequence[str]) -> list[str]:
@@ -102,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
             recorded=args.recorded,
             grid=args.grid,
         )
-        outcomes = [RunOutcome(s, *_dry(s)) for s in specs]
+        outcomes = [dry_run_outcome(s) for s in specs]
         print(format_outcomes(outcomes))
         return 0
     if args.engine == "local" and args.ray_address:
@@ -131,23 +128,3 @@ def run(args: argparse.Namespace) -> int:
         print("sweep interrupted: run the same command again to resume", file=sys.stderr)
         return EXIT_INTERRUPTED
     return 0 if all(o.ok for o in outcomes) else 1
-
-
-def _dry(spec: RunSpec) -> tuple[str, str, int, int, float, str]:
-    """What the sweep would do with ``spec`` (touching no file). A run another process trains now
-    is ``busy``, at the frame of its train.csv (its status.json holds its last checkpoint's)."""
-    run_dir = Path(spec.run_dir)
-    if _lock_held(spec.lock_path):
-        frame = max(_status(run_dir)[1], last_logged_frame(RunDir(run_dir).train_csv))
-        return (
-            "busy",
-            "busy",
-            frame,
-            0,
-            0.0,
-            f"another process trains it now (it holds {spec.lock_path.name})",
-        )
-    action, msg = decide(spec)
-    if action in ("skip", "recorded"):
-        return action, "skipped", _done_frame(spec, action), 0, 0.0, msg
-    return action, "planned", _status(run_dir)[1], 0, 0.0, msg

@@ -9,6 +9,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from sarl.logger import last_logged_frame
+from sarl.rundir import RunDir
 from sarl.sweep.plan import RunOutcome, RunSpec, TrainFn, _done_frame, _status, decide
 
 
@@ -48,6 +50,21 @@ def _lock_held(path: Path) -> bool:
         return False
     with _run_lock(path) as got:
         return not got
+
+
+def dry_run_outcome(spec: RunSpec) -> RunOutcome:
+    """What the sweep would do with ``spec``, touching no file (``sarl sweep --dry-run``). A run
+    another process trains now is ``busy``, at the frame of its train.csv (its status.json holds
+    its last checkpoint's)."""
+    run_dir = Path(spec.run_dir)
+    if _lock_held(spec.lock_path):
+        frame = max(_status(run_dir)[1], last_logged_frame(RunDir(run_dir).train_csv))
+        msg = f"another process trains it now (it holds {spec.lock_path.name})"
+        return RunOutcome(spec, "busy", "busy", frame, 0, 0.0, msg)
+    action, msg = decide(spec)
+    if action in ("skip", "recorded"):
+        return RunOutcome(spec, action, "skipped", _done_frame(spec, action), 0, 0.0, msg)
+    return RunOutcome(spec, action, "planned", _status(run_dir)[1], 0, 0.0, msg)
 
 
 def execute_run(
