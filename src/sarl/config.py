@@ -586,10 +586,11 @@ def check_fields(cls: type, values: dict[str, Any], section: str) -> dict[str, A
     return out
 
 
+#: Env fields that only driving on a CARLA server reads (the highway stand-in refuses a value).
+CARLA_ONLY_ENV_FIELDS: tuple[str, ...] = ("carla_host", "carla_port", "carla_timeout_s")
+
 #: Env fields that only the driving task reads (a DeepMind Control task refuses a value).
-DRIVING_ONLY_ENV_FIELDS: tuple[str, ...] = (
-    "driving_backend", "driving_horizon", "carla_host", "carla_port", "carla_timeout_s",
-)  # fmt: skip
+DRIVING_ONLY_ENV_FIELDS: tuple[str, ...] = ("driving_backend", "driving_horizon", *CARLA_ONLY_ENV_FIELDS)
 
 #: Env fields that only DeepMind Control tasks read (the driving task refuses other values).
 DMC_ONLY_ENV_FIELDS: tuple[str, ...] = (
@@ -624,7 +625,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
                     f"env.{name}={env[name]!r} is a DeepMind Control setting, which the driving task "
                     f"does not use: drop it (its default is {getattr(defaults, name)!r})"
                 )
-        carla = [n for n in ("carla_host", "carla_port", "carla_timeout_s") if env[n] is not None]
+        carla = [n for n in CARLA_ONLY_ENV_FIELDS if env[n] is not None]
         if env["driving_backend"] == "highway" and carla:
             raise ValueError(
                 f"env.{carla[0]} is a CARLA setting, which env.driving_backend='highway' (the "
