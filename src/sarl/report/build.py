@@ -5,10 +5,10 @@ Sections: runs, cost, scores, learning curves, every evaluation, decay (sarl's s
 aggregates, performance profiles and probability of improvement (rliable,
 :mod:`sarl.report.aggregates`), per background video, driving, invariance.
 
-Writes ``report.md`` (images linked) and a self-contained ``report.html`` (images embedded) plus
-the PNGs into ``--out`` (default ``RUNS_DIR/report``). Existing report files are never replaced
-unless ``--force``; files are written to a temporary directory first and renamed into place.
-Definitions: ``docs/analysis.md``.
+:func:`report_files` renders the blocks as ``report.md`` (images linked), a self-contained
+``report.html`` (images embedded) and the PNGs; :func:`write_files` puts them into a folder
+through a temporary sibling and renames, replacing nothing unless forced. Definitions:
+``docs/analysis.md``.
 """
 
 from __future__ import annotations
