@@ -140,16 +140,18 @@ def _table(cls: type, prefix: str, with_resume: bool, variants: bool = False) ->
 
 def settings_markdown() -> str:
     """docs/config.md: every setting's table, then every method's options."""
-    from sarl.config import AgentConfig, EnvConfig, TrainConfig
+    from sarl.config import SECTIONS
     from sarl.objectives.base import _REGISTRY, available_methods
 
+    titles = {"": "The run", "env.": "The environment", "agent.": "The learner"}
     out = [HEADER]
-    for title, cls, prefix in (
-        ("The run (`--set FIELD=VALUE`)", TrainConfig, ""),
-        ("The environment (`--set env.FIELD=VALUE`)", EnvConfig, "env."),
-        ("The learner (`--set agent.FIELD=VALUE`)", AgentConfig, "agent."),
-    ):
-        out += [f"## {title}", "", *_table(cls, prefix, with_resume=True), ""]
+    for cls, prefix in SECTIONS:
+        out += [
+            f"## {titles[prefix]} (`--set {prefix}FIELD=VALUE`)",
+            "",
+            *_table(cls, prefix, with_resume=True),
+            "",
+        ]
     out += [
         "## Method options (`--set method_options.OPTION=VALUE`)",
         "",
