@@ -250,7 +250,7 @@ def _views(
 ) -> tuple[tuple[States, np.ndarray, np.ndarray, list[int], list[str], str], dict[str, Any], Any]:
     """``(shared, extras, saved)``: the states (``saved``'s, else collected with this run's
     policy and, with a ``states_file``, written to it), their renderings over the unseen
-    backgrounds, and what the controls need (:func:`_control_inputs`)."""
+    backgrounds, and what the controls need (:func:`~sarl.report.tsne.control_inputs`)."""
     from sarl.envs import make_env
 
     env = make_env(cfg.env, "unseen", seed=args.seed)
@@ -266,7 +266,7 @@ def _views(
                 agent, env, args.episodes, cfg.env.frame_stack, args.max_states, not args.no_progress
             )
         obs, sid, _ = render_views(env, states, videos, not args.no_progress)
-        extras = _control_inputs(env, cfg.env, states, args.controls, args.seed)
+        extras = control_inputs(env, cfg.env, states, args.controls, args.seed)
         policy_run = saved.policy if saved is not None else str(run_dir)
         if states_file is not None and saved is None:
             policy_run = f"{cfg.env.task}/{cfg.method}/seed{cfg.seed}"
@@ -353,26 +353,6 @@ def run(args: argparse.Namespace) -> int:
               f"probe R^2 {c['probe_r2']:.3f}")  # fmt: skip
     print(f"wrote {out}, {out_json} and {out.with_suffix('.md')}")
     return 0
-
-
-def _control_inputs(
-    env: Any, env_cfg: Any, states: States, controls: Sequence[str], seed: int
-) -> dict[str, Any]:
-    """:func:`~sarl.report.tsne.control_inputs`, the clean renders made by the task without
-    backgrounds (``env_cfg`` with ``backgrounds="none"``)."""
-    import dataclasses
-
-    from sarl.envs import make_env
-
-    if "clean" not in controls:
-        return control_inputs(env, states, controls)
-    clean_env = make_env(
-        dataclasses.replace(env_cfg, backgrounds="none", video_dir=None), "unseen", seed=seed
-    )
-    try:
-        return control_inputs(env, states, controls, clean_env)
-    finally:
-        clean_env.close()
 
 
 def _controls(

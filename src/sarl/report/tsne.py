@@ -379,20 +379,25 @@ def dilate(masks: np.ndarray) -> np.ndarray:
 
 
 def control_inputs(
-    env: Any, states: States, controls: Sequence[str], clean_env: Any = None
+    env: Any, env_cfg: EnvConfig, states: States, controls: Sequence[str], seed: int = 0
 ) -> dict[str, Any]:
     """What the controls need: the background masks of every state's stack on ``env``, grown by
-    one pixel over the agent's antialiased edge (``masked``), and every state rendered by
-    ``clean_env`` (``clean``, ``(N, C, H, W)``): the same task made with ``backgrounds="none"``,
-    so with the model's own sky and opaque floor, as a run trained without backgrounds sees it.
-    (``env.render_stack(stack, -1, ...)`` is not that: with the skybox compositing it keeps the
-    see-through floor.)"""
+    one pixel over the agent's antialiased edge (``masked``), and every state rendered by the
+    same task made with ``backgrounds="none"`` (``env_cfg``, ``env``'s config, with no video;
+    ``clean``, ``(N, C, H, W)``): the model's own sky and opaque floor, as a run trained without
+    backgrounds sees it. (``env.render_stack(stack, -1, ...)`` is not that: with the skybox
+    compositing it keeps the see-through floor.)"""
     out: dict[str, Any] = {}
     if "masked" in controls:
         masks = np.stack([env.background_masks(list(stack)) for stack in states.stacks])
         out["masks"] = dilate(masks)  # the agent's antialiased edge mixes in the background too
     if "clean" in controls:
-        if clean_env is None:
-            raise ValueError("the clean control renders on the task without backgrounds: pass clean_env")
-        out["clean"] = np.stack([clean_env.render_stack(stack, -1, 0) for stack in states.stacks])
+        from sarl.envs import make_env
+
+        clean_cfg = dataclasses.replace(env_cfg, backgrounds="none", video_dir=None)
+        clean_env = make_env(clean_cfg, "unseen", seed=seed)
+        try:
+            out["clean"] = np.stack([clean_env.render_stack(stack, -1, 0) for stack in states.stacks])
+        finally:
+            clean_env.close()
     return out
