@@ -282,7 +282,7 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
     again = json.loads(only.with_suffix(".json").read_text())["runs"]
     assert [r["invariance_score"] for r in again] == [r["invariance_score"] for r in summary["runs"]]
     assert [r["probe_r2"] for r in again] == [r["probe_r2"] for r in summary["runs"]]
-    assert [r["tsne_png"] for r in again] == [None, str(only)]
+    assert [r["tsne_png"] for r in again] == [None, only.name]  # the figure beside the JSON
     assert {d: (d / "invariance.json").read_bytes() for d in runs} == before
     # one panel: the figure is narrower than the two-panel one (5.2 in per panel)
     from PIL import Image

@@ -189,7 +189,10 @@ def _write_outputs(
     again, on the same machine) is kept as it is, so records exported from it still match."""
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, png)
-    doc: dict[str, Any] = {"runs": results, **({"controls": controls} if controls else {})}
+    # (the figure named as seen from the JSON beside it: no machine path in a file one may commit;
+    # the runs' own files keep the whole path, which sarl records checks and makes relative)
+    runs = [{**r, "tsne_png": out.name if r["tsne_png"] else None} for r in results]
+    doc: dict[str, Any] = {"runs": runs, **({"controls": controls} if controls else {})}
     write_atomic(out_json, (json.dumps(doc, indent=2, default=_json_default) + "\n").encode())
     write_atomic(out.with_suffix(".md"), numbers_markdown(results, controls or []).encode())
     if run_files:
