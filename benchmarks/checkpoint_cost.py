@@ -7,7 +7,7 @@ A real agent (the paper's networks, 84x84x9 observations, 6 actions) and a real 
 transitions it prints one JSON line: seconds, bytes written (the new replay chunk, state.pt and
 the manifest), and, for comparison, the seconds and bytes of saving the whole buffer as one file.
 
-Usage: .venv/bin/python benchmarks/checkpoint_cost.py [--interval 2000] [--dir /tmp/ckbench]
+Usage: .venv/bin/python benchmarks/checkpoint_cost.py [--interval 2000] [--dir DIR]
 """
 
 from __future__ import annotations
