@@ -32,7 +32,7 @@ import time
 
 import numpy as np
 
-from sarl.config import ACTION_REPEAT, EnvConfig
+from sarl.config import ACTION_REPEAT, DMCEnvConfig, EnvConfig
 from sarl.envs.dmc import DMCEnv, camera_id_for
 from sarl.envs.rendering import ensure_gl_backend
 from sarl.machine import cpu_model
@@ -93,13 +93,13 @@ def _gl_renderer() -> str:
 
 def bench(task: str, steps: int, size: int, chunk: int, seed: int) -> dict:
     repeat = ACTION_REPEAT.get(task, 4)
-    cfg = EnvConfig(task=task, image_size=size)
+    cfg = DMCEnvConfig(task=task, image_size=size)
     loops = {
         "plain": _Plain(task, size, repeat, seed),
-        "none": _Sarl(EnvConfig(task=task, image_size=size, backgrounds="none"), seed),
+        "none": _Sarl(DMCEnvConfig(task=task, image_size=size, backgrounds="none"), seed),
         "skybox": _Sarl(cfg, seed),
-        "paste": _Sarl(EnvConfig(task=task, image_size=size, compositing="paste"), seed),
-        "draft": _Sarl(EnvConfig(task=task, image_size=size, render_quality="draft"), seed),
+        "paste": _Sarl(DMCEnvConfig(task=task, image_size=size, compositing="paste"), seed),
+        "draft": _Sarl(DMCEnvConfig(task=task, image_size=size, render_quality="draft"), seed),
     }
     texture_mb = loops["skybox"].env.simulator._videos[0].frames.nbytes / 1e6
     paste_mb = loops["paste"].env.simulator._videos[0].frames.nbytes / 1e6

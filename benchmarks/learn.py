@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sarl.config import AgentConfig, EnvConfig, TrainConfig, apply_overrides
+from sarl.config import AgentConfig, EnvConfig, TrainConfig, apply_overrides, default_config
 from sarl.envs import make_env
 from sarl.machine import cpu_model
 from sarl.rundir import RunDir
@@ -77,9 +77,10 @@ def main() -> None:
     }
     # The environment every run gets (--set env.* included): the random baseline plays it too.
     env_cfg = apply_overrides(
-        TrainConfig(env=EnvConfig(task=args.task)), [kv for m, kv in map(split_set, args.sets) if m is None]
+        default_config(args.task),
+        [kv for m, kv in map(split_set, args.sets) if m is None],
     ).env
-    sets = {"clean": "train"} if env_cfg.backgrounds == "none" else {"train": "train", "unseen": "unseen"}
+    sets = {"train": "train", "unseen": "unseen"} if env_cfg.distracting else {"clean": "train"}
     if args.random_episodes:
         rand = {
             name: random_policy_returns(env_cfg, split, args.random_episodes, 1234)

@@ -19,7 +19,7 @@ import time
 import numpy as np
 from PIL import Image
 
-from sarl.config import PAPER_TASKS, EnvConfig
+from sarl.config import PAPER_TASKS, DMCEnvConfig
 from sarl.envs import builtin_videos as builtin
 from sarl.envs.dmc import DMCEnv
 from sarl.envs.rendering import ensure_gl_backend
@@ -29,7 +29,7 @@ from sarl.machine import cpu_model
 
 def bench(task: str, sizes: list[int], image_size: int, repeats: int) -> dict:
     source = builtin.generate_builtin(builtin.BUILTIN_EVAL[3], 480, 1)[0]
-    env = DMCEnv(EnvConfig(task=task, image_size=image_size, backgrounds="none"), "train", 0)
+    env = DMCEnv(DMCEnvConfig(task=task, image_size=image_size, backgrounds="none"), "train", 0)
     env.reset()
     sim = env.simulator
     from sarl.envs.skybox import SkyboxBackground

@@ -32,7 +32,7 @@ from torch.utils.flop_counter import FlopCounterMode, conv_flop_count, register_
 from naive import build_naive_agent  # benchmarks/naive.py, beside this script
 from sarl.agent import native_bf16
 from sarl.allocator import minor_faults, tune_allocator
-from sarl.config import AgentConfig, EnvConfig, TrainConfig, apply_overrides
+from sarl.config import AgentConfig, DMCEnvConfig, TrainConfig, apply_overrides
 from sarl.envs import make_env
 from sarl.machine import cpu_model
 from sarl.replay import ReplayBuffer
@@ -110,7 +110,7 @@ def run_paths(
     go round-robin over the paths (the order rotating each round), so every path sees the same
     machine: on a shared VM the speed drifts by up to ~2x over minutes, and paths timed one after
     another would carry that drift into their ratios."""
-    env_cfg = EnvConfig(task=task)
+    env_cfg = DMCEnvConfig(task=task)
     agents, envs, obs = {}, {}, {}
     for path in paths:
         cfg = TrainConfig(env=env_cfg, method=method, agent=AgentConfig(batch_size=batch, **PATHS[path]))

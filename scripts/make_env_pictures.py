@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from sarl.config import PAPER_TASKS, EnvConfig
+from sarl.config import PAPER_TASKS, DMCEnvConfig
 from sarl.envs import make_env
 
 
@@ -34,7 +34,7 @@ def agent_view(
     """A frame of episode ``episode`` of ``task`` after ``steps`` random actions: ``(S, S, 3)`` uint8,
     and the background's name. The same arguments give the same state and video frame under
     either ``compositing``."""
-    cfg = EnvConfig(task=task, image_size=image_size, compositing=compositing)  # type: ignore[arg-type]
+    cfg = DMCEnvConfig(task=task, image_size=image_size, compositing=compositing)  # type: ignore[arg-type]
     env = make_env(cfg, split, seed)  # type: ignore[arg-type]
     try:
         for _ in range(episode + 1):  # training alternates videos by episode
@@ -53,7 +53,7 @@ def agent_view(
 def video_frame(task: str, split: str, seed: int, steps: int, image_size: int) -> np.ndarray:
     """The background frame shown after ``steps`` random actions of episode 0, as the paste
     shows it (the whole frame at the image size)."""
-    cfg = EnvConfig(task=task, image_size=image_size, compositing="paste")
+    cfg = DMCEnvConfig(task=task, image_size=image_size, compositing="paste")
     env = make_env(cfg, split, seed)  # type: ignore[arg-type]
     try:
         env.reset()

@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from sarl.augment import random_shift  # noqa: E402
-from sarl.config import AgentConfig, EnvConfig, TrainConfig  # noqa: E402
+from sarl.config import AgentConfig, DMCEnvConfig, EnvConfig, TrainConfig  # noqa: E402
 from sarl.nets import Actor, Critic, Encoder  # noqa: E402
 from sarl.objectives.base import Objective, UpdateContext, make_objective  # noqa: E402
 from sarl.replay import Batch, ReplayBuffer  # noqa: E402
@@ -47,7 +47,7 @@ TINY_ENV_FIELDS = {"image_size": TINY_IMAGE, "render_quality": TINY_RENDER}
 
 def tiny_env(**kw) -> EnvConfig:
     """The test runs' environment: :data:`TASK` with :data:`TINY_ENV_FIELDS`, ``kw`` on top."""
-    return EnvConfig(**{"task": TASK, **TINY_ENV_FIELDS, **kw})
+    return DMCEnvConfig(**{"task": TASK, **TINY_ENV_FIELDS, **kw})
 
 
 def _tiny_env_overrides() -> dict[str, object]:

@@ -15,7 +15,14 @@ from conftest import benchmark_module
 from sarl.agent import NonFiniteLossError, SACAgent, check_finite_losses, native_bf16, resolve_precision
 from sarl.augment import random_shift
 from sarl.checkpoint import load_checkpoint, save_checkpoint
-from sarl.config import AgentConfig, TrainConfig, apply_overrides, to_dict, train_config_from_dict
+from sarl.config import (
+    AgentConfig,
+    DMCEnvConfig,
+    TrainConfig,
+    apply_overrides,
+    to_dict,
+    train_config_from_dict,
+)
 from sarl.logger import MetricMeans
 from sarl.replay import Batch
 from sarl.rundir import RunDir, resume_conflicts
@@ -351,6 +358,24 @@ def test_run_configs_written_with_the_removed_share_encoder_passes_field_still_l
         train_config_from_dict(old)
     with pytest.raises(ValueError, match="unknown field 'share_encoder_passes'"):
         apply_overrides(cfg, ["agent.share_encoder_passes=true"])
+
+
+def test_dmc_configs_written_with_the_driving_fields_of_one_shared_env_section_still_load():
+    # The committed records written while one env section served both families hold the driving
+    # fields, empty: they load as what they ran; a filled one is refused, naming the field.
+    record = json.loads(
+        (
+            Path(__file__).resolve().parents[1]
+            / "results/anchor_drq_order/cartpole-swingup/drq/seed4/config.json"
+        ).read_text()
+    )
+    assert record["env"]["driving_backend"] is None and record["env"]["carla_port"] is None
+    cfg = train_config_from_dict(record)
+    assert isinstance(cfg.env, DMCEnvConfig) and cfg.env.task == "cartpole-swingup"
+    assert "driving_backend" not in to_dict(cfg)["env"]
+    record["env"]["carla_port"] = 2000
+    with pytest.raises(ValueError, match="env.carla_port=2000 is no longer supported"):
+        train_config_from_dict(record)
 
 
 def test_channels_last_encoder_computes_the_nchw_numbers_and_gradients():

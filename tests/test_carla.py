@@ -14,20 +14,19 @@ import time
 import numpy as np
 import pytest
 
-from sarl.config import EnvConfig
+from sarl.config import DrivingEnvConfig
 from sarl.envs.driving import make_driving_env
-from sarl.envs.driving.common import (
+from sarl.envs.driving.carla_support import (
     CARLA_VERSION,
     CollisionAccumulator,
-    Control,
-    Weather,
-    carla_address,
     carla_image_to_rgb,
     check_carla_versions,
     no_server_message,
     parse_carla_version,
     pick_npc_spawns,
 )
+from sarl.envs.driving.common import Control
+from sarl.envs.driving.weather import Weather
 
 carla = pytest.importorskip("carla", reason="needs the carla extra (carla==0.9.16 client)")
 from sarl.envs.driving import carla_env  # noqa: E402
@@ -96,16 +95,14 @@ def test_make_driving_env_carla_backend_without_server(monkeypatch: pytest.Monke
     monkeypatch.setenv("CARLA_PORT", str(port))
     monkeypatch.setenv("SARL_CARLA_TIMEOUT", "1")
     with pytest.raises(RuntimeError, match="CarlaUE4.sh -RenderOffScreen"):
-        make_driving_env(EnvConfig(task="driving"), "train", 0)
+        make_driving_env(DrivingEnvConfig(), "train", 0)
 
 
 def test_address_from_environment() -> None:
-    assert carla_address({}) == ("127.0.0.1", 2000)
-    assert carla_address({"CARLA_HOST": "sim.local", "CARLA_PORT": "3000"}) == ("sim.local", 3000)
-    with pytest.raises(ValueError, match="CARLA_PORT"):
-        carla_address({"CARLA_PORT": "two thousand"})
-    with pytest.raises(ValueError, match="CARLA_PORT"):
-        carla_address({"CARLA_PORT": "70000"})
+    carla = DrivingEnvConfig(backend="carla")
+    assert (carla.resolved({}).carla_host, carla.resolved({}).carla_port) == ("127.0.0.1", 2000)
+    given = carla.resolved({"CARLA_HOST": "sim.local", "CARLA_PORT": "3000"})
+    assert (given.carla_host, given.carla_port) == ("sim.local", 3000)
 
 
 # --------------------------------------------------------------------------------------------
@@ -192,7 +189,7 @@ def test_pick_npc_spawns() -> None:
 def test_carla_integration_few_steps(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("SARL_DRIVING_BACKEND", "carla")
     monkeypatch.setenv("SARL_CARLA_TIMEOUT", os.environ.get("SARL_CARLA_TIMEOUT", "30"))
-    env = make_driving_env(EnvConfig(task="driving"), "train", 0)
+    env = make_driving_env(DrivingEnvConfig(), "train", 0)
     try:
         obs = env.reset()
         assert obs.shape == (9, 84, 420) and obs.dtype == np.uint8

@@ -51,7 +51,10 @@ def test_a_setting_the_run_does_not_use_is_refused_before_anything_is_written(tm
     run = tmp_path / "run"
     cases = [
         (["--video-dir", "/nonexistent/videos"], "used only by env.backgrounds='davis'"),
-        (["--task", "driving", "--set", "env.compositing=paste"], "which the driving task does not use"),
+        (
+            ["--task", "driving", "--set", "env.compositing=paste"],
+            "Control setting, which the task 'driving' does not use",
+        ),
         (["--set", "env.compositing=paste", "--set", "env.skybox_size=100"], "used only by env.compositing"),
         (["--set", "agent.batchsize=64"], "unknown field 'batchsize'; did you mean 'batch_size'?"),
         (["--task", "cartpole-swingupp"], "did you mean 'cartpole-swingup'"),
@@ -114,11 +117,16 @@ def test_docs_config_md_is_what_sarl_settings_prints():
 def test_every_range_and_resumable_field_comes_from_its_declaration():
     import dataclasses
 
-    from sarl.config import RANGES, RESUMABLE_FIELDS, AgentConfig, EnvConfig, TrainConfig
+    from sarl.config import RANGES, RESUMABLE_FIELDS, AgentConfig, DMCEnvConfig, DrivingEnvConfig, TrainConfig
 
     declared = {
         prefix + f.name: f.metadata
-        for cls, prefix in ((EnvConfig, "env."), (AgentConfig, "agent."), (TrainConfig, ""))
+        for cls, prefix in (
+            (DMCEnvConfig, "env."),
+            (DrivingEnvConfig, "env."),
+            (AgentConfig, "agent."),
+            (TrainConfig, ""),
+        )
         for f in dataclasses.fields(cls)
     }
     assert RANGES == {k: m["range"] for k, m in declared.items() if "range" in m}

@@ -16,33 +16,34 @@ import numpy as np
 import pytest
 
 from conftest import rollout
-from sarl.config import EnvConfig
+from sarl.config import DMCEnvConfig, DrivingEnvConfig
 from sarl.envs.base import PixelEnv, StepResult
 from sarl.envs.driving import make_driving_env
 from sarl.envs.driving.common import (
     CAMERA_YAWS_DEG,
     EPISODE_METRIC_KEYS,
-    TRAIN_SUN_ALTITUDE,
-    TRAIN_WEATHERS,
-    UNSEEN_SUN_ALTITUDE,
-    UNSEEN_WEATHERS,
     Control,
     DrivingLog,
     EpisodeLimits,
     RewardTerms,
-    Weather,
-    WeatherSchedule,
     contact_impulse,
     decode_action,
     driving_metrics,
     driving_reward,
     episode_end,
     highway_progress,
-    interpolate_weather,
-    resolve_backend,
     reward_terms,
     stitch_views,
     update_stuck,
+)
+from sarl.envs.driving.weather import (
+    TRAIN_SUN_ALTITUDE,
+    TRAIN_WEATHERS,
+    UNSEEN_SUN_ALTITUDE,
+    UNSEEN_WEATHERS,
+    Weather,
+    WeatherSchedule,
+    interpolate_weather,
 )
 from sarl.envs.wrappers import ActionRepeat, FrameStack
 
@@ -216,10 +217,10 @@ def test_weather_schedule_changes_and_splits_are_disjoint() -> None:
 
 
 def test_backend_selection() -> None:
-    assert resolve_backend({}) == "highway"
-    assert resolve_backend({"SARL_DRIVING_BACKEND": "CARLA"}) == "carla"
-    with pytest.raises(ValueError, match="SARL_DRIVING_BACKEND"):
-        resolve_backend({"SARL_DRIVING_BACKEND": "unity"})
+    assert DrivingEnvConfig().resolved({}).backend == "highway"
+    assert DrivingEnvConfig().resolved({"SARL_DRIVING_BACKEND": "CARLA"}).backend == "carla"
+    with pytest.raises(ValueError, match=r"env.backend='unity' is not valid; valid: \['highway', 'carla'\]"):
+        DrivingEnvConfig().resolved({"SARL_DRIVING_BACKEND": "unity"})
 
 
 # --------------------------------------------------------------------------------------------
@@ -245,7 +246,7 @@ def _run_to_end(env, action, max_steps: int = 300) -> tuple[list[StepResult], St
 
 @pytest.mark.rendering
 def test_make_driving_env_shapes_and_dtypes() -> None:
-    env = make_driving_env(EnvConfig(task="driving"), "train", 0)
+    env = make_driving_env(DrivingEnvConfig(), "train", 0)
     assert isinstance(env, PixelEnv)
     # The wrappers DMC uses too: FrameStack(ActionRepeat(HighwaySimulator)).
     assert isinstance(env, FrameStack) and isinstance(env.env, ActionRepeat)
@@ -263,24 +264,27 @@ def test_make_driving_env_shapes_and_dtypes() -> None:
     assert "episode_metrics" not in r.info
     assert env.limits.horizon == 1000
     env.close()
-    small = make_driving_env(
-        EnvConfig(task="driving", image_size=32, frame_stack=2, action_repeat=2), "unseen", 1
-    )
+    small = make_driving_env(DrivingEnvConfig(image_size=32, frame_stack=2, action_repeat=2), "unseen", 1)
     assert small.obs_shape == (6, 32, 160) and small.reset().shape == (6, 32, 160)
     assert small.action_repeat == 2
 
 
-def test_make_driving_env_rejects_bad_config() -> None:
-    with pytest.raises(ValueError, match="backgrounds"):
-        make_driving_env(EnvConfig(task="driving", backgrounds="davis"), "train", 0)
-    with pytest.raises(ValueError, match="split"):
-        make_driving_env(EnvConfig(task="driving"), "test", 0)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="driving"):
-        make_driving_env(EnvConfig(task="cheetah-run"), "train", 0)
-    with pytest.raises(ValueError, match="num_train"):
-        make_driving_env(EnvConfig(task="driving", num_train_videos=9), "train", 0)
-    with pytest.raises(ValueError, match="render_quality='draft' is a MuJoCo rendering option"):
-        make_driving_env(EnvConfig(task="driving", render_quality="draft"), "train", 0)
+def test_driving_config_holds_only_driving_settings_and_checks_them_when_built() -> None:
+    from sarl.envs.driving.scenery import TRAIN_SCENERIES
+
+    with pytest.raises(TypeError, match="backgrounds"):  # a DMC setting is no field here
+        DrivingEnvConfig(backgrounds="davis")  # type: ignore[call-arg]
+    with pytest.raises(
+        ValueError, match=r"num_train_sceneries=9 is out of range: valid values lie in \[1, 3\]"
+    ):
+        DrivingEnvConfig(num_train_sceneries=9)
+    assert len(TRAIN_SCENERIES) == 3  # (the range's bound)
+    with pytest.raises(ValueError, match="env.task='driving' is the driving experiment"):
+        DMCEnvConfig(task="driving")
+    with pytest.raises(ValueError, match="split 'test' is not valid"):
+        make_driving_env(DrivingEnvConfig(), "test", 0)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="needs a DrivingEnvConfig, got DMCEnvConfig"):
+        make_driving_env(DMCEnvConfig(task="cheetah-run"), "train", 0)  # type: ignore[arg-type]
 
 
 @pytest.mark.rendering
@@ -442,40 +446,53 @@ def test_driving_settings_are_config_fields_the_environment_only_defaults(tmp_pa
     variables when a run resolves its config, which config.json then records, and a resume or a
     sweep that would run another simulator is refused, the field named."""
     from sarl.config import apply_overrides, default_config
-    from sarl.envs.driving.common import resolve_driving
     from sarl.objectives.base import resolve_config, validate_config
     from sarl.rundir import RunDir, resume_conflicts
 
-    plain = EnvConfig(task="driving")
-    assert resolve_driving(plain, {}) == EnvConfig(
-        task="driving", driving_backend="highway", driving_horizon=1000
-    )
+    plain = DrivingEnvConfig()
+    assert plain.resolved({}) == DrivingEnvConfig(action_repeat=4, backend="highway", horizon=1000)
     env = {
         "SARL_DRIVING_BACKEND": "carla",
         "CARLA_HOST": "sim",
         "CARLA_PORT": "3000",
         "SARL_DRIVING_HORIZON": "50",
     }
-    g = resolve_driving(plain, env)
-    assert (g.driving_backend, g.driving_horizon, g.carla_host, g.carla_port, g.carla_timeout_s) == (
-        "carla", 50, "sim", 3000, 10.0,
-    )  # fmt: skip
-    mine = EnvConfig(task="driving", driving_backend="carla", carla_port=4000, driving_horizon=7)
-    assert (resolve_driving(mine, env).carla_port, resolve_driving(mine, env).driving_horizon) == (4000, 7)
-    with pytest.raises(ValueError, match="SARL_DRIVING_HORIZON must be an integer"):
-        resolve_driving(plain, {"SARL_DRIVING_HORIZON": "long"})
-    with pytest.raises(ValueError, match="SARL_CARLA_TIMEOUT must be a number"):
-        resolve_driving(plain, {"SARL_DRIVING_BACKEND": "carla", "SARL_CARLA_TIMEOUT": "soon"})
+    g = plain.resolved(env)
+    assert (g.backend, g.horizon, g.carla_host, g.carla_port, g.carla_timeout_s) == (
+        "carla",
+        50,
+        "sim",
+        3000,
+        10.0,
+    )
+    mine = DrivingEnvConfig(backend="carla", carla_port=4000, horizon=7)
+    assert (mine.resolved(env).carla_port, mine.resolved(env).horizon) == (4000, 7)
+    with pytest.raises(ValueError, match="SARL_DRIVING_HORIZON='long' is not an integer: it fills"):
+        plain.resolved({"SARL_DRIVING_HORIZON": "long"})
+    with pytest.raises(ValueError, match="SARL_CARLA_TIMEOUT='soon' is not a number"):
+        plain.resolved({"SARL_DRIVING_BACKEND": "carla", "SARL_CARLA_TIMEOUT": "soon"})
+    with pytest.raises(ValueError, match="CARLA_PORT='two thousand' is not an integer"):
+        plain.resolved({"SARL_DRIVING_BACKEND": "carla", "CARLA_PORT": "two thousand"})
+    with pytest.raises(ValueError, match=r"env.carla_port=70000 is out of range.*environment variable"):
+        plain.resolved({"SARL_DRIVING_BACKEND": "carla", "CARLA_PORT": "70000"})
+    with pytest.raises(ValueError, match=r"env.horizon=0 is out of range.*environment variable"):
+        plain.resolved({"SARL_DRIVING_HORIZON": "0"})
     # a run records what it resolved; another simulator later is another experiment
     asked = validate_config(default_config("driving", "sar"))
     RunDir(tmp_path / "run").prepare(resolve_config(asked), resume=False)
     stored = RunDir(tmp_path / "run").read_config()
-    assert (stored.env.driving_backend, stored.env.driving_horizon) == ("highway", 1000)
+    assert (stored.env.backend, stored.env.horizon) == ("highway", 1000)
     assert resume_conflicts(stored, asked, resolve_config) == []
     monkeypatch.setenv("SARL_DRIVING_BACKEND", "carla")
-    assert "env.driving_backend: 'highway' -> 'carla'" in resume_conflicts(stored, asked, resolve_config)
-    # each family refuses the other's fields
-    with pytest.raises(ValueError, match="a driving setting, which the DeepMind Control task"):
-        validate_config(apply_overrides(default_config("cartpole-swingup"), ["env.driving_horizon=50"]))
-    with pytest.raises(ValueError, match="a CARLA setting, which env.driving_backend='highway'"):
-        validate_config(apply_overrides(asked, ["env.driving_backend=highway", "env.carla_port=2001"]))
+    assert "env.backend: 'highway' -> 'carla'" in resume_conflicts(stored, asked, resolve_config)
+    # each family refuses the other's fields, and a task of the other family
+    with pytest.raises(
+        ValueError, match="horizon=50 is a driving setting, which the task 'cartpole-swingup'"
+    ):
+        apply_overrides(default_config("cartpole-swingup"), ["env.horizon=50"])
+    with pytest.raises(ValueError, match="compositing='paste' is a DeepMind Control setting, which the task"):
+        apply_overrides(asked, ["env.compositing=paste"])
+    with pytest.raises(ValueError, match="changes the environment family"):
+        apply_overrides(asked, ["env.task=cheetah-run"])
+    with pytest.raises(ValueError, match="a CARLA setting, which env.backend='highway'"):
+        apply_overrides(asked, ["env.backend=highway", "env.carla_port=2001"])

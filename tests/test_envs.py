@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from conftest import rollout
-from sarl.config import EnvConfig
+from sarl.config import DMCEnvConfig, EnvConfig
 from sarl.envs import make_env, rendering
 from sarl.envs.base import PixelEnv
 from sarl.envs.dmc import DMCEnv, DMCSimulator
@@ -28,7 +28,7 @@ SIZE = 64
 
 def _cfg(task: str = "cartpole-swingup", **kw) -> EnvConfig:
     kw.setdefault("image_size", SIZE)
-    return EnvConfig(task=task, **kw)
+    return DMCEnvConfig(task=task, **kw)
 
 
 def _actions(env, n: int, seed: int = 0) -> list[np.ndarray]:

@@ -90,7 +90,7 @@ def test_keywords_reach_the_env_config():
     [
         ({"imagesize": 32}, "unexpected keyword argument 'imagesize'; valid: split, seed, render_mode"),
         ({"compositing": "blend"}, "env.compositing='blend' is not valid; valid: ['skybox', 'paste']"),
-        ({"split": "test"}, "split='test' is not valid; valid: ['train', 'unseen']"),
+        ({"split": "test"}, "split 'test' is not valid; valid: ['train', 'unseen']"),
         ({"frame_stack": "3"}, "env.frame_stack='3' must be an integer"),
         ({"render_mode": "human"}, "render_mode='human' is not valid; valid: [None, 'rgb_array']"),
     ],

@@ -209,10 +209,10 @@ class ZeroPolicy:
 @pytest.mark.slow
 @pytest.mark.rendering
 def test_collect_and_render_on_real_env():
-    from sarl.config import EnvConfig
+    from sarl.config import DMCEnvConfig
     from sarl.envs import make_env
 
-    env = make_env(EnvConfig(task="cartpole-swingup"), "unseen", seed=0)
+    env = make_env(DMCEnvConfig(task="cartpole-swingup"), "unseen", seed=0)
     try:
         states = tsne.collect_states(ZeroPolicy(env.action_dim), env, episodes=1, frame_stack=3, max_states=6)
         assert len(states.stacks) == 6 and all(len(s) == 3 for s in states.stacks)

@@ -8,7 +8,7 @@ import stat
 
 import pytest
 
-from sarl.config import PAPER_TASKS, AgentConfig, EnvConfig, TrainConfig
+from sarl.config import PAPER_TASKS, AgentConfig, DMCEnvConfig, DrivingEnvConfig, TrainConfig
 from sarl.files import FILE_MODE
 from sarl.objectives.sar import SARConfig
 from sarl.train import load_agent, train
@@ -22,8 +22,8 @@ METHODS = ["drq", "sar", "cresp", "curl", "dbc"]
 @pytest.mark.parametrize("method", METHODS)
 def test_method_trains_on_task(tmp_path, method, task):
     steps, seed_steps = 24, 16  # 8 updates of batch 8 on windows of up to T=5 inside one episode
-    env = EnvConfig(task=task, image_size=64 if task != "driving" else 84)
-    ar = env.resolved_action_repeat if task != "driving" else 4
+    env = DrivingEnvConfig() if task == "driving" else DMCEnvConfig(task=task, image_size=64)
+    ar = env.resolved_action_repeat
     cfg = TrainConfig(
         env=env,
         agent=AgentConfig(hidden_dim=32, num_filters=8, batch_size=8),
@@ -46,7 +46,7 @@ def test_method_trains_on_task(tmp_path, method, task):
 
 def test_sar_reference_variant_trains_two_updates_per_step(tmp_path):
     cfg = TrainConfig(
-        env=EnvConfig(task="cartpole-swingup", image_size=64),
+        env=DMCEnvConfig(task="cartpole-swingup", image_size=64),
         agent=AgentConfig(hidden_dim=32, num_filters=8, batch_size=8),
         method="sar",
         method_options={"variant": "reference", "num_theta": 16},
@@ -77,7 +77,7 @@ def test_a_learner_field_set_by_the_user_wins_over_the_variant(tmp_path):
     """``agent.updates_per_step=1`` with the reference variant (which asks for 2) runs 1: a value
     set is kept even when it equals the plain default."""
     cfg = TrainConfig(
-        env=EnvConfig(task="cartpole-swingup", image_size=64),
+        env=DMCEnvConfig(task="cartpole-swingup", image_size=64),
         agent=AgentConfig(hidden_dim=32, num_filters=8, batch_size=8, updates_per_step=1),
         method="sar",
         method_options={"variant": "reference", "num_theta": 16},

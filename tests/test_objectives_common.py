@@ -82,9 +82,11 @@ def test_a_method_is_one_file_the_registry_finds(tmp_path, monkeypatch):
 
     (tmp_path / "toy.py").write_text(
         "from dataclasses import dataclass\n"
+        "from sarl.config import Section, setting\n"
         "from sarl.objectives.base import Objective, register\n\n\n"
         "@register\nclass Toy(Objective):\n    name = 'toy'\n\n"
-        "    @dataclass(frozen=True)\n    class Config:\n        scale: float = 1.0\n"
+        "    @dataclass(frozen=True)\n    class Config(Section):\n"
+        "        prefix = 'method_options.'\n        scale: float = setting(1.0, above=0.0)\n"
     )
     monkeypatch.setattr(package, "__path__", [*package.__path__, str(tmp_path)])
     monkeypatch.setattr(base, "_REGISTRY", dict(base._REGISTRY))
@@ -95,5 +97,19 @@ def test_a_method_is_one_file_the_registry_finds(tmp_path, monkeypatch):
         assert type(toy).__name__ == "Toy" and toy.cfg.scale == 2.0
         with pytest.raises(ValueError, match="unknown option.*'scal'.*did you mean 'scale'"):
             base.check_method_options("toy", {"scal": 2.0})
+        with pytest.raises(
+            ValueError, match=r"method_options.scale=0.0 is out of range: valid values lie in \(0.0"
+        ):
+            base.check_method_options("toy", {"scale": 0})
+        with pytest.raises(ValueError, match="method_options.scale='big' must be a number"):
+            base.check_method_options("toy", {"scale": "big"})
+        # the reports list it after the paper's methods, which keep their order, colours and headline
+        from sarl.report.plots import method_colors
+        from sarl.report.tables import order_methods
+
+        assert order_methods({"toy", "sar", "drq", "curl"}) == ["curl", "drq", "sar", "toy"]
+        assert base.headline_method() == "sar"
+        colors = method_colors(["toy", "sar"])
+        assert colors["sar"] == method_colors(["sar"])["sar"] and colors["toy"] != colors["sar"]
     finally:
         sys.modules.pop("sarl.objectives.toy", None)

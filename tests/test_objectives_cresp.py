@@ -169,11 +169,14 @@ def test_cresp_optimizer_and_update_options():
     assert [s for s in range(25) if every10.update_due(s)] == [0, 10, 20]
     assert not build("cresp", {**SMALL, "cf_update": "critic_batch"}, w).fresh_batch
     for bad, match in (
-        ({"cf_update": "sometimes"}, r"cf_update='sometimes' is not one of"),
-        ({"cf_update_freq": 0}, "cf_update_freq must be a positive integer, got 0"),
+        ({"cf_update": "sometimes"}, r"method_options.cf_update='sometimes' is not valid; valid: \['fresh"),
+        (
+            {"cf_update_freq": 0},
+            r"method_options.cf_update_freq=0 is out of range: valid values lie in \[1, inf\]",
+        ),
         ({"cf_update": "critic_loss", "cf_update_freq": 10}, "cf_update_freq=10 needs an update of its own"),
-        ({"adam_beta2": 1.0}, r"adam_beta2 must be in \[0, 1\), got 1.0"),
-        ({"std_weight": -1.0}, "std_weight must be >= 0, got -1.0"),
+        ({"adam_beta2": 1.0}, r"adam_beta2=1.0 is out of range: valid values lie in \[0.0, 1.0\)"),
+        ({"std_weight": -1.0}, r"std_weight=-1.0 is out of range: valid values lie in \[0.0, inf\]"),
     ):
         with pytest.raises(ValueError, match=match):
             CRESPConfig(**bad)

@@ -385,7 +385,7 @@ def test_sar_per_copy_infonce_rows_option(monkeypatch):
     assert float((got[0] - _grads(authors.loss, inputs)[0]).abs().max()) > 1e-4
     # With one copy both settings are the same rows.
     assert sar_mod.SARConfig(variant="paper").resolved().infonce_rows == "per_copy"
-    with pytest.raises(ValueError, match=r"infonce_rows='mixed' is not one of \['per_copy', 'authors'\]"):
+    with pytest.raises(ValueError, match=r"infonce_rows='mixed' is not valid; valid: \['per_copy'"):
         sar_mod.SARConfig(infonce_rows="mixed")
 
 

@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from sarl.config import ACTION_REPEAT, EnvConfig  # noqa: E402
+from sarl.config import ACTION_REPEAT, DMCEnvConfig  # noqa: E402
 from sarl.envs import make_env  # noqa: E402
 
 pytestmark = pytest.mark.rendering
@@ -76,7 +76,7 @@ def play(env, steps: int) -> list[tuple[int, int]]:
 @pytest.mark.parametrize("task", list(ACTION_REPEAT))
 def test_each_preset_moves_action_repeat_frames_per_step_and_bounces(task, video_dir):
     ar = ACTION_REPEAT[task]
-    cfg = EnvConfig(task=task, image_size=SIZE, backgrounds="folder", video_dir=video_dir)
+    cfg = DMCEnvConfig(task=task, image_size=SIZE, backgrounds="folder", video_dir=video_dir)
     env = make_env(cfg, "train", seed=1)
     steps = 2 * NUM_FRAMES // ar + 2  # long enough to bounce off both ends
     directions, starts = set(), set()
@@ -108,7 +108,7 @@ def test_each_preset_moves_action_repeat_frames_per_step_and_bounces(task, video
 def test_hand_written_bounce_and_options(video_dir):
     base = dict(task="walker-walk", image_size=SIZE, backgrounds="folder", video_dir=video_dir)
     # walker-walk: action repeat 2. Forward from the reset's frame, 2 frames per agent step:
-    env = make_env(EnvConfig(**base, video_direction="forward"), "train", seed=3)
+    env = make_env(DMCEnvConfig(**base, video_direction="forward"), "train", seed=3)
     try:
         for _ in range(3):
             seen = [f for _, f in play(env, 6)]
@@ -125,13 +125,13 @@ def test_hand_written_bounce_and_options(video_dir):
             assert seen == expected[seen[0]]
     finally:
         env.close()
-    env = make_env(EnvConfig(**base, video_frames_per_step=1, video_direction="forward"), "train", seed=3)
+    env = make_env(DMCEnvConfig(**base, video_frames_per_step=1, video_direction="forward"), "train", seed=3)
     try:
         seen = [f for _, f in play(env, 8)]
         assert seen == [seen[0], *dcs_frames(seen[0], 1, 8, NUM_FRAMES)]  # one frame per agent step
     finally:
         env.close()
-    env = make_env(EnvConfig(**base, dynamic=False), "train", seed=3)
+    env = make_env(DMCEnvConfig(**base, dynamic=False), "train", seed=3)
     try:
         seen = play(env, 4)
         assert len(set(seen)) == 1  # a static background keeps its start frame

@@ -7,7 +7,7 @@ import logging
 
 import pytest
 
-from sarl.config import EnvConfig
+from sarl.config import DMCEnvConfig
 from sarl.envs import make_env
 from sarl.quiet import set_verbose
 
@@ -23,7 +23,7 @@ def _absl_messages(caplog) -> list[str]:
 def test_known_noise_is_dropped_by_default_and_shown_when_verbose(caplog, monkeypatch):
     monkeypatch.setenv("SARL_VERBOSE", "0")
     caplog.set_level(logging.WARNING)
-    make_env(EnvConfig(task="cheetah-run", image_size=32, backgrounds="none"), "train", 0).close()
+    make_env(DMCEnvConfig(task="cheetah-run", image_size=32, backgrounds="none"), "train", 0).close()
     assert not any(NOISE in m for m in _absl_messages(caplog))
     # The filter lives only while sarl builds the env: other absl warnings still pass, after it.
     logging.getLogger("absl").warning("a real problem")
@@ -31,7 +31,7 @@ def test_known_noise_is_dropped_by_default_and_shown_when_verbose(caplog, monkey
     assert not logging.getLogger("absl").filters
     caplog.clear()
     set_verbose(True)
-    make_env(EnvConfig(task="cheetah-run", image_size=32, backgrounds="none"), "train", 0).close()
+    make_env(DMCEnvConfig(task="cheetah-run", image_size=32, backgrounds="none"), "train", 0).close()
     assert any(NOISE in m for m in _absl_messages(caplog))
 
 

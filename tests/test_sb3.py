@@ -203,7 +203,7 @@ def test_bad_arguments_name_what_is_valid():
         ValueError, match=r"sar_extractor='encoder' is not valid; valid: \['critic', 'actor'\]"
     ):
         SARSAC("CnnPolicy", env, sar_extractor="encoder")
-    with pytest.raises(ValueError, match="SAR option top_k=3 must be in"):
+    with pytest.raises(ValueError, match="method_options.top_k=3 must be in"):
         SARSAC("CnnPolicy", env, buffer_size=10, sar_options={"num_heads": 2, "top_k": 3})
     env.close()
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from sarl.config import EnvConfig, skybox_size_for, train_config_from_dict
+from sarl.config import DMCEnvConfig, EnvConfig, skybox_size_for, train_config_from_dict
 from sarl.envs import video as V
 from sarl.envs.dmc import DMCEnv
 from sarl.envs.skybox import GROUND_MATERIAL
@@ -72,7 +72,7 @@ def probe_dir(tmp_path_factory):
 
 
 def _env(task: str, video_dir: str, **kw) -> DMCEnv:
-    cfg = EnvConfig(
+    cfg = DMCEnvConfig(
         task=task, image_size=SIZE, backgrounds="folder", video_dir=video_dir, num_train_videos=4, **kw
     )
     env = DMCEnv(cfg, "train", seed=0)
@@ -164,7 +164,7 @@ def test_frame_shown_at_each_agent_step_and_one_upload_per_change(tmp_path):
     n = 20
     frames = [_uniform(40 + 8 * k) for k in range(n)]
     root = _folder(tmp_path, {"0_count": frames, "1_other": frames[::-1]})
-    cfg = EnvConfig(
+    cfg = DMCEnvConfig(
         task="cartpole-swingup", image_size=SIZE, backgrounds="folder", video_dir=root, num_train_videos=1
     )
     env = DMCEnv(cfg, "train", seed=5)
@@ -193,7 +193,7 @@ def test_frame_shown_at_each_agent_step_and_one_upload_per_change(tmp_path):
 
 
 def test_resumed_env_shows_the_same_frames_as_one_never_stopped(probe_dir):
-    cfg = EnvConfig(task="cartpole-swingup", image_size=SIZE, action_repeat=125, video_dir=None)
+    cfg = DMCEnvConfig(task="cartpole-swingup", image_size=SIZE, action_repeat=125, video_dir=None)
 
     def episode(env) -> list[np.ndarray]:
         obs = [env.reset()]
@@ -233,7 +233,7 @@ def _videos_chosen(cfg: EnvConfig, seed: int, episodes: int) -> list[str]:
 def test_evaluation_videos_drawn_with_replacement_or_in_a_permutation(tmp_path):
     tiny = {f"{k}_v": [np.full((8, 8, 3), 20 * k, np.uint8)] for k in range(7)}
     root = _folder(tmp_path, tiny)
-    cfg = EnvConfig(
+    cfg = DMCEnvConfig(
         task="cartpole-swingup", image_size=16, backgrounds="folder", video_dir=root, num_train_videos=1
     )
     drawn = _videos_chosen(cfg, seed=0, episodes=24)
@@ -242,7 +242,7 @@ def test_evaluation_videos_drawn_with_replacement_or_in_a_permutation(tmp_path):
     # With replacement: some block of 6 consecutive episodes repeats a video.
     assert any(len(set(drawn[i : i + 6])) < 6 for i in range(0, 24, 6))
     assert len(set(drawn)) == 6
-    perm = _videos_chosen(EnvConfig(**{**cfg.__dict__, "eval_video_choice": "permutation"}), 0, 12)
+    perm = _videos_chosen(DMCEnvConfig(**{**cfg.__dict__, "eval_video_choice": "permutation"}), 0, 12)
     assert len(set(perm[:6])) == 6 and perm[6:] == perm[:6]
 
 
@@ -267,7 +267,7 @@ def test_every_source_and_distraction_shows_in_the_sky(source, tmp_path):
         )
     else:
         video_dir = None
-    cfg = EnvConfig(
+    cfg = DMCEnvConfig(
         task="cartpole-swingup",
         image_size=32,
         backgrounds=source,
@@ -291,7 +291,7 @@ def test_every_source_and_distraction_shows_in_the_sky(source, tmp_path):
 
 
 def test_no_video_keeps_the_model_sky_and_floor(probe_dir):
-    plain = DMCEnv(EnvConfig(image_size=SIZE, backgrounds="none"), "train", seed=0)
+    plain = DMCEnv(DMCEnvConfig(image_size=SIZE, backgrounds="none"), "train", seed=0)
     env = _env("cartpole-swingup", probe_dir)
     try:
         plain.reset()
@@ -309,7 +309,7 @@ def test_no_video_keeps_the_model_sky_and_floor(probe_dir):
 
 
 def test_config_defaults_records_and_refusals():
-    cfg = EnvConfig()
+    cfg = DMCEnvConfig()
     assert (cfg.compositing, cfg.eval_video_choice, cfg.resolved_skybox_size) == ("skybox", "random", 200)
     assert skybox_size_for(64) == 152 and skybox_size_for(400) == 800
     # A config.json written before these fields ran the pasted compositing and the permutation.
@@ -348,7 +348,7 @@ def test_default_face_renders_what_the_suites_800_texel_face_renders(tmp_path):
     for task in SEEN:
         renders = []
         for size in (None, 800):
-            cfg = EnvConfig(
+            cfg = DMCEnvConfig(
                 task=task,
                 image_size=SIZE,
                 backgrounds="folder",
@@ -383,4 +383,4 @@ def test_records_made_before_the_skybox_read_as_pasted_everywhere():
     saved = tsne.load_states(root / "tsne_states.npz")
     assert saved.env["compositing"] == "paste"
     # (as `sarl tsne` compares them: fields added since, and the action repeat, filled in)
-    assert config_diff(tsne.env_as_run(EnvConfig(**saved.env)), tsne.env_as_run(cfg.env)) == []
+    assert config_diff(tsne.env_as_run(DMCEnvConfig(**saved.env)), tsne.env_as_run(cfg.env)) == []

@@ -40,7 +40,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sarl.augment import random_shift
-from sarl.config import AgentConfig, check_fields
+from sarl.config import AgentConfig
 from sarl.nets import Actor, Critic, Encoder
 from sarl.objectives.base import Objective, UpdateContext, with_agent_overrides
 from sarl.optim import adam
@@ -126,7 +126,6 @@ class SACAgent(nn.Module):
         self.cfg = dataclasses.replace(cfg, precision=resolve_precision(cfg.precision, self.device))
         self.obs_shape = tuple(obs_shape)
         self.action_dim = action_dim
-        check_fields(AgentConfig, dataclasses.asdict(cfg), "agent")  # the declarations' rules
         self.encoder = Encoder(self.obs_shape, cfg.feature_dim, cfg.num_filters)
         own = self.encoder.repr_dim if cfg.actor_head == "own" else None
         self.actor = Actor(

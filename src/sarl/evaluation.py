@@ -73,11 +73,12 @@ def write_video(path: Path, frames: list[np.ndarray], scale: int = 4, fps: int =
 
 def eval_envs(cfg: TrainConfig) -> dict[str, Any]:
     """The evaluation environments by background set: ``train`` and ``unseen`` (their own
-    seeds), or one ``clean`` env when ``backgrounds="none"`` (both sets would show the same
-    images: evaluating twice would cost twice the time for the same numbers)."""
+    seeds), or one ``clean`` env when the environment has no distractions (DMC
+    ``backgrounds="none"``, driving ``distractions=False``: both sets would show the same images,
+    and evaluating twice would cost twice the time for the same numbers)."""
     from sarl.envs import make_env
 
-    if cfg.env.backgrounds == "none":
+    if not cfg.env.distracting:
         return {"clean": make_env(cfg.env, "train", seed=cfg.seed + 10_000)}
     return {
         "train": make_env(cfg.env, "train", seed=cfg.seed + 10_000),

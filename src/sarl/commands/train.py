@@ -8,13 +8,15 @@ import signal
 import sys
 from pathlib import Path
 
-from sarl.config import EnvConfig, TrainConfig, apply_overrides, default_config
+from sarl.config import DMCEnvConfig, TrainConfig, apply_overrides, default_config
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``sarl train``."""
     p.add_argument(
-        "--task", default=None, help=f"dm_control task (domain-task) or 'driving' (default {EnvConfig.task})"
+        "--task",
+        default=None,
+        help=f"dm_control task (domain-task) or 'driving' (default {DMCEnvConfig.task})",
     )
     p.add_argument(
         "--method", default=None, help=f"sar | drq | curl | cresp | dbc (default {TrainConfig.method})"
@@ -95,7 +97,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             )
         return apply_overrides(cfg, _flag_sets(args) + list(args.sets))
     cfg = default_config(
-        args.task or EnvConfig.task,
+        args.task or DMCEnvConfig.task,
         args.method or TrainConfig.method,
         TrainConfig.seed if args.seed is None else args.seed,
     )
@@ -109,10 +111,9 @@ def run(args: argparse.Namespace) -> int:
 
     from sarl.agent import NonFiniteLossError
     from sarl.envs import make_env  # noqa: F401  (fail early on a broken GL set-up)
-    from sarl.objectives.base import validate_config
     from sarl.train import EXIT_INTERRUPTED, RunInterrupted, _Signals, train
 
-    cfg = validate_config(config_from_args(args))
+    cfg = config_from_args(args)  # (its fields checked as it was built; the method's by train)
     run_dir = args.run_dir or Path("runs") / cfg.env.task / cfg.method / f"seed{cfg.seed}"
 
     def late(signum: int, _frame: object) -> None:

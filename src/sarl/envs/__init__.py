@@ -39,8 +39,9 @@ def make_env(cfg: EnvConfig, split: Literal["train", "unseen"], seed: int) -> Pi
     Raises:
         ValueError: unknown task (the message lists the valid ones) or split.
     """
-    if split not in ("train", "unseen"):
-        raise ValueError(f"split {split!r} is not valid; valid: ['train', 'unseen']")
+    from sarl.envs.base import check_split
+
+    check_split(split)
     if cfg.task == "driving":
         from sarl.envs.driving import make_driving_env
 

@@ -9,9 +9,20 @@ the same two wrappers, ``FrameStack(ActionRepeat(simulator))`` (:mod:`sarl.envs.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
+
+#: The two splits: the training distractions and the held-out (unseen) ones.
+Split = Literal["train", "unseen"]
+SPLITS: tuple[str, ...] = ("train", "unseen")
+
+
+def check_split(split: str) -> str:
+    """Return ``split`` if it is ``train`` or ``unseen``, else raise ``ValueError``."""
+    if split not in SPLITS:
+        raise ValueError(f"split {split!r} is not valid; valid: {list(SPLITS)}")
+    return split
 
 
 @dataclass

@@ -6,7 +6,7 @@ draw. Still videos move a virtual camera over a still (pans, zooms, rotations, h
 scrolls, multi-shot cuts, optionally a moving foreground sprite); procedural videos are plasma,
 colour blobs, noise clouds and ripples. The training and evaluation recipes share no still and
 no generator. Frames are generated on a 16:9 canvas (the shape of DAVIS' 854x480 frames), so
-``EnvConfig.video_framing`` treats built-in and DAVIS videos alike.
+``DMCEnvConfig.video_framing`` treats built-in and DAVIS videos alike.
 """
 
 from __future__ import annotations

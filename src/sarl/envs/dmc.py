@@ -9,14 +9,14 @@ dm_control steps (rewards summed) and renders once at the end (dm_control's ``pi
 would render on every physics step); the frame is pushed onto a stack of ``frame_stack`` frames,
 channels first.
 
-Backgrounds (``EnvConfig.compositing``): ``skybox``, the paper's benchmark, writes the video frame
+Backgrounds (``DMCEnvConfig.compositing``): ``skybox``, the paper's benchmark, writes the video frame
 into the model's skybox texture and lets MuJoCo render it behind a see-through floor
 (:mod:`sarl.envs.skybox`, as the Distracting Control Suite); ``paste`` lays the whole frame over
 the pixels that a segmentation render calls sky or plane (:mod:`sarl.envs.distract`).
 
 Background playback follows the paper's code (the Distracting Control Suite inside an outer
 action repeat): each reset picks a start frame and a direction (+1/-1), the video moves
-``EnvConfig.video_frames_per_step`` frames per agent step (default: the action repeat, i.e. one
+``DMCEnvConfig.video_frames_per_step`` frames per agent step (default: the action repeat, i.e. one
 per physics step) and bounces at both ends (:func:`sarl.envs.video.advance`).
 
 Seeds: one integer seed is split (``numpy.random.SeedSequence``) into independent streams for
@@ -27,13 +27,13 @@ the physics of an episode.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, Literal
 
 import numpy as np
 
-from sarl.config import EnvConfig, check_fields, did_you_mean, ground_alpha_for
+from sarl.config import DMCEnvConfig, did_you_mean, ground_alpha_for
 from sarl.envs.backgrounds import load_videos
+from sarl.envs.base import check_split
 from sarl.envs.distract import CameraDistraction, ColorDistraction, Compositor
 from sarl.envs.rendering import DEBIAN_PACKAGES, ensure_gl_backend
 from sarl.envs.skybox import SkyboxBackground
@@ -79,16 +79,6 @@ def valid_dmc_tasks() -> list[str]:
     return presets + rest
 
 
-def check_dmc_config(cfg: EnvConfig, split: str) -> None:
-    """Raise ``ValueError`` naming the first invalid setting of ``cfg`` (or ``split``) for a DMC
-    env: each field's type, range and choices as its declaration in :mod:`sarl.config` gives
-    them (:func:`~sarl.config.check_fields`, what a run's config goes through), so an env built
-    directly from an ``EnvConfig`` is held to the same rules."""
-    if split not in ("train", "unseen"):
-        raise ValueError(f"split {split!r} is not valid; valid: ['train', 'unseen']")
-    check_fields(EnvConfig, dataclasses.asdict(cfg), "env")
-
-
 class DMCEnv(FrameStack):
     """A dm_control task seen from pixels, over a distracting background:
     ``FrameStack(ActionRepeat(DMCSimulator(cfg, split, seed), action_repeat), frame_stack)``.
@@ -108,7 +98,7 @@ class DMCEnv(FrameStack):
             ...) read through the wrappers: ``env.physics`` is ``env.simulator.physics``.
     """
 
-    def __init__(self, cfg: EnvConfig, split: Literal["train", "unseen"] = "train", seed: int = 0) -> None:
+    def __init__(self, cfg: DMCEnvConfig, split: Literal["train", "unseen"] = "train", seed: int = 0) -> None:
         self.simulator = DMCSimulator(cfg, split, seed)  # checks cfg first
         super().__init__(ActionRepeat(self.simulator, cfg.resolved_action_repeat), cfg.frame_stack)
 
@@ -129,8 +119,10 @@ class DMCSimulator:
         task, domain, camera_id, split, ground_alpha, physics, physics_seed: as resolved from ``cfg``.
     """
 
-    def __init__(self, cfg: EnvConfig, split: Literal["train", "unseen"] = "train", seed: int = 0) -> None:
-        check_dmc_config(cfg, split)
+    def __init__(self, cfg: DMCEnvConfig, split: Literal["train", "unseen"] = "train", seed: int = 0) -> None:
+        if not isinstance(cfg, DMCEnvConfig):  # (its fields were checked when it was built)
+            raise ValueError(f"a DMC environment needs a DMCEnvConfig, got {type(cfg).__name__}")
+        check_split(split)
         self.cfg = cfg
         self.task = cfg.task
         self.domain, task_name = split_task(cfg.task)

@@ -19,8 +19,8 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from sarl.config import EnvConfig
-from sarl.envs.base import PixelEnv
+from sarl.config import DMCEnvConfig, EnvConfig
+from sarl.envs.base import PixelEnv, check_split
 
 
 class SarlGymEnv(gymnasium.Env):
@@ -176,7 +176,7 @@ def make_registered(
         split: ``train`` (training backgrounds) or ``unseen`` (held-out backgrounds).
         seed: seed of physics, backgrounds and distractions until ``reset(seed=...)``.
         render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns the latest frame).
-        **env_fields: any :class:`~sarl.config.EnvConfig` field except ``task`` (``compositing``,
+        **env_fields: any :class:`~sarl.config.DMCEnvConfig` field except ``task`` (``compositing``,
             ``backgrounds``, ``video_dir``, ``image_size``, ``frame_stack``, ``action_repeat``,
             ``camera_distraction``, ``color_distraction``, ``render_quality``...), type- and
             range-checked as a config file's.
@@ -188,24 +188,20 @@ def make_registered(
     """
     import dataclasses
 
-    from sarl.config import check_fields
-
     if render_mode not in (None, "rgb_array"):
         raise ValueError(f"render_mode={render_mode!r} is not valid; valid: [None, 'rgb_array']")
-    if split not in ("train", "unseen"):
-        raise ValueError(f"split={split!r} is not valid; valid: ['train', 'unseen']")
+    check_split(split)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise ValueError(f"seed={seed!r} must be an integer")
-    names = [f.name for f in dataclasses.fields(EnvConfig) if f.name != "task"]
+    names = [f.name for f in dataclasses.fields(DMCEnvConfig) if f.name != "task"]
     unknown = sorted(set(env_fields) - set(names))
     if unknown:
         what = f"keyword argument {unknown[0]!r}" if len(unknown) == 1 else f"keyword arguments {unknown}"
         raise TypeError(
             f"{gym_id(task)} got an unexpected {what}; valid: split, seed, render_mode and the "
-            f"EnvConfig fields {names}"
+            f"DMCEnvConfig fields {names}"
         )
-    values = check_fields(EnvConfig, env_fields, "env")
-    cfg = EnvConfig(task=task, **values)
+    cfg = DMCEnvConfig(task=task, **env_fields)  # (checks every value)
     global _MADE_IN_PID
     if _MADE_IN_PID is not None and _MADE_IN_PID != os.getpid():
         raise RuntimeError(

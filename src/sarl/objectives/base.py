@@ -23,7 +23,7 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-from sarl.config import AgentConfig, TrainConfig, check_fields, did_you_mean, validate
+from sarl.config import AgentConfig, Section, TrainConfig, did_you_mean
 from sarl.optim import adam
 from sarl.replay import WINDOW_OBS, Batch
 
@@ -99,6 +99,11 @@ class Objective(nn.Module):
     name: ClassVar[str] = ""
     Config: ClassVar[type] = type(None)
     window_obs: ClassVar[tuple[str, ...]] = WINDOW_OBS
+    #: Where the method stands in the paper's tables (reports list methods by it; unranked ones
+    #: follow alphabetically), and whether it is the method the report measures against the others
+    #: (its "improvement" section).
+    table_rank: ClassVar[float] = float("inf")
+    headline: ClassVar[bool] = False
 
     def __init__(self, cfg: Any, obs_shape: tuple[int, ...], action_dim: int, feature_dim: int):
         super().__init__()
@@ -224,17 +229,50 @@ _REGISTRY: dict[str, type[Objective]] = {}
 
 
 def register(cls: type[Objective]) -> type[Objective]:
-    """Class decorator adding an objective to the registry under ``cls.name``."""
+    """Class decorator adding an objective to the registry under ``cls.name``. Its ``Config`` must
+    be a frozen dataclass extending :class:`sarl.config.Section`, so that building it checks the
+    options it declares (:func:`sarl.config.setting`)."""
     if not cls.name:
         raise ValueError(f"{cls.__name__} has no name")
+    if not (isinstance(cls.Config, type) and issubclass(cls.Config, Section)):
+        raise TypeError(
+            f"{cls.__name__}.Config must be a dataclass extending sarl.config.Section (its options "
+            "are checked when it is built), e.g. @dataclass(frozen=True) class Config(Section): ..."
+        )
     _REGISTRY[cls.name] = cls
     return cls
+
+
+def method_class(method: str) -> type[Objective]:
+    """The registered objective class of ``method`` (``ValueError`` naming the valid ones)."""
+    _check_names(method, {})
+    if method == "drq":
+        raise ValueError("method 'drq' has no objective class (it is the learner alone)")
+    return _REGISTRY[method]
 
 
 def available_methods() -> list[str]:
     """All method names: ``drq`` (no objective) plus the registered objectives."""
     _import_builtin()
     return ["drq", *sorted(_REGISTRY)]
+
+
+#: Where ``drq`` (the learner without an objective) stands in the paper's tables.
+DRQ_TABLE_RANK = 2.0
+
+
+def method_order() -> list[str]:
+    """Every method in the order of the paper's tables (:attr:`Objective.table_rank`; ``drq`` at
+    :data:`DRQ_TABLE_RANK`), unranked ones after them alphabetically."""
+    _import_builtin()
+    ranks = {"drq": DRQ_TABLE_RANK, **{m: cls.table_rank for m, cls in _REGISTRY.items()}}
+    return sorted(ranks, key=lambda m: (ranks[m], m))
+
+
+def headline_method() -> str | None:
+    """The method the report measures against the others (:attr:`Objective.headline`), if any."""
+    _import_builtin()
+    return next((m for m, cls in sorted(_REGISTRY.items()) if cls.headline), None)
 
 
 def make_objective(
@@ -274,14 +312,11 @@ def _check_names(method: str, options: dict[str, Any]) -> None:
 
 def check_method_options(method: str, options: dict[str, Any]) -> None:
     """Raise ``ValueError`` unless ``method`` exists and ``options`` are valid for it: known names,
-    the right types and ranges (:func:`sarl.config.check_fields` over the method's ``Config``),
-    and whatever the ``Config`` itself checks. Builds no networks."""
-
+    then the method's ``Config`` built from them (a :class:`sarl.config.Section`: types, ranges and
+    the rules between options). Builds no networks."""
     _check_names(method, options)
-    if method == "drq":
-        return
-    cls = _REGISTRY[method].Config
-    cls(**check_fields(cls, options, "method_options"))
+    if method != "drq":
+        _REGISTRY[method].Config(**options)
 
 
 #: AgentConfig fields whose ``None`` means "the method's": :func:`with_agent_overrides` fills them
@@ -300,33 +335,28 @@ def with_agent_overrides(agent_cfg: AgentConfig, objective: Objective | dict[str
 
 
 def resolve_config(cfg: TrainConfig) -> TrainConfig:
-    """``cfg`` as it runs: the action repeat (the task's preset where ``None``), driving's backend,
-    horizon and CARLA server (:func:`sarl.envs.driving.common.resolve_driving`), every method
-    option (its ``Config`` defaults and, for SAR, the variant's) and every learner field the method decides
+    """``cfg`` (validated, :func:`validate_config`) as it runs: the environment's defaults (the
+    task's action repeat; driving's backend, horizon and CARLA server,
+    :meth:`sarl.config.DrivingEnvConfig.resolved`), every method option (its ``Config`` defaults
+    and, for SAR, the variant's) and every learner field the method decides
     (:func:`with_agent_overrides`) made concrete. What a run's config.json holds. Idempotent, so
     a stored config and the one a resume asks for compare field by field after it."""
-    check_method_options(cfg.method, dict(cfg.method_options))
     options: dict[str, Any] = {}
     over: dict[str, Any] = {}
     if cfg.method != "drq":
-        cls = _REGISTRY[cfg.method]
+        cls = method_class(cfg.method)
         opts = cls.Config(**cfg.method_options)
         opts = opts.resolved() if hasattr(opts, "resolved") else opts  # (SAR: the variant's values)
         options, over = dataclasses.asdict(opts), cls.agent_overrides_for(opts)
-    env = dataclasses.replace(cfg.env, action_repeat=cfg.env.resolved_action_repeat)
-    if env.task == "driving":  # the backend, horizon and server the environment variables name
-        from sarl.envs.driving.common import resolve_driving
-
-        env = resolve_driving(env)
     agent = with_agent_overrides(cfg.agent, over)
-    return dataclasses.replace(cfg, env=env, agent=agent, method_options=options)
+    return dataclasses.replace(cfg, env=cfg.env.resolved(), agent=agent, method_options=options)
 
 
 def validate_config(cfg: TrainConfig) -> TrainConfig:
-    """Every field of ``cfg`` checked (:func:`sarl.config.validate`), the method and its options
-    too (:func:`check_method_options`): what ``sarl train`` and ``sarl sweep`` run before they
-    write or compute anything."""
-    cfg = validate(cfg)
+    """``cfg`` with what its construction could not check, checked: the method and its options
+    (:func:`check_method_options`) and the rules between them and the run's fields (a config's
+    own fields were checked when it was built, :class:`sarl.config.Section`). What ``sarl train``
+    and ``sarl sweep`` run before they write or compute anything."""
     check_method_options(cfg.method, dict(cfg.method_options))
     _check_replay_rules(cfg)
     return cfg
@@ -339,7 +369,7 @@ def _check_replay_rules(cfg: TrainConfig) -> None:
     capacity is at least T + frame_stack slots."""
     t = 1
     if cfg.method != "drq":
-        cls = _REGISTRY[cfg.method]
+        cls = method_class(cfg.method)
         t = cls.window_length_for(cls.Config(**cfg.method_options))
     windows = f"windows of T={t} transitions" if t > 1 else "transitions"
     if cfg.seed_steps < t:

@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sarl.config import setting
+from sarl.config import Section, setting
 from sarl.nets import weight_init
 
 Activation = Literal["swish", "relu"]
@@ -44,10 +44,12 @@ _ACTIVATIONS: dict[str, type[nn.Module]] = {"swish": nn.SiLU, "relu": nn.ReLU}
 
 
 @dataclass(frozen=True)
-class CFOptions:
+class CFOptions(Section):
     """The options of the characteristic-function predictor and its loss that SAR and CRESP
     declare alike; :class:`~sarl.objectives.sar.SARConfig` and
     :class:`~sarl.objectives.cresp.CRESPConfig` extend it with their own."""
+
+    prefix = "method_options."
 
     seq_len: int = setting(5, at_least=1)
     """T, steps of the sequence whose characteristic function is predicted (SAR: the actions,
@@ -400,49 +402,33 @@ def cf_loss(
     this is exactly ``MSE(G_cos, Y_cos) + MSE(G_sin, Y_sin) + 1 - cos_sim`` (paper eqs 11-12).
 
     With ``copies = C > 1`` the predictions hold ``C`` augmented copies of each of the ``B`` states
-    (copy-major rows) and every copy is compared with the same target. Each term is computed per copy
-    (InfoNCE over the ``B`` states of one copy), then combined: the MSE and the cosine term are summed
-    over the copies (the authors' MSE is the sum over their two copies); the InfoNCE terms are
-    averaged (``infonce_copies="mean"``: SAR's authors count one InfoNCE) or summed (``"sum"``:
-    CRESP's authors). ``copy_heads="joint"`` ranks the heads once on the combined values (SAR's
-    authors); ``"per_copy"`` lets each copy choose its own heads (CRESP's authors).
-
-    ``infonce_rows="authors"`` replaces the per-copy InfoNCE terms by ONE InfoNCE over the rows SAR's
-    authors' code forms: it reads the copy-major ``(C*B)`` stack as if it were state-major
-    ``(B, C)`` and keeps index 0 of each group, i.e. rows ``0, C, 2C, ..., (B-1)*C`` of the stack,
-    each paired with its own state's target (row ``n`` is state ``n mod B``). With ``C = 2`` these
-    are the even-numbered states of copy 0 then those of copy 1, so every state's target appears
-    twice among the columns. With one copy both settings are the same rows.
+    (copy-major rows), each compared with the same target; each term is computed per copy, then
+    the MSE and cosine terms summed over the copies (the authors' MSE), the InfoNCE terms
+    averaged (``infonce_copies="mean"``: SAR's authors) or summed (``"sum"``: CRESP's), or one
+    InfoNCE taken over the authors' rows (``infonce_rows``, :func:`_infonce_part`).
+    ``copy_heads="joint"`` ranks the heads once on the combined values (SAR's authors);
+    ``"per_copy"`` lets each copy choose its own (CRESP's authors).
 
     Args:
         pred_cos, pred_sin: ``(C*B, S, H)`` (or ``(C*B, S)`` for one head) float predictions.
         target_cos, target_sin: ``(B, S)`` float targets, shared by the copies.
-        cosine_loss: ``cosine`` | ``infonce`` | ``none``.
-        temperature: InfoNCE temperature.
-        top_k: heads that count (``None`` = all).
-        head_select: ``min`` (best heads) or ``max``.
+        cosine_loss: ``cosine`` | ``infonce`` | ``none``; temperature: InfoNCE's.
+        top_k: heads that count (``None`` = all); head_select: ``min`` (best heads) or ``max``.
         head_rank: what ranks the InfoNCE heads: ``loss`` or ``surrogate``.
-        copies: C.
-        copy_heads: ``joint`` or ``per_copy`` (see above; no effect with one copy).
-        infonce_copies: ``mean`` or ``sum`` of the copies' InfoNCE terms (``per_copy`` rows).
-        infonce_rows: ``per_copy`` (each copy's ``B`` states) or ``authors`` (see above).
+        copies: C; copy_heads, infonce_copies, infonce_rows: see above.
 
     Returns:
         ``(loss, parts)``: scalar loss; ``parts`` holds detached scalars ``mse`` (the selected sum),
         ``mse_cos``/``mse_sin`` (means over all heads and copies) and, per ``cosine_loss``, ``cs`` or
         ``infonce`` and ``infonce_acc`` (mean over the copies and their chosen heads).
     """
-    if cosine_loss not in ("none", "cosine", "infonce"):
-        raise ValueError(f"cosine_loss must be 'none', 'cosine' or 'infonce', got {cosine_loss!r}")
-    if head_rank not in ("loss", "surrogate"):
-        raise ValueError(f"head_rank must be 'loss' or 'surrogate', got {head_rank!r}")
-    if infonce_rows not in ("per_copy", "authors"):
-        raise ValueError(f"infonce_rows must be 'per_copy' or 'authors', got {infonce_rows!r}")
-    if copy_heads not in ("joint", "per_copy") or infonce_copies not in ("sum", "mean"):
-        raise ValueError(
-            f"copy_heads must be 'joint' or 'per_copy' (got {copy_heads!r}) and "
-            f"infonce_copies 'sum' or 'mean' (got {infonce_copies!r})"
-        )
+    _check_choices(
+        cosine_loss=cosine_loss,
+        head_rank=head_rank,
+        infonce_rows=infonce_rows,
+        copy_heads=copy_heads,
+        infonce_copies=infonce_copies,
+    )
     pc, ps = _heads(pred_cos), _heads(pred_sin)
     b = target_cos.shape[0]
     if copies < 1 or pc.shape[0] != copies * b:
@@ -463,24 +449,66 @@ def cf_loss(
         parts["cs"] = cs.detach()
         loss = loss + cs
     elif cosine_loss == "infonce":
-        if infonce_rows == "authors" and copies > 1:
-            rows = torch.arange(b, device=pc.device) * copies  # (B,): index 0 of each (B, C) group
-            st = rows % b  # the state each row holds
-            terms = [
-                _infonce_terms(
-                    _infonce_logits(pc[rows], ps[rows], target_cos[st], target_sin[st], temperature)
-                )
-            ]
-        else:
-            terms = [
-                _infonce_terms(_infonce_logits(c, s, target_cos, target_sin, temperature))
-                for c, s in zip(pcs, pss, strict=True)
-            ]
-        nce_c, acc_c, sur_c = (torch.stack(t) for t in zip(*terms, strict=True))  # each (C, H)
-        rank = nce_c if head_rank == "loss" else sur_c
-        nce, idx = _select_over_copies(nce_c, rank, k, head_select, copy_heads, infonce_copies)
-        acc_rows = acc_c if copy_heads == "per_copy" else acc_c.mean(0, keepdim=True)
-        parts["infonce"] = nce.detach()
-        parts["infonce_acc"] = acc_rows.gather(1, idx).mean()
+        nce, acc = _infonce_part(
+            pc, ps, target_cos, target_sin, temperature, k, head_select, head_rank, copies, copy_heads,
+            infonce_copies, infonce_rows,
+        )  # fmt: skip
+        parts["infonce"], parts["infonce_acc"] = nce.detach(), acc
         loss = loss + nce
     return loss, parts
+
+
+#: The choices of :func:`cf_loss`'s string arguments.
+_LOSS_CHOICES: dict[str, tuple[str, ...]] = {
+    "cosine_loss": ("none", "cosine", "infonce"),
+    "head_rank": ("loss", "surrogate"),
+    "infonce_rows": ("per_copy", "authors"),
+    "copy_heads": ("joint", "per_copy"),
+    "infonce_copies": ("sum", "mean"),
+}
+
+
+def _check_choices(**given: str) -> None:
+    for name, value in given.items():
+        if value not in _LOSS_CHOICES[name]:
+            raise ValueError(f"{name} must be one of {list(_LOSS_CHOICES[name])}, got {value!r}")
+
+
+def _infonce_part(
+    pc: torch.Tensor,
+    ps: torch.Tensor,
+    target_cos: torch.Tensor,
+    target_sin: torch.Tensor,
+    temperature: float,
+    k: int,
+    head_select: HeadSelect,
+    head_rank: HeadRank,
+    copies: int,
+    copy_heads: CopyHeads,
+    infonce_copies: CopyReduce,
+    infonce_rows: InfoNCERows,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`cf_loss`'s InfoNCE term over its chosen heads and its accuracy (detached); arguments
+    as there, ``pc``/``ps`` ``(C*B, S, H)``.
+
+    ``infonce_rows="per_copy"``: one InfoNCE per copy over its ``B`` states. ``"authors"``: ONE
+    InfoNCE over the rows SAR's authors' code forms: it reads the copy-major ``(C*B)`` stack as if
+    it were state-major ``(B, C)`` and keeps index 0 of each group, i.e. rows ``0, C, 2C, ...,
+    (B-1)*C`` of the stack, each paired with its own state's target (row ``n`` is state ``n mod
+    B``). With ``C = 2`` these are the even-numbered states of copy 0 then those of copy 1, so
+    every state's target appears twice among the columns. With one copy both are the same rows.
+    """
+    b = target_cos.shape[0]
+    if infonce_rows == "authors" and copies > 1:
+        rows = torch.arange(b, device=pc.device) * copies  # (B,): index 0 of each (B, C) group
+        st = rows % b  # the state each row holds
+        logits = [_infonce_logits(pc[rows], ps[rows], target_cos[st], target_sin[st], temperature)]
+    else:
+        pairs = zip(pc.chunk(copies), ps.chunk(copies), strict=True)
+        logits = [_infonce_logits(c, s, target_cos, target_sin, temperature) for c, s in pairs]
+    terms = [_infonce_terms(lg) for lg in logits]
+    nce_c, acc_c, sur_c = (torch.stack(t) for t in zip(*terms, strict=True))  # each (C, H)
+    rank = nce_c if head_rank == "loss" else sur_c
+    nce, idx = _select_over_copies(nce_c, rank, k, head_select, copy_heads, infonce_copies)
+    acc_rows = acc_c if copy_heads == "per_copy" else acc_c.mean(0, keepdim=True)
+    return nce, acc_rows.gather(1, idx).mean()

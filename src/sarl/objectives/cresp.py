@@ -62,7 +62,7 @@ class CRESPConfig(CFOptions):
     """What ranks the InfoNCE heads for ``top_k``: the CRESP code's stand-in value (cross-entropy
     minus the mean softmax entropy, ``surrogate``; same gradient per head) or the cross-entropy
     itself (``loss``). Matters only with ``cosine_loss="infonce"`` and ``top_k < num_heads``."""
-    aux_copies: int = 1
+    aux_copies: int = setting(1, at_least=1)
     """Augmented copies of each state the loss runs on (1: the learner's first augmentation; CRESP
     code: 2). Each copy chooses its own heads and the copies' losses are summed, as the CRESP code."""
     cf_update: Literal["fresh_batch", "critic_batch", "critic_loss"] = "fresh_batch"
@@ -71,47 +71,27 @@ class CRESPConfig(CFOptions):
     backward and a step of the CF optimizer alone, which then holds the encoder too (CRESP code);
     ``critic_batch``, the same on the critic's batch; ``critic_loss``, added to the critic loss on
     the critic's encoder pass, one backward (the encoder stepped by the critic's optimizer)."""
-    cf_update_freq: int = 1
+    cf_update_freq: int = setting(1, at_least=1)
     """With an update of its own: run it on every n-th learner update, the first included (CRESP
     run.sh: 1, its cresp.yaml: 10); must be 1 with ``cf_update="critic_loss"``."""
-    adam_beta2: float = 0.95
+    adam_beta2: float = setting(0.95, at_least=0.0, below=1.0)
     """Second-moment decay of the CF optimizer's Adam, betas (0.9, adam_beta2), in [0, 1) (CRESP
     code: AdamW (0.9, 0.95) with weight decay 0, which is Adam; 0.999: the learner's)."""
-    std_weight: float = 0.01
+    std_weight: float = setting(0.01, at_least=0.0)
     """Weight (>= 0) of the CRESP code's spread term: per copy, the standard deviation over the S
     frequencies of the kept heads' squared errors, averaged over heads, states and (cos, sin),
     summed over the copies (CRESP code: 0.01; its paper: 0)."""
 
-    def __post_init__(self) -> None:
-        if self.seq_len < 1 or self.num_theta < 1 or self.num_heads < 1 or self.aux_copies < 1:
-            raise ValueError("CRESP options seq_len, num_theta, num_heads and aux_copies must be >= 1")
+    def check_rules(self) -> None:
+        """``top_k`` within ``num_heads``; ``cf_update_freq`` 1 when the loss rides on the critic's."""
         if self.top_k is not None and not 1 <= self.top_k <= self.num_heads:
-            raise ValueError(f"CRESP option top_k={self.top_k} must be in [1, num_heads={self.num_heads}]")
-        if self.cosine_loss not in ("none", "infonce"):
-            raise ValueError(
-                f"CRESP option cosine_loss must be 'none' or 'infonce', got {self.cosine_loss!r}"
-            )
-        if self.activation not in ("swish", "relu") or self.head_select not in ("min", "max"):
-            raise ValueError("CRESP options: activation is 'swish'|'relu', head_select is 'min'|'max'")
-        if self.head_rank not in ("loss", "surrogate"):
-            raise ValueError(f"CRESP option head_rank must be 'loss' or 'surrogate', got {self.head_rank!r}")
-        modes = ("fresh_batch", "critic_batch", "critic_loss")
-        if self.cf_update not in modes:
-            raise ValueError(f"CRESP option cf_update={self.cf_update!r} is not one of {list(modes)}")
-        if int(self.cf_update_freq) != self.cf_update_freq or self.cf_update_freq < 1:
-            raise ValueError(
-                f"CRESP option cf_update_freq must be a positive integer, got {self.cf_update_freq!r}"
-            )
+            raise ValueError(f"method_options.top_k={self.top_k} must be in [1, num_heads={self.num_heads}]")
         if self.cf_update == "critic_loss" and self.cf_update_freq != 1:
             raise ValueError(
-                f"CRESP option cf_update_freq={self.cf_update_freq} needs an update of its own: with "
+                f"method_options.cf_update_freq={self.cf_update_freq} needs an update of its own: with "
                 "cf_update='critic_loss' the loss is part of every critic update; use 1 or "
                 "cf_update='fresh_batch' / 'critic_batch'"
             )
-        if not 0.0 <= self.adam_beta2 < 1.0:
-            raise ValueError(f"CRESP option adam_beta2 must be in [0, 1), got {self.adam_beta2!r}")
-        if self.std_weight < 0:
-            raise ValueError(f"CRESP option std_weight must be >= 0, got {self.std_weight!r}")
 
 
 def cresp_loss(
@@ -211,6 +191,7 @@ class CRESP(Objective):
     (``cf_update`` other than ``critic_loss``) its optimizer also holds the bound encoder."""
 
     name = "cresp"
+    table_rank = 3
     window_obs = ()  # reads the stored actions and rewards, no window frames
     Config = CRESPConfig
 

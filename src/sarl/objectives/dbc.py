@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sarl.config import setting
+from sarl.config import Section, setting
 from sarl.nets import weight_init
 from sarl.objectives.base import Objective, UpdateContext, register
 from sarl.objectives.cf import fp32
@@ -38,21 +38,23 @@ Distance = Literal["code", "paper"]
 
 
 @dataclass(frozen=True)
-class DBCConfig:
+class DBCConfig(Section):
     """DBC's hyperparameters (its paper and code, facebookresearch/deep_bisim4control)."""
 
-    bisim_coef: float = 0.5
+    prefix = "method_options."
+
+    bisim_coef: float = setting(0.5, at_least=0.0)
     """Coefficient of the bisimulation loss (DBC: 0.5)."""
     distance: Literal["code", "paper"] = "code"
     """``code``: DBC code's element-wise smooth-L1 / element-wise W2 form; ``paper``: the paper's
     L1 norm / |r| / W2 over all latent dimensions (module docstring)."""
-    transition_width: int = 512
+    transition_width: int = setting(512, at_least=1)
     """Hidden width of the transition model Linear -> LayerNorm -> ReLU (DBC code: 512)."""
-    reward_width: int = 512
+    reward_width: int = setting(512, at_least=1)
     """Hidden width of the reward decoder Linear -> LayerNorm -> ReLU -> Linear (DBC code: 512)."""
-    min_sigma: float = 1e-4
+    min_sigma: float = setting(1e-4, above=0.0)
     """Lower bound of the predicted std (DBC code: 1e-4)."""
-    max_sigma: float = 10.0
+    max_sigma: float = setting(10.0, above=0.0)
     """Upper bound of the predicted std (DBC code: 10)."""
     next_encoder: Literal["online", "target"] = "online"
     """Encoder of the next observation for the transition target (no gradient): ``online``
@@ -60,7 +62,7 @@ class DBCConfig:
     augment_next: bool = True
     """Encode ``aug(next_obs)`` (the learner only ever encodes augmented frames) instead of the raw
     next observation (DBC itself uses no augmentation)."""
-    discount: float | None = None
+    discount: float | None = setting(None, at_least=0.0, at_most=1.0)
     """gamma of the bisimulation target; ``None`` = the learner's discount (DBC: 0.99)."""
     weight: float = setting(1.0, at_least=0.0)
     """Multiplier of the total DBC loss in the encoder's total loss."""
@@ -68,15 +70,12 @@ class DBCConfig:
     """Adam learning rate of the transition model and reward decoder (DBC code: ``decoder_lr``
     1e-3); ``None`` = the learner's. The encoder keeps the learner's lr."""
 
-    def __post_init__(self) -> None:
-        if self.distance not in ("code", "paper"):
-            raise ValueError(f"DBC option distance must be 'code' or 'paper', got {self.distance!r}")
-        if self.next_encoder not in ("online", "target"):
+    def check_rules(self) -> None:
+        """The predicted spread's bounds in order."""
+        if self.min_sigma > self.max_sigma:
             raise ValueError(
-                f"DBC option next_encoder must be 'online' or 'target', got {self.next_encoder!r}"
+                f"method_options.min_sigma={self.min_sigma} must be at most max_sigma={self.max_sigma}"
             )
-        if not 0 < self.min_sigma <= self.max_sigma:
-            raise ValueError("DBC options need 0 < min_sigma <= max_sigma")
 
 
 # ------------------------------------------------------------------------------------ pure pieces
@@ -189,6 +188,7 @@ class DBC(Objective):
     """DBC as an objective: owns the transition model and the reward decoder ``R(z')``."""
 
     name = "dbc"
+    table_rank = 1
     Config = DBCConfig
 
     def __init__(self, cfg: DBCConfig, obs_shape: tuple[int, ...], action_dim: int, feature_dim: int):

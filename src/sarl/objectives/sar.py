@@ -114,7 +114,7 @@ class SARConfig(CFOptions):
     (cross-entropy; paper variant) or the value the authors' InfoNCE returns (cross-entropy minus
     the mean softmax entropy; same gradient per head, other heads chosen). Matters only with
     ``cosine_loss="infonce"`` and ``top_k < num_heads``."""
-    aux_copies: int | None = _by_variant(1, 2)
+    aux_copies: int | None = _by_variant(1, 2, at_least=1)
     """*variant*. Augmented copies of each state the loss runs on (paper: 1, the learner's first
     augmentation; authors' code: 2, both DrQ augmentations). MSE and cosine terms are summed over
     the copies, the InfoNCE rows are set by ``infonce_rows``, heads are ranked once on the combined
@@ -147,16 +147,13 @@ class SARConfig(CFOptions):
     code: 2 batches per step, critic and aux each twice); passed on by :meth:`SAR.agent_overrides`
     to the learner's ``agent.updates_per_step`` where that is left unset (``None``)."""
 
-    def __post_init__(self) -> None:
-        self.resolved()  # fail at construction on a bad option
+    def check_rules(self) -> None:
+        """The explicit options agree with each other and with the variant's (:meth:`resolved`)."""
+        self.resolved()
 
     def resolved(self) -> SARConfig:
         """The concrete options: variant defaults, explicit fields override (module docstring).
         Returns ``self`` when every option is already concrete."""
-        for name, choices in _CHOICES.items():
-            v = getattr(self, name)
-            if v is not None and v not in choices:
-                raise ValueError(f"SAR option {name}={v!r} is not one of {list(choices)}")
         vals = {
             k: (getattr(self, k) if getattr(self, k) is not None else v)
             for k, v in VARIANTS[self.variant].items()
@@ -167,62 +164,29 @@ class SARConfig(CFOptions):
             vals["projection_dim"] = self.projection_dim if self.projection_dim is not None else 5
         elif self.projection_dim is not None:
             raise ValueError(
-                "SAR option projection_dim is set but theta_mode is 'per_coordinate'; "
+                "method_options.projection_dim is set but theta_mode is 'per_coordinate'; "
                 "set theta_mode='projected' or drop projection_dim"
             )
         else:
             vals["projection_dim"] = None
         if all(getattr(self, k) == v for k, v in vals.items()):
-            _validate(self)
+            if not 1 <= self.top_k <= self.num_heads:
+                raise ValueError(
+                    f"method_options.top_k={self.top_k} must be in [1, num_heads={self.num_heads}]"
+                )
             return self
-        return dataclasses.replace(self, **vals)  # its __post_init__ validates it
+        return dataclasses.replace(self, **vals)  # (constructing it checks it)
 
 
 #: Every SAR option with a concrete value: :meth:`SARConfig.resolved` (kept as ``SAR.options``).
 SAROptions = SARConfig
 
-
-def _literal_choices(cls: type) -> dict[str, tuple[Any, ...]]:
-    """``{field: allowed values}`` for every field annotated ``Literal[...]`` (or ``Literal[...] | None``)."""
-    out: dict[str, tuple[Any, ...]] = {}
-    for name, hint in typing.get_type_hints(cls).items():
-        for h in (hint, *typing.get_args(hint)):
-            if typing.get_origin(h) is Literal:
-                out[name] = typing.get_args(h)
-    return out
-
-
-_CHOICES: dict[str, tuple[Any, ...]] = _literal_choices(SARConfig)
-
 #: The per-variant defaults of the *variant* options (the table in docs/methods/sar.md), read from
 #: the fields of :class:`SARConfig`.
 VARIANTS: dict[str, dict[str, Any]] = {
     v: {f.name: f.metadata[v] for f in dataclasses.fields(SARConfig) if v in f.metadata}
-    for v in _CHOICES["variant"]
+    for v in typing.get_args(typing.get_type_hints(SARConfig)["variant"])
 }
-
-
-def _validate(o: SARConfig) -> None:
-    positive = {
-        "seq_len": o.seq_len,
-        "num_theta": o.num_theta,
-        "hidden_dim": o.hidden_dim,
-        "depth": o.depth,
-        "num_heads": o.num_heads,
-        "updates_per_step": o.updates_per_step,
-        "aux_copies": o.aux_copies,
-    }
-    for k, v in positive.items():
-        if int(v) != v or v < 1:
-            raise ValueError(f"SAR option {k} must be a positive integer, got {v!r}")
-    if o.projection_dim is not None and o.projection_dim < 1:
-        raise ValueError(f"SAR option projection_dim must be >= 1, got {o.projection_dim}")
-    if not 1 <= o.top_k <= o.num_heads:
-        raise ValueError(f"SAR option top_k={o.top_k} must be in [1, num_heads={o.num_heads}]")
-    if o.temperature <= 0 or o.theta_std <= 0:
-        raise ValueError("SAR options temperature and theta_std must be > 0")
-    if not 0.0 <= o.reward_discount <= 1.0:
-        raise ValueError(f"SAR option reward_discount must be in [0, 1], got {o.reward_discount}")
 
 
 # ------------------------------------------------------------------------------------ pure pieces
@@ -339,6 +303,8 @@ class SAR(Objective):
     """
 
     name = "sar"
+    table_rank = 4
+    headline = True
     window_obs = ("seq_obs",)  # the policy is re-run on o_t .. o_{t+T-1} only
     Config = SARConfig
 

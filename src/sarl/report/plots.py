@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 
 from sarl.report import stats
 from sarl.report.aggregates import METRIC_NAMES, METRICS, Aggregate, Interval, Profile
-from sarl.report.tables import METHOD_ORDER, Decay, Run, VideoTable, learning_curves, order_methods
+from sarl.report.tables import Decay, Run, VideoTable, learning_curves, order_methods
 
 #: One colour per method, stable across figures (paper methods first).
 _PALETTE = (
@@ -37,7 +37,9 @@ _PALETTE = (
 
 def method_colors(methods: Sequence[str]) -> dict[str, str]:
     """Colour of each method: the paper's methods keep theirs in every figure (SAR red), others follow."""
-    known = {m: _PALETTE[i] for i, m in enumerate(METHOD_ORDER)}
+    from sarl.objectives.base import method_order
+
+    known = dict(zip(method_order(), _PALETTE, strict=False))
     others = [m for m in order_methods(methods) if m not in known]
     free = [c for c in _PALETTE if c not in known.values()]
     colors = {m: known[m] for m in methods if m in known}

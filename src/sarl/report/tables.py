@@ -41,9 +41,6 @@ DRIVING_COLUMNS: tuple[str, ...] = (
     "crash_intensity",
 )
 
-#: Method order of the paper's tables; other methods follow alphabetically.
-METHOD_ORDER: tuple[str, ...] = ("curl", "dbc", "drq", "cresp", "sar")
-
 #: The name of a run's optional invariance file (written by ``sarl tsne``).
 INVARIANCE_FILE = rundir.INVARIANCE
 
@@ -321,9 +318,12 @@ def order_tasks(tasks: Iterable[str]) -> list[str]:
 
 
 def order_methods(methods: Iterable[str]) -> list[str]:
-    """Paper method order (:data:`METHOD_ORDER`), then the rest alphabetically."""
-    methods = set(methods)
-    return [m for m in METHOD_ORDER if m in methods] + sorted(methods - set(METHOD_ORDER))
+    """The paper's method order (:func:`sarl.objectives.base.method_order`), then the rest (names
+    no registered method has) alphabetically."""
+    from sarl.objectives.base import method_order
+
+    methods, order = set(methods), method_order()
+    return [m for m in order if m in methods] + sorted(methods - set(order))
 
 
 def group_runs(runs: Sequence[Run]) -> dict[tuple[str, str], list[Run]]:

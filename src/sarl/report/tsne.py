@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from sarl.config import ADDED_ENV_FIELDS, EnvConfig, to_dict
+from sarl.config import ADDED_ENV_FIELDS, EnvConfig, env_config_from_dict, to_dict
 from sarl.report.invariance import invariance_score, linear_probe_r2
 from sarl.rundir import config_diff, write_atomic
 
@@ -310,7 +310,7 @@ def env_as_run(env: EnvConfig) -> dict[str, Any]:
 
 def _check_saved_env(path: Path, saved: SavedStates, env_cfg: dict[str, Any], names: Sequence[str]) -> None:
     """The runs' env config and backgrounds must be those the saved states were made on."""
-    diff = config_diff(env_as_run(EnvConfig(**saved.env)), env_cfg)
+    diff = config_diff(env_as_run(env_config_from_dict(saved.env)), env_cfg)
     if diff:
         raise ValueError(
             f"the states in {path} were collected on another env config (in the file -> here: "

@@ -33,40 +33,38 @@ from typing import Any
 
 import numpy as np
 
+from sarl.config.presets import DEFAULT_CARLA_HOST, DEFAULT_CARLA_PORT, DRIVING_ACTION_REPEAT
+from sarl.envs.base import check_split
 from sarl.errors import SetupError
 
 from ..base import StepResult
 from ..wrappers import ActionRepeat, FrameStack, SimStep, check_wrapper_settings
+from .carla_support import (
+    CollisionAccumulator,
+    carla_image_to_rgb,
+    check_carla_versions,
+    no_server_message,
+    pick_npc_spawns,
+)
 from .common import (
     CAMERA_FOV_DEG,
     CAMERA_PITCH_DEG,
     CAMERA_YAWS_DEG,
-    DEFAULT_CARLA_HOST,
-    DEFAULT_CARLA_PORT,
-    DRIVING_ACTION_REPEAT,
     SIM_DT,
-    STATIC_WEATHER,
-    CollisionAccumulator,
     Control,
     DrivingLog,
     EndCheck,
     EpisodeLimits,
     StepTotals,
-    Weather,
-    WeatherSchedule,
     add_episode_metrics,
-    carla_image_to_rgb,
-    check_carla_versions,
-    check_split,
     decode_action,
     driving_metrics,
     episode_end,
-    no_server_message,
-    pick_npc_spawns,
     reward_terms,
     stitch_views,
     update_stuck,
 )
+from .weather import STATIC_WEATHER, Weather, WeatherSchedule
 
 BACKEND_NAME = "carla"
 
@@ -178,11 +176,8 @@ class CarlaDrivingEnv(FrameStack):
         weather_period: int = 250,
     ) -> None:
         check_split(split)
-        if action_repeat < 1 or image_size < 8 or num_vehicles < 0:
-            raise ValueError(
-                f"need action_repeat >= 1, image_size >= 8, num_vehicles >= 0; got {action_repeat}, "
-                f"{image_size}, {num_vehicles}"
-            )
+        if num_vehicles < 0:
+            raise ValueError(f"need num_vehicles >= 0, got {num_vehicles}")
         check_wrapper_settings(action_repeat, frame_stack)  # before connecting to the server
         self.simulator = CarlaSimulator(
             split,
@@ -266,8 +261,8 @@ class CarlaSimulator:
         weather_period: int = 250,
     ) -> None:
         self.split = check_split(split)
-        if image_size < 8 or num_vehicles < 0:
-            raise ValueError(f"need image_size >= 8, num_vehicles >= 0; got {image_size}, {num_vehicles}")
+        if num_vehicles < 0:
+            raise ValueError(f"need num_vehicles >= 0, got {num_vehicles}")
         self.image_size, self.num_vehicles = image_size, num_vehicles
         self.frame_shape = (image_size, 5 * image_size, 3)
         self.limits = limits or EpisodeLimits()

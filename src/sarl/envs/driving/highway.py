@@ -26,19 +26,18 @@ from typing import Any
 
 import numpy as np
 
+from sarl.config.presets import DRIVING_ACTION_REPEAT
+from sarl.envs.base import check_split
+
 from ..wrappers import ActionRepeat, FrameStack, SimStep, check_wrapper_settings
 from .common import (
-    DRIVING_ACTION_REPEAT,
     SIM_DT,
-    STATIC_WEATHER,
     Control,
     DrivingLog,
     EndCheck,
     EpisodeLimits,
     StepTotals,
-    WeatherSchedule,
     add_episode_metrics,
-    check_split,
     decode_action,
     episode_end,
     reward_terms,
@@ -56,6 +55,7 @@ from .highway_sim import (
 )
 from .panorama import CAR_COLORS, CLOUD_TILE_M, PanoramaRenderer, track_raster
 from .scenery import TRAIN_SCENERIES, UNSEEN_SCENERIES, make_scenery
+from .weather import STATIC_WEATHER, WeatherSchedule
 
 __all__ = [
     "BACKEND_NAME",
@@ -167,7 +167,7 @@ class HighwaySimulator:
             raise ValueError(f"num_vehicles must be >= 0, got {num_vehicles}")
         if not 1 <= num_train_sceneries <= len(TRAIN_SCENERIES):
             raise ValueError(
-                f"num_train_sceneries (env.num_train_videos) must be in 1..{len(TRAIN_SCENERIES)} "
+                f"num_train_sceneries must be in 1..{len(TRAIN_SCENERIES)} "
                 f"for driving, got {num_train_sceneries}"
             )
         self.image_size = image_size

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .common import Weather
+from .weather import Weather
 
 
 @dataclass(frozen=True)

@@ -24,10 +24,11 @@ from highway_env.road.lane import AbstractLane, LineType
 from highway_env.road.road import RoadNetwork
 from highway_env.vehicle.kinematics import Vehicle
 
-from .common import CAMERA_FOV_DEG, CAMERA_HEIGHT_M, CAMERA_PITCH_DEG, CAMERA_YAWS_DEG, Weather, tile_views
+from .common import CAMERA_FOV_DEG, CAMERA_HEIGHT_M, CAMERA_PITCH_DEG, CAMERA_YAWS_DEG, tile_views
 from .highway_sim import VEHICLE_HEIGHT, RingHighway
 from .lighting import Light, lighting
 from .scenery import MIP_LEVELS, SKYLINE_BINS, TEX_PX_PER_M, Scenery, mips, noise
+from .weather import Weather
 
 # --------------------------------------------------------------------------------------------
 # The top-down raster of the track
@@ -149,8 +150,6 @@ class PanoramaRenderer:
     """
 
     def __init__(self, size: int, raster: TrackRaster, rng: np.random.Generator) -> None:
-        if size < 8:
-            raise ValueError(f"image_size must be >= 8, got {size}")
         self.size, self.raster = size, raster
         S, h = size, CAMERA_HEIGHT_M
         t = math.tan(math.radians(CAMERA_FOV_DEG) / 2)

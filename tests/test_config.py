@@ -1,0 +1,76 @@
+"""The config's sections check themselves when built, and each environment family holds only
+the settings it reads."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from sarl.config import (
+    RANGES,
+    RESUMABLE_FIELDS,
+    SECTIONS,
+    AgentConfig,
+    DMCEnvConfig,
+    DrivingEnvConfig,
+    Section,
+    TrainConfig,
+    config_file_dict,
+    default_config,
+    train_config_from_dict,
+)
+from sarl.objectives.base import _REGISTRY, available_methods
+
+
+def test_every_section_and_every_method_config_checks_itself_when_built():
+    for cls, _ in SECTIONS:
+        assert issubclass(cls, Section), cls
+    for method in available_methods():
+        if method != "drq":
+            assert issubclass(_REGISTRY[method].Config, Section), method
+    with pytest.raises(ValueError, match=r"env.image_size=4 is out of range: valid values lie in \[8, inf\]"):
+        DMCEnvConfig(image_size=4)
+    with pytest.raises(ValueError, match=r"agent.lr=-1.0 is out of range: valid values lie in \(0.0, inf\]"):
+        dataclasses.replace(AgentConfig(), lr=-1)  # a replace is a construction too
+    with pytest.raises(
+        ValueError, match="env.compositing='glue' is not valid; valid: \\['skybox', 'paste'\\]"
+    ):
+        DMCEnvConfig(compositing="glue")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="frames='many' must be an integer"):
+        TrainConfig(frames="many")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="env must be a DMCEnvConfig, not AgentConfig; or"):
+        TrainConfig(env=AgentConfig())  # type: ignore[arg-type]
+    assert AgentConfig(lr=1).lr == 1.0 and isinstance(AgentConfig(lr=1).lr, float)  # int given for a float
+    # rules between fields, at construction too
+    with pytest.raises(ValueError, match="env.skybox_size=64 is used only by env.compositing='skybox'"):
+        DMCEnvConfig(compositing="paste", skybox_size=64)
+    with pytest.raises(ValueError, match="agent.log_std_min=3.0 must be at most agent.log_std_max=2.0"):
+        AgentConfig(log_std_min=3.0)
+    with pytest.raises(ValueError, match="a CARLA setting, which env.backend='highway'"):
+        DrivingEnvConfig(backend="highway", carla_host="sim")
+
+
+def test_each_environment_family_holds_its_own_settings_and_reads_back_as_itself():
+    dmc, driving = default_config("cheetah-run"), default_config("driving")
+    dmc_env, driving_env = config_file_dict(dmc)["env"], config_file_dict(driving)["env"]
+    assert {"compositing", "backgrounds", "num_train_videos"} <= set(dmc_env)
+    assert not {"backend", "horizon", "carla_host", "distractions", "driving_backend"} & set(dmc_env)
+    assert set(driving_env) == {f.name for f in dataclasses.fields(DrivingEnvConfig)}
+    assert not {"compositing", "backgrounds", "num_train_videos", "render_quality"} & set(driving_env)
+    assert train_config_from_dict(config_file_dict(dmc)) == dmc
+    assert train_config_from_dict(config_file_dict(driving)) == driving
+    assert isinstance(train_config_from_dict(config_file_dict(driving)).env, DrivingEnvConfig)
+    # the paper's driving settings (Table 3) come with the family
+    paper = (driving.env.resolved_action_repeat, driving.agent.batch_size, driving.seed_steps, driving.frames)
+    assert paper == (4, 128, 100, 400_000)
+
+
+def test_the_range_table_and_the_resumable_list_come_from_the_declarations():
+    assert RANGES["env.image_size"] == (8, None, False, False)
+    assert RANGES["env.num_train_sceneries"] == (1, 3, False, False)
+    assert RANGES["env.carla_port"] == (1, 65535, False, False)
+    assert {"env.video_dir", "env.carla_host", "env.carla_port", "env.carla_timeout_s", "frames"} <= set(
+        RESUMABLE_FIELDS
+    )
+    assert not {"env.backend", "env.horizon", "env.task", "seed", "agent.lr"} & set(RESUMABLE_FIELDS)
