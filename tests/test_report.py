@@ -19,9 +19,10 @@ import pytest
 from rliable import library as rly
 
 from sarl.commands import report as report_cmd
-from sarl.config import EnvConfig, TrainConfig, to_dict
+from sarl.config import DMCEnvConfig, TrainConfig, env_config_class, to_dict
 from sarl.report import aggregates, tables
 from sarl.report import build as report_build
+from sarl.report import sections as report_sections
 from sarl.report.build import write_files
 from sarl.report.html import to_markdown
 
@@ -56,7 +57,7 @@ def write_run(
     """
     run = root / task / method / f"seed{seed}"
     run.mkdir(parents=True)
-    cfg = TrainConfig(env=EnvConfig(task=task), method=method, seed=seed, frames=frames[-1])
+    cfg = TrainConfig(env=env_config_class(task)(task=task), method=method, seed=seed, frames=frames[-1])
     (run / "config.json").write_text(json.dumps(to_dict(cfg)))
     (run / "status.json").write_text(
         json.dumps({"state": state, "frame": frames[-1], "step": 0, "message": ""})
@@ -215,7 +216,7 @@ def test_probability_of_improvement_of_sar(runs_dir: Path):
         write_run(runs_dir, "cheetah-run", "curl", s, {"unseen": [v]}, frames=(1000,))
     write_run(runs_dir, "walker-walk", "dbc", 1, {"unseen": [10]}, frames=(1000,))
     runs, _ = tables.load_runs(runs_dir)
-    poi = aggregates.improvement_table(runs, "unseen", "final", reps=200, seed=0)
+    poi = aggregates.improvement_table(runs, "unseen", "final", "sar", reps=200, seed=0)
     assert list(poi) == ["curl", "drq"]
     # sar beats drq on every pair of both tasks
     e, tasks = poi["drq"]
@@ -223,7 +224,7 @@ def test_probability_of_improvement_of_sar(runs_dir: Path):
     # cheetah: sar [100, 200] vs curl [120, 300] -> 200 > 120 only: 1 of 4 pairs
     e, tasks = poi["curl"]
     assert e.point == pytest.approx(0.25) and tasks == ["cheetah-run"]
-    assert aggregates.improvement_table(runs, "clean", "final") == {}
+    assert aggregates.improvement_table(runs, "clean", "final", "sar") == {}
 
 
 def write_video_runs(root: Path) -> None:
@@ -398,12 +399,12 @@ def test_report_cli_writes_self_contained_files_and_refuses_overwrite(runs_dir: 
 
 
 def test_runs_table_names_the_compositing_of_old_and_new_configs():
-    new = to_dict(TrainConfig(env=EnvConfig(compositing="paste", backgrounds="davis"), method="sar"))
-    assert report_build._backgrounds(new) == "davis, paste"
+    new = to_dict(TrainConfig(env=DMCEnvConfig(compositing="paste", backgrounds="davis"), method="sar"))
+    assert report_sections._backgrounds(new) == "davis, paste"
     old = to_dict(TrainConfig(method="sar"))
     del old["env"]["compositing"]  # written before the field: pasted
-    assert report_build._backgrounds(old) == "builtin, paste"
-    assert report_build._backgrounds(to_dict(TrainConfig(env=EnvConfig(backgrounds="none")))) == "none"
+    assert report_sections._backgrounds(old) == "builtin, paste"
+    assert report_sections._backgrounds(to_dict(TrainConfig(env=DMCEnvConfig(backgrounds="none")))) == "none"
 
 
 def test_report_cli_errors(tmp_path: Path):
@@ -480,10 +481,9 @@ def test_wall_time_sums_the_processes_of_a_resumed_run(tmp_path: Path):
     r = tables.load_run(run)
     assert r.wall_time == pytest.approx(53.0) and r.meta["cpu"] == "Test CPU"
     md = to_markdown(report_build.build_report([r], "runs", reps=20))
-    # frames 3000 in 53 s; 3 processes; the revisions in order, each once
-    row = "| cartpole-swingup | drq | 1 | 3000 | 0.01 h | 56.6 | cpu: Test CPU, 1 thread(s) | 3 | "
-    row += "aaaaaaa, bbbbbbb+dirty |"
-    assert row in md
+    # frames 3000 in 53 s; 3 processes; the code revisions stay in meta.json
+    assert "| cartpole-swingup | drq | 1 | 3000 | 0.01 h | 56.6 | cpu: Test CPU, 1 thread(s) | 3 |" in md
+    assert "aaaaaaa" not in md
 
 
 def test_wall_time_without_records(tmp_path: Path):
@@ -494,7 +494,7 @@ def test_wall_time_without_records(tmp_path: Path):
     r = tables.load_run(run)
     assert r.wall_time is None and r.meta == {}
     md = to_markdown(report_build.build_report([r], "runs", reps=20))
-    assert "| cartpole-swingup | drq | 1 | 3000 | — | — | — | 1 | — |" in md
+    assert "| cartpole-swingup | drq | 1 | 3000 | — | — | — | 1 |" in md
 
 
 def test_few_runs_and_no_width_intervals_are_explained(runs_dir: Path, tmp_path: Path):

@@ -329,8 +329,8 @@ def aggregate_table(
 def improvement_table(
     runs: Sequence[Run],
     background: str,
-    which: Which = "final",
-    method: str = "sar",
+    which: Which,
+    method: str,
     reps: int = stats.DEFAULT_REPS,
     seed: int = 0,
 ) -> dict[str, tuple[Interval, list[str]]]:

@@ -1,0 +1,456 @@
+"""The report's sections, one function per section, each a list of blocks from what
+:class:`Context` holds (the runs, grouped and ordered): runs, cost, scores, learning curves,
+every evaluation, decay (sarl's statistics), per background video, driving, invariance,
+evaluation conditions; rliable's interval estimates are :mod:`sarl.report.interval_sections`'.
+Definitions: ``docs/analysis.md``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import re
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+import sarl
+from sarl.config import ADDED_ENV_FIELDS
+from sarl.report import plots, stats
+from sarl.report.aggregates import (
+    ScoreMatrix,
+)
+from sarl.report.html import Block, Heading, Image, Paragraph, Table
+from sarl.report.tables import (
+    BACKGROUNDS,
+    DRIVING_TABLE,
+    INVARIANCE_FILE,
+    Cell,
+    Run,
+    Which,
+    decay_table,
+    driving_table,
+    format_pm,
+    learning_curves,
+    order_methods,
+    score_table,
+    video_table,
+)
+
+
+def _safe_name(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text)
+
+
+def bold_extreme(rows: list[list[float]], lower_is_better: bool = False) -> set[tuple[int, int]]:
+    """(row, col) of the best finite value in each column of ``rows`` (values[row][col])."""
+    bold: set[tuple[int, int]] = set()
+    if not rows:
+        return bold
+    for j in range(len(rows[0])):
+        col = [(r[j], i) for i, r in enumerate(rows) if math.isfinite(r[j])]
+        if len(col) < 2:
+            continue
+        best = min(col)[0] if lower_is_better else max(col)[0]
+        bold |= {(i, j + 1) for v, i in col if v == best}
+    return bold
+
+
+def method_table(methods: list[str], cols: list[str], cell, lower_is_better: bool = False) -> Table:
+    """One row per method, one column per ``cols`` entry; ``cell(col, method)`` gives
+    ``(text, value)`` or ``None`` (shown as "–"). Bold: the best value in each column."""
+    rows, vals = [], []
+    for m in methods:
+        row, vrow = [m], []
+        for c in cols:
+            got = cell(c, m)
+            row.append(got[0] if got else "–")
+            vrow.append(got[1] if got else math.nan)
+        rows.append(row)
+        vals.append(vrow)
+    return Table(["Method", *cols], rows, bold_extreme(vals, lower_is_better=lower_is_better))
+
+
+def _score_block(cells: dict[tuple[str, str], Cell], tasks: list[str], methods: list[str]) -> Table:
+    def cell(t: str, m: str) -> tuple[str, float] | None:
+        c = cells.get((t, m))
+        return (f"{format_pm(c.mean, c.std)} (n={c.n})", c.mean) if c else None
+
+    return method_table(methods, tasks, cell)
+
+
+def fmt_ci(point: float, lo: float, hi: float, digits: int = 1) -> str:
+    if not math.isfinite(point):
+        return "–"
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return f"{point:.{digits}f}"
+    return f"{point:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+@dataclass
+class Context:
+    """What every report section reads."""
+
+    runs: Sequence[Run]
+    groups: dict[tuple[str, str], list[Run]]
+    tasks: list[str]
+    methods: list[str]
+    rho_score: Which
+    reps: int
+    seed: int
+    video_evals: int
+
+
+def header_section(ctx: Context, runs_dir: str, warnings: Sequence[str]) -> list[Block]:
+    blocks: list[Block] = [
+        Heading("sarl report", 1),
+        Paragraph(
+            f"Runs directory `{runs_dir}`: {len(ctx.runs)} runs, {len(ctx.tasks)} task(s), "
+            f"{len(ctx.methods)} method(s). "
+            f"Generated {_dt.datetime.now().isoformat(timespec='seconds')} by sarl {sarl.__version__}. "
+            "Scores are mean eval returns per evaluation; mean ± sample std (ddof=1) over seeds; "
+            f"CIs are 95% percentile bootstraps ({ctx.reps} resamples, seed {ctx.seed}). "
+            "Aggregates, performance profiles and probabilities of improvement are computed by rliable. "
+            "Definitions: docs/analysis.md."
+        ),
+    ]
+    blocks += _few_runs_note(ctx)
+    if warnings:
+        blocks += [Heading("Warnings", 2), *[Paragraph(f"- {w}") for w in warnings]]
+    return blocks
+
+
+def _few_runs_note(ctx: Context) -> list[Block]:
+    """A caution when some (task, method) group has fewer than ``stats.FEW_RUNS`` runs."""
+    if not ctx.groups:
+        return []
+    n = min(len(g) for g in ctx.groups.values())
+    if n >= stats.FEW_RUNS:
+        return []
+    fewest = ", ".join(f"{t} {m}" for (t, m), g in sorted(ctx.groups.items()) if len(g) == n)
+    return [
+        Paragraph(
+            f"Few runs: the smallest (task, method) group has {n} run(s) ({fewest}). A bootstrap over "
+            f"{n} runs can draw only {stats.distinct_resamples(n)} different resamples, and a percentile "
+            "interval of a mean never reaches past the lowest and highest run, so with fewer than "
+            f"{stats.FEW_RUNS} runs per group every [lo, hi] here describes the runs at hand and is "
+            "narrower, by construction, than the uncertainty about the method."
+        )
+    ]
+
+
+def inventory_section(ctx: Context) -> list[Block]:
+    rows = []
+    for t in ctx.tasks:
+        for m in ctx.methods:
+            group = ctx.groups.get((t, m), [])
+            if not group:
+                continue
+            states: dict[str, int] = defaultdict(int)
+            for r in group:
+                states[r.state] += 1
+            rows.append(
+                [
+                    t,
+                    m,
+                    ", ".join(str(r.seed) for r in group),
+                    ", ".join(f"{k} {v}" for k, v in sorted(states.items())),
+                    f"{min(r.frame for r in group)}–{max(r.frame for r in group)}"
+                    f" / {max(r.frames_budget for r in group)}",
+                    ", ".join(sorted({bg for r in group for bg in r.evals})) or "none yet",
+                    ", ".join(sorted({_backgrounds(r.config) for r in group})),
+                ]
+            )
+    header = ["Task", "Method", "Seeds", "States", "Frames reached / budget", "Evaluated on", "Backgrounds"]
+    return [Heading("Runs", 2), Table(header, rows)]
+
+
+def _backgrounds(config: dict) -> str:
+    """A run's background source and how it was composited (``builtin, skybox``); a config
+    written before ``env.compositing`` existed pasted (:data:`sarl.config.ADDED_ENV_FIELDS`)."""
+    env = config.get("env") or {}
+    if env.get("task") == "driving":  # the simulator (a config without the field: not recorded)
+        sim = {"highway": "highway-env stand-in", "carla": "CARLA"}.get(env.get("backend"), "")
+        return ", ".join(x for x in ("driving" if env.get("distractions", True) else "none", sim) if x)
+    source = env.get("backgrounds", "builtin")
+    if source == "none":
+        return "none"
+    return f"{source}, {env.get('compositing', ADDED_ENV_FIELDS['compositing'])}"
+
+
+def _machine(meta: dict) -> str:
+    """Device, its model where known, and torch's threads."""
+    if not meta:
+        return "—"
+    model = meta.get("cuda_device") or meta.get("cpu") or meta.get("platform") or "?"
+    threads = meta.get("torch_threads")
+    return f"{meta.get('device', '?')}: {model}" + (f", {threads} thread(s)" if threads else "")
+
+
+def cost_section(ctx: Context) -> list[Block]:
+    rows = []
+    for t in ctx.tasks:
+        for m in ctx.methods:
+            for r in ctx.groups.get((t, m), []):
+                wall = r.wall_time
+                rows.append(
+                    [
+                        t,
+                        m,
+                        str(r.seed),
+                        str(r.frame),
+                        "—" if wall is None else f"{wall / 3600:.2f} h",
+                        "—" if not wall else f"{r.frame / wall:.1f}",
+                        _machine(r.meta),
+                        str(1 + len(r.meta.get("resumed") or [])),
+                    ]
+                )
+    if not rows:
+        return []
+    header = ["Task", "Method", "Seed", "Frames", "Wall time", "Frames/s", "Machine", "Processes"]
+    note = Paragraph(
+        "Wall time: training and evaluation over every process of a resumed run, from summary.json "
+        "and train.csv (what a killed process did after its last checkpoint is not counted); "
+        "frames/s = frames reached / wall time. Machine from meta.json (which also holds each "
+        "process's code revision)."
+    )
+    return [Heading("Cost", 2), note, Table(header, rows)]
+
+
+def scores_section(ctx: Context) -> list[Block]:
+    blocks: list[Block] = [
+        Heading("Scores (Table 1 style)", 2),
+        Paragraph(
+            "Best = max over evaluations of the mean eval return; final = the last evaluation. "
+            "Bold: highest mean in the column."
+        ),
+    ]
+    for which in ("best", "final"):
+        for bg in BACKGROUNDS:
+            cells = score_table(ctx.runs, bg, which)
+            if not cells:
+                continue
+            tasks = [t for t in ctx.tasks if any(k[0] == t for k in cells)]
+            blocks.append(Heading(f"{which.capitalize()} score, {bg} backgrounds", 3))
+            blocks.append(_score_block(cells, tasks, ctx.methods))
+    return blocks
+
+
+def curves_section(ctx: Context) -> list[Block]:
+    blocks: list[Block] = [
+        Heading("Learning curves", 2),
+        Paragraph(
+            "Eval return vs environment frames: line = mean over seeds, band = 95% bootstrap CI of the mean "
+            "over seeds (per evaluation frame)."
+        ),
+    ]
+    for t in ctx.tasks:
+        task_runs = [r for r in ctx.runs if r.task == t and r.evals]
+        if not task_runs:
+            continue
+        bgs = [bg for bg in BACKGROUNDS if any(bg in r.evals for r in task_runs)]
+        methods = order_methods({r.method for r in task_runs})
+        png = plots.learning_curves_png(task_runs, t, methods, bgs, reps=ctx.reps, seed=ctx.seed)
+        blocks.append(Image(f"curves_{_safe_name(t)}.png", png, f"learning curves {t}"))
+    return blocks
+
+
+def _frame_label(frame: int) -> str:
+    return f"{frame // 1000}k" if frame % 1000 == 0 else str(frame)
+
+
+def evaluations_section(ctx: Context) -> list[Block]:
+    """Every evaluation of every run (the numbers behind the learning curves): one table per task,
+    method and background set, a row per seed and, with several seeds, their mean ± std."""
+    blocks: list[Block] = []
+    for t in ctx.tasks:
+        for m in ctx.methods:
+            for bg in BACKGROUNDS:
+                frames, matrix, seeds = learning_curves(ctx.runs, t, m, bg)
+                if not seeds:
+                    continue
+                rows = [
+                    [str(s), *("—" if np.isnan(v) else f"{v:.1f}" for v in row)]
+                    for s, row in zip(seeds, matrix, strict=True)
+                ]
+                if len(seeds) > 1:
+                    rows.append(["mean ± std", *(format_pm(*stats.mean_std(col)) for col in matrix.T)])
+                header = ["Seed", *(_frame_label(int(f)) for f in frames)]
+                blocks += [Heading(f"{t}, {m}, {bg} backgrounds", 3), Table(header, rows)]
+    if not blocks:
+        return []
+    note = Paragraph(
+        "Mean eval return of each evaluation (columns: environment frames); mean ± std over the "
+        "seeds that have that evaluation (sample std)."
+    )
+    return [Heading("Every evaluation", 2), note, *blocks]
+
+
+def decay_section(ctx: Context) -> list[Block]:
+    decay = decay_table(ctx.runs, ctx.rho_score, reps=ctx.reps, seed=ctx.seed)
+    if not decay:
+        return []
+    dtasks = [t for t in ctx.tasks if any(k[0] == t for k in decay)]
+
+    def cell(t: str, m: str) -> tuple[str, float] | None:
+        d = decay.get((t, m))
+        return (f"{fmt_ci(d.rho, d.lo, d.hi, 3)} (n={len(d.seeds)})", d.rho) if d else None
+
+    return [
+        Heading("Generalization decay", 2),
+        Paragraph(
+            f"rho = (mean_seeds T - mean_seeds U) / mean_seeds T on the {ctx.rho_score} score, "
+            "T on the training backgrounds, U on the unseen ones (lower = generalizes better; NaN when "
+            "mean T <= 0). [lo, hi] = paired 95% bootstrap CI over seeds (computed by sarl). "
+            "Bold: lowest rho in the column."
+        ),
+        method_table(ctx.methods, dtasks, cell, lower_is_better=True),
+        Image("decay.png", plots.decay_png(decay, dtasks, ctx.methods, ctx.rho_score), "decay rho"),
+    ]
+
+
+def dropped_note(mats: dict[str, ScoreMatrix]) -> list[Block]:
+    dropped = [f"{m}: {', '.join(sm.dropped)}" for m, sm in mats.items() if sm.dropped]
+    if not dropped:
+        return []
+    return [
+        Paragraph(
+            "Left out to keep each method's runs x tasks matrix rectangular (only seeds every task has "
+            "count): " + "; ".join(dropped) + "."
+        )
+    ]
+
+
+def videos_section(ctx: Context) -> list[Block]:
+    tables = video_table(ctx.runs, "unseen", last=ctx.video_evals)
+    if not tables:
+        return []
+    last = "final evaluation" if ctx.video_evals == 1 else f"last {ctx.video_evals} evaluations"
+    blocks: list[Block] = [
+        Heading("Per background video, unseen backgrounds", 2),
+        Paragraph(
+            f"Mean return over the episodes of each run's {last} on the unseen backgrounds that showed the "
+            "video (all seeds pooled; n = episodes). Hardest first: lowest mean over the methods that "
+            "showed it. Runs whose eval.csv names no video are left out."
+        ),
+    ]
+    for task, tab in tables.items():
+        rows = []
+        for v in tab.videos:
+            cells = [tab.cells.get((v, m)) for m in tab.methods]
+            shown = [f"{c[0]:.1f} (n={c[1]})" if c else "–" for c in cells]
+            rows.append([v, *shown, f"{tab.difficulty(v):.1f}"])
+        blocks += [
+            Heading(task, 3),
+            Table(["Video", *tab.methods, "Mean over methods"], rows),
+            Image(f"videos_{_safe_name(task)}.png", plots.videos_png(tab, task), f"per video {task}"),
+        ]
+    return blocks
+
+
+def driving_section(ctx: Context) -> list[Block]:
+    blocks: list[Block] = []
+    for bg in BACKGROUNDS:
+        drive = driving_table(ctx.runs, bg)
+        if not drive:
+            continue
+        rows, vals = [], []
+        for m, cells in drive.items():
+            shown = [format_pm(cells[k].mean, cells[k].std, 1, sc, suf) for k, _, sc, suf in DRIVING_TABLE]
+            rows.append([m, *shown, str(cells["return"].n)])
+            vals.append([cells[k].mean for k, *_ in DRIVING_TABLE])
+        bold = bold_extreme([v[:3] for v in vals])  # higher is better: reward, distance, horizon
+        blocks += [
+            Heading(f"Driving (Table 4 style), {bg} conditions", 2),
+            Paragraph(
+                "Per seed, the metrics of its best evaluation (highest mean return); mean ± std over seeds. "
+                "Reached horizon = share of episodes that ran to the step limit."
+            ),
+            Table(["Method", *[h for _, h, _, _ in DRIVING_TABLE], "Seeds"], rows, bold),
+        ]
+    return blocks
+
+
+def invariance_section(ctx: Context) -> list[Block]:
+    inv = [r for r in ctx.runs if isinstance(r.invariance, dict)]
+    if not inv:
+        return []
+    rows = []
+    per_key: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
+    for r in sorted(inv, key=lambda r: (ctx.tasks.index(r.task), ctx.methods.index(r.method), r.seed)):
+        s, p = _num(r.invariance.get("invariance_score")), _num(r.invariance.get("probe_r2"))
+        per_key[r.key].append((s, p))
+        n_states, n_bgs = r.invariance.get("num_states", ""), r.invariance.get("num_backgrounds", "")
+        rows.append([r.task, r.method, str(r.seed), f"{s:.3f}", f"{p:.3f}", str(n_states), str(n_bgs)])
+    summary = []
+    for (t, m), vals in per_key.items():
+        s = stats.mean_std(np.array([v[0] for v in vals]))
+        p = stats.mean_std(np.array([v[1] for v in vals]))
+        summary.append([t, m, format_pm(*s, 3), format_pm(*p, 3), str(len(vals))])
+    return [
+        Heading("Background invariance of the latents", 2),
+        Paragraph(
+            f"From each run's `{INVARIANCE_FILE}` (written by `sarl tsne`). "
+            "Invariance score = mean latent distance between renderings of the same state over "
+            "different backgrounds / mean distance between different states (lower = more invariant). "
+            "Probe R^2 = ridge regression of the true physical state "
+            "from the latent, cross-validated over held-out episodes (unseen backgrounds)."
+        ),
+        Table(["Task", "Method", "Seed", "Invariance score", "Probe R^2", "States", "Backgrounds"], rows),
+        Table(["Task", "Method", "Invariance score", "Probe R^2", "Runs"], summary),
+    ]
+
+
+def read_conditions(run: Path) -> dict[str, dict[str, object]]:
+    """The latest ``sarl eval`` result of each condition in ``run/evals/`` (condition -> JSON);
+    files written before conditions had names count under their split."""
+    out: dict[str, tuple[str, dict[str, object]]] = {}
+    for path in sorted((run / "evals").glob("*.json")):
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if not isinstance(doc, dict) or "mean_return" not in doc:
+            continue
+        cond = str(doc.get("condition") or doc.get("backgrounds") or "?")
+        if cond not in out or path.name > out[cond][0]:  # names end in a sortable time stamp
+            out[cond] = (path.name, doc)
+    return {c: d for c, (_, d) in out.items()}
+
+
+def conditions_section(ctx: Context) -> list[Block]:
+    """Each run's ``sarl eval`` scores over the conditions it was evaluated on (train on one
+    distraction, test on many)."""
+    found = {r.path: read_conditions(r.path) for r in ctx.runs}
+    conditions = sorted({c for by in found.values() for c in by})
+    if not conditions:
+        return []
+    rows = []
+    for r in sorted(ctx.runs, key=lambda r: (ctx.tasks.index(r.task), ctx.methods.index(r.method), r.seed)):
+        by = found[r.path]
+        if not by:
+            continue
+        cells = []
+        for c in conditions:
+            d = by.get(c)
+            cells.append(f"{float(d['mean_return']):.1f} (n={len(d.get('episodes') or [])})" if d else "—")
+        rows.append([r.task, r.method, str(r.seed), *cells])
+    return [
+        Heading("Evaluations by condition (`sarl eval`)", 2),
+        Paragraph(
+            "Mean return of each run's latest `sarl eval` per condition (its `evals/` folder): the "
+            "split, then every `--set env.…` it changed; n = episodes."
+        ),
+        Table(["Task", "Method", "Seed", *conditions], rows),
+    ]
+
+
+def _num(v: object) -> float:
+    try:
+        return float(v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return math.nan
