@@ -173,18 +173,40 @@ def linear_probe_r2(
     units = ids
     if groups is not None and np.unique(groups).size >= 2:
         units, split = np.asarray(groups), "episode"
+    fold, k = _deal_folds(units, folds, seed)
+    keep = y.std(axis=0) > 1e-8
+    info = {"split": split, "folds": int(k), "rows": int(x.shape[0]), "dims": int(keep.sum())}
+    if not keep.any():
+        return {"r2": float("nan"), "r2_dims": [], **info, "alpha": float("nan")}
+    y = y[:, keep]
+    pred, alphas = _out_of_fold(x, y, fold, k, alpha)
+    dims = r2_score(y, pred, multioutput="raw_values")
+    return {
+        "r2": float(np.mean(dims)),
+        "r2_dims": [float(v) for v in dims],
+        **info,
+        "alpha": float(np.median(alphas)) if alphas else float("nan"),
+    }
+
+
+def _deal_folds(units: np.ndarray, folds: int, seed: int) -> tuple[np.ndarray, int]:
+    """Each row's fold: the distinct ``units``, shuffled with ``seed``, dealt into ``k = min(folds,
+    units)`` folds; returns the rows' folds and ``k``."""
     uniq = np.unique(units)
     if uniq.size < 2:
         raise ValueError("the linear probe needs at least 2 distinct states to hold some out")
     k = min(folds, uniq.size)
     order = np.random.default_rng(seed).permutation(uniq)
     fold_of = dict(zip(order.tolist(), (np.arange(uniq.size) % k).tolist(), strict=True))
-    fold = np.array([fold_of[u] for u in units.tolist()])
-    keep = y.std(axis=0) > 1e-8
-    info = {"split": split, "folds": int(k), "rows": int(x.shape[0]), "dims": int(keep.sum())}
-    if not keep.any():
-        return {"r2": float("nan"), "r2_dims": [], **info, "alpha": float("nan")}
-    y = y[:, keep]
+    return np.array([fold_of[u] for u in units.tolist()]), int(k)
+
+
+def _out_of_fold(
+    x: np.ndarray, y: np.ndarray, fold: np.ndarray, k: int, alpha: float | None
+) -> tuple[np.ndarray, list[float]]:
+    """Every row of ``y`` predicted by a ridge fitted on the other folds' rows (standardised with
+    their mean/std, constant latent dimensions dropped), its penalty ``alpha`` or chosen one level
+    down (:func:`_choose_alpha`); returns the predictions and the folds' penalties."""
     pred = np.empty_like(y)
     alphas = []
     for f in range(k):
@@ -201,13 +223,7 @@ def linear_probe_r2(
         a = _choose_alpha(xz[train], yz, fold[train], PROBE_ALPHAS) if alpha is None else float(alpha)
         pred[test] = _ridge_fit_predict(xz[train], yz, xz[test], a) * sd + mu
         alphas.append(a)
-    dims = r2_score(y, pred, multioutput="raw_values")
-    return {
-        "r2": float(np.mean(dims)),
-        "r2_dims": [float(v) for v in dims],
-        **info,
-        "alpha": float(np.median(alphas)) if alphas else float("nan"),
-    }
+    return pred, alphas
 
 
 def encode_observations(

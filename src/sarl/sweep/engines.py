@@ -258,6 +258,25 @@ def _settle(specs: Sequence[RunSpec]) -> tuple[dict[int, RunOutcome], list[int],
     return settled, todo, first_action
 
 
+def _check_engine_args(engine: str, workers: int | None, max_failures: int) -> None:
+    if engine not in ("local", "ray"):
+        raise ValueError(f"--engine must be 'local' or 'ray', got {engine!r}")
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers must be >= 1 (or left out: one per core), got {workers}")
+    if max_failures < 0:
+        raise ValueError(f"--max-failures must be >= 0, got {max_failures}")
+
+
+def _shares(engine: str, workers: int | None, n_runs: int, cpus_per_trial: float) -> tuple[int, int]:
+    """The local pool's size and each run's torch threads: the cores shared between concurrent
+    local runs (unless ``--set num_threads=...`` says otherwise), Ray's ``cpus_per_trial``."""
+    ncpu = os.cpu_count() or 1
+    if engine != "local":
+        return 1, max(1, int(cpus_per_trial))
+    pool = max(1, min(workers or ncpu, n_runs))
+    return pool, max(1, ncpu // pool)
+
+
 def run_sweep(
     methods: Sequence[str],
     tasks: Sequence[str],
@@ -297,24 +316,13 @@ def run_sweep(
         grid: ``[METHOD:]KEY=V1,V2,...`` items: a run per point of their product
             (:func:`plan_runs`).
     """
-    if engine not in ("local", "ray"):
-        raise ValueError(f"--engine must be 'local' or 'ray', got {engine!r}")
-    if workers is not None and workers < 1:
-        raise ValueError(f"--workers must be >= 1 (or left out: one per core), got {workers}")
-    if max_failures < 0:
-        raise ValueError(f"--max-failures must be >= 0, got {max_failures}")
+    _check_engine_args(engine, workers, max_failures)
     if train_fn is None:
         from sarl.train import train as train_fn
     runs_dir = Path(runs_dir)
-    ncpu = os.cpu_count() or 1
     axes = parse_grid(grid, sets)
     n_runs = sum(len(grid_points(axes, m)) for m in methods) * len(tasks) * len(seeds)
-    if engine == "local":
-        # Share the cores between concurrent runs (unless --set num_threads=... says otherwise).
-        pool = max(1, min(workers or ncpu, n_runs))
-        threads = max(1, ncpu // pool)
-    else:
-        threads = max(1, int(cpus_per_trial))
+    pool, threads = _shares(engine, workers, n_runs, cpus_per_trial)
     specs = plan_runs(
         methods, tasks, seeds, runs_dir, frames, sets, threads_per_run=threads, recorded=recorded, grid=grid
     )
