@@ -83,7 +83,7 @@ def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
             "written by another version of sarl"
         )
     env = env_config_from_dict(d.pop("env", {}))
-    agent_d = _drop_removed(d.pop("agent", {}))
+    agent_d = _drop_removed(d.pop("agent", {}), REMOVED_AGENT_FIELDS, "agent")
     if agent_d:  # a written section (every field): fill in those added after it was written
         agent_d = {**ADDED_AGENT_FIELDS, **agent_d}
     if fmt == 1 and agent_d.get("updates_per_step") == 1:
@@ -92,9 +92,7 @@ def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
     return _build(TrainConfig, {**d, "env": env, "agent": agent}, "train")
 
 
-def _drop_removed(
-    section: dict[str, Any], removed: dict[str, tuple[Any, str]] = REMOVED_AGENT_FIELDS, where: str = "agent"
-) -> dict[str, Any]:
+def _drop_removed(section: dict[str, Any], removed: dict[str, tuple[Any, str]], where: str) -> dict[str, Any]:
     """``section`` without the ``removed`` fields (:data:`REMOVED_AGENT_FIELDS`,
     :data:`REMOVED_ENV_FIELDS`) that hold their kept value; ``ValueError`` for one that holds another."""
     section = dict(section)
@@ -110,8 +108,12 @@ def _drop_removed(
 
 
 #: A setting of one family whose counterpart in the other has another name.
-_OWN_COUNTERPART = {"backgrounds": "distractions", "num_train_videos": "num_train_sceneries"}
-_OWN_COUNTERPART.update({v: k for k, v in list(_OWN_COUNTERPART.items())})
+_OWN_COUNTERPART = {
+    "backgrounds": "distractions",
+    "distractions": "backgrounds",
+    "num_train_videos": "num_train_sceneries",
+    "num_train_sceneries": "num_train_videos",
+}
 
 
 def env_config_from_dict(d: dict[str, Any]) -> EnvConfig:
