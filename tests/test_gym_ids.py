@@ -1,6 +1,6 @@
 """The Gymnasium ids ``sarl/<domain>-<task>-v0``: cheap registration at ``import sarl``, the
 keyword options, gymnasium's env checker, seeding, and the refusal of a forked child (a
-2-process spawned AsyncVectorEnv runs in tests/test_framework_docs.py, as docs/envs.md shows it)."""
+2-process spawned AsyncVectorEnv runs in tests/test_docs_commands.py, as docs/envs.md shows it)."""
 
 from __future__ import annotations
 
