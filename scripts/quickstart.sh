@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The main job on the embedded default: set up (idempotent), train SAR on cartpole-swingup over the
-# built-in distracting backgrounds at a small budget (6 min on 2 CPU cores with AMX, where --fast
-# computes in bf16; about 4x that on a CPU without bf16 hardware: docs/performance.md), then
-# write a report.
+# built-in distracting backgrounds at a small budget (on 2 cores: 6 min on an Intel Xeon with AMX,
+# where --fast computes in bf16; 19 min on an AMD EPYC (family 25, model 17); about 50 min on an
+# AMD EPYC (family 25, model 1), without bf16 hardware: README.md, "How long"), then write a report.
 # Usage: bash scripts/quickstart.sh [extra `sarl train` arguments, e.g. --frames 50000]
 set -euo pipefail
 cd "$(dirname "$0")/.."
