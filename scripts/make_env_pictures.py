@@ -34,10 +34,15 @@ def agent_view(
     """A frame of episode ``episode`` of ``task`` after ``steps`` random actions: ``(S, S, 3)`` uint8,
     and the background's name. The same arguments give the same state and video frame under
     either ``compositing``."""
-    cfg = DMCEnvConfig(task=task, image_size=image_size, compositing=compositing)  # type: ignore[arg-type]
+    cfg = DMCEnvConfig(
+        task=task,
+        image_size=image_size,
+        compositing=compositing,  # type: ignore[arg-type]
+        train_video_choice="alternate",
+    )
     env = make_env(cfg, split, seed)  # type: ignore[arg-type]
     try:
-        for _ in range(episode + 1):  # training alternates videos by episode
+        for _ in range(episode + 1):  # (episode i shows training video i % 2)
             env.reset()
         rng = np.random.default_rng(seed)
         obs = None

@@ -234,7 +234,7 @@ def test_seeding_is_reproducible():
 
 
 def test_background_schedule_and_info():
-    env = make_env(_cfg(backgrounds="builtin"), "train", seed=2)
+    env = make_env(_cfg(backgrounds="builtin", train_video_choice="alternate"), "train", seed=2)
     names = []
     for _ in range(4):
         env.reset()
@@ -255,6 +255,57 @@ def test_background_schedule_and_info():
         unseen.reset()
         shown.add(unseen.last_info["background"])
     assert len(shown) == 5 and not shown & set(env.video_names)  # rotation over unseen videos
+
+
+@pytest.fixture(scope="module")
+def four_videos(tmp_path_factory) -> str:
+    """A ``folder`` source of four one-frame videos (16x16 PNGs): three train, one evaluates."""
+    from PIL import Image
+
+    root = tmp_path_factory.mktemp("four")
+    for k in range(4):
+        (root / f"v{k}").mkdir()
+        Image.fromarray(np.full((16, 16, 3), 40 * k, np.uint8)).save(root / f"v{k}" / "0.png")
+    return str(root)
+
+
+def _training_videos(env: DMCEnv, episodes: int) -> list[int]:
+    """The training video of each of the next ``episodes`` episodes, by index."""
+    out = []
+    for _ in range(episodes):
+        env.reset()
+        out.append(env.video_names.index(env.last_info["background"]))
+    return out
+
+
+def test_training_videos_drawn_at_random_by_default_or_alternated(four_videos):
+    """By default each training episode draws its video uniformly with replacement from the
+    seeded background stream (the Suite's ``random_state.choice``); ``alternate`` takes them in
+    turn; a checkpointed stream replays the draws exactly."""
+    assert DMCEnvConfig().train_video_choice == "random"
+    kw = dict(image_size=16, backgrounds="folder", video_dir=four_videos, num_train_videos=3)
+    kw["render_quality"] = "draft"
+    env = make_env(_cfg(**kw), "train", seed=4)
+    alternating = make_env(_cfg(train_video_choice="alternate", **kw), "train", seed=4)
+    other = make_env(_cfg(**kw), "train", seed=99)
+    try:
+        drawn = _training_videos(env, 12)
+        env.reseed(4)
+        assert _training_videos(env, 12) == drawn  # seeded
+        env.reseed(5)
+        assert _training_videos(env, 12) != drawn
+        assert set(drawn) == {0, 1, 2}
+        assert any(a == b for a, b in zip(drawn, drawn[1:], strict=False))  # with replacement
+        assert drawn != [i % 3 for i in range(12)]
+        assert _training_videos(alternating, 7) == [0, 1, 2, 0, 1, 2, 0]
+        # Resumed from the state after 5 episodes, the next ones draw what the original drew.
+        env.reseed(4)
+        _training_videos(env, 5)
+        other.set_rng_state(env.rng_state())
+        assert _training_videos(other, 7) == drawn[5:]
+    finally:
+        for e in (env, alternating, other):
+            e.close()
 
 
 def test_static_background_keeps_its_frame():

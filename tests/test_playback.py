@@ -82,10 +82,10 @@ def test_each_preset_moves_action_repeat_frames_per_step_and_bounces(task, video
     directions, starts = set(), set()
     try:
         assert env.video_frames_per_step == ar
-        for episode in range(6):
+        for _ in range(6):
             seen = play(env, steps)
             codes = {c for c, _ in seen}
-            assert codes == {CODES[episode % 2]}  # training alternates its two videos
+            assert len(codes) == 1 and codes <= TRAIN  # one training video per episode
             start = seen[0][1]
             frames = [f for _, f in seen[1:]]
             fits = [

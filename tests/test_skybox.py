@@ -311,12 +311,17 @@ def test_no_video_keeps_the_model_sky_and_floor(probe_dir):
 def test_config_defaults_records_and_refusals():
     cfg = DMCEnvConfig()
     assert (cfg.compositing, cfg.eval_video_choice, cfg.resolved_skybox_size) == ("skybox", "random", 200)
+    assert cfg.train_video_choice == "random"
     assert skybox_size_for(64) == 152 and skybox_size_for(400) == 800
-    # A config.json written before these fields ran the pasted compositing and the permutation.
+    # A config.json written before these fields ran the pasted compositing, the permutation and
+    # alternating training videos.
     old = train_config_from_dict({"env": {"task": "cartpole-swingup"}, "method": "drq"})
     assert (old.env.compositing, old.env.eval_video_choice) == ("paste", "permutation")
+    assert old.env.train_video_choice == "alternate"
     new = train_config_from_dict({"method": "drq"})
-    assert new.env.compositing == "skybox"
+    assert (new.env.compositing, new.env.train_video_choice) == ("skybox", "random")
+    with pytest.raises(ValueError, match="train_video_choice"):
+        DMCEnvConfig(train_video_choice="permutation")
     with pytest.raises(ValueError, match="skybox_size=100 is used only by env.compositing='skybox'"):
         train_config_from_dict({"env": {"compositing": "paste", "skybox_size": 100}, "method": "drq"})
     with pytest.raises(ValueError, match="skybox_size"):
@@ -380,6 +385,7 @@ def test_records_made_before_the_skybox_read_as_pasted_everywhere():
     root = Path(__file__).resolve().parents[1] / "results" / "sar_vs_drq" / "cartpole-swingup"
     cfg = train_config_from_dict(json.loads((root / "sar" / "seed1" / "config.json").read_text()))
     assert (cfg.env.compositing, cfg.env.eval_video_choice) == ("paste", "permutation")
+    assert cfg.env.train_video_choice == "alternate"
     saved = tsne.load_states(root / "tsne_states.npz")
     assert saved.env["compositing"] == "paste"
     # (as `sarl tsne` compares them: fields added since, and the action repeat, filled in)

@@ -76,7 +76,7 @@ class DMCEnvConfig(EnvSection):
     """DAVIS root (``davis``) or a folder of mp4s / frame folders (``folder``). For ``davis`` the
     environment variable ``SARL_DAVIS_DIR`` is used when this is unset."""
     num_train_videos: int = setting(2, at_least=1)
-    """How many videos the agent trains on (alternated episode by episode)."""
+    """How many videos the agent trains on (``train_video_choice`` picks each episode's)."""
     compositing: Literal["skybox", "paste"] = "skybox"
     """How the background video gets into the image. ``skybox`` (the paper's benchmark, as the
     Distracting Control Suite draws it): each video frame is written into the model's skybox
@@ -103,11 +103,16 @@ class DMCEnvConfig(EnvSection):
     video_framing: Literal["stretch", "crop"] = "stretch"
     """How a non-square video frame becomes the square background: ``stretch`` the whole frame
     (the Distracting Control Suite's texture) or ``crop`` its centre square."""
+    train_video_choice: Literal["random", "alternate"] = "random"
+    """How each training episode (the ``train`` split) picks its video: ``random``, uniformly
+    with replacement from the seeded background stream, as the Distracting Control Suite draws
+    its training videos; or ``alternate``, the training videos in turn (episode ``i`` shows video
+    ``i % num_train_videos``)."""
     eval_video_choice: Literal["random", "permutation"] = "random"
     """How each evaluation episode (the ``unseen`` split) picks its video: ``random``, uniformly
     with replacement from the seeded background stream, as the Distracting Control Suite; or
     ``permutation``, a seeded permutation of the videos played in turn (k episodes show k
-    different videos). Training episodes alternate over the training videos either way."""
+    different videos)."""
     camera_distraction: float = setting(0.0, at_least=0.0, at_most=1.0)
     """Scale of the Distracting Control Suite's camera distraction (0 = off, 1 = its max)."""
     color_distraction: float = setting(0.0, at_least=0.0, at_most=1.0)

@@ -48,11 +48,14 @@ ADDED_AGENT_FIELDS: dict[str, Any] = {"actor_head": "shared", "actor_features": 
 
 #: The same for the env section: every run written before these fields existed pasted its
 #: backgrounds over the frame and cycled a permutation of the evaluation videos (the records
-#: under results/ that predate them: anchor, anchor_drq_order, fast_vs_fp32, sar_vs_drq).
+#: under results/ that predate them: anchor, anchor_drq_order, fast_vs_fp32, sar_vs_drq), and
+#: every run written before ``train_video_choice`` alternated its training videos (all the
+#: records under results/, sar_vs_drq_100k included).
 ADDED_ENV_FIELDS: dict[str, Any] = {
     "compositing": "paste",
     "skybox_size": None,
     "eval_video_choice": "permutation",
+    "train_video_choice": "alternate",
 }
 
 

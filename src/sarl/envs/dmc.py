@@ -85,8 +85,9 @@ class DMCEnv(FrameStack):
 
     Args:
         cfg: the environment config (task, image size, stack, repeat, backgrounds, ...).
-        split: ``train`` (the training videos, alternated per episode) or ``unseen`` (evaluation
-            videos, drawn at random per episode, or a seeded rotation: ``eval_video_choice``).
+        split: ``train`` (the training videos) or ``unseen`` (the evaluation videos); each
+            episode's video is drawn at random or taken in turn (``train_video_choice``,
+            ``eval_video_choice``).
         seed: seeds physics, background schedule and distractions (independent streams).
 
     Attributes:
@@ -216,9 +217,11 @@ class DMCSimulator:
         self._bg_rng = np.random.default_rng(self._bg_seed)
         self._distract_rng = np.random.default_rng(self._distract_seed)
         n = len(self._videos)
-        # Unseen split: a video drawn per episode (random), or a seeded rotation, so that k
+        # A video drawn per episode (random, either split), or in turn: the training videos in
+        # their order (alternate), the evaluation videos in a seeded permutation, so that k
         # evaluation episodes show k different videos (permutation).
-        self._random_videos = self.split == "unseen" and self.cfg.eval_video_choice == "random"
+        choice = self.cfg.train_video_choice if self.split == "train" else self.cfg.eval_video_choice
+        self._random_videos = choice == "random"
         rotate = self.split == "unseen" and n and not self._random_videos
         self._order = self._bg_rng.permutation(n) if rotate else np.arange(n)
         self._episode = -1
@@ -274,7 +277,7 @@ class DMCSimulator:
         if n:
             if self._random_videos:  # with replacement, as the Distracting Control Suite
                 self._video_index = int(self._bg_rng.integers(n))
-            else:  # training alternates episode by episode (episode i -> video i % n)
+            else:  # in turn: episode i -> the i % n-th of the order
                 self._video_index = int(self._order[self._episode % n])
             self._video_frame = int(self._bg_rng.integers(self._videos[self._video_index].num_frames))
             random_dir = self.cfg.video_direction == "random"
