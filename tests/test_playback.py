@@ -77,15 +77,18 @@ def play(env, steps: int) -> list[tuple[int, int]]:
 def test_each_preset_moves_action_repeat_frames_per_step_and_bounces(task, video_dir):
     ar = ACTION_REPEAT[task]
     cfg = DMCEnvConfig(task=task, image_size=SIZE, backgrounds="folder", video_dir=video_dir)
-    env = make_env(cfg, "train", seed=1)
+    # (seed 4: its background stream draws both videos, both directions, several starts in 6
+    # episodes, so the asserts below see every case)
+    env = make_env(cfg, "train", seed=4)
     steps = 2 * NUM_FRAMES // ar + 2  # long enough to bounce off both ends
-    directions, starts = set(), set()
+    directions, starts, videos = set(), set(), set()
     try:
         assert env.video_frames_per_step == ar
         for _ in range(6):
             seen = play(env, steps)
             codes = {c for c, _ in seen}
             assert len(codes) == 1 and codes <= TRAIN  # one training video per episode
+            videos |= codes
             start = seen[0][1]
             frames = [f for _, f in seen[1:]]
             fits = [
@@ -95,6 +98,7 @@ def test_each_preset_moves_action_repeat_frames_per_step_and_bounces(task, video
             directions.update(fits)
             starts.add(start)
         assert directions == {-1, 1} and len(starts) > 1  # random start and direction
+        assert videos == TRAIN
     finally:
         env.close()
     unseen = make_env(cfg, "unseen", seed=1)
