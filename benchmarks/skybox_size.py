@@ -1,8 +1,8 @@
 """The skybox face size: upload time, and how far its renders are from the Suite's 800 texels.
 
 Per paper task and face size, one 480-row built-in frame (the shape of DAVIS 480p) is fitted to
-the face (``stretch``, antialiased bilinear, as every video source does), written into the
-skybox and uploaded (``SkyboxBackground.show``); the median upload time over ``--repeats``
+the face (``stretch``, the Suite's bilinear, as every video source fits skybox frames), written
+into the skybox and uploaded (``SkyboxBackground.show``); the median upload time over ``--repeats``
 uploads, the render time, and the per-pixel difference of the 84-px render from the 800-texel
 one (mean, 99th percentile, max, on the 0-255 scale). One JSON line per task.
 

@@ -130,6 +130,77 @@ def test_framing_stretches_or_crops_a_wide_frame():
     assert stretch.shape == crop.shape and np.any(stretch[5] != crop[5])
 
 
+#: OpenCV's ``cv2.resize(still, (w, h), interpolation=cv2.INTER_LINEAR)`` of real photographs
+#: (scikit-image's and matplotlib's stills), sha256 of the output's bytes, first 16 hex digits:
+#: the same from opencv-python-headless 4.10.0 and 5.1.0. Up, down, both at once, odd sizes,
+#: and the exact 2:1 reduction (where OpenCV averages 2x2 blocks).
+OPENCV_INTER_LINEAR = {
+    ("astronaut", 800, 800): "d7d667456666a385",  # 512x512, up (the Suite's 800 face)
+    ("coffee", 200, 200): "942c7c4579ebffdd",  # 400x600, down (the 200 face)
+    ("chelsea", 37, 111): "acb2de22234847a0",  # 300x451, down to odd sizes
+    ("astronaut", 256, 256): "04dfc661f6b4ea61",  # 512x512, exactly 2:1
+    ("grace_hopper", 480, 854): "56b8367ebc1300b2",  # 600x512, down one axis, up the other
+}
+
+
+def _still(name: str) -> np.ndarray:
+    with Image.open(builtin.still_path(name)) as img:
+        return np.asarray(img.convert("RGB"))
+
+
+@pytest.mark.parametrize("case", list(OPENCV_INTER_LINEAR))
+def test_resize_is_opencvs_inter_linear_bit_for_bit(case):
+    import hashlib
+
+    name, h, w = case
+    out = V.resize_bilinear(_still(name), h, w)
+    assert out.shape == (h, w, 3) and out.dtype == np.uint8
+    assert hashlib.sha256(out.tobytes()).hexdigest()[:16] == OPENCV_INTER_LINEAR[case]
+
+
+def test_resize_by_hand_and_refusals():
+    """A 2x3 image to 3x5 (OpenCV's output, checked by hand: column 1 reads columns 0 and 1 at
+    weights 1229/2048 and 819/2048, row 1 both rows at 1024/2048, rounded in fixed point)."""
+    a = np.zeros((2, 3, 3), np.uint8)
+    a[..., 0] = [[0, 255, 10], [100, 7, 200]]
+    a[..., 1] = 255 - a[..., 0]
+    out = V.resize_bilinear(a, 3, 5)
+    assert out[..., 0].tolist() == [[0, 102, 255, 108, 10], [50, 82, 131, 115, 105], [100, 63, 7, 123, 200]]
+    assert out[..., 1].tolist() == [
+        [255, 153, 0, 147, 245],
+        [205, 173, 124, 140, 150],
+        [155, 192, 248, 132, 55],
+    ]
+    assert V.resize_bilinear(a, 1, 2)[..., 0].tolist() == [[70, 111]]
+    with pytest.raises(ValueError, match="uint8"):
+        V.resize_bilinear(a.astype(np.float32), 3, 5)
+    with pytest.raises(ValueError, match="output size >= 1"):
+        V.resize_bilinear(a, 0, 5)
+    with pytest.raises(ValueError, match="resize"):
+        V.fit_square(Image.fromarray(a), 8, "stretch", "bicubic")
+
+
+def test_resize_agrees_with_an_installed_opencv():
+    """Where OpenCV is installed (it is no dependency of sarl), more sizes against it."""
+    cv2 = pytest.importorskip("cv2")
+    frame = _still("coffee")
+    for h, w in [(800, 800), (200, 200), (84, 84), (1, 1), (3, 999), (200, 300), (800, 1200)]:
+        expected = cv2.resize(frame, (w, h), interpolation=cv2.INTER_LINEAR)
+        np.testing.assert_array_equal(V.resize_bilinear(frame, h, w), expected)
+
+
+def test_skybox_frames_take_the_suites_resize_and_pasted_frames_pils():
+    """Frames for the skybox are resized without antialiasing (the Suite's); frames to paste
+    with PIL's bilinear, which antialiases when it downscales."""
+    photo = _still("coffee")  # 400x600
+    img = Image.fromarray(photo)
+    suite = V.fit_square(img, 84, "stretch")
+    np.testing.assert_array_equal(suite, V.resize_bilinear(photo, 84, 84))
+    pil = V.fit_square(img, 84, "stretch", "antialiased")
+    np.testing.assert_array_equal(pil, np.asarray(img.resize((84, 84), Image.Resampling.BILINEAR)))
+    assert np.abs(suite.astype(int) - pil).mean() > 2  # a 5-7x reduction: aliasing differs
+
+
 def test_bad_source_and_counts():
     with pytest.raises(ValueError, match="builtin"):
         B.load_videos("youtube", "train", SIZE)
@@ -152,16 +223,19 @@ def test_davis_loader_reads_train_and_eval(davis_root):
     assert [v.name for v in unseen] == list(B.DAVIS_EVAL_VIDEOS)
     frames = train[0].frames
     assert frames.shape == (3, SIZE, SIZE, 3) and frames.dtype == np.uint8
-    # By default the whole jpg is stretched to the square (as the Distracting Control Suite);
-    # with framing="crop" it is its centre square: compare both with PIL directly.
+    # By default the whole jpg is stretched to the square (as the Distracting Control Suite) by
+    # the Suite's resize; with framing="crop" it is its centre square; resize="antialiased" is
+    # PIL's bilinear.
     with Image.open(davis_root / "JPEGImages" / "480p" / "bear" / "00000.jpg") as img:
-        whole = np.asarray(img.convert("RGB").resize((SIZE, SIZE), Image.Resampling.BILINEAR))
-        square = img.convert("RGB").crop((8, 0, 32, 24))
-        centre = np.asarray(square.resize((SIZE, SIZE), Image.Resampling.BILINEAR))
-    assert np.abs(frames[0].astype(int) - whole.astype(int)).mean() < 3
+        decoded = np.asarray(img.convert("RGB"))
+        pil = np.asarray(img.convert("RGB").resize((SIZE, SIZE), Image.Resampling.BILINEAR))
+    whole = V.resize_bilinear(decoded, SIZE, SIZE)
+    np.testing.assert_array_equal(frames[0], whole)
     cropped = B.load_videos("davis", "train", SIZE, video_dir=str(davis_root), framing="crop")[0].frames
-    assert np.abs(cropped[0].astype(int) - centre.astype(int)).mean() < 3
+    np.testing.assert_array_equal(cropped[0], V.resize_bilinear(decoded[:, 8:32], SIZE, SIZE))
     assert np.abs(cropped[0].astype(int) - whole.astype(int)).mean() > 10
+    antialiased = B.load_videos("davis", "train", SIZE, video_dir=str(davis_root), resize="antialiased")
+    np.testing.assert_array_equal(antialiased[0].frames[0], pil)
     one = B.load_videos("davis", "train", SIZE, video_dir=str(davis_root), num_train_videos=1)
     assert [v.name for v in one] == ["bear"]
 

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from sarl.config import DMCEnvConfig, EnvConfig, skybox_size_for, train_config_from_dict
+from conftest import benchmark_module
+from sarl.config import PAPER_TASKS, DMCEnvConfig, EnvConfig, skybox_size_for, train_config_from_dict
 from sarl.envs import video as V
 from sarl.envs.dmc import DMCEnv
 from sarl.envs.skybox import GROUND_MATERIAL
@@ -340,6 +341,34 @@ def test_video_cache_is_bounded(monkeypatch):
     V.cache_put(("big",), np.zeros(1000, np.uint8))  # larger than the bound: kept alone
     assert V.cache_bytes() == 1000
     V.clear_cache()
+
+
+@pytest.mark.parametrize("task", PAPER_TASKS)
+def test_suites_800_texel_face_rendered_bit_for_bit(task, tmp_path):
+    """At ``skybox_size=800`` each 84-px render equals the Suite's own bit for bit (its
+    background code ported in benchmarks/suite_fidelity.py: floor, texture, resize, upload,
+    render), on a real photograph stretched from 854x480 as DAVIS frames are, in two states of an
+    episode."""
+    fidelity = benchmark_module("suite_fidelity")
+    files = fidelity.photo_folder(tmp_path)
+    cfg = DMCEnvConfig(
+        task=task,
+        image_size=SIZE,
+        backgrounds="folder",
+        video_dir=str(tmp_path),
+        num_train_videos=1,
+        skybox_size=800,
+    )
+    env = DMCEnv(cfg, "train", seed=0)
+    suite = fidelity.SuiteBackground(task, env.simulator.physics_seed, SIZE)
+    try:
+        env.reset()
+        for state in fidelity.episode_states(env, 2):
+            ours = env.render_stack([state] * env.frame_stack, 0, 0)[-3:].transpose(1, 2, 0).astype(int)
+            np.testing.assert_array_equal(ours, suite.render(files[0], state))
+    finally:
+        env.close()
+        suite.close()
 
 
 def test_default_face_renders_what_the_suites_800_texel_face_renders(tmp_path):

@@ -87,8 +87,9 @@ class DMCEnvConfig(EnvSection):
     shows both."""
     skybox_size: int | None = setting(None, at_least=16, at_most=SUITE_SKYBOX_SIZE)
     """Side of the square skybox texture face, in texels (``compositing='skybox'`` only);
-    ``None`` takes :func:`skybox_size_for` the image size (200 at 84 px; the Suite's is 800,
-    whose 84-px renders differ from these by 0.9/255 on average, docs/envs.md)."""
+    ``None`` takes :func:`skybox_size_for` the image size (200 at 84 px). At the Suite's 800 the
+    84-px renders equal the Suite's bit for bit; at 200 they differ from them by 1.7-2.0/255 per
+    pixel on average (docs/envs.md)."""
     ground_alpha: float | None = setting(None, at_least=0.0, at_most=1.0)
     """Opacity of the floor over the background; ``None`` takes the domain's preset."""
     dynamic: bool = True

@@ -1,8 +1,9 @@
 """Background video sources and splits: built-in, DAVIS 2017, or any folder.
 
 Every source yields a list of :class:`~sarl.envs.video.Video` objects for one split (``train``
-or ``unseen``), each fitted to the environment's square image size (``framing``: ``stretch``
-the whole frame, as the Distracting Control Suite, or ``crop`` its centre square).
+or ``unseen``), each fitted to the environment's square size (``framing``: ``stretch`` the whole
+frame, as the Distracting Control Suite, or ``crop`` its centre square; ``resize``: the Suite's
+bilinear for skybox textures, PIL's antialiased one for pasted frames, :data:`RESIZES`).
 
 Sources (``DMCEnvConfig.backgrounds``):
 
@@ -25,7 +26,7 @@ import numpy as np
 
 from sarl.envs import builtin_videos as builtin
 from sarl.envs.base import Split, check_split
-from sarl.envs.video import FRAMINGS, Video, fit_frames, fit_square
+from sarl.envs.video import FRAMINGS, RESIZES, Video, fit_frames, fit_square
 
 #: The two DAVIS 2017 training videos of the paper (docs/envs.md).
 DAVIS_TRAIN_VIDEOS: tuple[str, ...] = ("bear", "bmx-bumps")
@@ -57,6 +58,7 @@ def load_videos(
     video_dir: str | None = None,
     num_train_videos: int = 2,
     framing: str = "stretch",
+    resize: str = "bilinear",
 ) -> list[Video]:
     """The background videos of ``split`` from ``source`` (frames load lazily).
 
@@ -67,6 +69,8 @@ def load_videos(
         video_dir: DAVIS root or video folder.
         num_train_videos: size of the training set.
         framing: ``stretch`` (whole frame resized to the square) or ``crop`` (centre square).
+        resize: ``bilinear`` (the Suite's, :func:`~sarl.envs.video.resize_bilinear`) or
+            ``antialiased`` (PIL's bilinear).
 
     Raises:
         ValueError: bad source/split/count. FileNotFoundError: missing DAVIS data or folder.
@@ -76,14 +80,16 @@ def load_videos(
         raise ValueError(f"num_train_videos must be >= 1, got {num_train_videos}")
     if framing not in FRAMINGS:
         raise ValueError(f"unknown video framing {framing!r}; valid: {list(FRAMINGS)}")
+    if resize not in RESIZES:
+        raise ValueError(f"unknown frame resize {resize!r}; valid: {list(RESIZES)}")
     if source == "none":
         return []
     if source == "builtin":
-        return builtin_videos(split, image_size, num_train_videos, framing)
+        return builtin_videos(split, image_size, num_train_videos, framing, resize)
     if source == "davis":
-        return davis_videos(video_dir, split, image_size, num_train_videos, framing)
+        return davis_videos(video_dir, split, image_size, num_train_videos, framing, resize)
     if source == "folder":
-        return folder_videos(video_dir, split, image_size, num_train_videos, framing)
+        return folder_videos(video_dir, split, image_size, num_train_videos, framing, resize)
     raise ValueError(f"unknown backgrounds source {source!r}; valid: ['builtin', 'davis', 'folder', 'none']")
 
 
@@ -92,30 +98,33 @@ def load_videos(
 # ============================================================================================
 
 
-def _read_image_frame(path: Path, size: int, framing: str) -> np.ndarray:
+def _read_image_frame(path: Path, size: int, framing: str, resize: str) -> np.ndarray:
     """Decode one image file to a ``(size, size, 3)`` uint8 frame; errors name the file."""
     from PIL import Image
 
     try:
         with Image.open(path) as img:
-            if img.format == "JPEG":
-                # Let libjpeg decode at a reduced scale (DCT scaling): several times faster.
+            if img.format == "JPEG" and resize == "antialiased":
+                # Let libjpeg decode at a reduced scale (DCT scaling): several times faster. (The
+                # Suite's resize reads the full image, as the Suite decodes it.)
                 img.draft("RGB", (2 * size, 2 * size))
-            return fit_square(img.convert("RGB"), size, framing)
+            return fit_square(img.convert("RGB"), size, framing, resize)
     except (OSError, SyntaxError, ValueError) as exc:
         raise ValueError(f"cannot read background frame {path}: {exc}") from exc
 
 
-def _read_frame_folder(folder: Path, size: int, framing: str, max_frames: int | None = None) -> np.ndarray:
+def _read_frame_folder(
+    folder: Path, size: int, framing: str, resize: str, max_frames: int | None = None
+) -> np.ndarray:
     files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS)
     if not files:
         raise FileNotFoundError(f"background video folder {folder} holds no image frames {IMAGE_EXTENSIONS}")
     if max_frames is not None:
         files = files[:max_frames]
-    return np.stack([_read_image_frame(p, size, framing) for p in files])
+    return np.stack([_read_image_frame(p, size, framing, resize) for p in files])
 
 
-def _read_video_file(path: Path, size: int, framing: str, max_frames: int) -> np.ndarray:
+def _read_video_file(path: Path, size: int, framing: str, resize: str, max_frames: int) -> np.ndarray:
     """Decode up to ``max_frames`` frames of a video file with imageio-ffmpeg."""
     import imageio_ffmpeg
     from PIL import Image
@@ -128,7 +137,7 @@ def _read_video_file(path: Path, size: int, framing: str, max_frames: int) -> np
         try:
             for raw in gen:
                 arr = np.frombuffer(raw, dtype=np.uint8).reshape(h, w, 3)
-                frames.append(fit_square(Image.fromarray(arr), size, framing))
+                frames.append(fit_square(Image.fromarray(arr), size, framing, resize))
                 if len(frames) >= max_frames:
                     break
         finally:
@@ -208,7 +217,12 @@ def davis_video_names(video_dir: str | None, split: Split, num_train_videos: int
 
 
 def davis_videos(
-    video_dir: str | None, split: Split, image_size: int, num_train_videos: int = 2, framing: str = "stretch"
+    video_dir: str | None,
+    split: Split,
+    image_size: int,
+    num_train_videos: int = 2,
+    framing: str = "stretch",
+    resize: str = "bilinear",
 ) -> list[Video]:
     """The DAVIS 2017 videos of ``split`` (see :func:`davis_video_names`), every frame in order."""
     names = davis_video_names(video_dir, split, num_train_videos)
@@ -216,10 +230,9 @@ def davis_videos(
     videos = []
     for name in names:
         folder = jpeg / name
-        key = ("davis", str(folder.resolve()), image_size, framing)
-        videos.append(
-            Video(name, (f"davis:{name}",), key, partial(_read_frame_folder, folder, image_size, framing))
-        )
+        key = ("davis", str(folder.resolve()), image_size, framing, resize)
+        loader = partial(_read_frame_folder, folder, image_size, framing, resize)
+        videos.append(Video(name, (f"davis:{name}",), key, loader))
     return videos
 
 
@@ -245,7 +258,12 @@ def folder_entries(video_dir: str | None) -> list[Path]:
 
 
 def folder_videos(
-    video_dir: str | None, split: Split, image_size: int, num_train_videos: int = 2, framing: str = "stretch"
+    video_dir: str | None,
+    split: Split,
+    image_size: int,
+    num_train_videos: int = 2,
+    framing: str = "stretch",
+    resize: str = "bilinear",
 ) -> list[Video]:
     """Videos of a folder: sorted, the first ``num_train_videos`` train, the rest evaluate."""
     entries = folder_entries(video_dir)
@@ -258,9 +276,9 @@ def folder_videos(
     chosen = entries[:num_train_videos] if split == "train" else entries[num_train_videos:]
     videos = []
     for p in chosen:
-        key = ("folder", str(p.resolve()), image_size, framing, FOLDER_MAX_FRAMES)
+        key = ("folder", str(p.resolve()), image_size, framing, resize, FOLDER_MAX_FRAMES)
         reader = _read_frame_folder if p.is_dir() else _read_video_file
-        loader: Callable[[], np.ndarray] = partial(reader, p, image_size, framing, FOLDER_MAX_FRAMES)
+        loader: Callable[[], np.ndarray] = partial(reader, p, image_size, framing, resize, FOLDER_MAX_FRAMES)
         videos.append(Video(p.stem if p.is_file() else p.name, (f"file:{p.resolve()}",), key, loader))
     return videos
 
@@ -271,7 +289,11 @@ def folder_videos(
 
 
 def builtin_videos(
-    split: Split, image_size: int, num_train_videos: int = 2, framing: str = "stretch"
+    split: Split,
+    image_size: int,
+    num_train_videos: int = 2,
+    framing: str = "stretch",
+    resize: str = "bilinear",
 ) -> list[Video]:
     """Built-in videos of ``split``: the first ``num_train_videos`` training ones, or all 30
     evaluation ones (generated on their 16:9 canvas, then fitted to the square by ``framing``)."""
@@ -288,9 +310,10 @@ def builtin_videos(
     n = builtin.BUILTIN_NUM_FRAMES
 
     def load(spec: builtin.BuiltinSpec) -> np.ndarray:
-        return fit_frames(builtin.generate_builtin(spec, image_size, n), image_size, framing)
+        return fit_frames(builtin.generate_builtin(spec, image_size, n), image_size, framing, resize)
 
-    return [
-        Video(f"builtin/{s.name}", s.sources, ("builtin", s.name, image_size, framing, n), partial(load, s))
-        for s in specs
-    ]
+    videos = []
+    for spec in specs:
+        key = ("builtin", spec.name, image_size, framing, resize, n)
+        videos.append(Video(f"builtin/{spec.name}", spec.sources, key, partial(load, spec)))
+    return videos

@@ -137,8 +137,10 @@ class DMCSimulator:
         self.video_frames_per_step = int(cfg.resolved_video_frames_per_step)
         self.frame_shape: tuple[int, int, int] = (self.image_size, self.image_size, 3)
         self.compositing = cfg.compositing
-        # The skybox shows frames at the texture's size, the paste at the image's.
-        video_size = cfg.resolved_skybox_size if self.compositing == "skybox" else self.image_size
+        # The skybox shows frames at the texture's size, resized as the Suite resizes them into
+        # its texture; the paste at the image's, antialiased.
+        skybox = self.compositing == "skybox"
+        video_size = cfg.resolved_skybox_size if skybox else self.image_size
 
         # Videos first: a missing DAVIS folder should fail before the (slower) MuJoCo set-up.
         self._videos: list[Video] = load_videos(
@@ -148,6 +150,7 @@ class DMCSimulator:
             video_dir=cfg.video_dir,
             num_train_videos=cfg.num_train_videos,
             framing=cfg.video_framing,
+            resize="bilinear" if skybox else "antialiased",
         )
 
         physics_seed, self._bg_seed, self._distract_seed = self._split_seed(self.seed)

@@ -19,9 +19,11 @@ task), behind a faint floor grid; reacher's walls, another material, stay opaque
 * nothing is pasted: every pixel is MuJoCo's.
 
 The frames come at ``size x size`` from the video sources (:mod:`sarl.envs.backgrounds`), fitted
-the Suite's way (``stretch``: the whole frame, bilinear). The Suite's 800-texel face costs ~26 ms
-an upload here; 200 texels cost ~4 ms and give 84-px renders that differ from the 800-texel ones
-by 0.9/255 per pixel on average (docs/envs.md; :func:`sarl.config.skybox_size_for`).
+the Suite's way (``stretch``: the whole frame, by the Suite's bilinear resize,
+:func:`sarl.envs.video.resize_bilinear`). At the Suite's 800-texel face the 84-px renders equal
+the Suite's bit for bit (tests/test_skybox.py); an upload costs ~26 ms there. 200 texels cost
+~4 ms and give renders 1.7-2.0/255 per pixel from the Suite's on average (docs/envs.md;
+:func:`sarl.config.skybox_size_for`).
 """
 
 from __future__ import annotations

@@ -8,7 +8,9 @@ decodes a video the cache holds).
 
 Playback is the Distracting Control Suite's: at each reset a start frame and a direction, then
 one frame per physics step in that direction, bouncing at both ends (:func:`advance`). Framing
-turns a non-square source frame into the square background (:func:`fit_square`).
+turns a non-square source frame into the square background (:func:`fit_square`), resized as
+the Suite resizes frames into its texture (:func:`resize_bilinear`: OpenCV's bilinear, bit for
+bit) or, for the pasted backgrounds, with PIL's antialiased bilinear.
 """
 
 from __future__ import annotations
@@ -21,6 +23,16 @@ import numpy as np
 
 Framing = Literal["stretch", "crop"]
 FRAMINGS: tuple[str, ...] = ("stretch", "crop")
+
+#: How a frame is resized to the square: ``bilinear``, the Distracting Control Suite's
+#: ``cv2.resize(..., interpolation=cv2.INTER_LINEAR)`` (no antialiasing, :func:`resize_bilinear`),
+#: for skybox textures; ``antialiased``, PIL's bilinear, whose support widens when it
+#: downscales, for the pasted backgrounds.
+Resize = Literal["bilinear", "antialiased"]
+RESIZES: tuple[str, ...] = ("bilinear", "antialiased")
+
+# OpenCV's fixed-point bilinear: weights in units of 1/2048 (INTER_RESIZE_COEF_BITS = 11).
+_COEF_BITS = 11
 
 #: Bytes of decoded frames the process keeps (least recently used dropped first, the newest
 #: entry always kept). At the skybox's 200-texel face a built-in video takes 9.6 MB and all 32
@@ -96,29 +108,90 @@ def advance(index: int, direction: int, steps: int, n: int) -> tuple[int, int]:
     return index, direction
 
 
-def fit_square(img: Any, size: int, framing: str) -> np.ndarray:
+def _linear_taps(src: int, dst: int, clamp: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """OpenCV's bilinear taps along one axis: for each output index the two source indices and
+    their weights (in 1/2048, rounded from float32 as OpenCV rounds them). ``clamp`` (columns):
+    a tap left of the first or right of the last source index becomes that index with weight
+    1; rows keep their fractional weights and only the indices are clamped."""
+    scale = 1.0 / (dst / src)
+    f = ((np.arange(dst) + 0.5) * scale - 0.5).astype(np.float32)
+    first = np.floor(f).astype(np.int64)
+    f = f - first.astype(np.float32)
+    if clamp:
+        low, high = first < 0, first >= src - 1
+        f[low | high] = 0.0
+        first[low], first[high] = 0, src - 1
+    one = np.float32(1 << _COEF_BITS)
+    w0 = np.rint((np.float32(1.0) - f) * one).astype(np.int32)
+    w1 = np.rint(f * one).astype(np.int32)
+    return np.clip(first, 0, src - 1), np.clip(first + 1, 0, src - 1), w0, w1
+
+
+def resize_bilinear(frame: np.ndarray, height: int, width: int) -> np.ndarray:
+    """``frame`` resized to ``(height, width)`` as OpenCV's ``cv2.resize(frame, (width, height),
+    interpolation=cv2.INTER_LINEAR)`` resizes it, bit for bit: the Distracting Control Suite's
+    resize of each frame into its skybox texture. Bilinear with half-pixel centres and no
+    antialiasing (each output pixel reads 2x2 source pixels, whatever the scale), in OpenCV's
+    fixed-point arithmetic for 8-bit images; a 2:1 reduction on both axes averages 2x2 blocks,
+    as OpenCV does there (``tests/test_backgrounds.py`` checks both against OpenCV's outputs).
+
+    Args:
+        frame: ``(H, W, C)`` uint8.
+        height, width: the output size, >= 1.
+
+    Returns:
+        ``(height, width, C)`` uint8.
+    """
+    if frame.ndim != 3 or frame.dtype != np.uint8:
+        raise ValueError(f"resize_bilinear needs an (H, W, C) uint8 frame, got {frame.shape} {frame.dtype}")
+    if height < 1 or width < 1:
+        raise ValueError(f"resize_bilinear needs an output size >= 1, got {height}x{width}")
+    h, w = frame.shape[:2]
+    if (h, w) == (2 * height, 2 * width):  # OpenCV takes its area average here
+        v = frame.astype(np.int32)
+        total = v[0::2, 0::2] + v[0::2, 1::2] + v[1::2, 0::2] + v[1::2, 1::2]
+        return ((total + 2) >> 2).astype(np.uint8)
+    x0, x1, a0, a1 = _linear_taps(w, width, clamp=True)
+    y0, y1, b0, b1 = _linear_taps(h, height, clamp=False)
+    v = frame.astype(np.int32)
+    rows = v[:, x0] * a0[None, :, None] + v[:, x1] * a1[None, :, None]  # (h, width, C), x 2048
+    # The vertical pass as OpenCV's vectorised 8-bit path computes it: 16-bit products keeping
+    # their high halves, then a rounding shift (22 bits in all).
+    top = ((rows[y0] >> 4) * b0[:, None, None]) >> 16
+    bottom = ((rows[y1] >> 4) * b1[:, None, None]) >> 16
+    return np.clip((top + bottom + 2) >> 2, 0, 255).astype(np.uint8)
+
+
+def fit_square(img: Any, size: int, framing: str, resize: str = "bilinear") -> np.ndarray:
     """A PIL image as a ``(size, size, 3)`` uint8 frame: the whole image resized (``stretch``)
-    or its centre square (``crop``); bilinear, antialiased when downscaling."""
+    or its centre square (``crop``), by ``resize`` (:data:`RESIZES`): ``bilinear``, the Suite's
+    (:func:`resize_bilinear`), or ``antialiased``, PIL's bilinear, antialiased when downscaling."""
     from PIL import Image
 
     if framing not in FRAMINGS:
         raise ValueError(f"unknown video framing {framing!r}; valid: {list(FRAMINGS)}")
+    if resize not in RESIZES:
+        raise ValueError(f"unknown frame resize {resize!r}; valid: {list(RESIZES)}")
     if framing == "crop":
         w, h = img.size
         s = min(w, h)
         left, top = (w - s) // 2, (h - s) // 2
         img = img.crop((left, top, left + s, top + s))
+    img = img.convert("RGB")
+    if resize == "bilinear":
+        frame = np.asarray(img, dtype=np.uint8)
+        return frame if frame.shape[:2] == (size, size) else resize_bilinear(frame, size, size)
     # PIL's resampling filters widen their support when downscaling, so this is antialiased.
-    return np.asarray(img.convert("RGB").resize((size, size), Image.Resampling.BILINEAR), dtype=np.uint8)
+    return np.asarray(img.resize((size, size), Image.Resampling.BILINEAR), dtype=np.uint8)
 
 
-def fit_frames(frames: np.ndarray, size: int, framing: str) -> np.ndarray:
+def fit_frames(frames: np.ndarray, size: int, framing: str, resize: str = "bilinear") -> np.ndarray:
     """:func:`fit_square` for each ``(H, W, 3)`` uint8 frame of ``frames``: ``(N, size, size, 3)``."""
     from PIL import Image
 
     if frames.shape[1:3] == (size, size):
         return frames
-    return np.stack([fit_square(Image.fromarray(f), size, framing) for f in frames])
+    return np.stack([fit_square(Image.fromarray(f), size, framing, resize) for f in frames])
 
 
 class Video:
