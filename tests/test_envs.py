@@ -400,6 +400,40 @@ def test_color_and_camera_distractions_change_pixels_not_physics():
     np.testing.assert_array_equal(model.mat_rgba, mat0)  # original colours restored
 
 
+def test_shadow_map_is_dm_controls_2048_and_a_smaller_one_changes_pixels(monkeypatch):
+    """The renders use dm_control's 2048x2048 shadow map (its models' ``<quality shadowsize>``):
+    a 1024 map, 15-45% less CPU per render on llvmpipe, already moves shadow edges at 84 px
+    (here on cartpole, within the first states of an episode; docs/performance.md has every
+    paper task), so the smaller map is not taken."""
+    from dm_control import suite
+
+    env = make_env(_cfg(image_size=84, backgrounds="none"), "train", seed=0)
+    load = suite.load
+
+    def load_1024(*args, **kwargs):
+        task = load(*args, **kwargs)
+        task.physics.model.vis.quality.shadowsize = 1024  # before the camera makes the context
+        return task
+
+    monkeypatch.setattr(suite, "load", load_1024)
+    small = make_env(_cfg(image_size=84, backgrounds="none"), "train", seed=0)
+    try:
+        assert env.physics.model.vis.quality.shadowsize == 2048
+        assert small.physics.model.vis.quality.shadowsize == 1024
+        env.reset()
+        rng = np.random.default_rng(3)
+        differ = []
+        for _ in range(3):
+            for _ in range(5):
+                env.step(rng.uniform(-1, 1, env.action_dim).astype(np.float32))
+            state = [env.physics_state()] * env.frame_stack
+            differ.append(bool(np.any(env.render_stack(state, -1, 0) != small.render_stack(state, -1, 0))))
+        assert any(differ), differ
+    finally:
+        env.close()
+        small.close()
+
+
 def test_draft_rendering_switches_off_shadows_and_reflections_only():
     """``render_quality="draft"``: the same physics, rewards and backgrounds; each image is what
     the full renderer draws with MuJoCo's shadow and reflection passes switched off, and differs
