@@ -234,7 +234,7 @@ def test_seeding_is_reproducible():
 
 
 def test_background_schedule_and_info():
-    env = make_env(_cfg(backgrounds="builtin"), "train", seed=2)
+    env = make_env(_cfg(backgrounds="builtin", train_video_choice="alternate"), "train", seed=2)
     names = []
     for _ in range(4):
         env.reset()
@@ -255,6 +255,57 @@ def test_background_schedule_and_info():
         unseen.reset()
         shown.add(unseen.last_info["background"])
     assert len(shown) == 5 and not shown & set(env.video_names)  # rotation over unseen videos
+
+
+@pytest.fixture(scope="module")
+def four_videos(tmp_path_factory) -> str:
+    """A ``folder`` source of four one-frame videos (16x16 PNGs): three train, one evaluates."""
+    from PIL import Image
+
+    root = tmp_path_factory.mktemp("four")
+    for k in range(4):
+        (root / f"v{k}").mkdir()
+        Image.fromarray(np.full((16, 16, 3), 40 * k, np.uint8)).save(root / f"v{k}" / "0.png")
+    return str(root)
+
+
+def _training_videos(env: DMCEnv, episodes: int) -> list[int]:
+    """The training video of each of the next ``episodes`` episodes, by index."""
+    out = []
+    for _ in range(episodes):
+        env.reset()
+        out.append(env.video_names.index(env.last_info["background"]))
+    return out
+
+
+def test_training_videos_drawn_at_random_by_default_or_alternated(four_videos):
+    """By default each training episode draws its video uniformly with replacement from the
+    seeded background stream (the Suite's ``random_state.choice``); ``alternate`` takes them in
+    turn; a checkpointed stream replays the draws exactly."""
+    assert DMCEnvConfig().train_video_choice == "random"
+    kw = dict(image_size=16, backgrounds="folder", video_dir=four_videos, num_train_videos=3)
+    kw["render_quality"] = "draft"
+    env = make_env(_cfg(**kw), "train", seed=4)
+    alternating = make_env(_cfg(train_video_choice="alternate", **kw), "train", seed=4)
+    other = make_env(_cfg(**kw), "train", seed=99)
+    try:
+        drawn = _training_videos(env, 12)
+        env.reseed(4)
+        assert _training_videos(env, 12) == drawn  # seeded
+        env.reseed(5)
+        assert _training_videos(env, 12) != drawn
+        assert set(drawn) == {0, 1, 2}
+        assert any(a == b for a, b in zip(drawn, drawn[1:], strict=False))  # with replacement
+        assert drawn != [i % 3 for i in range(12)]
+        assert _training_videos(alternating, 7) == [0, 1, 2, 0, 1, 2, 0]
+        # Resumed from the state after 5 episodes, the next ones draw what the original drew.
+        env.reseed(4)
+        _training_videos(env, 5)
+        other.set_rng_state(env.rng_state())
+        assert _training_videos(other, 7) == drawn[5:]
+    finally:
+        for e in (env, alternating, other):
+            e.close()
 
 
 def test_static_background_keeps_its_frame():
@@ -347,6 +398,40 @@ def test_color_and_camera_distractions_change_pixels_not_physics():
     model = color.physics.model
     color.close()
     np.testing.assert_array_equal(model.mat_rgba, mat0)  # original colours restored
+
+
+def test_shadow_map_is_dm_controls_2048_and_a_smaller_one_changes_pixels(monkeypatch):
+    """The renders use dm_control's 2048x2048 shadow map (its models' ``<quality shadowsize>``):
+    a 1024 map, 15-45% less CPU per render on llvmpipe, already moves shadow edges at 84 px
+    (here on cartpole, within the first states of an episode; docs/performance.md has every
+    paper task), so the smaller map is not taken."""
+    from dm_control import suite
+
+    env = make_env(_cfg(image_size=84, backgrounds="none"), "train", seed=0)
+    load = suite.load
+
+    def load_1024(*args, **kwargs):
+        task = load(*args, **kwargs)
+        task.physics.model.vis.quality.shadowsize = 1024  # before the camera makes the context
+        return task
+
+    monkeypatch.setattr(suite, "load", load_1024)
+    small = make_env(_cfg(image_size=84, backgrounds="none"), "train", seed=0)
+    try:
+        assert env.physics.model.vis.quality.shadowsize == 2048
+        assert small.physics.model.vis.quality.shadowsize == 1024
+        env.reset()
+        rng = np.random.default_rng(3)
+        differ = []
+        for _ in range(3):
+            for _ in range(5):
+                env.step(rng.uniform(-1, 1, env.action_dim).astype(np.float32))
+            state = [env.physics_state()] * env.frame_stack
+            differ.append(bool(np.any(env.render_stack(state, -1, 0) != small.render_stack(state, -1, 0))))
+        assert any(differ), differ
+    finally:
+        env.close()
+        small.close()
 
 
 def test_draft_rendering_switches_off_shadows_and_reflections_only():

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from sarl.config import DMCEnvConfig, EnvConfig, skybox_size_for, train_config_from_dict
+from conftest import benchmark_module
+from sarl.config import PAPER_TASKS, DMCEnvConfig, EnvConfig, skybox_size_for, train_config_from_dict
 from sarl.envs import video as V
 from sarl.envs.dmc import DMCEnv
 from sarl.envs.skybox import GROUND_MATERIAL
@@ -311,12 +312,17 @@ def test_no_video_keeps_the_model_sky_and_floor(probe_dir):
 def test_config_defaults_records_and_refusals():
     cfg = DMCEnvConfig()
     assert (cfg.compositing, cfg.eval_video_choice, cfg.resolved_skybox_size) == ("skybox", "random", 200)
+    assert cfg.train_video_choice == "random"
     assert skybox_size_for(64) == 152 and skybox_size_for(400) == 800
-    # A config.json written before these fields ran the pasted compositing and the permutation.
+    # A config.json written before these fields ran the pasted compositing, the permutation and
+    # alternating training videos.
     old = train_config_from_dict({"env": {"task": "cartpole-swingup"}, "method": "drq"})
     assert (old.env.compositing, old.env.eval_video_choice) == ("paste", "permutation")
+    assert old.env.train_video_choice == "alternate"
     new = train_config_from_dict({"method": "drq"})
-    assert new.env.compositing == "skybox"
+    assert (new.env.compositing, new.env.train_video_choice) == ("skybox", "random")
+    with pytest.raises(ValueError, match="train_video_choice"):
+        DMCEnvConfig(train_video_choice="permutation")
     with pytest.raises(ValueError, match="skybox_size=100 is used only by env.compositing='skybox'"):
         train_config_from_dict({"env": {"compositing": "paste", "skybox_size": 100}, "method": "drq"})
     with pytest.raises(ValueError, match="skybox_size"):
@@ -335,6 +341,34 @@ def test_video_cache_is_bounded(monkeypatch):
     V.cache_put(("big",), np.zeros(1000, np.uint8))  # larger than the bound: kept alone
     assert V.cache_bytes() == 1000
     V.clear_cache()
+
+
+@pytest.mark.parametrize("task", PAPER_TASKS)
+def test_suites_800_texel_face_rendered_bit_for_bit(task, tmp_path):
+    """At ``skybox_size=800`` each 84-px render equals the Suite's own bit for bit (its
+    background code ported in benchmarks/suite_fidelity.py: floor, texture, resize, upload,
+    render), on a real photograph stretched from 854x480 as DAVIS frames are, in two states of an
+    episode."""
+    fidelity = benchmark_module("suite_fidelity")
+    files = fidelity.photo_folder(tmp_path)
+    cfg = DMCEnvConfig(
+        task=task,
+        image_size=SIZE,
+        backgrounds="folder",
+        video_dir=str(tmp_path),
+        num_train_videos=1,
+        skybox_size=800,
+    )
+    env = DMCEnv(cfg, "train", seed=0)
+    suite = fidelity.SuiteBackground(task, env.simulator.physics_seed, SIZE)
+    try:
+        env.reset()
+        for state in fidelity.episode_states(env, 2):
+            ours = env.render_stack([state] * env.frame_stack, 0, 0)[-3:].transpose(1, 2, 0).astype(int)
+            np.testing.assert_array_equal(ours, suite.render(files[0], state))
+    finally:
+        env.close()
+        suite.close()
 
 
 def test_default_face_renders_what_the_suites_800_texel_face_renders(tmp_path):
@@ -380,6 +414,7 @@ def test_records_made_before_the_skybox_read_as_pasted_everywhere():
     root = Path(__file__).resolve().parents[1] / "results" / "sar_vs_drq" / "cartpole-swingup"
     cfg = train_config_from_dict(json.loads((root / "sar" / "seed1" / "config.json").read_text()))
     assert (cfg.env.compositing, cfg.env.eval_video_choice) == ("paste", "permutation")
+    assert cfg.env.train_video_choice == "alternate"
     saved = tsne.load_states(root / "tsne_states.npz")
     assert saved.env["compositing"] == "paste"
     # (as `sarl tsne` compares them: fields added since, and the action repeat, filled in)
