@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Idempotent set-up on a fresh Debian machine: system GL packages, a virtual environment, sarl.
+# Idempotent set-up on a fresh Debian machine: system GL packages, a virtual environment, the
+# locked dependencies (requirements/lock.txt), sarl.
 # Usage: bash scripts/setup.sh   (then .venv/bin/sarl ... or source .venv/bin/activate)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -23,14 +24,20 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 stamp=.venv/.sarl-installed
-if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-  echo "[setup] installing sarl and its pinned dependencies into .venv"
+lock=requirements/lock.txt
+# Reinstall when the ranges or the lock change (the stamp is older than either).
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ "$lock" -nt "$stamp" ]; then
+  echo "[setup] installing the locked dependencies ($lock) and sarl into .venv"
   .venv/bin/python -m pip install -q --upgrade pip
-  # torch first and pinned: the CPU wheel (a plain 'torch' would pull a multi-GB CUDA build).
-  .venv/bin/python -m pip install -q "torch==2.13.0"
-  .venv/bin/python -m pip install -q -e ".[all]"
-  # the extras (sb3, torchrl, ...) must leave the pinned CPU torch in place
-  .venv/bin/python -c "import torch, sys; v = torch.__version__; sys.exit(0 if v.startswith('2.13.0') else \
-    f'[setup] torch {v} replaced the pinned 2.13.0: an extra pulled another torch')"
+  # Every package at the lock's version, checked against its sha256. torch is the lock's CPU
+  # build (torch==X+cpu, found in pip's find-links folder); a plain 'torch' would pull a
+  # multi-GB CUDA build. scripts/lock.sh writes the lock from pyproject.toml's ranges.
+  .venv/bin/python -m pip install -q --require-hashes --no-deps -r "$lock"
+  # sarl itself, editable, built with the lock's setuptools (no download)
+  .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
+  .venv/bin/python -m pip check >/dev/null || { .venv/bin/python -m pip check; exit 1; }
+  want=$(sed -n 's/^torch==\([^ ]*\).*/\1/p' "$lock")
+  .venv/bin/python -c "import torch, sys; v = torch.__version__; sys.exit(0 if v == '$want' else \
+    f'[setup] torch {v} is installed, not the lock\'s $want')"
   touch "$stamp"
 fi
