@@ -34,9 +34,12 @@ def test_import_sarl_registers_the_ids_without_importing_mujoco_or_torch():
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["heavy"] == []
     assert got["entry_points"] == ["sarl.envs.gym:make_registered"]
-    assert len(got["ids"]) == len(DMC_SUITE_TASKS) == 51
+    # each task plain and at the Suite's three difficulty levels
+    assert len(got["ids"]) == len(set(got["ids"])) == 4 * len(DMC_SUITE_TASKS) == 4 * 51
     for task in PAPER_TASKS:
         assert gym_id(task) == f"sarl/{task}-v0" and gym_id(task) in got["ids"]
+        for level in ("easy", "medium", "hard"):
+            assert gym_id(task, level) == f"sarl/{task}-{level}-v0" and gym_id(task, level) in got["ids"]
 
 
 def test_registered_tasks_are_the_installed_suite():

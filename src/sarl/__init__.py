@@ -1,6 +1,7 @@
 """sarl: distraction-robust reinforcement learning from pixels (SAR and its baselines).
 
-Importing sarl registers the Gymnasium ids ``sarl/<domain>-<task>-v0`` (:func:`sarl.envs.gym.register_envs`;
+Importing sarl registers the Gymnasium ids ``sarl/<domain>-<task>-v0`` and
+``sarl/<domain>-<task>-<difficulty>-v0`` (:func:`sarl.envs.gym.register_envs`;
 string entry points: MuJoCo and dm_control are imported only when an env is made).
 """
 

@@ -5,6 +5,7 @@ reads; :func:`env_config_class` picks the family of a task name."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, replace
 from typing import Any, Literal
@@ -19,6 +20,7 @@ from .presets import (
     NUM_DRIVING_SCENERIES,
     SUITE_SKYBOX_SIZE,
     action_repeat_for,
+    difficulty_fields,
     skybox_size_for,
 )
 
@@ -112,6 +114,13 @@ class DMCEnvConfig(EnvSection):
     """Scale of the Distracting Control Suite's camera distraction (0 = off, 1 = its max)."""
     color_distraction: float = setting(0.0, at_least=0.0, at_most=1.0)
     """Scale of the Distracting Control Suite's colour distraction (0 = off, 1 = its max)."""
+    difficulty: Literal["easy", "medium", "hard"] | None = None
+    """The Distracting Control Suite's difficulty level, which sets ``backgrounds`` (``davis``),
+    ``num_train_videos`` (4, 8, 60), ``camera_distraction`` and ``color_distraction`` (0.1, 0.2,
+    0.3) where they hold their defaults, and is an error beside another value of one of them
+    (docs/envs.md, "Difficulty levels"). The level trains on the first ``num_train_videos`` of
+    the DAVIS 2017 train split and evaluates on its 30 validation videos. ``None``: every field
+    as set."""
 
     @property
     def resolved_skybox_size(self) -> int:
@@ -131,7 +140,9 @@ class DMCEnvConfig(EnvSection):
         return self.backgrounds != "none"
 
     def check_rules(self) -> None:
-        """A DMC task name, and no setting that the chosen backgrounds or compositing ignore."""
+        """The difficulty level's fields (:meth:`_apply_difficulty`), a DMC task name, and no
+        setting that the chosen backgrounds or compositing ignore."""
+        self._apply_difficulty()
         if self.task == DRIVING_TASK:
             raise ValueError(
                 "env.task='driving' is the driving experiment, whose settings are DrivingEnvConfig's "
@@ -148,6 +159,24 @@ class DMCEnvConfig(EnvSection):
                 f"env.skybox_size={self.skybox_size} is used only by env.compositing='skybox', not "
                 f"{self.compositing!r}: drop it or set env.compositing=skybox"
             )
+
+    def _apply_difficulty(self) -> None:
+        """Give each field that ``difficulty`` sets (:func:`~sarl.config.presets.difficulty_fields`)
+        the level's value where it holds its default; ``ValueError`` where it holds another."""
+        if self.difficulty is None:
+            return
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        for name, value in difficulty_fields(self.difficulty).items():
+            mine = getattr(self, name)
+            if mine == value:
+                continue
+            if mine != defaults[name]:
+                raise ValueError(
+                    f"env.{name}={mine!r} contradicts env.difficulty={self.difficulty!r}, which sets "
+                    f"env.{name}={value!r} (the Distracting Control Suite's level): drop env.{name}, "
+                    "or drop env.difficulty and set each field yourself"
+                )
+            object.__setattr__(self, name, value)
 
 
 @dataclass(frozen=True)

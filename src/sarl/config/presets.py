@@ -75,3 +75,34 @@ DEFAULT_CARLA_PORT = 2000
 DEFAULT_CARLA_TIMEOUT_S = 10.0
 #: The stand-in's training sceneries (:data:`sarl.envs.driving.highway.TRAIN_SCENERIES` has them).
 NUM_DRIVING_SCENERIES = 3
+
+
+#: The Distracting Control Suite's difficulty levels, in its order.
+DIFFICULTIES: tuple[str, ...] = ("easy", "medium", "hard")
+
+#: Videos of the DAVIS 2017 train split (the Suite trains on its first ``n``, in the split's
+#: alphabetical order; hard, on all of them).
+DAVIS_TRAIN_SPLIT_SIZE = 60
+
+#: Training videos per level: the Suite's ``DIFFICULTY_NUM_VIDEOS`` (its ``None`` for hard: the
+#: whole train split, :data:`DAVIS_TRAIN_SPLIT_SIZE`).
+DIFFICULTY_NUM_VIDEOS: dict[str, int] = {"easy": 4, "medium": 8, "hard": DAVIS_TRAIN_SPLIT_SIZE}
+
+#: Camera and colour distraction scale per level: the Suite's ``DIFFICULTY_SCALE``.
+DIFFICULTY_SCALE: dict[str, float] = {"easy": 0.1, "medium": 0.2, "hard": 0.3}
+
+
+def difficulty_fields(level: str) -> dict[str, object]:
+    """The ``DMCEnvConfig`` fields that the Suite's difficulty ``level`` sets: DAVIS 2017
+    backgrounds (training on the first :data:`DIFFICULTY_NUM_VIDEOS` of its train split,
+    evaluating on its 30 validation videos) and both distraction scales
+    (:data:`DIFFICULTY_SCALE`). ``ValueError`` for an unknown level."""
+    if level not in DIFFICULTIES:
+        raise ValueError(f"difficulty {level!r} is not valid; valid: {list(DIFFICULTIES)}")
+    scale = DIFFICULTY_SCALE[level]
+    return {
+        "backgrounds": "davis",
+        "num_train_videos": DIFFICULTY_NUM_VIDEOS[level],
+        "camera_distraction": scale,
+        "color_distraction": scale,
+    }

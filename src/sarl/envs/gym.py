@@ -5,7 +5,8 @@
 reseeds the wrapped env (its ``reseed`` method) or rebuilds it through ``env_factory``.
 
 :func:`register_envs` (run by ``import sarl``) registers ``sarl/<domain>-<task>-v0`` for every
-dm_control suite task, so ``gymnasium.make("sarl/cartpole-swingup-v0", split="unseen",
+dm_control suite task, and ``sarl/<domain>-<task>-<difficulty>-v0`` for the Distracting Control
+Suite's levels (easy, medium, hard), so ``gymnasium.make("sarl/cartpole-swingup-v0", split="unseen",
 image_size=64)`` builds :func:`make_gym_env` of that config (docs/envs.md, "Gymnasium ids").
 """
 
@@ -20,6 +21,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sarl.config import DMCEnvConfig, EnvConfig
+from sarl.config.presets import DIFFICULTIES
 from sarl.envs.base import PixelEnv, check_split
 
 
@@ -156,9 +158,15 @@ DMC_SUITE_TASKS: tuple[str, ...] = (
 )
 
 
-def gym_id(task: str) -> str:
-    """The Gymnasium id of ``task`` (``domain-task``): ``sarl/<task>-v0``."""
-    return f"{GYM_NAMESPACE}/{task}-v{GYM_VERSION}"
+def gym_id(task: str, difficulty: str | None = None) -> str:
+    """The Gymnasium id of ``task`` (``domain-task``): ``sarl/<task>-v0``, or with one of the
+    Distracting Control Suite's difficulty levels (:data:`~sarl.config.presets.DIFFICULTIES`)
+    ``sarl/<task>-<difficulty>-v0``."""
+    if difficulty is None:
+        return f"{GYM_NAMESPACE}/{task}-v{GYM_VERSION}"
+    if difficulty not in DIFFICULTIES:
+        raise ValueError(f"difficulty {difficulty!r} is not valid; valid: {list(DIFFICULTIES)}")
+    return f"{GYM_NAMESPACE}/{task}-{difficulty}-v{GYM_VERSION}"
 
 
 def make_registered(
@@ -223,7 +231,10 @@ _MADE_IN_PID: int | None = None
 
 def register_envs() -> list[str]:
     """Register ``sarl/<task>-v0`` with Gymnasium for every task of :data:`DMC_SUITE_TASKS` (the
-    paper's six among them); ids already registered are left as they are. Each id's entry point
+    paper's six among them), and beside each ``sarl/<task>-<difficulty>-v0`` for the Distracting
+    Control Suite's levels ``easy``, ``medium`` and ``hard`` (``DMCEnvConfig.difficulty``: DAVIS
+    2017 backgrounds, so ``video_dir=`` or ``SARL_DAVIS_DIR``); ids already registered are left as
+    they are. Each id's entry point
     is the string ``"sarl.envs.gym:make_registered"``: nothing of MuJoCo or dm_control is imported
     until ``gymnasium.make``. Episodes end by truncation after the task's 1000 physics steps (the
     env's own limit; no ``TimeLimit`` wrapper is added). Returns the ids."""
@@ -231,8 +242,12 @@ def register_envs() -> list[str]:
 
     ids = []
     for task in DMC_SUITE_TASKS:
-        env_id = gym_id(task)
-        if env_id not in registry:
-            register(id=env_id, entry_point="sarl.envs.gym:make_registered", kwargs={"task": task})
-        ids.append(env_id)
+        for difficulty in (None, *DIFFICULTIES):
+            env_id = gym_id(task, difficulty)
+            kwargs: dict[str, Any] = {"task": task}
+            if difficulty is not None:
+                kwargs["difficulty"] = difficulty
+            if env_id not in registry:
+                register(id=env_id, entry_point="sarl.envs.gym:make_registered", kwargs=kwargs)
+            ids.append(env_id)
     return ids
