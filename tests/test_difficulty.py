@@ -100,11 +100,22 @@ def test_a_field_the_level_sets_may_hold_its_default_or_the_levels_value_only():
     with pytest.raises(ValueError, match=r"env.difficulty='extreme' is not valid; " + valid):
         DMCEnvConfig(difficulty="extreme")  # type: ignore[arg-type]
     # fields the level leaves alone stay as set; a copy keeps the level's values
-    cfg = DMCEnvConfig(difficulty="hard", dynamic=False, image_size=64)
-    assert (cfg.dynamic, cfg.image_size) == (False, 64)
+    cfg = DMCEnvConfig(difficulty="hard", image_size=64)
+    assert cfg.image_size == 64
     assert dataclasses.replace(cfg, frame_stack=2).num_train_videos == 60
     # without a level, each field as set
     assert DMCEnvConfig().num_train_videos == 2 and DMCEnvConfig().camera_distraction == 0.0
+
+
+def test_dynamic_left_unset_is_the_suites_static_default_at_a_level():
+    # the Suite's load(..., difficulty, dynamic=False): a still frame per episode
+    assert DMCEnvConfig(difficulty="easy").resolved_dynamic is False
+    assert DMCEnvConfig(difficulty="easy").resolved().dynamic is False
+    # set, it is kept: the Suite's dynamic variant of a level
+    assert DMCEnvConfig(difficulty="easy", dynamic=True).resolved().dynamic is True
+    # without a level the video plays (the SAR paper's), unless set otherwise
+    assert DMCEnvConfig().resolved_dynamic is True and DMCEnvConfig().resolved().dynamic is True
+    assert DMCEnvConfig(dynamic=False).resolved_dynamic is False
 
 
 def test_set_env_difficulty_and_its_contradictions():

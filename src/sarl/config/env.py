@@ -93,8 +93,10 @@ class DMCEnvConfig(EnvSection):
     whose 84-px renders differ from these by 0.9/255 on average, docs/envs.md)."""
     ground_alpha: float | None = setting(None, at_least=0.0, at_most=1.0)
     """Opacity of the floor over the background; ``None`` takes the domain's preset."""
-    dynamic: bool = True
-    """Play the background video on during an episode (False: one still frame per episode)."""
+    dynamic: bool | None = None
+    """Play the background video on during an episode (False: one still frame per episode);
+    ``None`` plays it, or with ``difficulty`` keeps it still, as the Suite's ``load`` does by
+    default (``dynamic=False``)."""
     video_frames_per_step: int | None = setting(None, at_least=0)
     """Background video frames advanced per agent step; ``None`` takes the action repeat, as the
     paper's code (the Distracting Control Suite moves one frame per physics step and the action
@@ -135,9 +137,18 @@ class DMCEnvConfig(EnvSection):
         return self.resolved_action_repeat
 
     @property
+    def resolved_dynamic(self) -> bool:
+        """Whether the video plays (explicit value, else False with a difficulty level, else True)."""
+        return self.dynamic if self.dynamic is not None else self.difficulty is None
+
+    @property
     def distracting(self) -> bool:
         """Whether the train and unseen splits show different backgrounds (not ``none``)."""
         return self.backgrounds != "none"
+
+    def resolved(self) -> DMCEnvConfig:
+        """:meth:`EnvSection.resolved`, with ``dynamic`` made concrete too."""
+        return replace(self, action_repeat=self.resolved_action_repeat, dynamic=self.resolved_dynamic)
 
     def check_rules(self) -> None:
         """The difficulty level's fields (:meth:`_apply_difficulty`), a DMC task name, and no

@@ -318,7 +318,7 @@ class DMCSimulator:
     def end_step(self) -> tuple[np.ndarray, dict[str, Any]]:
         """After the physics steps: the background video advances ``video_frames_per_step`` frames
         (unless static), then the one render. Returns ``(frame, info)``."""
-        if self.cfg.dynamic and self._video_index >= 0:  # static backgrounds keep the start frame
+        if self.cfg.resolved_dynamic and self._video_index >= 0:  # static backgrounds keep the start frame
             n = self._videos[self._video_index].num_frames
             self._video_frame, self._video_direction = advance(
                 self._video_frame, self._video_direction, self.video_frames_per_step, n
@@ -455,9 +455,10 @@ class DMCSimulator:
 
         Frame ``k`` shows ``states[k]`` over the video frame an episode would show ``k`` agent
         steps after ``start_frame`` playing in ``direction`` (``k * video_frames_per_step``
-        playback steps, bouncing at the ends; ``start_frame`` throughout when ``cfg.dynamic`` is
-        False), exactly as an episode would have shown them. The env's own simulation state is
-        restored bit-exactly afterwards, so a running episode continues as if nothing happened.
+        playback steps, bouncing at the ends; ``start_frame`` throughout when
+        ``cfg.resolved_dynamic`` is False), exactly as an episode would have shown them. The env's
+        own simulation state is restored bit-exactly afterwards, so a running episode continues
+        as if nothing happened.
 
         Args:
             states: ``frame_stack`` arrays as returned by :meth:`physics_state`.
@@ -488,7 +489,7 @@ class DMCSimulator:
             n = self._videos[video].num_frames
             start = int(start_frame)
             frame, d = advance(0, 1, start, n) if start >= n else (start, direction)
-            step = self.video_frames_per_step if self.cfg.dynamic else 0
+            step = self.video_frames_per_step if self.cfg.resolved_dynamic else 0
             for k in range(len(states)):
                 playback[k] = frame
                 frame, d = advance(frame, d, step, n)
