@@ -125,8 +125,8 @@ def difficulty_picture(level: str, out: Path, scale: int, image_size: int, steps
     draw.text(
         (pad, 4),
         f"difficulty {level}: camera and colour distraction {distraction['camera_distraction']} "
-        f"(the Suite's scale); {fields['num_train_videos']} DAVIS training videos, "
-        "here a built-in unseen video in their place",
+        f"(the Suite's scale); DAVIS videos ({fields['num_train_videos']} to train, "
+        f"{fields['num_eval_videos']} to evaluate), here a built-in unseen video in their place",
         fill=(0, 0, 0),
     )
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -65,6 +65,16 @@ def test_builtin_train_and_eval_sets_are_disjoint():
             assert builtin.still_path(s.split(":", 1)[1]).is_file()
 
 
+def test_num_eval_videos_takes_the_first_evaluation_videos():
+    every = [v.name for v in B.load_videos("builtin", "unseen", SIZE)]
+    first = [v.name for v in B.load_videos("builtin", "unseen", SIZE, num_eval_videos=3)]
+    assert len(every) == 30 and first == every[:3]
+    # the training split is the training split's business
+    assert len(B.load_videos("builtin", "train", SIZE, num_eval_videos=3)) == 2
+    with pytest.raises(ValueError, match=r"num_eval_videos=31 but backgrounds='builtin' has 30 evaluation"):
+        B.load_videos("builtin", "unseen", SIZE, num_eval_videos=31)
+
+
 def test_davis_lists_are_disjoint_and_complete():
     assert len(B.DAVIS_EVAL_VIDEOS) == 30 == len(set(B.DAVIS_EVAL_VIDEOS))
     assert not set(B.DAVIS_TRAIN_VIDEOS) & set(B.DAVIS_EVAL_VIDEOS)

@@ -43,10 +43,11 @@ SUITE_DAVIS17_VALIDATION_VIDEOS = [
 LEVELS = ("easy", "medium", "hard")
 
 
-def _suite_train_videos(level: str) -> list[str]:
-    """The Suite's training videos at ``level``: the first ``num_videos`` of the train split."""
+def _suite_videos(level: str, split: list[str]) -> list[str]:
+    """The Suite's videos at ``level`` from ``split``: ``video_paths[:num_videos]`` of the list
+    (background.py), every one for ``None``."""
     n = SUITE_DIFFICULTY_NUM_VIDEOS[level]
-    return SUITE_DAVIS17_TRAINING_VIDEOS if n is None else SUITE_DAVIS17_TRAINING_VIDEOS[:n]
+    return split if n is None else split[:n]
 
 
 @pytest.fixture
@@ -69,8 +70,13 @@ def test_each_level_sets_the_suites_values(level):
     assert cfg.backgrounds == "davis"
     assert cfg.camera_distraction == SUITE_DIFFICULTY_SCALE[level]
     assert cfg.color_distraction == SUITE_DIFFICULTY_SCALE[level]
-    assert cfg.num_train_videos == len(_suite_train_videos(level))
-    assert cfg.num_train_videos == {"easy": 4, "medium": 8, "hard": 60}[level]
+    assert cfg.num_train_videos == len(_suite_videos(level, SUITE_DAVIS17_TRAINING_VIDEOS))
+    assert cfg.num_eval_videos == len(_suite_videos(level, SUITE_DAVIS17_VALIDATION_VIDEOS))
+    assert (cfg.num_train_videos, cfg.num_eval_videos) == {
+        "easy": (4, 4),
+        "medium": (8, 8),
+        "hard": (60, 30),
+    }[level]
 
 
 def test_the_davis_splits_are_the_suites():
@@ -82,10 +88,22 @@ def test_the_davis_splits_are_the_suites():
 @pytest.mark.parametrize("level", LEVELS)
 def test_each_level_trains_and_evaluates_on_the_suites_videos(level, davis_root):
     cfg = DMCEnvConfig(task="cheetah-run", difficulty=level, video_dir=str(davis_root))
-    train = B.davis_video_names(cfg.video_dir, "train", cfg.num_train_videos)
-    assert train == _suite_train_videos(level)
-    unseen = B.davis_video_names(cfg.video_dir, "unseen", cfg.num_train_videos)
-    assert unseen == SUITE_DAVIS17_VALIDATION_VIDEOS
+
+    def names(split):
+        return [
+            v.name
+            for v in B.load_videos(
+                cfg.backgrounds,
+                split,
+                16,
+                video_dir=cfg.video_dir,
+                num_train_videos=cfg.num_train_videos,
+                num_eval_videos=cfg.num_eval_videos,
+            )
+        ]
+
+    assert names("train") == _suite_videos(level, SUITE_DAVIS17_TRAINING_VIDEOS)
+    assert names("unseen") == _suite_videos(level, SUITE_DAVIS17_VALIDATION_VIDEOS)
 
 
 def test_a_field_the_level_sets_may_hold_its_default_or_the_levels_value_only():
@@ -94,6 +112,8 @@ def test_a_field_the_level_sets_may_hold_its_default_or_the_levels_value_only():
         DMCEnvConfig(difficulty="hard", num_train_videos=5)
     with pytest.raises(ValueError, match=r"env.color_distraction=0.5 contradicts env.difficulty='easy'.*0.1"):
         DMCEnvConfig(difficulty="easy", color_distraction=0.5)
+    with pytest.raises(ValueError, match=r"env.num_eval_videos=30 contradicts env.difficulty='medium'.*=8"):
+        DMCEnvConfig(difficulty="medium", num_eval_videos=30)
     with pytest.raises(ValueError, match=r"env.backgrounds='folder' contradicts .*'davis'"):
         DMCEnvConfig(difficulty="easy", backgrounds="folder", video_dir="/videos")
     valid = r"valid: \['easy', 'medium', 'hard'\]"
@@ -139,7 +159,7 @@ def test_a_level_id_builds_the_level_over_davis(davis_root):
             0.1,
         )
         assert env.unwrapped.env.video_names == SUITE_DAVIS17_TRAINING_VIDEOS[:4]
-        assert unseen.unwrapped.env.video_names == SUITE_DAVIS17_VALIDATION_VIDEOS
+        assert unseen.unwrapped.env.video_names == SUITE_DAVIS17_VALIDATION_VIDEOS[:4]
         obs, info = env.reset(seed=0)
         assert obs.shape == (9, 16, 16) and info["background"] in SUITE_DAVIS17_TRAINING_VIDEOS[:4]
     finally:

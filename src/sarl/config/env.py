@@ -79,6 +79,9 @@ class DMCEnvConfig(EnvSection):
     environment variable ``SARL_DAVIS_DIR`` is used when this is unset."""
     num_train_videos: int = setting(2, at_least=1)
     """How many videos the agent trains on (alternated episode by episode)."""
+    num_eval_videos: int | None = setting(None, at_least=1)
+    """How many of the source's evaluation videos the ``unseen`` split uses, the first ones in
+    its order; ``None``: all of them (30 for ``builtin`` and ``davis``)."""
     compositing: Literal["skybox", "paste"] = "skybox"
     """How the background video gets into the image. ``skybox`` (the paper's benchmark, as the
     Distracting Control Suite draws it): each video frame is written into the model's skybox
@@ -118,11 +121,11 @@ class DMCEnvConfig(EnvSection):
     """Scale of the Distracting Control Suite's colour distraction (0 = off, 1 = its max)."""
     difficulty: Literal["easy", "medium", "hard"] | None = None
     """The Distracting Control Suite's difficulty level, which sets ``backgrounds`` (``davis``),
-    ``num_train_videos`` (4, 8, 60), ``camera_distraction`` and ``color_distraction`` (0.1, 0.2,
-    0.3) where they hold their defaults, and is an error beside another value of one of them
-    (docs/envs.md, "Difficulty levels"). The level trains on the first ``num_train_videos`` of
-    the DAVIS 2017 train split and evaluates on its 30 validation videos. ``None``: every field
-    as set."""
+    ``num_train_videos`` (4, 8, 60), ``num_eval_videos`` (4, 8, 30), ``camera_distraction`` and
+    ``color_distraction`` (0.1, 0.2, 0.3) where they hold their defaults, and is an error beside
+    another value of one of them (docs/envs.md, "Difficulty levels"). The level trains on the
+    first videos of the DAVIS 2017 train split and evaluates on the first of its validation
+    split. ``None``: every field as set."""
 
     @property
     def resolved_skybox_size(self) -> int:

@@ -84,9 +84,13 @@ DIFFICULTIES: tuple[str, ...] = ("easy", "medium", "hard")
 #: alphabetical order; hard, on all of them).
 DAVIS_TRAIN_SPLIT_SIZE = 60
 
-#: Training videos per level: the Suite's ``DIFFICULTY_NUM_VIDEOS`` (its ``None`` for hard: the
-#: whole train split, :data:`DAVIS_TRAIN_SPLIT_SIZE`).
-DIFFICULTY_NUM_VIDEOS: dict[str, int] = {"easy": 4, "medium": 8, "hard": DAVIS_TRAIN_SPLIT_SIZE}
+#: Videos of the DAVIS 2017 validation split (the Suite's evaluation pool).
+DAVIS_VALIDATION_SPLIT_SIZE = 30
+
+#: Videos per level: the Suite's ``DIFFICULTY_NUM_VIDEOS``, which it applies to whichever split
+#: it loads, the first ``n`` of the train split to train and of the validation split to evaluate
+#: (its ``None`` for hard: the whole split).
+DIFFICULTY_NUM_VIDEOS: dict[str, int | None] = {"easy": 4, "medium": 8, "hard": None}
 
 #: Camera and colour distraction scale per level: the Suite's ``DIFFICULTY_SCALE``.
 DIFFICULTY_SCALE: dict[str, float] = {"easy": 0.1, "medium": 0.2, "hard": 0.3}
@@ -95,14 +99,16 @@ DIFFICULTY_SCALE: dict[str, float] = {"easy": 0.1, "medium": 0.2, "hard": 0.3}
 def difficulty_fields(level: str) -> dict[str, object]:
     """The ``DMCEnvConfig`` fields that the Suite's difficulty ``level`` sets: DAVIS 2017
     backgrounds (training on the first :data:`DIFFICULTY_NUM_VIDEOS` of its train split,
-    evaluating on its 30 validation videos) and both distraction scales
+    evaluating on as many of its validation split) and both distraction scales
     (:data:`DIFFICULTY_SCALE`). ``ValueError`` for an unknown level."""
     if level not in DIFFICULTIES:
         raise ValueError(f"difficulty {level!r} is not valid; valid: {list(DIFFICULTIES)}")
+    n = DIFFICULTY_NUM_VIDEOS[level]
     scale = DIFFICULTY_SCALE[level]
     return {
         "backgrounds": "davis",
-        "num_train_videos": DIFFICULTY_NUM_VIDEOS[level],
+        "num_train_videos": DAVIS_TRAIN_SPLIT_SIZE if n is None else n,
+        "num_eval_videos": DAVIS_VALIDATION_SPLIT_SIZE if n is None else n,
         "camera_distraction": scale,
         "color_distraction": scale,
     }

@@ -72,6 +72,7 @@ def load_videos(
     *,
     video_dir: str | None = None,
     num_train_videos: int = 2,
+    num_eval_videos: int | None = None,
     framing: str = "stretch",
 ) -> list[Video]:
     """The background videos of ``split`` from ``source`` (frames load lazily).
@@ -82,6 +83,7 @@ def load_videos(
         image_size: side ``S`` of the square frames.
         video_dir: DAVIS root or video folder.
         num_train_videos: size of the training set.
+        num_eval_videos: the first this many of the source's evaluation videos (``None``: all).
         framing: ``stretch`` (whole frame resized to the square) or ``crop`` (centre square).
 
     Raises:
@@ -92,15 +94,28 @@ def load_videos(
         raise ValueError(f"num_train_videos must be >= 1, got {num_train_videos}")
     if framing not in FRAMINGS:
         raise ValueError(f"unknown video framing {framing!r}; valid: {list(FRAMINGS)}")
+    if num_eval_videos is not None and num_eval_videos < 1:
+        raise ValueError(f"num_eval_videos must be >= 1 or None, got {num_eval_videos}")
     if source == "none":
         return []
     if source == "builtin":
-        return builtin_videos(split, image_size, num_train_videos, framing)
-    if source == "davis":
-        return davis_videos(video_dir, split, image_size, num_train_videos, framing)
-    if source == "folder":
-        return folder_videos(video_dir, split, image_size, num_train_videos, framing)
-    raise ValueError(f"unknown backgrounds source {source!r}; valid: ['builtin', 'davis', 'folder', 'none']")
+        videos = builtin_videos(split, image_size, num_train_videos, framing)
+    elif source == "davis":
+        videos = davis_videos(video_dir, split, image_size, num_train_videos, framing)
+    elif source == "folder":
+        videos = folder_videos(video_dir, split, image_size, num_train_videos, framing)
+    else:
+        raise ValueError(
+            f"unknown backgrounds source {source!r}; valid: ['builtin', 'davis', 'folder', 'none']"
+        )
+    if split == "unseen" and num_eval_videos is not None:
+        if num_eval_videos > len(videos):
+            raise ValueError(
+                f"num_eval_videos={num_eval_videos} but backgrounds={source!r} has {len(videos)} "
+                f"evaluation videos ({[v.name for v in videos]}): ask for at most {len(videos)}"
+            )
+        videos = videos[:num_eval_videos]
+    return videos
 
 
 # ============================================================================================

@@ -146,6 +146,7 @@ class DMCSimulator:
             video_size,
             video_dir=cfg.video_dir,
             num_train_videos=cfg.num_train_videos,
+            num_eval_videos=cfg.num_eval_videos,
             framing=cfg.video_framing,
         )
 
