@@ -4,6 +4,7 @@
 # 200-frame training run and a Gymnasium id from outside the source tree.
 # torch goes in first as the CPU build (`torch==2.13.0`, the wheel that pip's find-links folder
 # holds, as scripts/setup.sh takes it): the ranges then keep it. pip's cache is used.
+# Takes about 4 min on 2 cores busy with other work (5.5 min with removing the venv after).
 # Usage: bash scripts/check_wheel.sh   (CI runs it: .ci/run)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -36,8 +37,9 @@ print(f"[wheel] {Path(wheel).name}: all {len(want)} files of src/sarl")
 PY
 
 step "installing torch (CPU) and the wheel from its ranges"
-"$py" -m pip install -q "torch==2.13.0"
-"$py" -m pip install -q "$wheel"
+# (--no-compile: no .pyc for the ~20,000 modules installed; Python compiles what it imports)
+"$py" -m pip install -q --no-compile "torch==2.13.0"
+"$py" -m pip install -q --no-compile "$wheel"
 "$py" -m pip check
 echo "[wheel] resolved from the ranges: $("$py" -m pip freeze | grep -i -E '^(torch|numpy|mujoco|dm.control|gymnasium|scipy|pandas)==' | tr '\n' ' ')"
 "$py" -c "import torch, sys; v = torch.__version__; sys.exit(0 if v.endswith('+cpu') else f'[wheel] torch {v} is not the CPU build')"
