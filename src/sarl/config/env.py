@@ -5,6 +5,7 @@ reads; :func:`env_config_class` picks the family of a task name."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, replace
 from typing import Any, Literal
@@ -19,6 +20,7 @@ from .presets import (
     NUM_DRIVING_SCENERIES,
     SUITE_SKYBOX_SIZE,
     action_repeat_for,
+    difficulty_fields,
     skybox_size_for,
 )
 
@@ -77,6 +79,9 @@ class DMCEnvConfig(EnvSection):
     environment variable ``SARL_DAVIS_DIR`` is used when this is unset."""
     num_train_videos: int = setting(2, at_least=1)
     """How many videos the agent trains on (``train_video_choice`` picks each episode's)."""
+    num_eval_videos: int | None = setting(None, at_least=1)
+    """How many of the source's evaluation videos the ``unseen`` split uses, the first ones in
+    its order; ``None``: all of them (30 for ``builtin`` and ``davis``)."""
     compositing: Literal["skybox", "paste"] = "skybox"
     """How the background video gets into the image. ``skybox`` (the paper's benchmark, as the
     Distracting Control Suite draws it): each video frame is written into the model's skybox
@@ -92,8 +97,10 @@ class DMCEnvConfig(EnvSection):
     pixel on average (docs/envs.md)."""
     ground_alpha: float | None = setting(None, at_least=0.0, at_most=1.0)
     """Opacity of the floor over the background; ``None`` takes the domain's preset."""
-    dynamic: bool = True
-    """Play the background video on during an episode (False: one still frame per episode)."""
+    dynamic: bool | None = None
+    """Play the background video on during an episode (False: one still frame per episode);
+    ``None`` plays it, or with ``difficulty`` keeps it still, as the Suite's ``load`` does by
+    default (``dynamic=False``)."""
     video_frames_per_step: int | None = setting(None, at_least=0)
     """Background video frames advanced per agent step; ``None`` takes the action repeat, as the
     paper's code (the Distracting Control Suite moves one frame per physics step and the action
@@ -118,6 +125,13 @@ class DMCEnvConfig(EnvSection):
     """Scale of the Distracting Control Suite's camera distraction (0 = off, 1 = its max)."""
     color_distraction: float = setting(0.0, at_least=0.0, at_most=1.0)
     """Scale of the Distracting Control Suite's colour distraction (0 = off, 1 = its max)."""
+    difficulty: Literal["easy", "medium", "hard"] | None = None
+    """The Distracting Control Suite's difficulty level, which sets ``backgrounds`` (``davis``),
+    ``num_train_videos`` (4, 8, 60), ``num_eval_videos`` (4, 8, 30), ``camera_distraction`` and
+    ``color_distraction`` (0.1, 0.2, 0.3) where they hold their defaults, and is an error beside
+    another value of one of them (docs/envs.md, "Difficulty levels"). The level trains on the
+    first videos of the DAVIS 2017 train split and evaluates on the first of its validation
+    split. ``None``: every field as set."""
 
     @property
     def resolved_skybox_size(self) -> int:
@@ -132,12 +146,23 @@ class DMCEnvConfig(EnvSection):
         return self.resolved_action_repeat
 
     @property
+    def resolved_dynamic(self) -> bool:
+        """Whether the video plays (explicit value, else False with a difficulty level, else True)."""
+        return self.dynamic if self.dynamic is not None else self.difficulty is None
+
+    @property
     def distracting(self) -> bool:
         """Whether the train and unseen splits show different backgrounds (not ``none``)."""
         return self.backgrounds != "none"
 
+    def resolved(self) -> DMCEnvConfig:
+        """:meth:`EnvSection.resolved`, with ``dynamic`` made concrete too."""
+        return replace(self, action_repeat=self.resolved_action_repeat, dynamic=self.resolved_dynamic)
+
     def check_rules(self) -> None:
-        """A DMC task name, and no setting that the chosen backgrounds or compositing ignore."""
+        """The difficulty level's fields (:meth:`_apply_difficulty`), a DMC task name, and no
+        setting that the chosen backgrounds or compositing ignore."""
+        self._apply_difficulty()
         if self.task == DRIVING_TASK:
             raise ValueError(
                 "env.task='driving' is the driving experiment, whose settings are DrivingEnvConfig's "
@@ -154,6 +179,24 @@ class DMCEnvConfig(EnvSection):
                 f"env.skybox_size={self.skybox_size} is used only by env.compositing='skybox', not "
                 f"{self.compositing!r}: drop it or set env.compositing=skybox"
             )
+
+    def _apply_difficulty(self) -> None:
+        """Give each field that ``difficulty`` sets (:func:`~sarl.config.presets.difficulty_fields`)
+        the level's value where it holds its default; ``ValueError`` where it holds another."""
+        if self.difficulty is None:
+            return
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        for name, value in difficulty_fields(self.difficulty).items():
+            mine = getattr(self, name)
+            if mine == value:
+                continue
+            if mine != defaults[name]:
+                raise ValueError(
+                    f"env.{name}={mine!r} contradicts env.difficulty={self.difficulty!r}, which sets "
+                    f"env.{name}={value!r} (the Distracting Control Suite's level): drop env.{name}, "
+                    "or drop env.difficulty and set each field yourself"
+                )
+            object.__setattr__(self, name, value)
 
 
 @dataclass(frozen=True)

@@ -75,3 +75,40 @@ DEFAULT_CARLA_PORT = 2000
 DEFAULT_CARLA_TIMEOUT_S = 10.0
 #: The stand-in's training sceneries (:data:`sarl.envs.driving.highway.TRAIN_SCENERIES` has them).
 NUM_DRIVING_SCENERIES = 3
+
+
+#: The Distracting Control Suite's difficulty levels, in its order.
+DIFFICULTIES: tuple[str, ...] = ("easy", "medium", "hard")
+
+#: Videos of the DAVIS 2017 train split (the Suite trains on its first ``n``, in the split's
+#: alphabetical order; hard, on all of them).
+DAVIS_TRAIN_SPLIT_SIZE = 60
+
+#: Videos of the DAVIS 2017 validation split (the Suite's evaluation pool).
+DAVIS_VALIDATION_SPLIT_SIZE = 30
+
+#: Videos per level: the Suite's ``DIFFICULTY_NUM_VIDEOS``, which it applies to whichever split
+#: it loads, the first ``n`` of the train split to train and of the validation split to evaluate
+#: (its ``None`` for hard: the whole split).
+DIFFICULTY_NUM_VIDEOS: dict[str, int | None] = {"easy": 4, "medium": 8, "hard": None}
+
+#: Camera and colour distraction scale per level: the Suite's ``DIFFICULTY_SCALE``.
+DIFFICULTY_SCALE: dict[str, float] = {"easy": 0.1, "medium": 0.2, "hard": 0.3}
+
+
+def difficulty_fields(level: str) -> dict[str, object]:
+    """The ``DMCEnvConfig`` fields that the Suite's difficulty ``level`` sets: DAVIS 2017
+    backgrounds (training on the first :data:`DIFFICULTY_NUM_VIDEOS` of its train split,
+    evaluating on as many of its validation split) and both distraction scales
+    (:data:`DIFFICULTY_SCALE`). ``ValueError`` for an unknown level."""
+    if level not in DIFFICULTIES:
+        raise ValueError(f"difficulty {level!r} is not valid; valid: {list(DIFFICULTIES)}")
+    n = DIFFICULTY_NUM_VIDEOS[level]
+    scale = DIFFICULTY_SCALE[level]
+    return {
+        "backgrounds": "davis",
+        "num_train_videos": DAVIS_TRAIN_SPLIT_SIZE if n is None else n,
+        "num_eval_videos": DAVIS_VALIDATION_SPLIT_SIZE if n is None else n,
+        "camera_distraction": scale,
+        "color_distraction": scale,
+    }
