@@ -44,7 +44,7 @@ def test_method_trains_on_task(tmp_path, method, task):
     assert (agent.objective is None) == (method == "drq")
 
 
-def test_sar_reference_variant_trains_two_updates_per_step(tmp_path):
+def test_sar_reference_variant_trains_one_update_of_two_batches_per_step(tmp_path):
     cfg = TrainConfig(
         env=DMCEnvConfig(task="cartpole-swingup", image_size=64),
         agent=AgentConfig(hidden_dim=32, num_filters=8, batch_size=8),
@@ -58,15 +58,20 @@ def test_sar_reference_variant_trains_two_updates_per_step(tmp_path):
         num_threads=1,
     )
     summary = train(cfg, tmp_path / "run")
-    assert summary["updates"] == 2 * (24 - 16)
+    assert summary["updates"] == 24 - 16  # each of two batches (update_order="authors")
     # config.json holds what ran: the learner field the variant decided, every option, the repeat
     saved = json.loads((tmp_path / "run" / "config.json").read_text())
     assert saved["config_format"] == 2 and saved["env"]["action_repeat"] == 8
-    assert saved["agent"]["updates_per_step"] == 2
+    assert saved["agent"]["updates_per_step"] == 1
     opts = saved["method_options"]
     assert set(opts) == {f.name for f in dataclasses.fields(SARConfig)}
     assert (opts["variant"], opts["num_theta"], opts["num_heads"], opts["top_k"]) == ("reference", 16, 7, 5)
-    assert (opts["theta_mode"], opts["projection_dim"], opts["updates_per_step"]) == ("projected", 5, 2)
+    assert (opts["theta_mode"], opts["projection_dim"], opts["updates_per_step"]) == ("projected", 5, 1)
+    assert (opts["update_order"], opts["head_select"], opts["aux_policy_step"]) == (
+        "authors",
+        "max",
+        "momentum",
+    )
     # every file the run wrote, replay chunks included, has the mode a plain open gives
     files = [f for f in (tmp_path / "run").rglob("*") if f.is_file()]
     assert any(f.suffix == ".safetensors" for f in files)
@@ -74,13 +79,13 @@ def test_sar_reference_variant_trains_two_updates_per_step(tmp_path):
 
 
 def test_a_learner_field_set_by_the_user_wins_over_the_variant(tmp_path):
-    """``agent.updates_per_step=1`` with the reference variant (which asks for 2) runs 1: a value
-    set is kept even when it equals the plain default."""
+    """``agent.updates_per_step=1`` with SAR asking for 2 runs 1: a value set is kept even when it
+    equals the plain default."""
     cfg = TrainConfig(
         env=DMCEnvConfig(task="cartpole-swingup", image_size=64),
         agent=AgentConfig(hidden_dim=32, num_filters=8, batch_size=8, updates_per_step=1),
         method="sar",
-        method_options={"variant": "reference", "num_theta": 16},
+        method_options={"num_theta": 16, "updates_per_step": 2},
         frames=20 * 8,
         seed_steps=16,
         eval_episodes=0,

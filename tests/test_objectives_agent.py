@@ -67,8 +67,9 @@ def test_reference_sar_steps_the_actors_projection_through_the_aux_loss():
     seen = {}
     orig = agent.objective.loss
     agent.objective.loss = lambda batch, ctx: seen.setdefault("ctx", ctx) and orig(batch, ctx)
-    agent.update(tiny_buffer().sample_sequences(TINY.batch_size, 5))
-    # The critic pass's conv maps (both copies) reach the objective, with their gradient.
+    agent.update(agent.sample(tiny_buffer()))  # the authors' order: two batches
+    # The conv maps of the critic's two copies, encoded again for the aux step, reach the
+    # objective with their gradient; the policy MLP, never stepped yet, is left alone.
     ctx = seen["ctx"]
     assert ctx.maps_all.shape[0] == TINY.aug_m * TINY.batch_size and ctx.maps_all.requires_grad
     assert all(not torch.equal(a, p) for a, p in zip(head, agent.actor.head.parameters(), strict=True))
@@ -81,7 +82,7 @@ def test_reference_sar_first_layer_option_steps_the_actor_trunks_first_layer():
     agent.num_updates = 1
     first = [p.detach().clone() for p in agent.actor.trunk[0].parameters()]
     rest = [p.detach().clone() for p in [*agent.actor.trunk[1:].parameters(), *agent.actor.head.parameters()]]
-    agent.update(tiny_buffer().sample_sequences(TINY.batch_size, 5))
+    agent.update(agent.sample(tiny_buffer()))
     assert all(not torch.equal(a, p) for a, p in zip(first, agent.actor.trunk[0].parameters(), strict=True))
     now = [*agent.actor.trunk[1:].parameters(), *agent.actor.head.parameters()]
     assert all(torch.equal(a, p) for a, p in zip(rest, now, strict=True))
@@ -99,8 +100,8 @@ def test_reference_override_reaches_the_agent_config_and_checkpoints_round_trip(
     method, options = CASES["sar-reference"]
     cfg = TrainConfig(agent=TINY, method=method, method_options=options)
     agent = build_agent(cfg, OBS, A, torch.device("cpu"))
-    assert agent.cfg.updates_per_step == 2
-    agent.update(tiny_buffer().sample_sequences(TINY.batch_size, 5))
+    assert agent.cfg.updates_per_step == 1 and agent.objective.aux_step_batches == 2
+    agent.update(agent.sample(tiny_buffer()))
     other = build_agent(cfg, OBS, A, torch.device("cpu"))
     other.load_full_state_dict(agent.full_state_dict())
     for a, b in zip(agent.state_dict().values(), other.state_dict().values(), strict=True):
@@ -113,8 +114,7 @@ def test_every_method_runs_under_the_bf16_fast_path():
     for method, options in CASES.values():
         torch.manual_seed(0)
         agent = SACAgent(OBS, A, cfg, make_objective(method, options, OBS, A, cfg.feature_dim))
-        t = agent.seq_len
-        metrics = agent.update(buf.sample_for(6, t))
+        metrics = agent.update(agent.sample(buf))
         assert all(math.isfinite(v) for v in metrics.values()) and f"aux/{method}/loss" in metrics
 
 

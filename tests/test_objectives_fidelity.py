@@ -37,7 +37,10 @@ from sarl.replay import Batch
 
 B6 = 6  # states per batch: enough rows for the InfoNCE rankings to differ
 SMALL = {"hidden_dim": 16, "num_theta": 8}
-SAR_REF = {**SMALL, "variant": "reference", "action_mode": "mean"}  # mean actions: no policy noise
+# Mean actions: no policy noise. The transcriptions rank the heads as the authors' code does by
+# default (opt_mode min); the reference variant's max (their run.sh) is checked, with the rest of
+# their update, in tests/test_sar_authors_update.py.
+SAR_REF = {**SMALL, "variant": "reference", "action_mode": "mean", "head_select": "min"}
 CRESP_CODE = {
     **SMALL,
     "num_heads": 7,

@@ -38,7 +38,9 @@ def test_variant_defaults_are_the_spec_table():
     assert (r.theta_mode, r.projection_dim, r.target_detach, r.learn_mu) == ("projected", 5, False, True)
     assert r.target_scale == pytest.approx(math.pi / 2)
     assert (r.num_heads, r.top_k, r.cosine_loss, r.temperature) == (7, 5, "infonce", 0.1)
-    assert (r.aux_trains_actor_trunk, r.updates_per_step) == (True, 2)
+    assert (r.aux_trains_actor_trunk, r.updates_per_step, r.update_order) == (True, 1, "authors")
+    assert (p.update_order, p.aux_policy_step, r.aux_policy_step) == ("one_backward", "skip", "momentum")
+    assert (p.head_select, r.head_select) == ("min", "max")  # run.sh: --opt_mode max
     assert (p.head_rank, p.aux_copies, r.head_rank, r.aux_copies) == ("loss", 1, "surrogate", 2)
     assert r.reward_discount == pytest.approx(0.792)
     assert set(VARIANTS["paper"]) == set(VARIANTS["reference"])
@@ -50,7 +52,7 @@ def test_options_are_defined_once_as_config_fields():
     fields = {f.name: f for f in dataclasses.fields(SARConfig)}
     variant_fields = {n for n, f in fields.items() if "paper" in f.metadata}
     assert variant_fields == set(VARIANTS["paper"])
-    assert {"head_rank", "aux_copies", "theta_mode", "top_k", "updates_per_step"} <= variant_fields
+    assert {"head_rank", "aux_copies", "theta_mode", "top_k", "head_select", "update_order"} <= variant_fields
     for n in variant_fields:
         assert fields[n].default is None
         assert VARIANTS["reference"][n] == fields[n].metadata["reference"]
@@ -97,8 +99,11 @@ def test_bad_options_fail_at_construction(bad, match):
 def test_agent_overrides_follow_the_options():
     w = make_world()
     assert build("sar", SMALL, w).agent_overrides() == {}
-    assert build("sar", {**SMALL, "variant": "reference"}, w).agent_overrides() == {"updates_per_step": 2}
-    assert build("sar", {**SMALL, "variant": "reference", "updates_per_step": 1}, w).agent_overrides() == {}
+    # the reference variant's two batches are one update of the authors' order (aux_step_batches)
+    reference = build("sar", {**SMALL, "variant": "reference"}, w)
+    assert reference.agent_overrides() == {} and reference.aux_step_batches == 2
+    two = build("sar", {**SMALL, "variant": "reference", "updates_per_step": 2}, w)
+    assert two.agent_overrides() == {"updates_per_step": 2}
 
 
 # ------------------------------------------------------------------------------ target
@@ -246,7 +251,8 @@ def test_paper_gradients_reach_encoder_and_own_heads_only():
 
 def test_reference_gradients_reach_actor_trunk_projection_and_mu():
     w = make_world()
-    obj = build("sar", {**SMALL, "variant": "reference", "aux_actor_layer": "first_layer"}, w)
+    opts = {**SMALL, "variant": "reference", "aux_actor_layer": "first_layer", "update_order": "one_backward"}
+    obj = build("sar", {**opts, "aux_policy_step": "skip"}, w)
     assert obj.predictor.state_dim == w.actor.trunk[0].out_features + T  # reads the actor trunk
     _backward(obj, w, make_batch())
     assert grads_all_nonzero(w.encoder.parameters())
@@ -278,7 +284,9 @@ def _maps_ctx(w, batch):
 
 def test_reference_reads_the_actors_own_projection_and_trains_it():
     w = _own_head_world()
-    obj = build("sar", {**SMALL, "variant": "reference", "aux_copies": 1}, w)
+    # one backward: SAR's optimizer holds the actor's projection (the authors' order: the actor's)
+    one = {"aux_copies": 1, "update_order": "one_backward", "aux_policy_step": "skip"}
+    obj = build("sar", {**SMALL, "variant": "reference", **one}, w)
     assert obj.options.aux_actor_layer == "projection"
     assert obj.predictor.state_dim == FEAT + T  # the actor's feature_dim-wide projection
     batch = make_batch()
@@ -293,6 +301,9 @@ def test_reference_reads_the_actors_own_projection_and_trains_it():
     assert {id(p) for p in w.actor.head.parameters()} <= opt_params
     assert opt_params.isdisjoint(id(p) for p in w.actor.trunk.parameters())
     assert not any("actor" in k for k in obj.state_dict())
+    authors = build("sar", {**SMALL, "variant": "reference", "aux_copies": 1}, w)
+    opt_params = {id(p) for g in authors.make_optimizer(5e-4).param_groups for p in g["params"]}
+    assert opt_params.isdisjoint(id(p) for p in w.actor.parameters())
 
 
 def test_projection_without_an_actor_projection_reads_the_features():
@@ -330,6 +341,7 @@ def test_needs_windows_and_bind():
     batch.seq_obs = None
     with pytest.raises(ValueError, match="sample_sequences"):
         obj.loss(batch, make_ctx(w, make_batch()))
-    unbound = make_objective("sar", {**SMALL, "variant": "reference"}, OBS, A, FEAT)
+    one = {"update_order": "one_backward", "aux_policy_step": "skip"}
+    unbound = make_objective("sar", {**SMALL, "variant": "reference", **one}, OBS, A, FEAT)
     with pytest.raises(RuntimeError, match="bind"):
         unbound.make_optimizer(1e-3)

@@ -25,10 +25,12 @@ def test_config_diff_names_nested_fields_and_method_options():
 
 def test_a_config_file_written_as_asked_reads_back_as_it_ran(tmp_path):
     """A config.json without ``config_format`` (written before files held what ran) of a SAR
-    reference run: its ``agent.updates_per_step=1`` was the default, which let the variant run 2;
-    it resolves to 2 and to the task's action repeat, and a resume asking for the same experiment
-    with the defaults left open, or in the resolved form, conflicts with nothing."""
-    old = to_dict(apply_overrides(TrainConfig(), ["method_options.variant=reference"]))
+    reference run with ``method_options.updates_per_step=2``: its ``agent.updates_per_step=1``
+    was the default, which let SAR run 2; it resolves to 2 and to the task's action repeat, and a
+    resume asking for the same experiment with the defaults left open, or in the resolved form,
+    conflicts with nothing."""
+    ask = ["method_options.variant=reference", "method_options.updates_per_step=2"]
+    old = to_dict(apply_overrides(TrainConfig(), ask))
     assert old["agent"]["updates_per_step"] is None and old["env"]["action_repeat"] is None
     old["agent"]["updates_per_step"] = 1  # (what such a file holds)
     (tmp_path / "config.json").write_text(json.dumps(old))
@@ -36,7 +38,7 @@ def test_a_config_file_written_as_asked_reads_back_as_it_ran(tmp_path):
     assert stored.agent.updates_per_step is None
     ran = resolve_config(stored)
     assert (ran.agent.updates_per_step, ran.env.action_repeat, ran.method_options["top_k"]) == (2, 8, 5)
-    asked = apply_overrides(TrainConfig(), ["method_options.variant=reference"])
+    asked = apply_overrides(TrainConfig(), ask)
     assert resume_conflicts(stored, asked, resolve_config) == []
     assert resume_conflicts(stored, ran, resolve_config) == []
     assert resume_conflicts(stored, asked) == []  # (unresolved: the same ask)

@@ -187,8 +187,13 @@ class SACAgent(nn.Module):
         """One update's batch from ``replay`` (CPU tensors): transitions, or the objective's
         windows with only the observation stacks it reads. ``2 * batch_size`` rows when the
         objective runs its own update on a batch of its own (:meth:`update` splits them)."""
-        n = self.cfg.batch_size * (2 if self._fresh_objective_batch else 1)
+        n = self.cfg.batch_size * (2 if self._fresh_objective_batch else self._batches_per_update)
         return replay.sample_for(n, self.seq_len, self.window_obs)
+
+    @property
+    def _batches_per_update(self) -> int:
+        """Batches one update draws: the objective's ``aux_step_batches``, else 1."""
+        return max(1, self.objective.aux_step_batches) if self.objective is not None else 1
 
     def _split_batch(self, batch: Batch, aux_batch: Batch | None) -> tuple[Batch, Batch]:
         """``(critic's batch, objective's own batch)``: ``aux_batch`` when given; else the two
@@ -253,6 +258,8 @@ class SACAgent(nn.Module):
         is not looked for here, which would wait on the device at every update: pass the metrics,
         or their means, to :func:`check_finite_losses` when you read them.
         """
+        if self.objective is not None and self.objective.aux_step_batches:
+            return self._update_then_aux_steps(batch)
         cfg = self.cfg
         metrics: dict[str, torch.Tensor] = {}
         separate = self.objective is not None and self.objective.separate_update
@@ -313,6 +320,109 @@ class SACAgent(nn.Module):
             soft_update(self.target_encoder, self.encoder, cfg.encoder_tau)
         self.num_updates += 1
         return {k: torch.as_tensor(v).detach().float() for k, v in metrics.items()}
+
+    def _update_then_aux_steps(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """The update of an objective with ``aux_step_batches = n`` (SAR's
+        ``update_order="authors"``, the authors' ``update``): ``batch`` holds ``n`` batches of
+        ``batch_size`` rows (what :meth:`sample` draws). (1) The objective prepares every batch
+        (SAR: the policy's action sequences, with the weights from before this update); (2) for
+        each batch in turn: critic step, actor and temperature step when due, soft target update
+        when due (one update counter for all of them, so every batch of an update does the same
+        steps); (3) for each batch in turn: the auxiliary step (:meth:`_aux_step`). Returns the
+        metrics averaged over the batches."""
+        n, b = self.objective.aux_step_batches, self.cfg.batch_size
+        if batch.obs.shape[0] != n * b:
+            raise ValueError(
+                f"{self.objective.name} with {n} batches per update needs {n} * batch_size = {n * b} "
+                f"rows (SACAgent.sample draws them), got {batch.obs.shape[0]}"
+            )
+        parts = [_rows(batch, i * b, (i + 1) * b) for i in range(n)]
+        with self._autocast():
+            prepared = [self.objective.prepare(p, self.policy_input, self.actor) for p in parts]
+        per: list[dict[str, torch.Tensor]] = [{} for _ in parts]
+        augs = [self._learner_steps(p, m) for p, m in zip(parts, per, strict=True)]
+        for p, obs_aug, prep, m in zip(parts, augs, prepared, per, strict=True):
+            self._aux_step(p, obs_aug, prep, m)
+        self.num_updates += 1
+        keys = list(dict.fromkeys(k for m in per for k in m))
+        return {
+            k: torch.stack([torch.as_tensor(m[k]).detach().float() for m in per if k in m]).mean()
+            for k in keys
+        }
+
+    def _learner_steps(self, batch: Batch, metrics: dict[str, torch.Tensor]) -> list[torch.Tensor]:
+        """Critic step (no objective loss), then the actor and temperature step and the soft
+        target update where the update counter asks for them, on ``batch``; returns the critic's
+        ``aug_m`` augmented observation batches."""
+        cfg = self.cfg
+        obs = self.input_layout(batch.obs)
+        obs_aug = [self.augment(obs) for _ in range(cfg.aug_m)]
+        next_obs = self.input_layout(batch.next_obs)
+        nxt = torch.cat([self.augment(next_obs) for _ in range(cfg.aug_k)])
+        target_q = self.target_q(batch.reward, batch.not_done, nxt)
+        self._critic_maps = None
+        h_all, features, actor_in = self._critic_features(obs_aug)
+        self._critic_maps = None
+        with self._autocast():
+            q1, q2 = self.critic(h_all, batch.action.repeat(cfg.aug_m, 1))
+        q1, q2 = q1.float().view(cfg.aug_m, -1), q2.float().view(cfg.aug_m, -1)
+        critic_loss = F.mse_loss(q1, target_q.expand_as(q1)) + F.mse_loss(q2, target_q.expand_as(q2))
+        metrics["train/critic_loss"] = critic_loss
+        metrics["train/q"] = q1.mean()
+        self._step_critic_and_objective(critic_loss, metrics, with_objective=False)
+        if self.num_updates % cfg.actor_update_freq == 0:
+            h, actor_in = self._actor_features(obs_aug[0], features, actor_in)
+            metrics.update(self._update_actor(h, actor_in))
+        if self.num_updates % cfg.critic_target_update_freq == 0:
+            soft_update(self.critic_target, self.critic, cfg.critic_tau)
+            soft_update(self.target_encoder, self.encoder, cfg.encoder_tau)
+        return obs_aug
+
+    def _aux_step(
+        self, batch: Batch, obs_aug: list[torch.Tensor], prepared: Any, metrics: dict[str, torch.Tensor]
+    ) -> None:
+        """The auxiliary step of :meth:`_update_then_aux_steps` on one batch: the critic's
+        augmentations ``obs_aug`` of it encoded again by the current encoder (one pass, all
+        copies), the objective's loss times its weight with ``ctx.prepared = prepared``, one
+        backward, then the critic's optimizer (only the encoder parameters the loss reaches have a
+        gradient, and only they move), the actor's and the objective's stepped. With the
+        objective's ``aux_zero_grads`` the actor parameters without a gradient that the actor
+        optimizer has stepped before get a zero one first (Adam moves them by momentum)."""
+        b = batch.obs.shape[0]
+        with self._autocast():
+            maps = self.encoder.conv_maps(torch.cat(obs_aug))
+            h_all = self.encoder.head(maps).float()
+        ctx = UpdateContext(
+            encoder=self.encoder,
+            target_encoder=self.target_encoder,
+            actor=self.actor,
+            critic=self.critic,
+            augment=self.augment,
+            features=h_all[:b],
+            obs_aug=obs_aug[0],
+            step=self.num_updates,
+            discount=self.cfg.discount,
+            policy_input=self.policy_input,
+            features_all=h_all,
+            maps_all=maps,
+            prepared=prepared,
+        )
+        loss = self.objective.weight * self._objective_loss(batch, ctx, metrics)
+        opts = [self.critic_opt, self.actor_opt]
+        if self.objective_opt is not None:
+            opts.append(self.objective_opt)
+        for opt in opts:
+            opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.objective.aux_zero_grads:
+            for group in self.actor_opt.param_groups:
+                for p in group["params"]:
+                    if p.grad is None and p in self.actor_opt.state:
+                        p.grad = torch.zeros_like(p)
+        for opt in opts:
+            opt.step()
+        self.actor_opt.zero_grad(set_to_none=True)
+        self.objective.after_update(ctx)
 
     def _objective_loss(
         self, batch: Batch, ctx: UpdateContext, metrics: dict[str, torch.Tensor]

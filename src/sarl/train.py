@@ -82,7 +82,7 @@ def build_agent(
 ) -> SACAgent:
     """The agent for ``cfg`` with the method's objective and its agent overrides applied.
 
-    A method's overrides (e.g. SAR ``reference``: two updates per step) apply unless the user set
+    A method's overrides (e.g. SAR ``updates_per_step=2``: two updates per step) apply unless the user set
     that field away from the default explicitly.
     """
     objective = make_objective(

@@ -56,6 +56,8 @@ class UpdateContext:
             ``features_all`` was computed from (with grad); ``None`` when the caller has none.
             Objectives that read the actor's own projection of the maps read them here
             (:func:`augmented_conv_maps`).
+        prepared: what :meth:`Objective.prepare` returned for this batch, when the update ran it
+            before its steps (``aux_step_batches``); ``None`` otherwise.
     """
 
     encoder: nn.Module
@@ -70,6 +72,7 @@ class UpdateContext:
     policy_input: Callable[[torch.Tensor], torch.Tensor] | None = None
     features_all: torch.Tensor | None = None
     maps_all: torch.Tensor | None = None
+    prepared: Any = None
 
 
 class Objective(nn.Module):
@@ -94,6 +97,17 @@ class Objective(nn.Module):
         fresh_batch: with ``separate_update``: the own update reads a batch of its own, the
             second half of what the agent samples (:meth:`sarl.agent.SACAgent.sample` then draws
             ``2 * batch_size`` rows); ``False``: the critic's batch.
+        aux_step_batches: ``0`` (default): as ``separate_update`` says. ``n > 0`` (SAR's
+            ``update_order="authors"``): each update draws ``n`` batches; :meth:`prepare` runs on
+            each before any step, the learner's steps (critic, actor, targets) run on each in
+            turn, then an auxiliary step on each in turn: the loss on the critic's augmentations
+            of that batch encoded again by the stepped encoder, one backward, the critic's
+            optimizer (only the encoder parameters the loss reaches move), the actor's and this
+            objective's stepped.
+        aux_zero_grads: with ``aux_step_batches``: the auxiliary step gives the actor parameters
+            its loss does not reach, and that the actor optimizer has stepped before, a zero
+            gradient (Adam then moves them by its moments alone, as torch 1.6's ``zero_grad``
+            followed by ``step``); ``False``: they are left alone.
     """
 
     name: ClassVar[str] = ""
@@ -115,6 +129,8 @@ class Objective(nn.Module):
         self.weight: float = 1.0
         self.separate_update: bool = False
         self.fresh_batch: bool = False
+        self.aux_step_batches: int = 0
+        self.aux_zero_grads: bool = False
 
     def bind(self, agent_modules: dict[str, nn.Module]) -> None:
         """Called once by the agent after construction with its modules (``encoder``,
@@ -123,7 +139,7 @@ class Objective(nn.Module):
 
     @classmethod
     def agent_overrides_for(cls, cfg: Any) -> dict[str, Any]:
-        """The learner fields these options decide (e.g. SAR ``reference``:
+        """The learner fields these options decide (e.g. SAR with ``updates_per_step=2``:
         ``{"updates_per_step": 2}``), for those the user left to the method
         (:data:`METHOD_AGENT_DEFAULTS`, :func:`with_agent_overrides`). Default: none."""
         return {}
@@ -149,6 +165,15 @@ class Objective(nn.Module):
         ``aux/<name>/mse``). Tensors, not floats: reading a value on a GPU waits for it, so the
         trainer reads them only when it writes a log row."""
         raise NotImplementedError
+
+    def prepare(
+        self, batch: Batch, policy_input: Callable[[torch.Tensor], torch.Tensor], actor: nn.Module
+    ) -> Any:
+        """With ``aux_step_batches``: what the objective computes from ``batch`` when it is drawn,
+        before any step of the update (SAR: the current policy's action sequences), handed to its
+        :meth:`loss` as ``ctx.prepared``. ``policy_input`` and ``actor`` as in
+        :class:`UpdateContext`. Default: nothing."""
+        return None
 
     def update_due(self, step: int) -> bool:
         """With ``separate_update``: whether the agent's update number ``step`` (0, 1, ...) runs
@@ -327,7 +352,7 @@ METHOD_AGENT_DEFAULTS: dict[str, Any] = {"updates_per_step": 1}
 def with_agent_overrides(agent_cfg: AgentConfig, objective: Objective | dict[str, Any] | None) -> AgentConfig:
     """``agent_cfg`` with every field left to the method (``None``, :data:`METHOD_AGENT_DEFAULTS`)
     made concrete: the objective's learner override (:meth:`Objective.agent_overrides`, or such a
-    dict; e.g. SAR ``reference``: two updates per step), else the plain default. A value the user
+    dict; e.g. SAR ``updates_per_step=2``: two updates per step), else the plain default. A value the user
     set is kept, whatever the method prefers."""
     over = objective.agent_overrides() if isinstance(objective, Objective) else dict(objective or {})
     fill = {k: over.get(k, d) for k, d in METHOD_AGENT_DEFAULTS.items() if getattr(agent_cfg, k) is None}

@@ -30,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -142,10 +143,30 @@ class SARConfig(CFOptions):
     reward_discount: float | None = _by_variant(0.99, 0.99 * 0.8, at_least=0.0, at_most=1.0)
     """*variant*. gamma_r of the reward sequence, discounted gamma_r^k before its embedding
     (paper variant: the learner's 0.99; authors' code: 0.99 * 0.8 = 0.792)."""
-    updates_per_step: int | None = _by_variant(1, 2, at_least=1)
-    """*variant*. Gradient updates per environment step the agent should run (paper: 1; authors'
-    code: 2 batches per step, critic and aux each twice); passed on by :meth:`SAR.agent_overrides`
-    to the learner's ``agent.updates_per_step`` where that is left unset (``None``)."""
+    head_select: HeadSelect | None = _by_variant("min", "max")
+    """*variant*. Which ``top_k`` heads count: the best (``min`` loss; the paper variant, and the
+    authors' code's default ``opt_mode``) or the worst (``max``; what the authors' run.sh passes,
+    ``--opt_mode max``: the reference variant)."""
+    update_order: Literal["one_backward", "authors"] | None = _by_variant("one_backward", "authors")
+    """*variant*. How the loss trains. ``one_backward`` (paper variant): added to the critic loss
+    on the critic's encoder pass, one backward, the critic's and SAR's optimizers stepped.
+    ``authors`` (reference variant; the authors' ``update``): every update draws two batches and
+    computes both batches' action sequences first, then runs the critic, actor and target steps on
+    the first batch and on the second, then an auxiliary step per batch (the loss on the critic's
+    augmentations of that batch encoded again, its own backward, the encoder's, the actor's and
+    SAR's optimizers stepped; docs/methods/sar.md lists the steps)."""
+    aux_policy_step: Literal["skip", "momentum"] | None = _by_variant("skip", "momentum")
+    """*variant*. With ``update_order="authors"``, what the auxiliary step's actor-optimizer step
+    does to the actor parameters the loss does not reach (the policy MLP): ``momentum`` (reference
+    variant) gives them a zero gradient, so Adam moves them by its moments alone, as the authors'
+    pinned torch 1.6 does (``zero_grad`` leaves zero tensors, ``optimizer.step`` then steps them);
+    ``skip`` leaves them alone (torch >= 2, where ``zero_grad`` sets the gradients to None)."""
+    updates_per_step: int = setting(1, at_least=1)
+    """Gradient updates per environment step the agent should run (both variants: 1; the authors'
+    code runs one ``update`` per step, which with ``update_order="authors"`` is two batches, critic
+    and aux each twice; with ``one_backward``, 2 gives as many batches); passed on by
+    :meth:`SAR.agent_overrides` to the learner's ``agent.updates_per_step`` where that is left
+    unset (``None``)."""
 
     def check_rules(self) -> None:
         """The explicit options agree with each other and with the variant's (:meth:`resolved`)."""
@@ -169,6 +190,11 @@ class SARConfig(CFOptions):
             )
         else:
             vals["projection_dim"] = None
+        if vals["aux_policy_step"] == "momentum" and vals["update_order"] != "authors":
+            raise ValueError(
+                "method_options.aux_policy_step='momentum' needs the authors' auxiliary step: set "
+                "update_order='authors', or aux_policy_step='skip'"
+            )
         if all(getattr(self, k) == v for k, v in vals.items()):
             if not 1 <= self.top_k <= self.num_heads:
                 raise ValueError(
@@ -330,6 +356,9 @@ class SAR(Objective):
         weight_init(self.reward_embed)
         self.predictor = self._make_predictor(feature_dim + t)
         self._bound: dict[str, nn.Module] = {}  # plain dict: bound modules stay unregistered
+        if o.update_order == "authors":  # their update: two batches, then an aux step on each
+            self.aux_step_batches = 2
+            self.aux_zero_grads = o.aux_policy_step == "momentum"
 
     def _make_predictor(self, state_dim: int) -> CFPredictor:
         o = self.options
@@ -385,9 +414,11 @@ class SAR(Objective):
 
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer:
         """Adam over the owned trainable parameters, plus the actor layer the aux loss reads with
-        ``aux_trains_actor_trunk`` (authors' code: the aux step also steps the actor's projection)."""
+        ``aux_trains_actor_trunk`` and ``update_order="one_backward"`` (with ``"authors"`` the
+        actor's own optimizer steps that layer in the aux step, as the authors' code does)."""
         params = [p for p in self.parameters() if p.requires_grad]
-        layer = self._actor_layer() if self.options.aux_trains_actor_trunk else None
+        o = self.options
+        layer = self._actor_layer() if o.aux_trains_actor_trunk and o.update_order != "authors" else None
         if layer is not None:
             params += list(layer.parameters())
         return adam(params, lr=self.cfg.lr if self.cfg.lr is not None else lr)
@@ -422,6 +453,22 @@ class SAR(Objective):
         o = self.options
         return bool(o.aux_trains_actor_trunk) and isinstance(self._actor_layer(), Projection)
 
+    def prepare(
+        self, batch: Batch, policy_input: Callable[[torch.Tensor], torch.Tensor], actor: nn.Module
+    ) -> torch.Tensor:
+        """The current policy's action sequences on ``batch.seq_obs`` (paper eq 5;
+        :func:`recompute_actions`), ``(B, T, A)``, without gradient. With
+        ``update_order="authors"`` the agent calls this when the update's batches are drawn, before
+        any step (the authors compute them in ``sample_batch_with_rs1``); else :meth:`loss` does."""
+        require_windows(batch, self.seq_len, "SAR", "seq_obs", "seq_reward")
+        return recompute_actions(
+            policy_input,
+            actor,
+            batch.seq_obs,
+            batch.seq_index,
+            deterministic=(self.options.action_mode == "mean"),
+        )
+
     def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """SAR's loss on ``batch`` (T-step windows; ``seq_obs`` ``(B, T, C, H, W)`` uint8,
         ``seq_reward`` ``(B, T)``, optional ``seq_mask``) and ``ctx.features`` ``(B, F)`` (with
@@ -444,14 +491,12 @@ class SAR(Objective):
             z = augmented_copies(ctx, batch.obs, o.aux_copies)  # (C*B, F), copy-major
         ref = ctx.features  # where fp32 turns autocast off
 
-        # Paper eq 5 / authors' code: current policy on the stored, un-augmented observations.
-        actions = recompute_actions(
-            ctx.policy_input or ctx.encoder,
-            ctx.actor,
-            batch.seq_obs,
-            batch.seq_index,
-            deterministic=(o.action_mode == "mean"),
-        )
+        # Paper eq 5 / authors' code: current policy on the stored, un-augmented observations
+        # (computed here, or when the batch was drawn: ctx.prepared, update_order="authors").
+        if ctx.prepared is not None:
+            actions = ctx.prepared
+        else:
+            actions = self.prepare(batch, ctx.policy_input or ctx.encoder, ctx.actor)
         rewards = batch.seq_reward.float()
         if batch.seq_mask is not None:
             m = batch.seq_mask.to(actions.dtype)
