@@ -48,12 +48,13 @@ def leaf(t: torch.Tensor) -> torch.Tensor:
     return t.detach().clone().requires_grad_(True)
 
 
-class Authors:
-    """The authors' agent: extractor convolutions, a critic with its own projection and two Q
-    MLPs, an actor with its own projection and a policy MLP, the temperature, SAR's network."""
+class Learner:
+    """The learner of the authors' agent: extractor convolutions, a critic with its own projection
+    and two Q MLPs, an actor with its own projection and a policy MLP, the temperature, one Adam
+    each (``zero_grad`` leaving zero tensors), the targets; ``_update`` runs one critic step, the
+    actor step and the target update where due."""
 
     def __init__(self, agent: SACAgent):
-        sar = agent.objective
         enc, tenc, act = agent.encoder, agent.target_encoder, agent.actor
         self.convs = [(leaf(c.weight), leaf(c.bias)) for c in enc.convs[0::2]]
         self.critic_proj = [leaf(p) for p in (enc.fc.weight, enc.fc.bias, enc.ln.weight, enc.ln.bias)]
@@ -72,25 +73,12 @@ class Authors:
             [p.detach().clone() for p in q.parameters()]
             for q in (agent.critic_target.q1, agent.critic_target.q2)
         ]
-        p = sar.predictor
-        w = torch.cat([p.state_fc.weight, p.theta_fc.weight], 1)  # one Linear over [s; r; theta]
-        rest = [m for m in p.rest if isinstance(m, torch.nn.Linear)]
-        self.net = {
-            "mu": leaf(sar.theta_mu),
-            "aseq": [leaf(sar.action_proj.weight), leaf(sar.action_proj.bias)],
-            "omeg": [leaf(sar.theta_embed.weight), leaf(sar.theta_embed.bias)],
-            "rseq": [leaf(sar.reward_embed.weight), leaf(sar.reward_embed.bias)],
-            "mlp": [leaf(w), leaf(p.state_fc.bias)] + [leaf(t) for m in rest for t in (m.weight, m.bias)],
-        }
         cfg = agent.cfg
         lr, betas = cfg.lr, (0.9, 0.999)
-        flat = lambda xs: [t for x in xs for t in (x if isinstance(x, (list, tuple)) else [x])]  # noqa: E731
-        self.opt_e = torch.optim.Adam(flat(self.convs), lr=lr, betas=betas)
-        self.opt_q = torch.optim.Adam(self.critic_proj + flat(self.q), lr=lr, betas=betas)
+        self.opt_e = torch.optim.Adam([t for c in self.convs for t in c], lr=lr, betas=betas)
+        self.opt_q = torch.optim.Adam(self.critic_proj + [t for q in self.q for t in q], lr=lr, betas=betas)
         self.opt_pi = torch.optim.Adam(self.actor_proj + self.pi, lr=lr, betas=betas)
         self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr, betas=(cfg.alpha_beta1, 0.999))
-        net = [self.net["mu"], *self.net["aseq"], *self.net["omeg"], *self.net["rseq"], *self.net["mlp"]]
-        self.opt_p = torch.optim.Adam(net, lr=lr, betas=betas)
         self.cfg, self.steps = cfg, 0
 
     # -- networks, from their weights
@@ -125,20 +113,12 @@ class Authors:
         x = torch.cat([s, a], -1)
         return [self.mlp(x, q).squeeze(-1) for q in qs]
 
-    # -- the update
-    def update(self, halves, noise_actions, theta_noise):
-        with torch.no_grad():  # sample_batch_with_rs1: both batches' actions, before any step
-            acts = []
-            for h, eps in zip(halves, noise_actions, strict=True):
-                seq = h["seq_obs"].flatten(0, 1)
-                acts.append(self.policy(self.conv(seq, self.convs), eps)[0].view(B, T, A))
-        for h in halves:
-            self._update(h)
-        for h, a, eps in zip(halves, acts, theta_noise, strict=True):
-            self._aux(h, a, eps)
-        self.steps += 1
-
     def _update(self, h):
+        """Critic step, actor step where due, target update where due."""
+        self._critic_and_actor(h)
+        self._targets()
+
+    def _critic_and_actor(self, h):
         cfg = self.cfg
         aug_o, aug_o2 = torch.cat(h["obs_aug"]), torch.cat(h["next_aug"])
         with torch.no_grad():
@@ -173,6 +153,9 @@ class Authors:
             self.opt_alpha.zero_grad(set_to_none=False)
             loss_alpha.backward()
             self.opt_alpha.step()
+
+    def _targets(self):
+        cfg = self.cfg
         if self.steps % cfg.critic_target_update_freq == 0:
             with torch.no_grad():
                 online = [t for c in self.convs for t in c] + self.critic_proj
@@ -182,6 +165,40 @@ class Authors:
                 for tq_, q in zip(self.t_q, self.q, strict=True):
                     for tp, p in zip(tq_, q, strict=True):
                         tp.copy_(cfg.critic_tau * p + (1 - cfg.critic_tau) * tp)
+
+
+class Authors(Learner):
+    """The SAR authors' agent: the learner, SAR's network (``CFAPredictor``) and its Adam, and
+    their ``update``."""
+
+    def __init__(self, agent: SACAgent):
+        super().__init__(agent)
+        sar = agent.objective
+        p = sar.predictor
+        w = torch.cat([p.state_fc.weight, p.theta_fc.weight], 1)  # one Linear over [s; r; theta]
+        rest = [m for m in p.rest if isinstance(m, torch.nn.Linear)]
+        self.net = {
+            "mu": leaf(sar.theta_mu),
+            "aseq": [leaf(sar.action_proj.weight), leaf(sar.action_proj.bias)],
+            "omeg": [leaf(sar.theta_embed.weight), leaf(sar.theta_embed.bias)],
+            "rseq": [leaf(sar.reward_embed.weight), leaf(sar.reward_embed.bias)],
+            "mlp": [leaf(w), leaf(p.state_fc.bias)] + [leaf(t) for m in rest for t in (m.weight, m.bias)],
+        }
+        net = [self.net["mu"], *self.net["aseq"], *self.net["omeg"], *self.net["rseq"], *self.net["mlp"]]
+        self.opt_p = torch.optim.Adam(net, lr=agent.cfg.lr, betas=(0.9, 0.999))
+
+    # -- the update
+    def update(self, halves, noise_actions, theta_noise):
+        with torch.no_grad():  # sample_batch_with_rs1: both batches' actions, before any step
+            acts = []
+            for h, eps in zip(halves, noise_actions, strict=True):
+                seq = h["seq_obs"].flatten(0, 1)
+                acts.append(self.policy(self.conv(seq, self.convs), eps)[0].view(B, T, A))
+        for h in halves:
+            self._update(h)
+        for h, a, eps in zip(halves, acts, theta_noise, strict=True):
+            self._aux(h, a, eps)
+        self.steps += 1
 
     def _aux(self, h, acts, theta_eps):
         n = self.net
@@ -217,9 +234,9 @@ class Authors:
             opt.step()
 
 
-def pairs(agent: SACAgent, ref: Authors):
-    """(name, sarl tensor, reference tensor) for every learned tensor."""
-    enc, tenc, sar = agent.encoder, agent.target_encoder, agent.objective
+def pairs_learner(agent: SACAgent, ref: Learner):
+    """(name, sarl tensor, reference tensor) for every learned tensor of the learner."""
+    enc, tenc = agent.encoder, agent.target_encoder
     for i, c in enumerate(enc.convs[0::2]):
         yield f"conv{i}.weight", c.weight, ref.convs[i][0]
         yield f"conv{i}.bias", c.bias, ref.convs[i][1]
@@ -243,6 +260,12 @@ def pairs(agent: SACAgent, ref: Authors):
     for k, p in enumerate(agent.actor.trunk.parameters()):
         yield f"actor.trunk.{k}", p, ref.pi[k]
     yield "log_alpha", agent.log_alpha, ref.log_alpha
+
+
+def pairs(agent: SACAgent, ref: Authors):
+    """(name, sarl tensor, reference tensor) for every learned tensor."""
+    yield from pairs_learner(agent, ref)
+    sar = agent.objective
     n = ref.net
     yield "theta_mu", sar.theta_mu, n["mu"]
     yield "action_proj.weight", sar.action_proj.weight, n["aseq"][0]

@@ -167,8 +167,9 @@ def settings_markdown() -> str:
     out += [
         "## Method options (`--set method_options.OPTION=VALUE`)",
         "",
-        "Each method's own options; `drq` has none. A resume may change none of them. SAR's "
-        "*variant* options default to the value of `variant` (`paper` or `reference`), shown as both.",
+        "Each method's own options; `drq` has none. A resume may change none of them. SAR's and "
+        "CRESP's *variant* options default to the value of `variant` (`paper` or `reference`), shown "
+        "as both.",
         "",
     ]
     for method in available_methods():

@@ -21,7 +21,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--method", default=None, help=f"sar | drq | curl | cresp | dbc (default {TrainConfig.method})"
     )
-    p.add_argument("--variant", default=None, help="SAR variant: paper (default) or reference")
+    p.add_argument("--variant", default=None, help="SAR or CRESP variant: paper (default) or reference")
     p.add_argument("--seed", type=int, default=None, help=f"default {TrainConfig.seed}")
     p.add_argument("--frames", type=int, default=None, help="environment frames (default 500000)")
     p.add_argument("--backgrounds", default=None, help="builtin | davis | folder | none")

@@ -21,9 +21,10 @@ augmented copies of each state (rows copy-major: row ``c * B + b`` is copy ``c``
 
 from __future__ import annotations
 
+import dataclasses
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
@@ -77,6 +78,13 @@ class CFOptions(Section):
     lr: float | None = setting(None, above=0.0)
     """Adam learning rate of the method's optimizer (the predictor and its other parameters);
     ``None`` = the learner's (5e-4, as SAR's ``extr_lr``)."""
+
+
+def by_variant(paper: Any, reference: Any, **bounds: float) -> Any:
+    """A *variant* field of a method's ``Config``: default ``None`` = the variant's value; both
+    values live in its metadata beside its range (``bounds``, as :func:`sarl.config.setting`)."""
+    meta = {**setting(None, **bounds).metadata, "paper": paper, "reference": reference}
+    return dataclasses.field(default=None, metadata=meta)
 
 
 def fp32(x: torch.Tensor) -> AbstractContextManager:

@@ -6,17 +6,26 @@ sequence ``r^s = (gamma_r^k r_{t+k})_k`` at frequencies ``theta ~ N(0, I_T)``:
 ``Y = (cos, sin)(<theta, r^s>)``; the loss is the MSE on the cos and sin parts (CRESP's paper).
 Shares the CF target, predictor and losses with SAR (:mod:`sarl.objectives.cf`).
 
-CRESP has no ``variant``: its loss defaults to its paper's, and the options its authors' code
-(MIRALab-USTC/RL-CRESP) adds to the loss are set one by one (docs/methods/cresp.md lists them).
-``head_rank`` qualifies only that code's InfoNCE term and so defaults to that code's ranking. How
-the loss is optimized follows that code by default: an update of its own after the actor step,
-on a batch of its own with fresh augmentations and its own backward (``cf_update``), every
-``cf_update_freq`` learner updates, Adam with betas (0.9, ``adam_beta2`` = 0.95) over the encoder
-and the predictor, and the loss's ``std_weight * std`` term.
+``variant`` (``paper`` | ``reference``) chooses the defaults of the *variant* options, as SAR's:
+``paper`` (the default) is the paper's loss; ``reference`` is what the authors' code
+(MIRALab-USTC/RL-CRESP ``VRL/cresp.py``, with its ``run.sh`` values) trains: 7 heads, the best 5,
+the InfoNCE term at temperature 0.01, two augmented copies, S = 32 frequencies, a learned mean of
+theta, targets scaled by pi/2, the predictor reading ``embed_state`` (a Linear tied to the actor's
+projection Linear, a LayerNorm of its own, tanh) and two updates per environment step (their
+``critic_update_times=2``: two CF updates per step). Any option given explicitly wins
+(docs/methods/cresp.md lists them). ``head_rank`` qualifies only that code's InfoNCE term and so
+defaults to that code's ranking. How the loss is optimized follows that code in both variants: an
+update of its own after the actor step, on a batch of its own with fresh augmentations and its own
+backward (``cf_update``), every ``cf_update_freq`` learner updates, Adam with betas (0.9,
+``adam_beta2`` = 0.95) over the encoder and the predictor, and the loss's ``std_weight * std``
+term.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import typing
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -24,12 +33,21 @@ import torch
 from torch import nn
 
 from sarl.config import setting
-from sarl.objectives.base import Objective, UpdateContext, augmented_copies, register, require_windows
+from sarl.nets import project
+from sarl.objectives.base import (
+    Objective,
+    UpdateContext,
+    augmented_conv_maps,
+    augmented_copies,
+    register,
+    require_windows,
+)
 from sarl.objectives.cf import (
     CFOptions,
     CFPredictor,
     HeadRank,
     HeadSelect,
+    by_variant,
     cf_loss,
     cf_target,
     discounted,
@@ -43,28 +61,52 @@ from sarl.replay import Batch
 
 @dataclass(frozen=True)
 class CRESPConfig(CFOptions):
-    """CRESP's hyperparameters (its paper and its authors' code, MIRALab-USTC/RL-CRESP)."""
+    """CRESP's hyperparameters (its paper and its authors' code, MIRALab-USTC/RL-CRESP). Fields
+    marked *variant* default to ``None`` = the variant's value (:data:`VARIANTS`)."""
 
+    num_theta: int | None = by_variant(256, 32, at_least=1)
+    """*variant*. S, frequency vectors theta drawn per update (paper variant: 256, the CRESP code's
+    ``omega_num_sample`` default; reference: 32, its run.sh)."""
+    temperature: float | None = by_variant(0.1, 0.01, above=0.0)
+    """*variant*. InfoNCE temperature, with ``cosine_loss="infonce"`` (paper variant: 0.1, the
+    CRESP code's ``cf_temp`` default; reference: 0.01, its run.sh)."""
+    variant: Literal["paper", "reference"] = "paper"
+    """``paper`` (its paper's loss) or ``reference`` (the authors' code as its run.sh runs it);
+    only sets the defaults of the *variant* fields."""
     reward_discount: float = setting(0.9, at_least=0.0, at_most=1.0)
     """gamma_r, the reward sequence is weighted gamma_r^k (CRESP code: ``rsd_discount`` 0.9)."""
-    learn_mu: bool = False
-    """Learn the mean mu of theta by the same loss (CRESP run.sh: ``omega_cf_output_mode=min_mu``,
-    sigma fixed at 1) instead of the fixed N(0, I) (paper; CRESP code's default)."""
-    target_scale: float = 1.0
-    """Multiplier of both target parts (paper: 1; CRESP code: pi/2)."""
-    num_heads: int = setting(1, at_least=1)
-    """(cos, sin) output pairs (paper: 1; CRESP code: 7)."""
-    top_k: int | None = setting(None, at_least=1)
-    """Heads whose losses count (``None`` = all; CRESP code: 5 best of 7)."""
-    cosine_loss: Literal["none", "infonce"] = "none"
-    """Extra term: ``none`` (the paper's MSE only) or the CRESP code's InfoNCE over the batch."""
+    learn_mu: bool | None = by_variant(False, True)
+    """*variant*. Learn the mean mu of theta by the same loss (reference: run.sh's
+    ``omega_cf_output_mode=min_mu``, sigma fixed at 1) instead of the fixed N(0, I) (paper; the
+    code's default)."""
+    target_scale: float | None = by_variant(1.0, math.pi / 2)
+    """*variant*. Multiplier of both target parts (paper: 1; CRESP code: pi/2, ``calc_psi``)."""
+    num_heads: int | None = by_variant(1, 7, at_least=1)
+    """*variant*. (cos, sin) output pairs (paper: 1; CRESP code: ``cf_output_dim`` 7)."""
+    top_k: int | None = by_variant(None, 5, at_least=1)
+    """*variant*. Heads whose losses count, the best (``None`` = all: the paper variant; CRESP
+    code: ``cf_elite_num`` 5 of 7). Unset with an explicit ``num_heads``: all heads."""
+    cosine_loss: Literal["none", "infonce"] | None = by_variant("none", "infonce")
+    """*variant*. Extra term: ``none`` (the paper's MSE only) or the CRESP code's InfoNCE over the
+    batch (``compute_ce_loss``)."""
     head_rank: Literal["loss", "surrogate"] = "surrogate"
     """What ranks the InfoNCE heads for ``top_k``: the CRESP code's stand-in value (cross-entropy
     minus the mean softmax entropy, ``surrogate``; same gradient per head) or the cross-entropy
     itself (``loss``). Matters only with ``cosine_loss="infonce"`` and ``top_k < num_heads``."""
-    aux_copies: int = setting(1, at_least=1)
-    """Augmented copies of each state the loss runs on (1: the learner's first augmentation; CRESP
-    code: 2). Each copy chooses its own heads and the copies' losses are summed, as the CRESP code."""
+    aux_copies: int | None = by_variant(1, 2, at_least=1)
+    """*variant*. Augmented copies of each state the loss runs on (1: the learner's first
+    augmentation; CRESP code: 2, ``obs1`` and ``obs2``). Each copy chooses its own heads and the
+    copies' losses are summed, as the CRESP code."""
+    predictor_input: Literal["encoder", "embed_state"] | None = by_variant("encoder", "embed_state")
+    """*variant*. The state part of the predictor's input: ``encoder``, the encoder's features
+    (Linear, LayerNorm, tanh of the conv maps: the critic's projection); ``embed_state`` (CRESP
+    code, ``Encoder.embed_state``): tanh(LayerNorm(W h + b)) of the conv maps h with W, b the
+    actor's own projection Linear (``Actor.head.fc``, tied: the CF optimizer steps it too, with
+    moments of its own) and a LayerNorm of CRESP's own. Needs ``agent.actor_head="own"``."""
+    updates_per_step: int | None = by_variant(1, 2, at_least=1)
+    """*variant*. Gradient updates per environment step the agent should run (paper: 1; CRESP
+    run.sh: ``critic_update_times=2``, two critic and two CF updates per step); passed on to the
+    learner's ``agent.updates_per_step`` where that is left unset."""
     cf_update: Literal["fresh_batch", "critic_batch", "critic_loss"] = "fresh_batch"
     """How the loss trains: ``fresh_batch``, an update of its own after the actor step on a batch
     of its own (the second half of what the agent samples) with fresh augmentations, its own
@@ -83,15 +125,36 @@ class CRESPConfig(CFOptions):
     summed over the copies (CRESP code: 0.01; its paper: 0)."""
 
     def check_rules(self) -> None:
-        """``top_k`` within ``num_heads``; ``cf_update_freq`` 1 when the loss rides on the critic's."""
-        if self.top_k is not None and not 1 <= self.top_k <= self.num_heads:
-            raise ValueError(f"method_options.top_k={self.top_k} must be in [1, num_heads={self.num_heads}]")
+        """``top_k`` within ``num_heads``; ``cf_update_freq`` 1 when the loss rides on the critic's
+        (on the :meth:`resolved` values)."""
+        r = self.resolved()
+        if r.top_k is not None and not 1 <= r.top_k <= r.num_heads:
+            raise ValueError(f"method_options.top_k={r.top_k} must be in [1, num_heads={r.num_heads}]")
         if self.cf_update == "critic_loss" and self.cf_update_freq != 1:
             raise ValueError(
                 f"method_options.cf_update_freq={self.cf_update_freq} needs an update of its own: with "
                 "cf_update='critic_loss' the loss is part of every critic update; use 1 or "
                 "cf_update='fresh_batch' / 'critic_batch'"
             )
+
+    def resolved(self) -> CRESPConfig:
+        """The concrete options: every *variant* field left ``None`` takes the variant's value
+        (``top_k`` stays ``None``, all heads, when ``num_heads`` is set and ``top_k`` is not).
+        Returns ``self`` when nothing changes."""
+        preset = VARIANTS[self.variant]
+        vals = {k: (getattr(self, k) if getattr(self, k) is not None else v) for k, v in preset.items()}
+        if self.top_k is None and self.num_heads is not None:
+            vals["top_k"] = None
+        if all(getattr(self, k) == v for k, v in vals.items()):
+            return self
+        return dataclasses.replace(self, **vals)
+
+
+#: The per-variant defaults of CRESP's *variant* options, read from the fields of :class:`CRESPConfig`.
+VARIANTS: dict[str, dict[str, Any]] = {
+    v: {f.name: f.metadata[v] for f in dataclasses.fields(CRESPConfig) if v in f.metadata}
+    for v in typing.get_args(typing.get_type_hints(CRESPConfig)["variant"])
+}
 
 
 def cresp_loss(
@@ -200,7 +263,14 @@ class CRESP(Objective):
         """T = ``seq_len``: windows of the T rewards (and actions) that follow each state."""
         return cfg.seq_len
 
+    @classmethod
+    def agent_overrides_for(cls, cfg: CRESPConfig) -> dict[str, Any]:
+        """``{"updates_per_step": n}`` when the options ask for more than one update per step."""
+        n = cfg.resolved().updates_per_step
+        return {"updates_per_step": n} if n != 1 else {}
+
     def __init__(self, cfg: CRESPConfig, obs_shape: tuple[int, ...], action_dim: int, feature_dim: int):
+        cfg = cfg.resolved()
         super().__init__(cfg, obs_shape, action_dim, feature_dim)
         self.seq_len = cfg.seq_len
         self.weight = float(cfg.weight)
@@ -210,10 +280,26 @@ class CRESP(Objective):
         self.separate_update = cfg.cf_update != "critic_loss"
         self.fresh_batch = cfg.cf_update == "fresh_batch"
         self._bound: dict[str, nn.Module] = {}  # plain dict: bound modules stay unregistered
+        # embed_state: the LayerNorm of CRESP's own (its Linear is the actor's, bound)
+        self.embed_ln = nn.LayerNorm(feature_dim) if cfg.predictor_input == "embed_state" else None
 
     def bind(self, agent_modules: dict[str, nn.Module]) -> None:
-        """Keep the encoder: with an update of its own the CF optimizer steps it."""
+        """Keep the encoder (with an update of its own the CF optimizer steps it) and, for
+        ``predictor_input="embed_state"``, the actor's projection Linear it reads."""
         self._bound = dict(agent_modules)
+        if self.embed_ln is not None:
+            self._embed_linear()
+
+    def _embed_linear(self) -> nn.Linear:
+        """The actor's own projection Linear (``Actor.head.fc``) that ``embed_state`` ties to."""
+        head = getattr(self._bound.get("actor"), "head", None)
+        if head is None:
+            raise ValueError(
+                "method_options.predictor_input='embed_state' reads the actor's own projection of the "
+                "conv maps (the CRESP code's embed_state, tied to actor.trunk[0]): set "
+                "agent.actor_head='own', or predictor_input='encoder'"
+            )
+        return head.fc
 
     def update_due(self, step: int) -> bool:
         """Every ``cf_update_freq``-th update, the first (``step`` 0) included."""
@@ -230,6 +316,8 @@ class CRESP(Objective):
         c = self.cfg
         lr = c.lr if c.lr is not None else lr
         mu = [self.theta_mu] if c.learn_mu else []
+        if self.embed_ln is not None:  # the tied Linear, moments of the CF optimizer's own
+            mu += [*self._embed_linear().parameters(), *self.embed_ln.parameters()]
         enc: list[Any] = []
         if self.separate_update:
             encoder = self._bound.get("encoder")
@@ -248,7 +336,11 @@ class CRESP(Objective):
         zeroed."""
         c = self.cfg
         require_windows(batch, self.seq_len, "CRESP", "seq_action", "seq_reward")
-        z = augmented_copies(ctx, batch.obs, c.aux_copies)  # (C*B, F), copy-major
+        if self.embed_ln is not None:  # embed_state: tanh(LN(W h + b)), W the actor's Linear
+            maps = augmented_conv_maps(ctx, batch.obs, c.aux_copies)
+            z = project(maps, self._embed_linear(), self.embed_ln).to(ctx.features.dtype)
+        else:
+            z = augmented_copies(ctx, batch.obs, c.aux_copies)  # (C*B, F), copy-major
         actions, rewards = batch.seq_action.float(), batch.seq_reward.float()
         if batch.seq_mask is not None:
             m = batch.seq_mask.to(actions.dtype)

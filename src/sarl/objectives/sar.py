@@ -53,6 +53,7 @@ from sarl.objectives.cf import (
     CFPredictor,
     HeadRank,
     HeadSelect,
+    by_variant,
     cf_loss,
     cf_target,
     discounted,
@@ -67,11 +68,7 @@ SARCosine = Literal["cosine", "infonce"]
 InfoNCERows = Literal["per_copy", "authors"]
 
 
-def _by_variant(paper: Any, reference: Any, **bounds: float) -> Any:
-    """A *variant* field: default ``None`` = the variant's value; both values live in its metadata
-    beside its range (``bounds``, as :func:`sarl.config.setting`)."""
-    meta = {**setting(None, **bounds).metadata, "paper": paper, "reference": reference}
-    return dataclasses.field(default=None, metadata=meta)
+_by_variant = by_variant  # a *variant* field (sarl.objectives.cf.by_variant)
 
 
 @dataclass(frozen=True)
