@@ -172,7 +172,7 @@ def pairs(agent: SACAgent, ref: Authors):
 def test_reference_cresp_runs_the_authors_cf_updates(monkeypatch):
     # Four updates, two environment steps: four critic and four CF updates (the tied Linear
     # stepped by the actor's optimizer and by the CF optimizer, each with its own moments), two
-    # actor and target steps. Measured: at most 7.1e-7 (the tied Linear); bound 2e-6.
+    # actor and target steps. Measured: at most 5.8e-7 (the tied Linear); bound 2e-6.
     agent, ref = run_both(4, monkeypatch)
     for name, p, rp in pairs(agent, ref):
         d = (p.detach() - rp.detach()).abs().max().item()

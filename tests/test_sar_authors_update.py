@@ -33,10 +33,9 @@ from sarl.replay import Batch
 
 # Test sizes: 24x24 frames stacked 3 (9 channels), 8 filters (3,528 conv features), feature_dim
 # 50, hidden 32 for actor and critic, predictor hidden 16, 7 heads (the worst 5: opt_mode max),
-# T = 5, a 5-d action projection, B = 4 states per batch, S = 8 thetas. (At the authors' widths,
-# 84x84 frames, 32 filters, hidden 1024, B = 8, S = 32, one update takes minutes on this project's
-# CPU and the parameters differ by up to 2.7e-3 after one update, a few Adam steps of lr 5e-4:
-# not explained here.)
+# T = 5, a 5-d action projection, B = 4 states per batch, S = 8 thetas: seconds per run. (The
+# same check at the authors' widths, 84x84 frames, 32 filters, hidden 1024, B = 8, S = 32, takes
+# about a minute here; docs/methods/sar.md gives its numbers.)
 OBS, A, T = (9, 24, 24), 6, 5
 B, S = 4, 8
 CFG = AgentConfig(batch_size=B, num_filters=8, hidden_dim=32)
@@ -84,9 +83,12 @@ class Learner:
     # -- networks, from their weights
     @staticmethod
     def conv(obs, convs):
-        x = obs.float() / 255.0
+        # Their obs / 255 is applied as sarl applies it, folded into the first weight
+        # ((W / 255) x = W (x / 255)): the same maths, rounded as sarl rounds it. At the authors'
+        # widths the other rounding alone moves Adam's first steps (docs/methods/sar.md).
+        x = obs.float()
         for i, (w, b) in enumerate(convs):
-            x = F.relu(F.conv2d(x, w, b, stride=2 if i == 0 else 1))
+            x = F.relu(F.conv2d(x, w * (1.0 / 255.0) if i == 0 else w, b, stride=2 if i == 0 else 1))
         return x.flatten(1)
 
     @staticmethod
