@@ -68,9 +68,10 @@ class AgentConfig(Section):
     aug_m: int = setting(2, at_least=1)
     """DrQ M: augmentations of the observation averaged in the critic loss."""
     updates_per_step: int | None = setting(None, at_least=1)
-    """Gradient updates per agent step after the seed steps; ``None`` takes the method's (SAR's
-    option ``updates_per_step``, 1 by default; an update of SAR's ``reference`` variant is the
-    authors' two batches); else 1. A value set here wins over the method's."""
+    """Gradient updates per agent step after the seed steps; ``None`` takes the method's option
+    ``updates_per_step`` (SAR: 1, an update of its ``reference`` variant being the authors' two
+    batches; CRESP: 1, and 2 for its ``reference`` variant), else 1. A value set here wins over
+    the method's."""
     precision: Literal["fp32", "bf16", "auto"] = "fp32"
     """``fp32`` is exact; ``bf16`` runs the forward passes under bf16 autocast, which only pays
     where the hardware computes bf16 (CPUs with AMX or AVX512-BF16, Ampere and newer GPUs;
