@@ -299,7 +299,8 @@ def test_paper_default_head_rank_is_unchanged():
     assert sar_mod.SARConfig(variant="reference").resolved().head_rank == "surrogate"
     mixed = sar_mod.SARConfig(variant="paper", cosine_loss="infonce", num_heads=7, top_k=5).resolved()
     assert mixed.head_rank == "loss" and mixed.aux_copies == 1
-    assert cresp_mod.CRESPConfig().head_rank == "surrogate" and cresp_mod.CRESPConfig().aux_copies == 1
+    paper = cresp_mod.CRESPConfig().resolved()
+    assert paper.head_rank == "surrogate" and paper.aux_copies == 1
     with pytest.raises(ValueError, match="head_rank"):
         sar_mod.SARConfig(head_rank="entropy")
     with pytest.raises(ValueError, match="head_rank"):
@@ -478,9 +479,16 @@ def test_second_copy_comes_from_the_agents_pass_or_is_encoded_once(monkeypatch):
 def test_agent_hands_its_augmented_copies_to_the_objective():
     cfg = AgentConfig(hidden_dim=16, num_filters=4, feature_dim=8, batch_size=6)
     naive = benchmark_module("naive")  # and so does benchmarks/naive.py's baseline agent
-    for make, agent_cls in ((make_objective, SACAgent), (naive.make_naive_objective, naive.NaiveSACAgent)):
+    # one backward: the critic's own pass; the authors' order (two batches): the aux step's pass
+    orders = [({"update_order": "one_backward", "aux_policy_step": "skip"}, 6), ({}, 12)]
+    cases = [
+        (m, c, o, n)
+        for m, c in ((make_objective, SACAgent), (naive.make_naive_objective, naive.NaiveSACAgent))
+        for o, n in orders
+    ]
+    for make, agent_cls, order, rows in cases:
         torch.manual_seed(0)
-        obj = make("sar", {**SMALL, "variant": "reference"}, OBS, 2, cfg.feature_dim)
+        obj = make("sar", {**SMALL, "variant": "reference", **order}, OBS, 2, cfg.feature_dim)
         agent = agent_cls(OBS, 2, cfg, obj)
         seen = {}
         orig = obj.loss
@@ -490,7 +498,7 @@ def test_agent_hands_its_augmented_copies_to_the_objective():
             return orig(batch, ctx)
 
         obj.loss = spy
-        metrics = agent.update(tiny_buffer().sample_sequences(6, 5))
+        metrics = agent.update(tiny_buffer().sample_sequences(rows, 5))
         ctx = seen["ctx"]
         assert ctx.features_all.shape == (cfg.aug_m * 6, cfg.feature_dim)
         torch.testing.assert_close(ctx.features_all[:6], ctx.features)
