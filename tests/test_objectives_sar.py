@@ -41,6 +41,8 @@ def test_variant_defaults_are_the_spec_table():
     assert (r.aux_trains_actor_trunk, r.updates_per_step, r.update_order) == (True, 1, "authors")
     assert (p.update_order, p.aux_policy_step, r.aux_policy_step) == ("one_backward", "skip", "momentum")
     assert (p.head_select, r.head_select) == ("min", "max")  # run.sh: --opt_mode max
+    one = SARConfig(variant="reference", update_order="one_backward").resolved()
+    assert one.aux_policy_step == "skip"  # no aux step of its own: the dependent default
     assert (p.head_rank, p.aux_copies, r.head_rank, r.aux_copies) == ("loss", 1, "surrogate", 2)
     assert r.reward_discount == pytest.approx(0.792)
     assert set(VARIANTS["paper"]) == set(VARIANTS["reference"])

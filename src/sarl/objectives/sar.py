@@ -157,7 +157,8 @@ class SARConfig(CFOptions):
     does to the actor parameters the loss does not reach (the policy MLP): ``momentum`` (reference
     variant) gives them a zero gradient, so Adam moves them by its moments alone, as the authors'
     pinned torch 1.6 does (``zero_grad`` leaves zero tensors, ``optimizer.step`` then steps them);
-    ``skip`` leaves them alone (torch >= 2, where ``zero_grad`` sets the gradients to None)."""
+    ``skip`` leaves them alone (torch >= 2, where ``zero_grad`` sets the gradients to None).
+    Unset with ``update_order="one_backward"``: ``skip`` (``momentum`` is refused there)."""
     updates_per_step: int = setting(1, at_least=1)
     """Gradient updates per environment step the agent should run (both variants: 1; the authors'
     code runs one ``update`` per step, which with ``update_order="authors"`` is two batches, critic
@@ -187,6 +188,8 @@ class SARConfig(CFOptions):
             )
         else:
             vals["projection_dim"] = None
+        if self.aux_policy_step is None and vals["update_order"] != "authors":
+            vals["aux_policy_step"] = "skip"  # no aux step of its own: nothing to step
         if vals["aux_policy_step"] == "momentum" and vals["update_order"] != "authors":
             raise ValueError(
                 "method_options.aux_policy_step='momentum' needs the authors' auxiliary step: set "
