@@ -74,3 +74,28 @@ def test_the_range_table_and_the_resumable_list_come_from_the_declarations():
         RESUMABLE_FIELDS
     )
     assert not {"env.backend", "env.horizon", "env.task", "seed", "agent.lr"} & set(RESUMABLE_FIELDS)
+
+
+def test_a_stored_sar_run_written_before_the_update_order_resumes_as_it_ran():
+    """A SAR config.json written before ``update_order`` existed ran one backward and chose heads
+    by ``min``, whatever its variant: it reads back as that, not as the reference variant's
+    authors' order; a file that holds the options keeps them."""
+    from sarl.objectives.base import resolve_config
+
+    ADDED = ("update_order", "aux_policy_step", "head_select")
+
+    ref = resolve_config(TrainConfig(method="sar", method_options={"variant": "reference"}))
+    assert ref.method_options["update_order"] == "authors"
+    assert ref.method_options["head_select"] == "max"
+    stored = config_file_dict(ref)
+    assert resolve_config(train_config_from_dict(stored)).method_options == ref.method_options
+
+    old = {**stored, "method_options": dict(stored["method_options"], head_select="min")}
+    del old["method_options"]["update_order"], old["method_options"]["aux_policy_step"]
+    got = resolve_config(train_config_from_dict(old)).method_options
+    assert [got[k] for k in ADDED] == ["one_backward", "skip", "min"]
+    assert got["reward_discount"] == ref.method_options["reward_discount"]  # the rest as stored
+
+    asked = {"method": "sar", "method_options": {"variant": "reference"}}  # format 1: what was asked
+    got = resolve_config(train_config_from_dict(asked)).method_options
+    assert [got[k] for k in ADDED] == ["one_backward", "skip", "min"]

@@ -22,6 +22,7 @@ from .fields import Section, check_fields, check_range, check_value, did_you_mea
 from .files import (
     ADDED_AGENT_FIELDS,
     ADDED_ENV_FIELDS,
+    ADDED_METHOD_OPTIONS,
     CONFIG_FORMAT,
     REMOVED_AGENT_FIELDS,
     REMOVED_ENV_FIELDS,
@@ -49,6 +50,7 @@ __all__ = [
     "ACTION_REPEAT",
     "ADDED_AGENT_FIELDS",
     "ADDED_ENV_FIELDS",
+    "ADDED_METHOD_OPTIONS",
     "CONFIG_FORMAT",
     "DEFAULT_ACTION_REPEAT",
     "DEFAULT_GROUND_ALPHA",

@@ -59,6 +59,14 @@ ADDED_ENV_FIELDS: dict[str, Any] = {
 }
 
 
+#: The same for a method's options: SAR runs written before ``update_order`` and
+#: ``aux_policy_step`` existed added the loss to the critic's and took one backward, whatever
+#: their variant, and chose heads by ``min`` (the reference variant's default before it became
+#: ``max``). Without these, a stored reference run would resume in the authors' order.
+ADDED_METHOD_OPTIONS: dict[str, dict[str, Any]] = {
+    "sar": {"update_order": "one_backward", "aux_policy_step": "skip", "head_select": "min"},
+}
+
 #: Layout of a run's config.json (its ``config_format`` key). 2: the config as it ran (every
 #: default the task or method decides made concrete, ``sarl.objectives.base.resolve_config``).
 #: Files without the key (1) hold what was asked: their ``agent.updates_per_step=1`` was then the
@@ -77,7 +85,7 @@ def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
     (:func:`~sarl.config.env.env_config_class`). A removed agent field written by an older
     sarl is dropped when it holds the behaviour kept (:data:`REMOVED_AGENT_FIELDS`); an agent
     section written before a field existed gets that run's behaviour (:data:`ADDED_AGENT_FIELDS`,
-    :data:`ADDED_ENV_FIELDS`)."""
+    :data:`ADDED_ENV_FIELDS`, :data:`ADDED_METHOD_OPTIONS`)."""
     d = dict(d)
     fmt = d.pop("config_format", 1)
     if fmt not in (1, CONFIG_FORMAT):
@@ -89,6 +97,11 @@ def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
     agent_d = _drop_removed(d.pop("agent", {}), REMOVED_AGENT_FIELDS, "agent")
     if agent_d:  # a written section (every field): fill in those added after it was written
         agent_d = {**ADDED_AGENT_FIELDS, **agent_d}
+    method = d.get("method", TrainConfig.__dataclass_fields__["method"].default)
+    options = d.get("method_options")
+    if isinstance(options, dict) and (options or fmt == 1) and method in ADDED_METHOD_OPTIONS:
+        # (format 1 holds only what was asked; format 2 every option, so an empty one is a toy's)
+        d["method_options"] = {**ADDED_METHOD_OPTIONS[method], **options}
     if fmt == 1 and agent_d.get("updates_per_step") == 1:
         agent_d["updates_per_step"] = None  # (then the default: the method decided)
     agent = _build(AgentConfig, agent_d, "agent")
