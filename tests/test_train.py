@@ -412,9 +412,12 @@ def test_bad_input_gives_clear_errors(tmp_path, capsys):
     # Types and ranges are checked before anything is written.
     for bad, said in (
         ("agent.batch_size=abc", "agent.batch_size='abc' must be an integer"),
-        ("agent.batch_size=-5", "agent.batch_size=-5 is out of range: valid values lie in [1, inf]"),
+        ("agent.batch_size=-5", "agent.batch_size=-5 is out of range: valid values lie in [1, inf)"),
         ("agent.discount=1.5", "agent.discount=1.5 is out of range"),
-        ("agent.precision=fp16", "agent.precision='fp16' is not valid; valid: ['fp32', 'bf16', 'auto']"),
+        (
+            "agent.precision=fp16",
+            "agent.precision='fp16' is not valid; did you mean 'bf16'? valid: ['fp32', 'bf16', 'auto']",
+        ),
         ("save_video=1", "save_video=1 must be a boolean"),
         ("method_options.num_theta=0", "method_options.num_theta=0 is out of range"),
         ("method_options.variant=ref", "method_options.variant='ref' is not valid"),
@@ -491,7 +494,7 @@ def test_eval_command_on_a_corrupt_checkpoint(tmp_path, capsys):
     train(tiny_cfg(frames=8 * 101, eval_every_frames=10**9), run)
     assert cli_main(["eval", str(run), "--episodes", "1"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert out["backgrounds"] == "unseen" and len(list((run / "evals").glob("*.json"))) == 1
+    assert out["split"] == "unseen" and len(list((run / "evals").glob("*.json"))) == 1
     (ckpt,) = [p for p in (run / "checkpoints").iterdir() if p.name.startswith("ckpt-")]
     (ckpt / "state.pt").write_bytes(b"truncated")
     assert cli_main(["eval", str(run)]) == 2

@@ -58,10 +58,12 @@ def test_records_keep_final_weights_that_evaluate_and_analyse_as_the_run(tmp_pat
 
     # sarl eval works on the records folder alone; same episodes, returns within float16's rounding.
     outs = []
-    for d in (run, record):
-        proc = _sarl("eval", str(d), "--episodes", "1", "--backgrounds", "unseen")
+    # (a records folder stays as exported: its evaluation goes to --out)
+    for d, out in ((run, []), (record, ["--out", str(tmp_path / "evals")])):
+        proc = _sarl("eval", str(d), "--episodes", "1", "--split", "unseen", *out)
         assert proc.returncode == 0, proc.stderr[-2000:]
         outs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    assert not (record / "evals").exists() and len(list((tmp_path / "evals").glob("*.json"))) == 1
     assert outs[1]["mean_return"] == pytest.approx(outs[0]["mean_return"], rel=0.02, abs=1.0)
 
     # The same invariance and probe over the same states, from the run and from its records.

@@ -7,8 +7,11 @@ modules are imported only when their subcommand runs, so ``sarl --help`` stays f
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import sys
+import typing
+from typing import Any
 
 from sarl.errors import SetupError
 
@@ -31,11 +34,53 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def closest(word: str, valid: list[str]) -> list[str]:
+    """The entries of ``valid`` nearest ``word`` (similarity at least 0.6, and within 0.1 of the
+    nearest's), nearest first."""
+    if not valid:
+        return []
+    scored = sorted(((difflib.SequenceMatcher(None, word, v).ratio(), v) for v in valid), reverse=True)
+    return [v for r, v in scored if r >= 0.6 and r >= scored[0][0] - 0.1]
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose refusals of a choice (a command, ``--engine``) and of an
+    unknown flag name the closest valid ones."""
+
+    def _check_value(self, action: argparse.Action, value: Any) -> None:
+        try:
+            super()._check_value(action, value)
+        except argparse.ArgumentError as e:
+            close = closest(str(value), [str(c) for c in action.choices or ()])
+            hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
+            raise argparse.ArgumentError(action, f"{e.message}{hint}") from None
+
+    def refuse_unknown(self, extras: list[str]) -> None:
+        """Exit with one line naming the arguments this parser does not know and, for each
+        unknown flag, the closest flags it has."""
+        flags = sorted(s for s in self._option_string_actions if s.startswith("--"))
+        hints = []
+        for arg in extras:
+            if arg.startswith("-"):
+                name = arg.split("=", 1)[0]
+                hints += [f"{' or '.join(close)} for {name}" for close in [closest(name, flags)] if close]
+        hint = ""
+        if len(hints) == 1:
+            hint = f"; did you mean {hints[0].rsplit(' for ', 1)[0]}?"
+        elif hints:
+            hint = f"; did you mean {', '.join(hints)}?"
+        self.error(f"unrecognized arguments: {' '.join(extras)}{hint}")
+
+    def error(self, message: str) -> typing.NoReturn:
+        """One line on stderr (no usage block), pointing at ``--help``; exit status 2."""
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    """The top-level parser; with ``only`` just that subcommand's module is imported."""
-    parser = argparse.ArgumentParser(
-        prog="sarl", description="Distraction-robust RL from pixels: SAR and its baselines."
-    )
+    """The top-level parser. Only the module of the subcommand ``only`` is imported and adds
+    its arguments (``None``: no module; ``sarl --help`` lists the commands from
+    :data:`COMMANDS`), so a command's parser costs no other command's imports."""
+    parser = _Parser(prog="sarl", description="Distraction-robust RL from pixels: SAR and its baselines.")
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument(
         "--verbose",
@@ -47,7 +92,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_) in COMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_, parents=[common])
-        if only is None or name == only:
+        if name == only:
             importlib.import_module(module).add_arguments(p)
         p.set_defaults(_module=module)
     return parser
@@ -58,7 +103,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     first = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(first if first in COMMANDS else None)
-    args = parser.parse_args(argv)
+    args, extras = parser.parse_known_args(argv)
+    if extras:
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        sub.choices[args.command].refuse_unknown(extras)  # (exits, status 2)
     if args.verbose:
         from sarl.quiet import set_verbose
 

@@ -58,6 +58,8 @@ CHECKPOINTS = "checkpoints"
 VIDEOS = "videos"
 EVALS = "evals"
 INVARIANCE = "invariance.json"
+#: The final weights a records folder keeps (:mod:`sarl.weights`).
+WEIGHTS = "weights.safetensors"
 TENSORBOARD = "tb"
 WANDB = "wandb"
 

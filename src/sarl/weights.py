@@ -19,11 +19,10 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from sarl.rundir import WEIGHTS as WEIGHTS  # (the file's name in a run directory or its records)
+
 if TYPE_CHECKING:
     from sarl.agent import SACAgent
-
-#: File name in a run directory or its records.
-WEIGHTS = "weights.safetensors"
 
 #: The agent's modules kept (what acting and encoding read).
 MODULES: tuple[str, ...] = ("encoder", "actor", "critic")

@@ -12,8 +12,6 @@ import argparse
 from pathlib import Path
 
 from sarl.report import stats
-from sarl.report.build import build_report, report_files, write_files
-from sarl.report.tables import load_runs
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -47,6 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``sarl report``."""
+    from sarl.report.build import build_report, report_files, write_files
+    from sarl.report.tables import load_runs
+
     runs_dir = Path(args.runs_dir)
     out = Path(args.out) if args.out else runs_dir / "report"
     if args.bootstrap_reps < 1:

@@ -81,10 +81,9 @@ def _valid(hint: Any, meta: dict[str, Any]) -> str:
     if choices:
         return ", ".join(f"`{c}`" for c in choices)
     if "range" in meta:
-        lo, hi, lo_open, hi_open = meta["range"]
-        left, right = ("(" if lo_open else "["), (")" if hi_open else "]")
-        left, right = ("(" if lo is None else left), (")" if hi is None else right)
-        return f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
+        from sarl.config.fields import interval
+
+        return interval(meta["range"])
     return ""
 
 

@@ -7,10 +7,6 @@ import re
 import sys
 from collections.abc import Sequence
 
-from sarl.sweep.engines import format_outcomes, run_sweep
-from sarl.sweep.execute import dry_run_outcome
-from sarl.sweep.plan import plan_runs
-
 
 def _split(values: Sequence[str]) -> list[str]:
     """Accept both ``--methods sar drq`` and ``--methods sar,drq``."""
@@ -87,6 +83,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``sarl sweep``; exit status 1 when a run did not finish."""
+    from sarl.sweep.engines import format_outcomes, run_sweep
+    from sarl.sweep.execute import dry_run_outcome
+    from sarl.sweep.plan import plan_runs
+
     methods, tasks, seeds = _split(args.methods), _split(args.tasks), parse_seeds(args.seeds)
     if args.dry_run:
         specs = plan_runs(

@@ -109,11 +109,11 @@ def run(args: argparse.Namespace) -> int:
     SIGTERM/SIGINT (a checkpoint was written: ``--resume`` continues); 2 with one line on a
     non-finite loss (status.json says failed, the last good checkpoint stays)."""
 
-    from sarl.agent import NonFiniteLossError
+    cfg = config_from_args(args)  # (its fields checked as it was built; the method's by train)
+    from sarl.agent import NonFiniteLossError  # (the learner: imported once the config holds)
     from sarl.envs import make_env  # noqa: F401  (fail early on a broken GL set-up)
     from sarl.train import EXIT_INTERRUPTED, RunInterrupted, _Signals, train
 
-    cfg = config_from_args(args)  # (its fields checked as it was built; the method's by train)
     run_dir = args.run_dir or Path("runs") / cfg.env.task / cfg.method / f"seed{cfg.seed}"
 
     def late(signum: int, _frame: object) -> None:

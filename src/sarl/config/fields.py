@@ -92,7 +92,9 @@ def check_value(where: str, value: Any, hint: Any) -> Any:
     if origin is typing.Literal:
         choices = typing.get_args(hint)
         if value not in choices or isinstance(value, bool) != any(isinstance(c, bool) for c in choices):
-            raise ValueError(f"{where}={value!r} is not valid; valid: {list(choices)}")
+            raise ValueError(
+                f"{where}={value!r} is not valid; {did_you_mean(str(value), choices)}valid: {list(choices)}"
+            )
         return value
     if hint is bool:
         if not isinstance(value, bool):
@@ -123,6 +125,16 @@ def check_value(where: str, value: Any, hint: Any) -> Any:
     return value
 
 
+def interval(bounds: tuple[float | None, float | None, bool, bool]) -> str:
+    """``bounds`` (see :data:`RANGES`) in interval notation: a square bracket where the bound
+    belongs to the range, a round one where it does not, and so round at an infinite end
+    (``[1, inf)``, ``(0, 1]``, ``(-inf, 0)``)."""
+    lo, hi, lo_open, hi_open = bounds
+    left = "(" if lo is None or lo_open else "["
+    right = ")" if hi is None or hi_open else "]"
+    return f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
+
+
 def check_range(where: str, value: Any, bounds: tuple[float | None, float | None, bool, bool]) -> None:
     """Raise ``ValueError`` unless ``value`` lies within ``bounds`` (see :data:`RANGES`)."""
     if value is None:
@@ -132,10 +144,7 @@ def check_range(where: str, value: Any, bounds: tuple[float | None, float | None
         hi is not None and (value >= hi if hi_open else value > hi)
     )
     if bad:
-        left = "(" if lo_open else "["
-        right = ")" if hi_open else "]"
-        span = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
-        raise ValueError(f"{where}={value!r} is out of range: valid values lie in {span}")
+        raise ValueError(f"{where}={value!r} is out of range: valid values lie in {interval(bounds)}")
 
 
 def check_fields(cls: type, values: dict[str, Any], section: str) -> dict[str, Any]:

@@ -173,7 +173,11 @@ def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
         node = d
         for p in parts[:-1]:
             if p not in node or not isinstance(node[p], dict):
-                raise ValueError(f"override {item!r}: {p!r} is not a config section")
+                sections = sorted(k for k, v in node.items() if isinstance(v, dict))
+                raise ValueError(
+                    f"override {item!r}: {p!r} is not a config section; {did_you_mean(p, sections)}"
+                    f"sections: {sections}"
+                )
             node = node[p]
         other_family = parts[:-1] == ["env"] and any(parts[-1] in _names(c) for c in ENV_CONFIGS)
         if parts[0] != "method_options" and parts[-1] not in node and not other_family:

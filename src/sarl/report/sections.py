@@ -416,7 +416,7 @@ def read_conditions(run: Path) -> dict[str, dict[str, object]]:
             continue
         if not isinstance(doc, dict) or "mean_return" not in doc:
             continue
-        cond = str(doc.get("condition") or doc.get("backgrounds") or "?")
+        cond = str(doc.get("condition") or doc.get("split") or doc.get("backgrounds") or "?")
         if cond not in out or path.name > out[cond][0]:  # names end in a sortable time stamp
             out[cond] = (path.name, doc)
     return {c: d for c, (_, d) in out.items()}

@@ -9,9 +9,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from sarl.checkpoint import CheckpointStore
 from sarl.config import TrainConfig, apply_overrides, default_config
-from sarl.objectives.base import resolve_config, validate_config
 from sarl.rundir import RunDir, resume_conflicts
 
 TrainFn = Callable[..., Any]
@@ -195,7 +193,7 @@ def plan_runs(
                     cfg = default_config(task, method, int(seed))
                     if frames is not None:
                         cfg = replace(cfg, frames=int(frames))
-                    cfg = validate_config(apply_overrides(cfg, [*defaults, *mine, *point]))
+                    cfg = _validate(apply_overrides(cfg, [*defaults, *mine, *point]))
                     name = "+".join(point)
                     if name:
                         cfg = replace(cfg, label=f"{cfg.label or method} {' '.join(point)}")
@@ -214,6 +212,14 @@ def plan_runs(
     return specs
 
 
+def _validate(cfg: TrainConfig) -> TrainConfig:
+    """:func:`sarl.objectives.base.validate_config`, imported once a config is to be checked by
+    its method (the methods import torch: a plan refused for a bad override imports none)."""
+    from sarl.objectives.base import validate_config
+
+    return validate_config(cfg)
+
+
 def split_set(item: str) -> tuple[str | None, str]:
     """``"sar:method_options.num_theta=16"`` -> ``("sar", "method_options.num_theta=16")``."""
     key = item.split("=", 1)[0]
@@ -230,6 +236,8 @@ def config_conflicts(run_dir: Path, cfg: TrainConfig) -> list[str]:
         stored = RunDir(run_dir).read_config()
     except (OSError, ValueError) as e:
         return [f"config.json is unreadable: {e}"]
+    from sarl.objectives.base import resolve_config
+
     return resume_conflicts(stored, cfg, resolve_config)
 
 
@@ -258,6 +266,8 @@ def decide(spec: RunSpec) -> tuple[str, str]:
         if status.frame >= target:
             return "skip", ""
         return "extend", f"finished at frame {status.frame} < {target}"
+    from sarl.checkpoint import CheckpointStore
+
     has_ckpt = CheckpointStore(d.checkpoints).has_checkpoint()
     return "resume", f"status {state or 'missing'}, " + (
         "from checkpoint" if has_ckpt else "no checkpoint: restart"

@@ -1,0 +1,139 @@
+"""The ``sarl`` command line as a user meets it, each call a subprocess: help and refused typos
+without the learner's imports, "did you mean" for commands, flags, choices and config names, one
+interval notation, and ``sarl eval``'s split and output folder."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+#: A records folder (``sarl records``: final weights, no checkpoints) committed under results/.
+RECORDS = ROOT / "results" / "anchor_drq_order" / "cartpole-swingup" / "drq" / "seed4"
+
+#: Runs ``sarl.cli.main`` on argv, then prints its exit status and which heavy modules it imported.
+PROBE = """
+import json, sys
+from sarl.cli import main
+try:
+    rc = main(sys.argv[1:])
+except SystemExit as e:
+    rc = e.code
+heavy = [m for m in ("torch", "matplotlib", "scipy", "sarl.train") if m in sys.modules]
+print(json.dumps({"rc": rc, "heavy": heavy}))
+"""
+
+
+def _env() -> dict[str, str]:
+    return dict(os.environ, OMP_NUM_THREADS="1")
+
+
+def _probe(*argv: str) -> tuple[dict, str]:
+    """``(exit status and heavy imports, stderr)`` of ``sarl ARGV`` in a fresh interpreter."""
+    proc = subprocess.run(
+        [sys.executable, "-c", PROBE, *argv], capture_output=True, text=True, timeout=120, env=_env()
+    )
+    return json.loads(proc.stdout.strip().splitlines()[-1]), proc.stderr
+
+
+def _sarl(*argv: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "sarl.cli", *argv], capture_output=True, text=True, timeout=timeout, env=_env()
+    )
+
+
+def _one_line(stderr: str) -> str:
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in stderr, stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["--help"], ["train", "--help"], ["sweep", "--help"], ["report", "--help"], ["eval", "--help"]],
+)
+def test_help_imports_no_learner(argv: list[str]):
+    got, _ = _probe(*argv)
+    assert got == {"rc": 0, "heavy": []}
+
+
+@pytest.mark.parametrize(
+    ("argv", "said"),
+    [
+        (["trian"], "sarl: error: argument COMMAND: invalid choice: 'trian'"),
+        (["train", "--frams", "3000"], "unrecognized arguments: --frams 3000; did you mean --frames?"),
+        (["sweep", "--methods", "m", "--tasks", "t", "--seeds", "1", "--engine", "rey"], "mean 'ray'?"),
+        (["train", "--set", "env.compositing=pastee"], "'pastee' is not valid; did you mean 'paste'?"),
+        (["train", "--set", "agnet.lr=1e-3"], "'agnet' is not a config section; did you mean 'agent'?"),
+        (["train", "--set", "frames=0"], "frames=0 is out of range: valid values lie in [1, inf)"),
+        (["eval", "results", "--split", "unsen"], "did you mean 'unseen'?"),
+    ],
+)  # fmt: skip
+def test_a_typo_is_one_line_with_the_nearest_name_and_no_learner_import(argv: list[str], said: str):
+    got, err = _probe(*argv)
+    assert got == {"rc": 2, "heavy": []}
+    assert said in _one_line(err)
+
+
+def test_command_typo_names_the_command():
+    _, err = _probe("trian")
+    assert _one_line(err).endswith("did you mean 'train'? (see sarl --help)")
+
+
+def test_settings_and_errors_write_ranges_alike():
+    """``sarl settings`` writes the range ``frames=0`` is refused with: ``[1, inf)``."""
+    proc = _sarl("settings")
+    assert proc.returncode == 0
+    row = next(line for line in proc.stdout.splitlines() if line.startswith("| `frames` |"))
+    assert "| [1, inf) |" in row
+    assert "inf]" not in proc.stdout
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_eval_of_a_records_folder_without_out_is_refused_and_writes_nothing(tmp_path: Path):
+    records = tmp_path / "results" / "drq" / "seed4"
+    shutil.copytree(RECORDS, records)
+    before = _tree(records)
+    got, err = _probe("eval", str(records), "--episodes", "1")
+    assert got == {"rc": 2, "heavy": []}
+    line = _one_line(err)
+    assert f"{records} is a records folder" in line and "--out DIR" in line
+    assert _tree(records) == before
+
+
+@pytest.mark.slow
+@pytest.mark.rendering
+def test_eval_of_a_records_folder_writes_under_out_and_backgrounds_warns(tmp_path: Path):
+    records = tmp_path / "results" / "drq" / "seed4"
+    shutil.copytree(RECORDS, records)
+    before = _tree(records)
+    out = tmp_path / "evals"
+    proc = _sarl("eval", str(records), "--episodes", "1", "--backgrounds", "train", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    warning = [line for line in proc.stderr.splitlines() if "deprecated" in line]
+    assert warning == [
+        "sarl eval: warning: --backgrounds is deprecated: use --split train (--backgrounds is the "
+        "background source in sarl train)"
+    ]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["split"] == "train" and result["condition"] == "train"
+    (written,) = out.glob("*.json")
+    assert (
+        written.name.startswith("train_")
+        and json.loads(written.read_text())["mean_return"] == result["mean_return"]
+    )
+    assert _tree(records) == before
+    # --split and a disagreeing --backgrounds: one line, nothing more written
+    proc = _sarl("eval", str(records), "--split", "unseen", "--backgrounds", "train", "--out", str(out))
+    assert proc.returncode == 2
+    assert "--split unseen and --backgrounds train disagree" in proc.stderr.strip().splitlines()[-1]
+    assert len(list(out.glob("*.json"))) == 1
