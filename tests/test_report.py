@@ -12,6 +12,8 @@ import csv
 import json
 import math
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -98,9 +100,9 @@ def runs_dir(tmp_path: Path) -> Path:
 
 def test_find_and_load_runs(runs_dir: Path):
     (runs_dir / "notarun").mkdir()
-    (runs_dir / "notarun" / "config.json").write_text("{}")  # no eval.csv: not a run
+    (runs_dir / "notarun" / "config.json").write_text("{}")  # no eval.csv: skipped, and named
     runs, warnings = tables.load_runs(runs_dir)
-    assert len(runs) == 9 and warnings == []
+    assert len(runs) == 9 and warnings == [f"skipped {runs_dir / 'notarun'}: no eval.csv and no status.json"]
     r = next(r for r in runs if r.key == ("cartpole-swingup", "sar") and r.seed == 2)
     assert r.state == "finished" and r.frame == 3000
     assert r.evals["unseen"].frames.tolist() == [1000, 2000, 3000]
@@ -546,3 +548,41 @@ def test_figures_of_one_evaluation_show_their_points(tmp_path: Path):
     assert pixels_of(curves, colors["sar"]) > 100 and pixels_of(curves, colors["drq"]) > 100
     poi = {"unseen": {"drq": aggregates.Interval(1.0, 1.0, 1.0)}}
     assert pixels_of(plots.improvement_png(poi, "sar", "t"), "#000000") > 60
+
+
+def _sarl_report(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "sarl.cli", "report", *argv], capture_output=True, text=True, timeout=600
+    )
+
+
+def test_sarl_report_names_each_run_it_skips_and_reports_one_run_directory(tmp_path: Path):
+    """As a user runs it: a finished run trained with ``eval_episodes=0`` (no eval.csv) is named
+    with why, in the output and the report; one run directory is a report of its own."""
+    root = tmp_path / "runs"
+    kept = write_run(root, "cartpole-swingup", "sar", 1, {"unseen": SAR_UNSEEN[1], "train": SAR_TRAIN[1]})
+    quiet = write_run(root, "cartpole-swingup", "drq", 1, {"unseen": [1.0, 2.0, 3.0]})
+    (quiet / "eval.csv").unlink()
+    cfg = json.loads((quiet / "config.json").read_text())
+    (quiet / "config.json").write_text(json.dumps({**cfg, "eval_episodes": 0}))
+    why = f"skipped {quiet}: no eval.csv: trained with eval_episodes=0, so no evaluation ran"
+
+    proc = _sarl_report(str(root), "--out", str(tmp_path / "all"), "--bootstrap-reps", "20")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.strip().splitlines()
+    assert lines[0].startswith(why) and len(lines) == 2
+    assert lines[1].endswith("figure(s) from 1 run (1 skipped, named above)")
+    assert why in (tmp_path / "all" / "report.md").read_text()
+
+    proc = _sarl_report(str(kept), "--out", str(tmp_path / "one"), "--bootstrap-reps", "20")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip().endswith("figure(s) from 1 run")
+    assert "| cartpole-swingup | sar | 1 |" in (tmp_path / "one" / "report.md").read_text()
+
+    proc = _sarl_report(str(quiet), "--out", str(tmp_path / "none"))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"sarl report: error: nothing to report under {str(quiet)!r}: {quiet}: no eval.csv: trained "
+        "with eval_episodes=0, so no evaluation ran (sarl eval RUN_DIR scores its agent)"
+    ]
+    assert not (tmp_path / "none").exists()

@@ -419,9 +419,11 @@ def _is_temp(p: Path) -> bool:
     return p.is_file() and p.name.startswith(".") and ".tmp" in p.name
 
 
-def find_runs(root: str | os.PathLike) -> list[Path]:
+def find_runs(root: str | os.PathLike, without_evals: list[Path] | None = None) -> list[Path]:
     """Every run directory under ``root`` (``root`` itself included), sorted: directories with
-    config.json and eval.csv. Hidden directories and those inside a run are not searched.
+    config.json and eval.csv. Hidden directories and those inside a run are not searched. A
+    directory with config.json but no eval.csv (a run trained with ``eval_episodes=0``, or one
+    before its first evaluation) is not searched either, and goes into ``without_evals``.
 
     Raises:
         FileNotFoundError: ``root`` is not a directory.
@@ -431,9 +433,14 @@ def find_runs(root: str | os.PathLike) -> list[Path]:
         raise FileNotFoundError(f"runs directory {str(root)!r} does not exist or is not a directory")
     found: list[Path] = []
     for dirpath, dirnames, filenames in os.walk(root):
-        if CONFIG in filenames and EVAL_CSV in filenames:
-            found.append(Path(dirpath))
+        if CONFIG in filenames:
+            if EVAL_CSV in filenames:
+                found.append(Path(dirpath))
+            elif without_evals is not None:
+                without_evals.append(Path(dirpath))
             dirnames[:] = []  # runs do not nest
             continue
         dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+    if without_evals is not None:
+        without_evals.sort()
     return sorted(found)

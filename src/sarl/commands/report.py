@@ -1,5 +1,9 @@
 """``sarl report RUNS_DIR``: the report of :mod:`sarl.report.build` from run directories.
 
+``RUNS_DIR`` is a folder searched for runs, or one run directory. Each run left out (no eval.csv,
+unreadable, not finished with ``--finished-only``) is named with why, on stdout and in the
+report's header.
+
 Writes ``report.md`` (images linked) and a self-contained ``report.html`` (images embedded) plus
 the PNGs into ``--out`` (default ``RUNS_DIR/report``). Existing report files are never replaced
 unless ``--force``; files are written to a temporary directory first and renamed into place.
@@ -56,6 +60,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--video-evals must be >= 1")
     runs, warnings = load_runs(runs_dir)
     if args.finished_only:
+        warnings += [
+            f"skipped {r.path}: {r.state}, not finished (--finished-only)"
+            for r in runs
+            if r.state != "finished"
+        ]
         runs = [r for r in runs if r.state == "finished"]
         if not runs:
             raise FileNotFoundError(
@@ -74,9 +83,11 @@ def run(args: argparse.Namespace) -> int:
     files = report_files(blocks, f"sarl report — {runs_dir}")
     write_files(out, files, force=args.force)
     for w in warnings:
-        print(f"warning: {w}")
+        print(w if w.startswith("skipped ") else f"warning: {w}")
+    skipped = sum(w.startswith("skipped ") for w in warnings)
     print(
         f"wrote {out / 'report.md'}, {out / 'report.html'} and {len(files) - 2} figure(s) "
-        f"from {len(runs)} runs"
+        f"from {len(runs)} run{'s' if len(runs) != 1 else ''}"
+        + (f" ({skipped} skipped, named above)" if skipped else "")
     )
     return 0

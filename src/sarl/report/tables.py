@@ -272,20 +272,45 @@ def load_run(path: str | os.PathLike) -> Run:
     )
 
 
+def why_no_evals(run: Path) -> str:
+    """Why the run directory ``run`` has no eval.csv, from its config.json and status.json."""
+    try:
+        episodes = _read_json(run / rundir.CONFIG).get("eval_episodes")
+    except (OSError, ValueError, AttributeError):
+        episodes = None
+    if episodes == 0:
+        return (
+            "no eval.csv: trained with eval_episodes=0, so no evaluation ran (sarl eval RUN_DIR "
+            "scores its agent)"
+        )
+    status = rundir.RunDir(run).read_status()
+    if status is None:
+        return "no eval.csv and no status.json"
+    if status.state == "finished":
+        return f"no eval.csv, though it finished at frame {status.frame} with eval_episodes={episodes}"
+    return f"no eval.csv: no evaluation yet ({status.state} at frame {status.frame})"
+
+
 def load_runs(root: str | os.PathLike) -> tuple[list[Run], list[str]]:
-    """Load every run under ``root``. Returns ``(runs, warnings)``; unreadable runs become warnings.
+    """Load every run under ``root`` (a folder of runs, or one run directory). Returns ``(runs,
+    warnings)``; each run left out is a warning ``skipped PATH: why`` (no eval.csv, unreadable).
 
     Raises:
-        FileNotFoundError: ``root`` is missing or holds no run directory.
+        FileNotFoundError: ``root`` is missing or holds no run directory with an eval.csv (the
+            message says why each run it holds has none).
     """
-    dirs = rundir.find_runs(root)
+    without: list[Path] = []
+    dirs = rundir.find_runs(root, without_evals=without)
+    reasons = [f"{d}: {why_no_evals(d)}" for d in without]
     if not dirs:
+        if reasons:
+            raise FileNotFoundError(f"nothing to report under {str(root)!r}: " + "; ".join(reasons))
         raise FileNotFoundError(
             f"no run directories under {str(root)!r} (a run directory holds config.json and eval.csv; "
             "see docs/run_directory.md)"
         )
     runs: list[Run] = []
-    warnings: list[str] = []
+    warnings: list[str] = [f"skipped {r}" for r in reasons]
     for d in dirs:
         try:
             runs.append(load_run(d))
