@@ -343,9 +343,12 @@ def test_the_sweep_bar_counts_the_frames_its_runs_reached(tmp_path: Path):
     bar.poll(force=True)
     assert (bar.bar.n, bar.bar.initial) == (2000 + 1600 + 3000, 2000)
     fmt = bar.bar.format_dict
-    assert fmt["rate"] is None  # no moving average: format_meter takes (n - initial) / elapsed
-    rate = (6600 - 2000) / fmt["elapsed"]
-    assert f"{rate:5.2f}frame/s" in bar.bar.format_meter(**{**fmt, "unit_scale": False})
+    assert fmt["rate"] == bar.bar.recent.rate() > 0  # the recent window's (sarl.progress)
+    assert bar.bar.recent.last[1] == 6600 - 2000
+    # a running run's progress.json (every few seconds) runs ahead of its train.csv and status
+    RunDir(specs[0].run_dir).write_progress(2400)
+    bar.poll(force=True)
+    assert (bar.bar.n, bar.bar.initial) == (2400 + 1600 + 3000, 2000)
     bar.close()
     off = sweep.SweepProgress(specs, enabled=False)
     off.poll(force=True)
@@ -517,3 +520,26 @@ def test_a_preempted_sweep_checkpoints_its_runs_and_the_next_sweep_resumes_them(
     for d in dirs:
         assert RunDir(d).read_status().state == "finished"
         assert load_replay(d).num_transitions_added == 300
+
+
+@pytest.mark.slow
+@pytest.mark.rendering
+def test_the_sweep_bar_shows_a_running_runs_frames(tmp_path: Path):
+    """``sarl sweep`` as a user runs it: a 960-frame run (no episode ends, no checkpoint before the
+    last frame) shows frames on the sweep's bar while it trains, from its progress.json."""
+    import re
+    import subprocess
+    import sys
+
+    cmd = [
+        sys.executable, "-m", "sarl.cli", "sweep", "--methods", "drq", "--tasks", "cartpole-swingup",
+        "--seeds", "1", "--frames", "960", "--runs-dir", str(tmp_path / "runs"), "--workers", "1",
+        *tiny_sets(eval_episodes=0, seed_steps=110, num_threads=1),
+    ]  # fmt: skip
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=600, env=dict(os.environ, OMP_NUM_THREADS="1")
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    shown = [float(m) for m in re.findall(r"\| *([\d.]+)/960 \[", proc.stderr)]
+    assert shown[0] == 0 and shown[-1] == 960, proc.stderr[-2000:]
+    assert any(0 < n < 960 for n in shown), proc.stderr[-2000:]

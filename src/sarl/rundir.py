@@ -8,6 +8,7 @@ it) and the tests. This module is the only place that names its files::
       config.json      the TrainConfig as it ran (every field, every default made concrete)
       meta.json        git revision, package versions, machine, command; one entry per resume
       status.json      {"state": running|finished|failed|interrupted, "frame", "step", ...}
+      progress.json    {"frame", "time"}: the frame training has reached, every few seconds
       summary.json     written when the run finishes
       train.csv        one row per training episode (means of the update metrics since the last row)
       eval.csv         one row per evaluation episode
@@ -18,7 +19,8 @@ it) and the tests. This module is the only place that names its files::
       tb/, wandb/      optional loggers
 
 Every JSON file is written with :func:`write_atomic` (temp file in the same folder, fsync,
-rename), so a reader sees the old file or the new one, never half of one.
+rename), so a reader sees the old file or the new one, never half of one; progress.json, rewritten
+every few seconds and read only to show progress, is renamed into place without the fsync.
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ CHECKPOINTS = "checkpoints"
 VIDEOS = "videos"
 EVALS = "evals"
 INVARIANCE = "invariance.json"
+PROGRESS = "progress.json"
 #: The final weights a records folder keeps (:mod:`sarl.weights`).
 WEIGHTS = "weights.safetensors"
 TENSORBOARD = "tb"
@@ -246,6 +249,25 @@ class RunDir:
                 "time": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             },
         )
+
+    def write_progress(self, frame: int) -> None:
+        """progress.json: the frame training has reached (for the sweep's bar, between the
+        checkpoints that rewrite status.json). Renamed into place, not fsynced: a reader sees a
+        whole file, a crash may lose the last write."""
+        import datetime as _dt
+
+        now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+        tmp = self.path / f".{PROGRESS}.tmp"
+        tmp.write_text(json.dumps({"frame": int(frame), "time": now}))
+        os.replace(tmp, self.path / PROGRESS)
+
+    def read_progress(self) -> int:
+        """The frame progress.json says training reached; 0 when it is absent or unreadable."""
+        try:
+            d = read_json(self.path / PROGRESS)
+            return int(d["frame"]) if isinstance(d, dict) else 0
+        except (OSError, ValueError, KeyError, TypeError):
+            return 0
 
     # -- meta, summary
     def append_meta(self, meta: dict[str, Any], resumed: bool) -> None:

@@ -61,6 +61,10 @@ from sarl.replay import Batch, ReplayBuffer
 #: "try again"): ``--resume`` continues the run.
 EXIT_INTERRUPTED = 75
 
+#: Seconds between two writes of a training run's progress.json (the frame it has reached, which
+#: the sweep's bar reads: :class:`sarl.sweep.SweepProgress`).
+PROGRESS_EVERY_S = 2.0
+
 
 class RunInterrupted(Exception):
     """The run was stopped by a signal after writing a checkpoint; ``--resume`` continues it."""
@@ -481,6 +485,7 @@ class _Trainer:
                 raise RunInterrupted(self.run_dir, signals.received, self.step * self.action_repeat)
 
         self._should_stop = lambda: signals.received is not None
+        self._next_progress = time.monotonic()
         if self.eval_pending:  # stopped in the middle of an evaluation: do it again, whole
             with contextlib.suppress(EvaluationInterrupted):
                 self.run_eval(bar)
@@ -495,6 +500,9 @@ class _Trainer:
             ep.ret, ep.length = ep.ret + res.reward, ep.length + 1
             if bar is not None:
                 bar.advance(self.action_repeat)
+            if time.monotonic() >= self._next_progress:
+                self._next_progress = time.monotonic() + PROGRESS_EVERY_S
+                self.rd.write_progress(self.step * self.action_repeat)
             if res.done:
                 self._log_episode(ep, metrics)
                 obs = None

@@ -58,7 +58,8 @@ def dry_run_outcome(spec: RunSpec) -> RunOutcome:
     its last checkpoint's)."""
     run_dir = Path(spec.run_dir)
     if _lock_held(spec.lock_path):
-        frame = max(_status(run_dir)[1], last_logged_frame(RunDir(run_dir).train_csv))
+        rd = RunDir(run_dir)
+        frame = max(_status(run_dir)[1], last_logged_frame(rd.train_csv), rd.read_progress())
         msg = f"another process trains it now (it holds {spec.lock_path.name})"
         return RunOutcome(spec, "busy", "busy", frame, 0, 0.0, msg)
     action, msg = decide(spec)

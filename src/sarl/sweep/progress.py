@@ -17,9 +17,11 @@ PROGRESS_POLL_S = 5.0
 
 class SweepProgress:
     """The sweep's progress bar, in frames: the frames its runs have reached out of the frames they
-    train, so its rate and ETA cover hours-long runs, not only whole runs; the postfix counts the
-    runs by state. A run's frames are the later of its status.json (rewritten at every
-    checkpoint) and the last row of its train.csv (one per episode).
+    train, running runs' included, so its rate and ETA cover hours-long runs, not only whole
+    runs; the postfix counts the runs by state. A run's frames are the latest of its
+    progress.json (rewritten every :data:`sarl.train.PROGRESS_EVERY_S` seconds while it
+    trains), its status.json (rewritten at every checkpoint) and the last row of its train.csv
+    (one per episode).
 
     Its rate and ETA count only the frames that cost training (:mod:`sarl.progress`): frames
     already trained when the sweep starts (resumed or extended runs) and each run's random seed
@@ -43,11 +45,12 @@ class SweepProgress:
         self._last_poll = time.monotonic()
 
     def frames(self) -> list[int]:
-        """The frames each run has reached, from its status.json and its train.csv."""
+        """The frames each run has reached, from its progress.json, status.json and train.csv."""
         out = []
         for rd, total in zip(self.dirs, self.totals, strict=True):
             status = rd.read_status()
-            reached = max(status.frame if status is not None else 0, last_logged_frame(rd.train_csv))
+            logged = last_logged_frame(rd.train_csv)
+            reached = max(status.frame if status is not None else 0, logged, rd.read_progress())
             out.append(min(max(reached, 0), total))
         return out
 
