@@ -29,4 +29,5 @@ RUNS=${RUNS:-runs/$NAME}
   --set env.backgrounds=none --set agent.lr=0.001 --set agent.alpha_lr=0.001 --set agent.alpha_beta1=0.9 \
   --set agent.log_std_min=-10 --set agent.encoder_tau=0.01 "${VSETS[@]}" \
   --set agent.precision=auto --set agent.channels_last=true --set save_video=false "${REST[@]}"
+stop_if_dry_run
 "$SARL" records "$RUNS" --out "${RESULTS:-results/$NAME}"

@@ -33,6 +33,7 @@ if [ ${#need[@]} -gt 0 ]; then
   SARL="$SARL" bash experiments/anchor.sh --variant reencode --seeds "${need[@]}" \
     --runs-dir "${RUNS:-runs/anchor_drq_order}" --results-dir "$SOURCE" "${EXTRA[@]}"
 fi
+stop_if_dry_run
 runs=()
 for s in "${SEEDS[@]}"; do runs+=("$SOURCE/cartpole-swingup/drq/seed$s"); done
 # (c) asks for a clean run returning >= 700: seeds 4 and 5 ended at 339.7 and 592.1 at 100,000
@@ -45,7 +46,7 @@ if [ ! -e "$longer/weights.safetensors" ]; then
   base=${RUNS:-runs/anchor_drq_order}
   src="$base/cartpole-swingup/drq/seed5"; dst="${base}_longer/cartpole-swingup/drq/seed5"
   if [ ! -e "$dst" ]; then mkdir -p "$(dirname "$dst")"; cp -a "$src" "$dst"; fi
-  "$SARL" train --resume --run-dir "$dst" --frames "$LONGER_FRAMES" --set num_threads=1
+  "$SARL" train --resume --run-dir "$dst" --frames "$LONGER_FRAMES" --set num_threads=1 "${NO_PROGRESS[@]}"
   "$SARL" records "${base}_longer" --out "$OUT/longer"
 fi
 runs+=("$longer")
@@ -58,4 +59,5 @@ for m in sar drq; do
 done
 mkdir -p "$OUT"
 "$SARL" tsne "${runs[@]}" --panels "${panels[@]}" --set env.backgrounds=builtin --no-run-files \
-  --controls random masked clean --states-file "$OUT/tsne_states.npz" --out "$OUT/controls.png" --force
+  --controls random masked clean --states-file "$OUT/tsne_states.npz" --out "$OUT/controls.png" --force \
+  "${NO_PROGRESS[@]}"

@@ -11,4 +11,5 @@ COMMON=(--methods drq --tasks cartpole-swingup --seeds 1 2 3 --frames 30000 --se
 "$SARL" sweep "${COMMON[@]}" --runs-dir "$RUNS/fast" --set label=drq-fast --set agent.precision=bf16 \
   --set agent.channels_last=true "${EXTRA[@]}"
 "$SARL" sweep "${COMMON[@]}" --runs-dir "$RUNS/fp32" --set label=drq-fp32 "${EXTRA[@]}"
+stop_if_dry_run
 "$SARL" records "$RUNS" --out "${RESULTS:-results/fast_vs_fp32}"

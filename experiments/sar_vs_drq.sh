@@ -33,6 +33,7 @@ fi
 "$SARL" sweep --methods sar drq "${ARGS[@]}" --runs-dir "$RUNS" --recorded "$OUT" --set agent.precision=auto \
   --set agent.channels_last=true \
   "${EXTRA[@]}"
+stop_if_dry_run
 # Every run finished or is recorded (the sweep exits non-zero otherwise, and set -e stops here).
 # Per task, one `sarl tsne` over the runs trained here: the invariance score and linear probe of
 # each final encoder, into each RUN/invariance.json, which the records carry to the report. All
@@ -51,7 +52,7 @@ for task_dir in "$RUNS"/*/; do
   mkdir -p "$OUT/$task"
   # (the figure's JSON names the run directories: it stays beside the runs, only the PNG is copied)
   "$SARL" tsne "${runs[@]}" --panels "${panels[@]}" --states-file "$OUT/$task/tsne_states.npz" \
-    --out "$task_dir/tsne_sar_drq.png" --force
+    --out "$task_dir/tsne_sar_drq.png" --force "${NO_PROGRESS[@]}"
   if [ ${#panels[@]} -eq 2 ] && [ ! -e "$OUT/$task/tsne_sar_drq.png" ]; then
     cp "$task_dir/tsne_sar_drq.png" "$OUT/$task/"
   fi

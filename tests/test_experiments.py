@@ -184,3 +184,70 @@ def test_encoder_controls_script_trains_the_clean_runs_then_measures_every_encod
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "finished" not in again.stdout  # nothing trained (no sweep ran)
     assert report_tables((out / "controls.md").read_text())["Encoders"] == [table]
+
+
+def _script_calls(
+    tmp_path: Path, script: str, *args: str, env: dict[str, str] | None = None
+) -> list[list[str]]:
+    """The sarl commands ``bash experiments/SCRIPT ARGS`` runs, each as its argument list, through
+    a stand-in ``sarl`` that records its arguments and writes only the figure of ``sarl tsne
+    --out`` (what is tested is the scripts' glue)."""
+    log = tmp_path / "calls.log"
+    sarl = tmp_path / "sarl"
+    sarl.write_text(
+        f'#!/bin/sh\nprintf "%s\\037" "$@" >> "{log}"\necho >> "{log}"\n'
+        # (the figure sarl tsne would write, which a script copies)
+        'prev=""; for a in "$@"; do [ "$1" = tsne ] && [ "$prev" = --out ] && : > "$a"; prev=$a; done\n'
+    )
+    sarl.chmod(0o755)
+    proc = subprocess.run(
+        ["bash", str(ROOT / "experiments" / script), *args],
+        env={**os.environ, "SARL": str(sarl), **(env or {})},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = log.read_text().splitlines() if log.exists() else []
+    return [line.rstrip("\x1f").split("\x1f") for line in lines]
+
+
+def _experiment_folders(tmp_path: Path) -> tuple[list[str], dict[str, str]]:
+    """``--runs-dir`` and ``--results-dir`` arguments and the environment under which each script
+    reaches every one of its commands: a run to measure, records with weights, a run to carry on."""
+    runs, out, comparison = tmp_path / "runs", tmp_path / "results", tmp_path / "comparison"
+    for d in (runs / "cartpole-swingup" / "sar" / "seed1", runs / "cartpole-swingup" / "drq" / "seed1"):
+        d.mkdir(parents=True)
+    (runs / "cartpole-swingup" / "drq" / "seed5").mkdir(parents=True)  # encoder_controls' run to carry on
+    for s in (4, 5):
+        (out / "cartpole-swingup" / "drq" / f"seed{s}").mkdir(parents=True)
+        (out / "cartpole-swingup" / "drq" / f"seed{s}" / "weights.safetensors").write_bytes(b"")
+    (comparison / "cartpole-swingup" / "sar" / "seed1").mkdir(parents=True)
+    (comparison / "cartpole-swingup" / "sar" / "seed1" / "weights.safetensors").write_bytes(b"")
+    env = {"SOURCE": str(out), "COMPARISON": str(comparison)}
+    return ["--runs-dir", str(runs), "--results-dir", str(out)], env
+
+
+@pytest.mark.parametrize("script", ["sar_vs_drq.sh", "anchor.sh", "fast_vs_fp32.sh", "encoder_controls.sh"])
+def test_no_progress_reaches_every_command_a_script_runs(tmp_path: Path, script: str):
+    folders, env = _experiment_folders(tmp_path)
+    calls = _script_calls(tmp_path, script, *folders, "--no-progress", env=env)
+    commands = [c[0] for c in calls]
+    assert {"sweep", "tsne", "train"} & set(commands), calls
+    for call in calls:
+        if call[0] != "records":  # (sarl records shows no bar)
+            assert "--no-progress" in call, call
+    expected = {
+        "sar_vs_drq.sh": ["sweep", "tsne", "records"],
+        "anchor.sh": ["sweep", "records"],
+        "fast_vs_fp32.sh": ["sweep", "sweep", "records"],
+        "encoder_controls.sh": ["train", "records", "tsne"],
+    }
+    assert commands == expected[script]
+
+
+@pytest.mark.parametrize("script", ["sar_vs_drq.sh", "anchor.sh", "fast_vs_fp32.sh"])
+def test_a_dry_run_stops_after_the_sweeps_plan(tmp_path: Path, script: str):
+    folders, env = _experiment_folders(tmp_path)
+    calls = _script_calls(tmp_path, script, *folders, "--dry-run", env=env)
+    assert calls and all(c[0] == "sweep" and "--dry-run" in c for c in calls), calls
