@@ -137,3 +137,17 @@ def test_eval_of_a_records_folder_writes_under_out_and_backgrounds_warns(tmp_pat
     assert proc.returncode == 2
     assert "--split unseen and --backgrounds train disagree" in proc.stderr.strip().splitlines()[-1]
     assert len(list(out.glob("*.json"))) == 1
+
+
+def test_tsne_backgrounds_is_a_deprecated_alias_of_videos(tmp_path: Path):
+    got, err = _probe(
+        "tsne", str(RECORDS), "--backgrounds", "2", "--videos", "3", "--out", str(tmp_path / "t.png")
+    )
+    assert got["rc"] == 2
+    lines = err.strip().splitlines()
+    assert lines == [
+        "sarl tsne: warning: --backgrounds is deprecated: use --videos 2 (--backgrounds is the background "
+        "source in sarl train)",
+        "sarl tsne: error: --videos 3 and --backgrounds 2 disagree: give --videos only",
+    ]
+    assert not list(tmp_path.iterdir())

@@ -247,7 +247,7 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
     argv = [str(d) for d in runs] + [
         "--episodes",
         "1",
-        "--backgrounds",
+        "--videos",
         "2",
         "--max-states",
         "12",

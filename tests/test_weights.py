@@ -71,7 +71,7 @@ def test_records_keep_final_weights_that_evaluate_and_analyse_as_the_run(tmp_pat
     scores = []
     for d, name in ((run, "a"), (record, "b")):
         proc = _sarl(
-            "tsne", str(d), "--episodes", "1", "--backgrounds", "2", "--max-states", "12",
+            "tsne", str(d), "--episodes", "1", "--videos", "2", "--max-states", "12",
             "--perplexity", "5", "--states-file", str(states), "--no-run-files", "--no-progress",
             "--out", str(tmp_path / f"{name}.png"),
         )  # fmt: skip
@@ -136,7 +136,7 @@ def test_controls_separate_a_background_invariant_input_from_the_unseen_views(tm
     train(tiny_cfg(), run)
     out = tmp_path / "c.png"
     proc = _sarl(
-        "tsne", str(run), "--episodes", "2", "--backgrounds", "3", "--max-states", "12",
+        "tsne", str(run), "--episodes", "2", "--videos", "3", "--max-states", "12",
         "--perplexity", "5", "--no-run-files", "--no-progress", "--out", str(out),
         "--controls", "random", "masked", "clean",
     )  # fmt: skip

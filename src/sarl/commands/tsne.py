@@ -49,10 +49,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="episodes collected with the policy (default 10: the probe's 5 folds of 2)",
     )
     parser.add_argument(
-        "--backgrounds",
+        "--videos",
         type=int,
-        default=3,
+        default=None,
         help="unseen background videos each state is rendered over (default 3)",
+    )
+    parser.add_argument(
+        "--backgrounds",
+        dest="videos_alias",
+        type=int,
+        default=None,
+        help="deprecated alias of --videos (in sarl train, --backgrounds is the background source)",
     )
     parser.add_argument(
         "--max-states",
@@ -111,6 +118,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
 
 
+def _videos(args: argparse.Namespace) -> int:
+    """The number of videos ``--videos`` or its deprecated alias ``--backgrounds`` asks for (a
+    warning line for the alias)."""
+    import sys
+
+    if args.videos_alias is not None:
+        print(
+            f"sarl tsne: warning: --backgrounds is deprecated: use --videos {args.videos_alias} "
+            "(--backgrounds is the background source in sarl train)",
+            file=sys.stderr,
+        )
+        if args.videos is not None and args.videos != args.videos_alias:
+            raise ValueError(
+                f"--videos {args.videos} and --backgrounds {args.videos_alias} disagree: give --videos only"
+            )
+    n = args.videos if args.videos is not None else args.videos_alias
+    return 3 if n is None else n
+
+
 def _pick_videos(env: Any, n: int, seed: int) -> list[int]:
     nv = int(getattr(env, "num_videos", 0))
     if nv < 2:
@@ -120,7 +146,7 @@ def _pick_videos(env: Any, n: int, seed: int) -> list[int]:
             "measured over the built-in videos with --set env.backgrounds=builtin --no-run-files)"
         )
     if n < 2:
-        raise ValueError("--backgrounds must be >= 2 (renderings of a state over different backgrounds)")
+        raise ValueError("--videos must be >= 2 (renderings of a state over different backgrounds)")
     rng = np.random.default_rng(seed)
     return sorted(int(v) for v in rng.choice(nv, size=min(n, nv), replace=False))
 
@@ -149,6 +175,7 @@ def _check_args(args: argparse.Namespace) -> tuple[list[Path], list[int], Path, 
     would be replaced."""
     if args.episodes < 1 or args.max_states < 3:
         raise ValueError("--episodes must be >= 1 and --max-states >= 3")
+    args.videos = _videos(args)
     if args.controls and args.states != "shared":
         raise ValueError(
             "--controls measures encoders on the shared states: use --states shared (the default)"
@@ -264,7 +291,7 @@ def _views(
             _check_saved_env(states_file, saved, env_cfg, names)
             states, videos = saved.states, saved.videos
         else:
-            videos = _pick_videos(env, args.backgrounds, args.seed)
+            videos = _pick_videos(env, args.videos, args.seed)
             states = collect_states(
                 agent, env, args.episodes, cfg.env.frame_stack, args.max_states, not args.no_progress
             )
@@ -343,7 +370,9 @@ def run(args: argparse.Namespace) -> int:
     png = tsne_png(
         [panels[i] for i in order],
         f"t-SNE of latents; each state rendered over {len(shared[3])} unseen backgrounds "
-        "(grey links join renderings of one state)",
+        "(grey links join renderings of one state)\ninvariance: lower is better (0 = the background "
+        "does not move the latent, 1 = it moves it as much as a change of state); probe R²: higher "
+        "is better (1 = the state read linearly from the latent)",
     )
     _write_outputs(out, out_json, png, results, run_files=not args.no_run_files, controls=controls)
     for r in results:
