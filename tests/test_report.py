@@ -586,3 +586,105 @@ def test_sarl_report_names_each_run_it_skips_and_reports_one_run_directory(tmp_p
         "with eval_episodes=0, so no evaluation ran (sarl eval RUN_DIR scores its agent)"
     ]
     assert not (tmp_path / "none").exists()
+
+
+def _figures(monkeypatch: pytest.MonkeyPatch, runs: list, reps: int = 20) -> dict[str, object]:
+    """The report's figures as matplotlib Figures, by file name (each also rendered as the report
+    renders it)."""
+    from sarl.report import plots
+    from sarl.report.html import Image
+
+    drawn: list = []
+    real = plots.figure_png
+
+    def keep(fig, dpi: int = 110) -> bytes:
+        png = real(fig, dpi)
+        drawn.append(fig)
+        return png
+
+    monkeypatch.setattr(plots, "figure_png", keep)
+    blocks = report_build.build_report(runs, "runs", reps=reps)
+    names = [b.name for b in blocks if isinstance(b, Image)]
+    assert len(names) == len(drawn)
+    return dict(zip(names, drawn, strict=True))
+
+
+def _titles(fig) -> list[str]:
+    sup = getattr(fig, "_suptitle", None)
+    return [t.get_text() for t in ([sup] if sup is not None else []) + [ax.title for ax in fig.axes]]
+
+
+def _fits(fig) -> bool:
+    """Whether every title lies inside the figure."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    sup = getattr(fig, "_suptitle", None)
+    texts = ([sup] if sup is not None else []) + [ax.title for ax in fig.axes]
+    box = fig.bbox
+    for t in texts:
+        e = t.get_window_extent(renderer)
+        if e.x0 < box.x0 - 1 or e.x1 > box.x1 + 1:
+            return False
+    return True
+
+
+def test_figures_of_one_seed_say_so_and_draw_no_interval(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    from matplotlib.collections import PolyCollection
+
+    root = tmp_path / "runs"
+    write_run(root, "cartpole-swingup", "sar", 1, {"unseen": SAR_UNSEEN[1], "train": SAR_TRAIN[1]})
+    write_run(root, "cartpole-swingup", "drq", 1, {"unseen": DRQ_UNSEEN[1], "train": DRQ_TRAIN[1]})
+    runs, _ = tables.load_runs(root)
+    figs = _figures(monkeypatch, runs)
+    assert {
+        "curves_cartpole-swingup.png",
+        "decay.png",
+        "aggregates.png",
+        "profiles.png",
+        "improvement.png",
+    } <= set(figs)
+    for name, fig in figs.items():
+        assert not any("95%" in t for t in _titles(fig)), (name, _titles(fig))
+        assert _fits(fig), name
+        for ax in fig.axes:
+            assert not [c for c in ax.collections if isinstance(c, PolyCollection)], name  # no band
+    assert _titles(figs["aggregates.png"])[0].endswith("1 seed: no CI")
+    assert _titles(figs["profiles.png"])[0].endswith("1 seed: no CI")
+    assert _titles(figs["improvement.png"])[0].endswith("1 seed: no CI")
+    assert "1 seed: no CI" in _titles(figs["decay.png"])[0]
+    assert not figs["aggregates.png"].axes[0].patches  # points only, no interval bars
+    curves = figs["curves_cartpole-swingup.png"].axes[0]
+    assert sorted(t.get_text() for t in curves.get_legend().get_texts()) == ["drq (1 seed)", "sar (1 seed)"]
+    curves.figure.canvas.draw()
+    ticks = [t.get_text() for t in curves.get_xticklabels() if 1000 <= t.get_position()[0] <= 3000]
+    assert ticks == ["1k", "1.5k", "2k", "2.5k", "3k"]
+
+
+def test_figures_of_several_seeds_draw_their_intervals_and_fit_their_titles(
+    runs_dir: Path, monkeypatch: pytest.MonkeyPatch
+):
+    runs, _ = tables.load_runs(runs_dir)
+    figs = _figures(monkeypatch, runs)
+    assert _titles(figs["aggregates.png"])[0].endswith("95% stratified-bootstrap CIs")
+    assert "whiskers: 95% CI over seeds" in _titles(figs["decay.png"])[0]
+    assert figs["aggregates.png"].axes[0].patches  # the interval bars
+    curves = figs["curves_cartpole-swingup.png"].axes[0]
+    assert any(t.get_text().endswith("seeds, 95% CI)") for t in curves.get_legend().get_texts())
+    assert all(_fits(fig) for fig in figs.values())
+
+
+def test_a_title_wider_than_its_figure_is_wrapped_inside_it():
+    """The decay figure of one task is 5 inches wide; its title, one line, was wider."""
+    from matplotlib.figure import Figure
+
+    from sarl.report import plots
+
+    fig = Figure(figsize=(3.0, 2.0))
+    ax = fig.subplots()
+    ax.set_title("Generalization decay rho = (train - unseen) / train (lower is better; whiskers: 95% CI)")
+    fig.suptitle("a suptitle that is much wider than a figure three inches wide can show on one line")
+    png = plots.figure_png(fig, dpi=100)
+    assert _fits(fig) and "\n" in ax.title.get_text() and "\n" in fig._suptitle.get_text()
+    width = int.from_bytes(png[16:20], "big")  # (the PNG header's width)
+    assert width <= 300 + 2 * 10  # the figure and savefig's 0.1-inch pad (one line: some 600 px)

@@ -67,18 +67,23 @@ def aggregates_section(ctx: Context) -> list[Block]:
             "resampled within each task). The figure shows the final score."
         ),
     ]
-    title = "rliable aggregates over tasks (final score), 95% stratified-bootstrap CIs"
+    one = all(len(a.matrix.seeds) == 1 for agg in panels.values() for a in agg.values())
+    cis = "1 seed: no CI" if one else "95% stratified-bootstrap CIs"
+    title = f"rliable aggregates over tasks (final score), {cis}"
     return [*intro, *blocks, Image("aggregates.png", plots.aggregates_png(panels, title), "aggregates")]
 
 
 def profiles_section(ctx: Context) -> list[Block]:
     blocks: list[Block] = []
     profiles: dict[str, dict[str, Profile]] = {}
+    seeds: dict[str, int] = {}
     show = [0.25, 0.5, 0.75, 0.9]
     for bg in BACKGROUNDS:
         mats = score_matrices(ctx.runs, bg, "final", common_tasks(ctx.runs, bg))
         if not mats:
             continue
+        for m, sm in mats.items():
+            seeds[m] = max(seeds.get(m, 0), len(sm.seeds))
         prof = performance_profiles({m: sm.scores for m, sm in mats.items()}, reps=ctx.reps, seed=ctx.seed)
         profiles[f"{bg} backgrounds, final score"] = prof
         rows = []
@@ -97,8 +102,10 @@ def profiles_section(ctx: Context) -> list[Block]:
             "matrices as the aggregates."
         ),
     ]
-    title = "Performance profiles (final score), 95% CIs"
-    png = plots.profiles_png(profiles, title)
+    title = "Performance profiles (final score), " + (
+        "1 seed: no CI" if set(seeds.values()) == {1} else "95% CIs"
+    )
+    png = plots.profiles_png(profiles, title, seeds)
     return [*intro, *blocks, Image("profiles.png", png, "performance profiles")]
 
 
@@ -129,8 +136,14 @@ def improvement_section(ctx: Context) -> list[Block]:
             "runs resampled independently within each task. 0.5 = no difference."
         ),
     ]
-    title = f"Probability of improvement of {method}, 95% CIs"
-    png = plots.improvement_png(panels, method, title)
+    seeds: dict[str, int] = {}
+    for bg in BACKGROUNDS:
+        tasks = common_tasks(ctx.runs, bg)
+        for m, sm in score_matrices(ctx.runs, bg, "final", tasks).items() if tasks else ():
+            seeds[m] = max(seeds.get(m, 0), len(sm.seeds))
+    one = all(1 in (seeds.get(method), seeds.get(b)) for p in panels.values() for b in p)
+    title = f"Probability of improvement of {method}, " + ("1 seed: no CI" if one else "95% CIs")
+    png = plots.improvement_png(panels, method, title, seeds)
     return [*intro, *blocks, Image("improvement.png", png, "probability of improvement")]
 
 

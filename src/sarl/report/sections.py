@@ -240,12 +240,22 @@ def scores_section(ctx: Context) -> list[Block]:
     return blocks
 
 
+def _one_seed_group(ctx: Context) -> bool:
+    """Whether some (task, method) has one run."""
+    return any(len(g) == 1 for g in ctx.groups.values())
+
+
 def curves_section(ctx: Context) -> list[Block]:
     blocks: list[Block] = [
         Heading("Learning curves", 2),
         Paragraph(
             "Eval return vs environment frames: line = mean over seeds, band = 95% bootstrap CI of the mean "
-            "over seeds (per evaluation frame)."
+            "over seeds (per evaluation frame)"
+            + (
+                "; a method of one seed has no band (its legend says 1 seed)."
+                if _one_seed_group(ctx)
+                else "."
+            )
         ),
     ]
     for t in ctx.tasks:
