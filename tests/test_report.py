@@ -682,6 +682,7 @@ def test_a_title_wider_than_its_figure_is_wrapped_inside_it():
 
     fig = Figure(figsize=(3.0, 2.0))
     ax = fig.subplots()
+    fig.colorbar(ax.scatter([0, 1], [0, 1], c=[0, 1]), ax=ax)  # (an axes without a title)
     ax.set_title("Generalization decay rho = (train - unseen) / train (lower is better; whiskers: 95% CI)")
     fig.suptitle("a suptitle that is much wider than a figure three inches wide can show on one line")
     png = plots.figure_png(fig, dpi=100)

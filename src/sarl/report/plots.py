@@ -54,8 +54,9 @@ def fit_titles(fig: Figure) -> bool:
     renderer = FigureCanvasAgg(fig).get_renderer()
     width = fig.bbox.width
     texts = [(t, 0.98 * width) for t in [getattr(fig, "_suptitle", None)] if t is not None and t.get_text()]
-    for ax in fig.axes:
-        texts += [(ax.title, max(ax.get_window_extent(renderer).width * 1.15, 0.3 * width))]
+    for ax in fig.axes:  # (a colorbar's axes has no title)
+        if ax.title.get_text():
+            texts += [(ax.title, max(ax.get_window_extent(renderer).width * 1.15, 0.3 * width))]
     changed = False
     for text, room in texts:
         room = min(room, 0.98 * width)
