@@ -227,7 +227,7 @@ def test_collect_and_render_on_real_env():
 
 @pytest.mark.slow
 @pytest.mark.rendering
-def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
+def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys, monkeypatch):
     from conftest import TASK, TINY_IMAGE, tiny_env
     from sarl.config import TrainConfig, apply_overrides
     from sarl.train import train
@@ -257,7 +257,12 @@ def test_sarl_tsne_on_real_runs(tmp_path: Path, capsys):
         "5",
     ]
     capsys.readouterr()
+    titles: list[str] = []
+    draw = tsne_cmd.tsne_png
+    monkeypatch.setattr(tsne_cmd, "tsne_png", lambda panels, sup="": titles.append(sup) or draw(panels, sup))
     assert tsne_cmd.run(parser.parse_args(argv)) == 0
+    # the figure says which way each number is better
+    assert "invariance score: lower is better" in titles[0] and "probe R²: higher is better" in titles[0]
     err = capsys.readouterr().err  # the bars of the (shared) collection and rendering, once
     assert err.count("collect states") >= 1 and "1/1" in err and "24/24" in err  # 12 states x 2
     assert out.read_bytes()[:4] == b"\x89PNG"

@@ -370,9 +370,8 @@ def run(args: argparse.Namespace) -> int:
     png = tsne_png(
         [panels[i] for i in order],
         f"t-SNE of latents; each state rendered over {len(shared[3])} unseen backgrounds "
-        "(grey links join renderings of one state)\ninvariance: lower is better (0 = the background "
-        "does not move the latent, 1 = it moves it as much as a change of state); probe R²: higher "
-        "is better (1 = the state read linearly from the latent)",
+        "(grey links join renderings of one state)\ninvariance score: lower is better (0: the "
+        "background does not move the latent); probe R²: higher is better",
     )
     _write_outputs(out, out_json, png, results, run_files=not args.no_run_files, controls=controls)
     for r in results:
