@@ -29,9 +29,9 @@ def test_every_section_and_every_method_config_checks_itself_when_built():
     for method in available_methods():
         if method != "drq":
             assert issubclass(_REGISTRY[method].Config, Section), method
-    with pytest.raises(ValueError, match=r"env.image_size=4 is out of range: valid values lie in \[8, inf\]"):
+    with pytest.raises(ValueError, match=r"env.image_size=4 is out of range: valid values lie in \[8, inf\)"):
         DMCEnvConfig(image_size=4)
-    with pytest.raises(ValueError, match=r"agent.lr=-1.0 is out of range: valid values lie in \(0.0, inf\]"):
+    with pytest.raises(ValueError, match=r"agent.lr=-1.0 is out of range: valid values lie in \(0.0, inf\)"):
         dataclasses.replace(AgentConfig(), lr=-1)  # a replace is a construction too
     with pytest.raises(
         ValueError, match="env.compositing='glue' is not valid; valid: \\['skybox', 'paste'\\]"

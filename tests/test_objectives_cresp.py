@@ -172,11 +172,11 @@ def test_cresp_optimizer_and_update_options():
         ({"cf_update": "sometimes"}, r"method_options.cf_update='sometimes' is not valid; valid: \['fresh"),
         (
             {"cf_update_freq": 0},
-            r"method_options.cf_update_freq=0 is out of range: valid values lie in \[1, inf\]",
+            r"method_options.cf_update_freq=0 is out of range: valid values lie in \[1, inf\)",
         ),
         ({"cf_update": "critic_loss", "cf_update_freq": 10}, "cf_update_freq=10 needs an update of its own"),
         ({"adam_beta2": 1.0}, r"adam_beta2=1.0 is out of range: valid values lie in \[0.0, 1.0\)"),
-        ({"std_weight": -1.0}, r"std_weight=-1.0 is out of range: valid values lie in \[0.0, inf\]"),
+        ({"std_weight": -1.0}, r"std_weight=-1.0 is out of range: valid values lie in \[0.0, inf\)"),
     ):
         with pytest.raises(ValueError, match=match):
             CRESPConfig(**bad)
