@@ -12,6 +12,8 @@ import csv
 import json
 import math
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -98,9 +100,9 @@ def runs_dir(tmp_path: Path) -> Path:
 
 def test_find_and_load_runs(runs_dir: Path):
     (runs_dir / "notarun").mkdir()
-    (runs_dir / "notarun" / "config.json").write_text("{}")  # no eval.csv: not a run
+    (runs_dir / "notarun" / "config.json").write_text("{}")  # no eval.csv: skipped, and named
     runs, warnings = tables.load_runs(runs_dir)
-    assert len(runs) == 9 and warnings == []
+    assert len(runs) == 9 and warnings == [f"skipped {runs_dir / 'notarun'}: no eval.csv and no status.json"]
     r = next(r for r in runs if r.key == ("cartpole-swingup", "sar") and r.seed == 2)
     assert r.state == "finished" and r.frame == 3000
     assert r.evals["unseen"].frames.tolist() == [1000, 2000, 3000]
@@ -546,3 +548,144 @@ def test_figures_of_one_evaluation_show_their_points(tmp_path: Path):
     assert pixels_of(curves, colors["sar"]) > 100 and pixels_of(curves, colors["drq"]) > 100
     poi = {"unseen": {"drq": aggregates.Interval(1.0, 1.0, 1.0)}}
     assert pixels_of(plots.improvement_png(poi, "sar", "t"), "#000000") > 60
+
+
+def _sarl_report(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "sarl.cli", "report", *argv], capture_output=True, text=True, timeout=600
+    )
+
+
+def test_sarl_report_names_each_run_it_skips_and_reports_one_run_directory(tmp_path: Path):
+    """As a user runs it: a finished run trained with ``eval_episodes=0`` (no eval.csv) is named
+    with why, in the output and the report; one run directory is a report of its own."""
+    root = tmp_path / "runs"
+    kept = write_run(root, "cartpole-swingup", "sar", 1, {"unseen": SAR_UNSEEN[1], "train": SAR_TRAIN[1]})
+    quiet = write_run(root, "cartpole-swingup", "drq", 1, {"unseen": [1.0, 2.0, 3.0]})
+    (quiet / "eval.csv").unlink()
+    cfg = json.loads((quiet / "config.json").read_text())
+    (quiet / "config.json").write_text(json.dumps({**cfg, "eval_episodes": 0}))
+    why = f"skipped {quiet}: no eval.csv: trained with eval_episodes=0, so no evaluation ran"
+
+    proc = _sarl_report(str(root), "--out", str(tmp_path / "all"), "--bootstrap-reps", "20")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.strip().splitlines()
+    assert lines[0].startswith(why) and len(lines) == 2
+    assert lines[1].endswith("figure(s) from 1 run (1 skipped, named above)")
+    assert why in (tmp_path / "all" / "report.md").read_text()
+
+    proc = _sarl_report(str(kept), "--out", str(tmp_path / "one"), "--bootstrap-reps", "20")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip().endswith("figure(s) from 1 run")
+    assert "| cartpole-swingup | sar | 1 |" in (tmp_path / "one" / "report.md").read_text()
+
+    proc = _sarl_report(str(quiet), "--out", str(tmp_path / "none"))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"sarl report: error: nothing to report under {str(quiet)!r}: {quiet}: no eval.csv: trained "
+        "with eval_episodes=0, so no evaluation ran (sarl eval RUN_DIR scores its agent)"
+    ]
+    assert not (tmp_path / "none").exists()
+
+
+def _figures(monkeypatch: pytest.MonkeyPatch, runs: list, reps: int = 20) -> dict[str, object]:
+    """The report's figures as matplotlib Figures, by file name (each also rendered as the report
+    renders it)."""
+    from sarl.report import plots
+    from sarl.report.html import Image
+
+    drawn: list = []
+    real = plots.figure_png
+
+    def keep(fig, dpi: int = 110) -> bytes:
+        png = real(fig, dpi)
+        drawn.append(fig)
+        return png
+
+    monkeypatch.setattr(plots, "figure_png", keep)
+    blocks = report_build.build_report(runs, "runs", reps=reps)
+    names = [b.name for b in blocks if isinstance(b, Image)]
+    assert len(names) == len(drawn)
+    return dict(zip(names, drawn, strict=True))
+
+
+def _titles(fig) -> list[str]:
+    sup = getattr(fig, "_suptitle", None)
+    return [t.get_text() for t in ([sup] if sup is not None else []) + [ax.title for ax in fig.axes]]
+
+
+def _fits(fig) -> bool:
+    """Whether every title lies inside the figure."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    sup = getattr(fig, "_suptitle", None)
+    texts = ([sup] if sup is not None else []) + [ax.title for ax in fig.axes]
+    box = fig.bbox
+    for t in texts:
+        e = t.get_window_extent(renderer)
+        if e.x0 < box.x0 - 1 or e.x1 > box.x1 + 1:
+            return False
+    return True
+
+
+def test_figures_of_one_seed_say_so_and_draw_no_interval(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    from matplotlib.collections import PolyCollection
+
+    root = tmp_path / "runs"
+    write_run(root, "cartpole-swingup", "sar", 1, {"unseen": SAR_UNSEEN[1], "train": SAR_TRAIN[1]})
+    write_run(root, "cartpole-swingup", "drq", 1, {"unseen": DRQ_UNSEEN[1], "train": DRQ_TRAIN[1]})
+    runs, _ = tables.load_runs(root)
+    figs = _figures(monkeypatch, runs)
+    assert {
+        "curves_cartpole-swingup.png",
+        "decay.png",
+        "aggregates.png",
+        "profiles.png",
+        "improvement.png",
+    } <= set(figs)
+    for name, fig in figs.items():
+        assert not any("95%" in t for t in _titles(fig)), (name, _titles(fig))
+        assert _fits(fig), name
+        for ax in fig.axes:
+            assert not [c for c in ax.collections if isinstance(c, PolyCollection)], name  # no band
+    assert _titles(figs["aggregates.png"])[0].endswith("1 seed: no CI")
+    assert _titles(figs["profiles.png"])[0].endswith("1 seed: no CI")
+    assert _titles(figs["improvement.png"])[0].endswith("1 seed: no CI")
+    assert "1 seed: no CI" in _titles(figs["decay.png"])[0]
+    assert not figs["aggregates.png"].axes[0].patches  # points only, no interval bars
+    curves = figs["curves_cartpole-swingup.png"].axes[0]
+    assert sorted(t.get_text() for t in curves.get_legend().get_texts()) == ["drq (1 seed)", "sar (1 seed)"]
+    curves.figure.canvas.draw()
+    ticks = [t.get_text() for t in curves.get_xticklabels() if 1000 <= t.get_position()[0] <= 3000]
+    assert ticks == ["1k", "1.5k", "2k", "2.5k", "3k"]
+
+
+def test_figures_of_several_seeds_draw_their_intervals_and_fit_their_titles(
+    runs_dir: Path, monkeypatch: pytest.MonkeyPatch
+):
+    runs, _ = tables.load_runs(runs_dir)
+    figs = _figures(monkeypatch, runs)
+    assert _titles(figs["aggregates.png"])[0].endswith("95% stratified-bootstrap CIs")
+    assert "whiskers: 95% CI over seeds" in _titles(figs["decay.png"])[0]
+    assert figs["aggregates.png"].axes[0].patches  # the interval bars
+    curves = figs["curves_cartpole-swingup.png"].axes[0]
+    assert any(t.get_text().endswith("seeds, 95% CI)") for t in curves.get_legend().get_texts())
+    assert all(_fits(fig) for fig in figs.values())
+
+
+def test_a_title_wider_than_its_figure_is_wrapped_inside_it():
+    """The decay figure of one task is 5 inches wide; its title, one line, was wider."""
+    from matplotlib.figure import Figure
+
+    from sarl.report import plots
+
+    fig = Figure(figsize=(3.0, 2.0))
+    ax = fig.subplots()
+    fig.colorbar(ax.scatter([0, 1], [0, 1], c=[0, 1]), ax=ax)  # (an axes without a title)
+    ax.set_title("Generalization decay rho = (train - unseen) / train (lower is better; whiskers: 95% CI)")
+    fig.suptitle("a suptitle that is much wider than a figure three inches wide can show on one line")
+    png = plots.figure_png(fig, dpi=100)
+    assert _fits(fig) and "\n" in ax.title.get_text() and "\n" in fig._suptitle.get_text()
+    width = int.from_bytes(png[16:20], "big")  # (the PNG header's width)
+    assert width <= 300 + 2 * 10  # the figure and savefig's 0.1-inch pad (one line: some 600 px)

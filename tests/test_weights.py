@@ -58,10 +58,12 @@ def test_records_keep_final_weights_that_evaluate_and_analyse_as_the_run(tmp_pat
 
     # sarl eval works on the records folder alone; same episodes, returns within float16's rounding.
     outs = []
-    for d in (run, record):
-        proc = _sarl("eval", str(d), "--episodes", "1", "--backgrounds", "unseen")
+    # (a records folder stays as exported: its evaluation goes to --out)
+    for d, out in ((run, []), (record, ["--out", str(tmp_path / "evals")])):
+        proc = _sarl("eval", str(d), "--episodes", "1", "--split", "unseen", *out)
         assert proc.returncode == 0, proc.stderr[-2000:]
         outs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    assert not (record / "evals").exists() and len(list((tmp_path / "evals").glob("*.json"))) == 1
     assert outs[1]["mean_return"] == pytest.approx(outs[0]["mean_return"], rel=0.02, abs=1.0)
 
     # The same invariance and probe over the same states, from the run and from its records.
@@ -69,7 +71,7 @@ def test_records_keep_final_weights_that_evaluate_and_analyse_as_the_run(tmp_pat
     scores = []
     for d, name in ((run, "a"), (record, "b")):
         proc = _sarl(
-            "tsne", str(d), "--episodes", "1", "--backgrounds", "2", "--max-states", "12",
+            "tsne", str(d), "--episodes", "1", "--videos", "2", "--max-states", "12",
             "--perplexity", "5", "--states-file", str(states), "--no-run-files", "--no-progress",
             "--out", str(tmp_path / f"{name}.png"),
         )  # fmt: skip
@@ -134,7 +136,7 @@ def test_controls_separate_a_background_invariant_input_from_the_unseen_views(tm
     train(tiny_cfg(), run)
     out = tmp_path / "c.png"
     proc = _sarl(
-        "tsne", str(run), "--episodes", "2", "--backgrounds", "3", "--max-states", "12",
+        "tsne", str(run), "--episodes", "2", "--videos", "3", "--max-states", "12",
         "--perplexity", "5", "--no-run-files", "--no-progress", "--out", str(out),
         "--controls", "random", "masked", "clean",
     )  # fmt: skip

@@ -8,6 +8,7 @@ it) and the tests. This module is the only place that names its files::
       config.json      the TrainConfig as it ran (every field, every default made concrete)
       meta.json        git revision, package versions, machine, command; one entry per resume
       status.json      {"state": running|finished|failed|interrupted, "frame", "step", ...}
+      progress.json    {"frame", "time"}: the frame training has reached, every few seconds
       summary.json     written when the run finishes
       train.csv        one row per training episode (means of the update metrics since the last row)
       eval.csv         one row per evaluation episode
@@ -18,7 +19,8 @@ it) and the tests. This module is the only place that names its files::
       tb/, wandb/      optional loggers
 
 Every JSON file is written with :func:`write_atomic` (temp file in the same folder, fsync,
-rename), so a reader sees the old file or the new one, never half of one.
+rename), so a reader sees the old file or the new one, never half of one; progress.json, rewritten
+every few seconds and read only to show progress, is renamed into place without the fsync.
 """
 
 from __future__ import annotations
@@ -58,6 +60,9 @@ CHECKPOINTS = "checkpoints"
 VIDEOS = "videos"
 EVALS = "evals"
 INVARIANCE = "invariance.json"
+PROGRESS = "progress.json"
+#: The final weights a records folder keeps (:mod:`sarl.weights`).
+WEIGHTS = "weights.safetensors"
 TENSORBOARD = "tb"
 WANDB = "wandb"
 
@@ -245,6 +250,25 @@ class RunDir:
             },
         )
 
+    def write_progress(self, frame: int) -> None:
+        """progress.json: the frame training has reached (for the sweep's bar, between the
+        checkpoints that rewrite status.json). Renamed into place, not fsynced: a reader sees a
+        whole file, a crash may lose the last write."""
+        import datetime as _dt
+
+        now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+        tmp = self.path / f".{PROGRESS}.tmp"
+        tmp.write_text(json.dumps({"frame": int(frame), "time": now}))
+        os.replace(tmp, self.path / PROGRESS)
+
+    def read_progress(self) -> int:
+        """The frame progress.json says training reached; 0 when it is absent or unreadable."""
+        try:
+            d = read_json(self.path / PROGRESS)
+            return int(d["frame"]) if isinstance(d, dict) else 0
+        except (OSError, ValueError, KeyError, TypeError):
+            return 0
+
     # -- meta, summary
     def append_meta(self, meta: dict[str, Any], resumed: bool) -> None:
         """Write meta.json; a resume keeps the first run's entry and appends ``meta`` to its
@@ -417,9 +441,11 @@ def _is_temp(p: Path) -> bool:
     return p.is_file() and p.name.startswith(".") and ".tmp" in p.name
 
 
-def find_runs(root: str | os.PathLike) -> list[Path]:
+def find_runs(root: str | os.PathLike, without_evals: list[Path] | None = None) -> list[Path]:
     """Every run directory under ``root`` (``root`` itself included), sorted: directories with
-    config.json and eval.csv. Hidden directories and those inside a run are not searched.
+    config.json and eval.csv. Hidden directories and those inside a run are not searched. A
+    directory with config.json but no eval.csv (a run trained with ``eval_episodes=0``, or one
+    before its first evaluation) is not searched either, and goes into ``without_evals``.
 
     Raises:
         FileNotFoundError: ``root`` is not a directory.
@@ -429,9 +455,14 @@ def find_runs(root: str | os.PathLike) -> list[Path]:
         raise FileNotFoundError(f"runs directory {str(root)!r} does not exist or is not a directory")
     found: list[Path] = []
     for dirpath, dirnames, filenames in os.walk(root):
-        if CONFIG in filenames and EVAL_CSV in filenames:
-            found.append(Path(dirpath))
+        if CONFIG in filenames:
+            if EVAL_CSV in filenames:
+                found.append(Path(dirpath))
+            elif without_evals is not None:
+                without_evals.append(Path(dirpath))
             dirnames[:] = []  # runs do not nest
             continue
         dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+    if without_evals is not None:
+        without_evals.sort()
     return sorted(found)

@@ -240,12 +240,22 @@ def scores_section(ctx: Context) -> list[Block]:
     return blocks
 
 
+def _one_seed_group(ctx: Context) -> bool:
+    """Whether some (task, method) has one run."""
+    return any(len(g) == 1 for g in ctx.groups.values())
+
+
 def curves_section(ctx: Context) -> list[Block]:
     blocks: list[Block] = [
         Heading("Learning curves", 2),
         Paragraph(
             "Eval return vs environment frames: line = mean over seeds, band = 95% bootstrap CI of the mean "
-            "over seeds (per evaluation frame)."
+            "over seeds (per evaluation frame)"
+            + (
+                "; a method of one seed has no band (its legend says 1 seed)."
+                if _one_seed_group(ctx)
+                else "."
+            )
         ),
     ]
     for t in ctx.tasks:
@@ -416,7 +426,7 @@ def read_conditions(run: Path) -> dict[str, dict[str, object]]:
             continue
         if not isinstance(doc, dict) or "mean_return" not in doc:
             continue
-        cond = str(doc.get("condition") or doc.get("backgrounds") or "?")
+        cond = str(doc.get("condition") or doc.get("split") or doc.get("backgrounds") or "?")
         if cond not in out or path.name > out[cond][0]:  # names end in a sortable time stamp
             out[cond] = (path.name, doc)
     return {c: d for c, (_, d) in out.items()}
