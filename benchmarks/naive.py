@@ -136,7 +136,7 @@ class NaiveSACAgent(SACAgent):
 def build_naive_agent(
     cfg: TrainConfig, obs_shape: tuple[int, int, int], action_dim: int, device: torch.device
 ) -> NaiveSACAgent:
-    """As :func:`sarl.train.build_agent` (the method's agent overrides included), naive: a
+    """As :func:`sarl.build.build_agent` (the method's agent overrides included), naive: a
     :class:`NaiveSACAgent` with :func:`make_naive_objective`'s objective. Under one seed it starts
     from the same parameters as ``build_agent``'s agent."""
     objective = make_naive_objective(

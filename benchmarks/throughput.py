@@ -32,11 +32,11 @@ from torch.utils.flop_counter import FlopCounterMode, conv_flop_count, register_
 from naive import build_naive_agent  # benchmarks/naive.py, beside this script
 from sarl.agent import native_bf16
 from sarl.allocator import minor_faults, tune_allocator
+from sarl.build import build_agent
 from sarl.config import AgentConfig, DMCEnvConfig, TrainConfig, apply_overrides
 from sarl.envs import make_env
 from sarl.machine import cpu_model
 from sarl.replay import ReplayBuffer
-from sarl.train import build_agent
 
 #: The AgentConfig settings of each path. ``fast`` is what ``sarl train --fast`` runs: bf16 where
 #: the hardware has it, fp32 elsewhere (each line's ``bf16_hardware`` says which); ``bf16`` forces

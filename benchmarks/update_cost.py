@@ -26,12 +26,12 @@ import torch
 
 from sarl.agent import native_bf16
 from sarl.allocator import minor_faults, tune_allocator
+from sarl.build import build_agent
 from sarl.config import AgentConfig, TrainConfig, apply_overrides
 from sarl.logger import MetricMeans
 from sarl.machine import cpu_model
 from sarl.objectives.cf import CFPredictor
 from sarl.replay import ReplayBuffer
-from sarl.train import build_agent
 
 OBS_SHAPE = (9, 84, 84)
 

@@ -8,10 +8,11 @@ import stat
 
 import pytest
 
+from sarl.build import load_agent
 from sarl.config import PAPER_TASKS, AgentConfig, DMCEnvConfig, DrivingEnvConfig, TrainConfig
 from sarl.files import FILE_MODE
 from sarl.objectives.sar import SARConfig
-from sarl.train import load_agent, train
+from sarl.train import train
 
 pytestmark = [pytest.mark.slow, pytest.mark.rendering]
 

@@ -10,10 +10,10 @@ import torch
 
 from conftest import OBS, A, benchmark_module, tiny_buffer
 from sarl.agent import SACAgent
+from sarl.build import build_agent
 from sarl.config import AgentConfig, TrainConfig
 from sarl.objectives.base import UpdateContext, make_objective
 from sarl.objectives.cf import CFPredictor
-from sarl.train import build_agent
 
 TINY = AgentConfig(hidden_dim=16, num_filters=4, feature_dim=8, batch_size=6)
 CASES = {

@@ -26,8 +26,9 @@ from conftest import (
     tiny_sets,
 )
 from sarl.agent import native_bf16
+from sarl.build import load_agent
 from sarl.cli import main as cli_main
-from sarl.train import load_agent, train
+from sarl.train import train
 
 pytestmark = [pytest.mark.slow, pytest.mark.rendering]
 

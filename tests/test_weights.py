@@ -14,7 +14,8 @@ import pytest
 import torch
 
 from conftest import tiny_cfg
-from sarl.train import load_agent, train
+from sarl.build import load_agent
+from sarl.train import train
 from sarl.weights import WEIGHTS, load_weights, read_metadata, weights_bytes
 
 pytestmark = [pytest.mark.slow, pytest.mark.rendering]
@@ -95,8 +96,8 @@ def test_a_run_without_checkpoint_or_weights_is_a_clear_error(tmp_path: Path):
 
 
 def test_weights_that_do_not_fit_the_agent_are_refused(tmp_path: Path):
+    from sarl.build import build_agent
     from sarl.config import AgentConfig, default_config
-    from sarl.train import build_agent
 
     cpu = torch.device("cpu")
     small = default_config("cartpole-swingup", "drq")

@@ -149,9 +149,9 @@ def run(args: argparse.Namespace) -> int:
             "records wrote it; pass --out DIR for the evaluation's files"
         )
     apply_overrides(RunDir(run_dir).read_config(), sets)  # (checked before the agent loads)
+    from sarl.build import load_agent
     from sarl.envs import make_env
     from sarl.evaluation import evaluate
-    from sarl.train import load_agent
 
     agent, cfg = load_agent(run_dir, device=args.device, prefer=source)
     cfg = apply_overrides(cfg, sets)  # validated as any config, before anything is written

@@ -27,9 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Export; prints one line per run. A run whose exported files differ from its record is left
     as it is and named in the error raised after every other run is exported."""
+    from sarl.build import load_agent
     from sarl.checkpoint import CheckpointStore
     from sarl.rundir import RunDir, export_records, find_runs
-    from sarl.train import load_agent
     from sarl.weights import WEIGHTS, weights_bytes
 
     root = args.runs_root

@@ -311,8 +311,8 @@ def _views(
 
 def run(args: argparse.Namespace) -> int:
     """Run ``sarl tsne``."""
+    from sarl.build import load_agent
     from sarl.config import apply_overrides
-    from sarl.train import load_agent
 
     run_dirs, order, out, out_json = _check_args(args)
     sets = checked_env_sets(args.sets, "sarl tsne")
@@ -394,7 +394,7 @@ def _controls(
     encoders on the unseen views (their results)."""
     import torch
 
-    from sarl.train import build_agent
+    from sarl.build import build_agent
 
     states, obs, sid, *_ = shared
     inputs: dict[str, tuple[np.ndarray, np.ndarray]] = {"unseen": (obs, sid)}
