@@ -132,12 +132,9 @@ def console() -> int:
     shutdown puts handled signals back to their default action, so a second signal arriving then
     would otherwise kill the process with no exit status of its own."""
     rc = main()
-    train = sys.modules.get("sarl.train")  # (imported by every command that trains)
-    if train is not None and rc == train.EXIT_INTERRUPTED:
-        import signal
-
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, signal.SIG_IGN)
+    signals = sys.modules.get("sarl.signals")  # (imported by every command that trains)
+    if signals is not None and rc == signals.EXIT_INTERRUPTED:
+        signals.ignore()
     return rc
 
 

@@ -14,8 +14,8 @@ Reliability (docs/run_directory.md, "Faults"):
   (nothing is duplicated); a damaged newest checkpoint falls back to the previous one, which is
   then moved aside.
 * SIGTERM / SIGINT (preemption, Ctrl-C) write a checkpoint where the run stands, set
-  status.json to ``interrupted`` and raise :class:`RunInterrupted` (``sarl train`` exits with
-  :data:`EXIT_INTERRUPTED`); the resumed run starts a fresh episode (the interrupted one's
+  status.json to ``interrupted`` and raise :class:`~sarl.signals.RunInterrupted` (``sarl train`` exits with
+  :data:`sarl.signals.EXIT_INTERRUPTED`); the resumed run starts a fresh episode (the interrupted one's
   transitions stay in the buffer, its return is not logged).
 """
 
@@ -26,9 +26,7 @@ import dataclasses
 import json
 import os
 import random
-import signal
 import sys
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -56,28 +54,11 @@ from sarl.machine import cpu_model, run_meta
 from sarl.objectives.base import resolve_config, validate_config
 from sarl.progress import TrainBar
 from sarl.replay import Batch, ReplayBuffer
-
-#: Exit status of ``sarl train`` stopped by SIGTERM/SIGINT after checkpointing (EX_TEMPFAIL:
-#: "try again"): ``--resume`` continues the run.
-EXIT_INTERRUPTED = 75
+from sarl.signals import RunInterrupted, StopSignals
 
 #: Seconds between two writes of a training run's progress.json (the frame it has reached, which
 #: the sweep's bar reads: :class:`sarl.sweep.SweepProgress`).
 PROGRESS_EVERY_S = 2.0
-
-
-class RunInterrupted(Exception):
-    """The run was stopped by a signal after writing a checkpoint; ``--resume`` continues it."""
-
-    def __init__(self, run_dir: Path, signum: int, frame: int):
-        self.run_dir, self.signum, self.frame = run_dir, signum, frame
-        super().__init__(
-            f"{signal.Signals(signum).name} at frame {frame}: checkpoint written, "
-            f"continue with: sarl train --resume --run-dir {run_dir}"
-        )
-
-    def __reduce__(self) -> tuple:  # picklable across processes (sweep workers)
-        return type(self), (self.run_dir, self.signum, self.frame)
 
 
 def _seed_everything(seed: int) -> None:
@@ -86,37 +67,6 @@ def _seed_everything(seed: int) -> None:
 
 
 # ---------------------------------------------------------------------------------- the loop
-class _Signals:
-    """SIGTERM/SIGINT set a flag the loop checks once per agent step (installed in the main
-    thread only; elsewhere, e.g. a Ray trial thread, signals keep their default action)."""
-
-    #: Set once a run begins to stop on a signal: a handler outside (``sarl train``'s) then lets
-    #: any later signal pass, so the stop ends with its checkpoint and exit status.
-    stopping = False
-
-    def __init__(self) -> None:
-        self.received: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def __enter__(self) -> _Signals:
-        _Signals.stopping = False
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def _handle(self, signum: int, _frame: Any) -> None:
-        # The first signal stops the run at the next agent step (or evaluation step), with a
-        # checkpoint; any later one, while that is under way, changes nothing.
-        if self.received is None:
-            self.received = signum
-        _Signals.stopping = True
-
-    def __exit__(self, *exc: Any) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-
-
 class _Trainer:
     def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool):
         from sarl.envs import make_env
@@ -418,7 +368,7 @@ class _Trainer:
             while self.next_ckpt <= frame:
                 self.next_ckpt += cfg.checkpoint_every_frames
 
-    def _loop(self, bar: TrainBar | None, signals: _Signals) -> None:
+    def _loop(self, bar: TrainBar | None, signals: StopSignals) -> None:
         metrics = self._metrics = MetricMeans()
         obs, ep = None, _Episode()
 
@@ -469,7 +419,7 @@ class _Trainer:
         self.t_start, step_start = time.time(), self.step
         # The handlers stay on until the run's status is written: a second signal while the
         # first one's checkpoint is being written changes nothing.
-        with _Signals() as signals:
+        with StopSignals() as signals:
             try:
                 self._loop(bar, signals)
             except RunInterrupted as e:

@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     )
     print(format_outcomes(outcomes))
     if any(o.state == "interrupted" for o in outcomes):
-        from sarl.train import EXIT_INTERRUPTED
+        from sarl.signals import EXIT_INTERRUPTED
 
         print("sweep interrupted: run the same command again to resume", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 from pathlib import Path
 
@@ -105,28 +104,23 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Train; prints the summary JSON. Exit status :data:`sarl.train.EXIT_INTERRUPTED` after
+    """Train; prints the summary JSON. Exit status :data:`sarl.signals.EXIT_INTERRUPTED` after
     SIGTERM/SIGINT (a checkpoint was written: ``--resume`` continues); 2 with one line on a
     non-finite loss (status.json says failed, the last good checkpoint stays)."""
 
     cfg = config_from_args(args)  # (its fields checked as it was built; the method's by train)
+    from sarl import signals
     from sarl.agent import NonFiniteLossError  # (the learner: imported once the config holds)
     from sarl.envs import make_env  # noqa: F401  (fail early on a broken GL set-up)
-    from sarl.train import EXIT_INTERRUPTED, RunInterrupted, _Signals, train
+    from sarl.signals import EXIT_INTERRUPTED, RunInterrupted, StopSignals
+    from sarl.train import train
 
     run_dir = args.run_dir or Path("runs") / cfg.env.task / cfg.method / f"seed{cfg.seed}"
-
-    def late(signum: int, _frame: object) -> None:
-        # Outside the training loop: a signal stops set-up at once; one after the run began
-        # stopping (its checkpoint written, the process about to exit) changes nothing.
-        if not _Signals.stopping:
-            raise KeyboardInterrupt(signal.Signals(signum).name)
-
-    old = {sig: signal.signal(sig, late) for sig in (signal.SIGTERM, signal.SIGINT)}
+    old = signals.install(signals.stop_set_up)
     try:
         summary = train(cfg, run_dir, resume=args.resume)
     except RunInterrupted as e:
-        # (``late`` stays until the process exits: see :func:`sarl.cli.console`)
+        # (``stop_set_up`` stays until the process exits: see :func:`sarl.cli.console`)
         print(f"sarl train: interrupted by {e}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except KeyboardInterrupt as e:
@@ -136,8 +130,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"sarl train: error: {e}", file=sys.stderr)
         return 2
     finally:
-        if not _Signals.stopping:
-            for sig, handler in old.items():
-                signal.signal(sig, handler)
+        if not StopSignals.stopping:
+            signals.restore(old)
     print(json.dumps(summary))
     return 0

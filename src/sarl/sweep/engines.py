@@ -34,10 +34,11 @@ def _forward_preemption(pool: cf.ProcessPoolExecutor, futures: dict, preempted: 
     holds) and send SIGTERM to every worker, whose run then checkpoints and stops
     (``interrupted``). Yields the signals received."""
     import signal
-    import threading
+
+    from sarl import signals
 
     received: list[int] = []
-    if threading.current_thread() is not threading.main_thread():
+    if not signals.in_main_thread():
         yield received
         return
 
@@ -50,12 +51,11 @@ def _forward_preemption(pool: cf.ProcessPoolExecutor, futures: dict, preempted: 
             with contextlib.suppress(ProcessLookupError, OSError):
                 os.kill(proc.pid, signal.SIGTERM)  # (a Ctrl-C reached them already as SIGINT)
 
-    old = {sig: signal.signal(sig, handle) for sig in (signal.SIGTERM, signal.SIGINT)}
+    old = signals.install(handle)
     try:
         yield received
     finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
+        signals.restore(old)
 
 
 def _run_local(

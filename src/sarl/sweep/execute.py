@@ -80,7 +80,7 @@ def execute_run(
         raise_errors: re-raise the training function's exception after the last attempt (Ray
             counts trial failures this way) instead of returning a ``failed`` outcome.
     """
-    from sarl.train import RunInterrupted
+    from sarl.signals import RunInterrupted
 
     if _PREEMPTED is not None and _PREEMPTED.is_set():
         return RunOutcome(spec, "?", "interrupted", message="not started: preempted")
