@@ -13,7 +13,14 @@ import numpy as np
 import pytest
 import torch
 
-from sarl.checkpoint import CheckpointError, CheckpointStore, chunk_files
+from sarl.checkpoint import (
+    CheckpointError,
+    CheckpointStore,
+    TrainState,
+    chunk_files,
+    rng_state,
+    save_checkpoint,
+)
 from sarl.replay import ReplayBuffer
 
 OBS = (9, 6, 6)
@@ -247,3 +254,74 @@ def test_a_failing_write_leaves_the_previous_checkpoint_intact(tmp_path, monkeyp
     back = new_buf()
     assert store.load(replay=back).payload["counters"]["step"] == 40
     same_buffer(buf, back)
+
+
+# ---------------------------------------------------------------------------------- TrainState
+def _payload_as_the_trainer_wrote_it(action_rng: np.random.Generator, streams: dict) -> dict:
+    """A training payload built as ``_Trainer._payload`` built it before the state had a type
+    (the same keys, nesting, order and types), so checkpoints written then must read back."""
+    return {
+        "agent": {"model": {"w": torch.arange(6.0).reshape(2, 3)}, "num_updates": 30},
+        "counters": {
+            "step": 130,
+            "episode": 1,
+            "next_eval": 2080,
+            "next_ckpt": 2000,
+            "wall_time": 12.5,
+            "eval_pending": False,
+        },
+        "rng": rng_state(),
+        "action_rng": json.dumps(action_rng.bit_generator.state),
+        "env_streams": json.dumps(streams),
+        "obs_shape": [9, 48, 48],
+        "action_dim": 1,
+        "last_eval": {"train": 31.5, "unseen": 20.25},
+    }
+
+
+def _structure(obj):
+    """Keys in order, and the type of every leaf."""
+    if isinstance(obj, dict):
+        return [(k, _structure(v)) for k, v in obj.items()]
+    if isinstance(obj, list):
+        return [_structure(v) for v in obj]
+    return type(obj).__name__
+
+
+def test_a_train_state_writes_the_payload_the_trainer_wrote_byte_for_byte(tmp_path):
+    gen = np.random.default_rng(4)
+    gen.uniform(size=3)
+    streams = {"train": np.random.default_rng(5).bit_generator.state, "eval/train": {"seed": 7}}
+    old = _payload_as_the_trainer_wrote_it(gen, streams)
+    state = TrainState.from_payload(old)
+    assert (state.step, state.episode, state.next_eval, state.next_ckpt) == (130, 1, 2080, 2000)
+    assert (state.wall_time, state.eval_pending, state.obs_shape, state.action_dim) == (
+        12.5,
+        False,
+        [9, 48, 48],
+        1,
+    )
+    assert state.action_rng == gen.bit_generator.state and state.env_streams == streams
+    assert state.last_eval == {"train": 31.5, "unseen": 20.25}
+    new = state.to_payload()
+    assert _structure(new) == _structure(old) and json.dumps(new, default=str) == json.dumps(old, default=str)
+    save_checkpoint(tmp_path / "old.pt", old)
+    save_checkpoint(tmp_path / "new.pt", new)
+    assert (tmp_path / "new.pt").read_bytes() == (tmp_path / "old.pt").read_bytes()
+    # and what a store writes and loads (with format_version and replay_state beside it) reads back
+    store = CheckpointStore(tmp_path / "ckpts")
+    store.save(new, 130)
+    back = TrainState.from_payload(store.load().payload)
+    assert back.to_payload().keys() == new.keys()
+    assert (back.step, back.action_rng, back.env_streams) == (130, state.action_rng, streams)
+    assert torch.equal(back.agent["model"]["w"], state.agent["model"]["w"])
+
+
+def test_a_payload_older_than_some_fields_reads_with_their_defaults():
+    old = _payload_as_the_trainer_wrote_it(np.random.default_rng(0), {})
+    for k in ("wall_time", "eval_pending"):
+        del old["counters"][k]
+    for k in ("env_streams", "last_eval"):
+        del old[k]
+    state = TrainState.from_payload(old)
+    assert (state.wall_time, state.eval_pending, state.env_streams, state.last_eval) == (0.0, False, {}, {})

@@ -4,7 +4,7 @@ written incrementally; the previous checkpoint kept until the next one is comple
 Layout of ``RUN_DIR/checkpoints/`` (:class:`CheckpointStore`)::
 
     ckpt-000012500/            one complete checkpoint (named by agent step)
-      state.pt                 agent, optimizers, counters, RNG states, env streams
+      state.pt                 agent, optimizers, counters, RNG states, env streams (TrainState)
       manifest.json            step, sha256 + size of state.pt and of every replay chunk it needs
     ckpt-000010000/            the previous one, kept as the fallback
     replay/
@@ -91,6 +91,76 @@ def _python_state_to_list(s: tuple) -> list:
 def _python_state_from_list(s: list) -> tuple:
     version, internal, gauss = s
     return (version, tuple(internal), gauss)
+
+
+# ---------------------------------------------------------------------------------- a run's state
+@dataclass
+class TrainState:
+    """What a training run's ``state.pt`` holds beside its replay buffer: the learner, the loop's
+    counters, the RNG states and the environments' streams (:meth:`to_payload` is the dict written,
+    :meth:`from_payload` reads one back, older checkpoints' missing fields as their defaults)."""
+
+    agent: dict[str, Any]
+    """``SACAgent.full_state_dict()``: networks, optimizers, update count."""
+    step: int
+    episode: int
+    next_eval: int
+    next_ckpt: int
+    wall_time: float
+    """Seconds of training over every process of the run."""
+    eval_pending: bool
+    """An evaluation begun and not finished: a resume does it again, whole."""
+    rng: dict[str, Any]
+    """:func:`rng_state`."""
+    action_rng: dict[str, Any]
+    """The seed steps' action generator (``np.random.Generator.bit_generator.state``)."""
+    env_streams: dict[str, Any]
+    """The environments' RNG states by name (``train``, ``eval/<set>``)."""
+    obs_shape: list[int]
+    action_dim: int
+    last_eval: dict[str, float]
+    """The newest evaluation's mean return by background set."""
+
+    def to_payload(self) -> dict[str, Any]:
+        """The dict :meth:`CheckpointStore.save` writes (the two generator states as JSON text)."""
+        return {
+            "agent": self.agent,
+            "counters": {
+                "step": self.step,
+                "episode": self.episode,
+                "next_eval": self.next_eval,
+                "next_ckpt": self.next_ckpt,
+                "wall_time": self.wall_time,
+                "eval_pending": self.eval_pending,
+            },
+            "rng": self.rng,
+            "action_rng": json.dumps(self.action_rng),
+            "env_streams": json.dumps(self.env_streams),
+            "obs_shape": list(self.obs_shape),
+            "action_dim": self.action_dim,
+            "last_eval": dict(self.last_eval),
+        }
+
+    @classmethod
+    def from_payload(cls, state: dict[str, Any]) -> TrainState:
+        """The state a loaded payload holds (checkpoints written before ``wall_time``,
+        ``eval_pending``, ``env_streams`` or ``last_eval`` existed get 0, False and nothing)."""
+        c = state["counters"]
+        return cls(
+            agent=state["agent"],
+            step=int(c["step"]),
+            episode=int(c["episode"]),
+            next_eval=int(c["next_eval"]),
+            next_ckpt=int(c["next_ckpt"]),
+            wall_time=float(c.get("wall_time", 0.0)),
+            eval_pending=bool(c.get("eval_pending", False)),
+            rng=state["rng"],
+            action_rng=json.loads(state["action_rng"]),
+            env_streams=json.loads(state.get("env_streams", "{}")),
+            obs_shape=list(state["obs_shape"]),
+            action_dim=int(state["action_dim"]),
+            last_eval=dict(state.get("last_eval", {})),
+        )
 
 
 # ---------------------------------------------------------------------------------- one file

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
 import random
 import sys
@@ -45,7 +44,7 @@ from sarl.agent import (
 )
 from sarl.allocator import tune_allocator
 from sarl.build import build_agent
-from sarl.checkpoint import CheckpointError, CheckpointStore, rng_state, set_rng_state
+from sarl.checkpoint import CheckpointError, CheckpointStore, TrainState, rng_state, set_rng_state
 from sarl.config import TrainConfig
 from sarl.envs.wrappers import EnvThread
 from sarl.evaluation import EvaluationInterrupted, eval_envs, evaluate
@@ -183,25 +182,23 @@ class _Trainer:
         env = self.env.env if isinstance(self.env, EnvThread) else self.env
         return {"train": env, **{f"eval/{k}": v for k, v in self.eval_envs.items()}}
 
-    def _payload(self) -> dict[str, Any]:
+    def _state(self) -> TrainState:
         streams = {k: e.rng_state() for k, e in self._envs().items() if hasattr(e, "rng_state")}
-        return {
-            "agent": self.agent.full_state_dict(),
-            "counters": {
-                "step": self.step,
-                "episode": self.episode,
-                "next_eval": self.next_eval,
-                "next_ckpt": self.next_ckpt,
-                "wall_time": self._wall(),
-                "eval_pending": self.eval_pending,
-            },
-            "rng": rng_state(),
-            "action_rng": _json(self.action_rng.bit_generator.state),
-            "env_streams": _json(streams),
-            "obs_shape": list(self.agent.obs_shape),
-            "action_dim": self.agent.action_dim,
-            "last_eval": dict(self.last_eval),
-        }
+        return TrainState(
+            agent=self.agent.full_state_dict(),
+            step=self.step,
+            episode=self.episode,
+            next_eval=self.next_eval,
+            next_ckpt=self.next_ckpt,
+            wall_time=self._wall(),
+            eval_pending=self.eval_pending,
+            rng=rng_state(),
+            action_rng=self.action_rng.bit_generator.state,
+            env_streams=streams,
+            obs_shape=list(self.agent.obs_shape),
+            action_dim=self.agent.action_dim,
+            last_eval=dict(self.last_eval),
+        )
 
     def _wall(self) -> float:
         """Seconds of training so far, over every process of the run (kept in checkpoints)."""
@@ -220,7 +217,7 @@ class _Trainer:
     def checkpoint(self) -> None:
         self._check_losses()
         self.last_ckpt_time = time.monotonic()
-        self.store.save(self._payload(), self.step, self.replay)
+        self.store.save(self._state().to_payload(), self.step, self.replay)
         self._status("running")  # status.json follows the run: the frame of its newest checkpoint
 
     def _check_payload(self, state: dict[str, Any]) -> None:
@@ -246,20 +243,19 @@ class _Trainer:
                 f"{e}. The run cannot continue from its checkpoints; restore "
                 f"{self.rd.checkpoints} from a backup or start a new run directory"
             ) from e
-        state = loaded.payload
-        self.agent.load_full_state_dict(state["agent"])
-        c = state["counters"]
-        self.step, self.episode = int(c["step"]), int(c["episode"])
-        self.next_eval, self.next_ckpt = int(c["next_eval"]), int(c["next_ckpt"])
-        self.wall_base = float(c.get("wall_time", 0.0))  # (older checkpoints lack it)
-        self.eval_pending = bool(c.get("eval_pending", False))
-        set_rng_state(state["rng"])
-        self.action_rng.bit_generator.state = _unjson(state["action_rng"])
-        streams = _unjson(state.get("env_streams", "{}"))
+        state = TrainState.from_payload(loaded.payload)
+        self.agent.load_full_state_dict(state.agent)
+        self.step, self.episode = state.step, state.episode
+        self.next_eval, self.next_ckpt = state.next_eval, state.next_ckpt
+        self.wall_base = state.wall_time
+        self.eval_pending = state.eval_pending
+        set_rng_state(state.rng)
+        self.action_rng.bit_generator.state = state.action_rng
+        streams = state.env_streams
         for k, env in self._envs().items():
             if k in streams and hasattr(env, "set_rng_state"):
                 env.set_rng_state(streams[k])
-        self.last_eval = dict(state.get("last_eval", {}))
+        self.last_eval = state.last_eval
         self.train_log.truncate_after(self.step)
         self.eval_log.truncate_after(self.step)
         self.restored_from = loaded.path.name + (
@@ -477,14 +473,6 @@ class _Episode:
     ret: float = 0.0
     length: int = 0
     start: float = dataclasses.field(default_factory=time.time)
-
-
-def _json(obj: Any) -> str:
-    return json.dumps(obj)
-
-
-def _unjson(s: str) -> Any:
-    return json.loads(s)
 
 
 def train(cfg: TrainConfig, run_dir: str | os.PathLike, resume: bool = False) -> dict[str, Any]:
