@@ -67,41 +67,27 @@ def _seed_everything(seed: int) -> None:
 
 # ---------------------------------------------------------------------------------- the loop
 class _Trainer:
-    def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool):
-        from sarl.envs import make_env
+    """One run, set up by :meth:`__init__` in the order its steps are written, then :meth:`run`."""
 
-        cfg = resolve_config(validate_config(cfg))  # as it runs: what config.json holds
-        self.rd = rundir.RunDir(run_dir)
-        self.device = resolve_device(cfg.device)
-        cfg = self._run_precision(cfg, resume)
-        self.cfg, self.run_dir = cfg, run_dir
-        self.rd.check(cfg, resume, resolve_config)  # refuse before building anything; write nothing yet
-        tune_allocator()
-        if cfg.num_threads:
-            torch.set_num_threads(cfg.num_threads)
-        _seed_everything(cfg.seed)
-        # The environments before the directory: a bad video folder or task fails here and
-        # leaves no half-made run behind.
-        self.overlap = cfg.overlap_env == "on" or (cfg.overlap_env == "auto" and self.device.type == "cuda")
-        if self.overlap:
-            self.env = EnvThread(lambda: make_env(cfg.env, "train", seed=cfg.seed))
-        else:
-            self.env = make_env(cfg.env, "train", seed=cfg.seed)
-        self.eval_envs: dict[str, Any] = {}
-        try:
-            self.eval_envs = eval_envs(cfg)
-        except BaseException:
-            self._close_envs()
-            raise
+    def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool):
+        self.rd, self.run_dir = rundir.RunDir(run_dir), run_dir
+        self.cfg = cfg = self._config_as_it_runs(cfg, resume)
+        self.rd.check(cfg, resume, resolve_config)  # (writes nothing)
+        self._set_up_process(cfg)
+        self._make_envs(cfg)
         self.rd.prepare(cfg, resume, resolve_config)
         try:
-            self._init_run(cfg, resume)
+            self._start(cfg, resume)
         except BaseException as e:
-            self._close_envs()
-            before = self.rd.read_status()
-            at = (before.frame, before.step, before.total_frames) if before else (0, 0, cfg.frames)
-            self.rd.write_status("failed", *at, f"could not start: {type(e).__name__}: {e}")
+            self._could_not_start(e)
             raise
+
+    def _config_as_it_runs(self, cfg: TrainConfig, resume: bool) -> TrainConfig:
+        """``cfg`` validated, with the method's defaults resolved (what config.json holds) and its
+        precision made concrete for this run's device (:meth:`_run_precision`)."""
+        cfg = resolve_config(validate_config(cfg))
+        self.device = resolve_device(cfg.device)
+        return self._run_precision(cfg, resume)
 
     def _run_precision(self, cfg: TrainConfig, resume: bool) -> TrainConfig:
         """``cfg`` with ``agent.precision="auto"`` made concrete: a new run takes this device's
@@ -124,7 +110,51 @@ class _Trainer:
             )
         return cfg
 
-    def _init_run(self, cfg: TrainConfig, resume: bool) -> None:
+    def _set_up_process(self, cfg: TrainConfig) -> None:
+        """The allocator, torch's thread count and the global seeds, before anything is built."""
+        tune_allocator()
+        if cfg.num_threads:
+            torch.set_num_threads(cfg.num_threads)
+        _seed_everything(cfg.seed)
+
+    def _make_envs(self, cfg: TrainConfig) -> None:
+        """The training environment (on a thread of its own when overlapped) and the evaluation
+        ones. Made before the run directory: a bad video folder or task fails here and leaves no
+        half-made run behind."""
+        from sarl.envs import make_env
+
+        self.overlap = cfg.overlap_env == "on" or (cfg.overlap_env == "auto" and self.device.type == "cuda")
+        if self.overlap:
+            self.env = EnvThread(lambda: make_env(cfg.env, "train", seed=cfg.seed))
+        else:
+            self.env = make_env(cfg.env, "train", seed=cfg.seed)
+        self.eval_envs: dict[str, Any] = {}
+        try:
+            self.eval_envs = eval_envs(cfg)
+        except BaseException:
+            self._close_envs()
+            raise
+
+    def _start(self, cfg: TrainConfig, resume: bool) -> None:
+        """Everything after the run directory exists: the learner, the counters, the records,
+        the resume, the run's files and the loggers."""
+        self._build_learner(cfg)
+        self._start_counters(cfg)
+        self._open_records()
+        if resume:
+            self._resume()
+        self._write_run_files(cfg, resume)
+        self._open_loggers(cfg)
+
+    def _could_not_start(self, e: BaseException) -> None:
+        """Close the environments and set status.json to ``failed``, at the frame it stood at."""
+        self._close_envs()
+        before = self.rd.read_status()
+        at = (before.frame, before.step, before.total_frames) if before else (0, 0, self.cfg.frames)
+        self.rd.write_status("failed", *at, f"could not start: {type(e).__name__}: {e}")
+
+    def _build_learner(self, cfg: TrainConfig) -> None:
+        """The agent, its replay buffer and the seed steps' action generator."""
         self.action_repeat = self.env.action_repeat
         obs_shape, action_dim = tuple(self.env.obs_shape), int(self.env.action_dim)
         self.agent = build_agent(cfg, obs_shape, action_dim, self.device)
@@ -132,6 +162,9 @@ class _Trainer:
             cfg.replay_capacity, obs_shape, action_dim, cfg.env.frame_stack, seed=cfg.seed
         )
         self.action_rng = np.random.default_rng(cfg.seed + 1)
+
+    def _start_counters(self, cfg: TrainConfig) -> None:
+        """The loop's counters and clocks at frame 0 (a resume then sets them from its checkpoint)."""
         self.total_steps = cfg.frames // self.action_repeat
         self.step = 0
         self.episode = 0
@@ -140,17 +173,23 @@ class _Trainer:
         self.last_ckpt_time = time.monotonic()
         self.wall_base, self.t_start = 0.0, time.time()
         self.last_eval: dict[str, float] = {}
-        self.train_log = CSVLog(self.rd.train_csv)
-        self.eval_log = CSVLog(self.rd.eval_csv)
-        self.store = CheckpointStore(self.rd.checkpoints)
         self.restored_from: str | None = None
         self.eval_pending = False  # an evaluation begun and not finished (kept in checkpoints)
         self._should_stop: Callable[[], bool] | None = None
         self._metrics: MetricMeans | None = None  # the update metrics since the last log row
-        if resume:
-            self.train_log.repair()  # a line torn by a kill in the middle of a write
-            self.eval_log.repair()
-        if resume and self.store.has_checkpoint():
+
+    def _open_records(self) -> None:
+        """train.csv, eval.csv and the checkpoint store."""
+        self.train_log = CSVLog(self.rd.train_csv)
+        self.eval_log = CSVLog(self.rd.eval_csv)
+        self.store = CheckpointStore(self.rd.checkpoints)
+
+    def _resume(self) -> None:
+        """Repair the CSV files, then continue from the newest usable checkpoint, or, killed
+        before the first one, start over from frame 0 (dropping any rows logged so far)."""
+        self.train_log.repair()  # a line torn by a kill in the middle of a write
+        self.eval_log.repair()
+        if self.store.has_checkpoint():
             self._restore()
             again = "; its evaluation there is done again" if self.eval_pending else ""
             print(
@@ -158,16 +197,21 @@ class _Trainer:
                 f"(checkpoint {self.restored_from}){again}",
                 file=sys.stderr,
             )
-        elif resume:
-            # Killed before its first checkpoint: start over, dropping any rows logged so far.
+        else:
             self.train_log.truncate_after(0)
             self.eval_log.truncate_after(0)
             print(f"sarl: {self.rd.path} has no checkpoint yet: starting over from frame 0", file=sys.stderr)
+
+    def _write_run_files(self, cfg: TrainConfig, resume: bool) -> None:
+        """config.json as it runs, and this process's entry of meta.json."""
         self.rd.write_config(cfg)
         meta = run_meta(self.device, native_bf16(self.device))
         if self.restored_from is not None:
             meta["checkpoint"] = self.restored_from
         self.rd.append_meta(meta, resumed=resume)
+
+    def _open_loggers(self, cfg: TrainConfig) -> None:
+        """TensorBoard and W&B, when the config asks for them."""
         self.tb = TensorBoardLog(self.rd / rundir.TENSORBOARD) if cfg.tensorboard else None
         self.wandb = None
         if cfg.wandb:
