@@ -210,3 +210,26 @@ def test_the_cli_prints_setup_errors_as_one_line_and_keeps_the_traceback_of_faul
     monkeypatch.setattr(records_cmd, "run", fault)
     with pytest.raises(RuntimeError, match="out of memory"):
         cli_main(["records", str(tmp_path), "--out", str(tmp_path / "o")])
+
+
+def test_the_run_directory_reads_and_writes_its_evals_wandb_and_invariance_files(tmp_path):
+    rd = RunDir(tmp_path / "run")
+    assert rd.evals == rd.path / "evals" and rd.wandb == rd.path / "wandb"
+    assert rd.read_evals() == [] and rd.read_invariance() is None
+    rd.evals.mkdir(parents=True)
+    (rd.evals / "unseen_20240102-000000-000000.json").write_text('{"mean_return": 2.0}')
+    (rd.evals / "unseen_20240101-000000-000000.json").write_text('{"mean_return": 1.0}')
+    (rd.evals / "torn_20240103-000000-000000.json").write_text('{"mean_ret')  # a write cut short
+    (rd.evals / "list_20240104-000000-000000.json").write_text("[1, 2]")
+    (rd.evals / "unseen_20240101-000000-000000.mp4").write_bytes(b"\0")
+    assert rd.read_evals() == [
+        ("unseen_20240101-000000-000000.json", {"mean_return": 1.0}),
+        ("unseen_20240102-000000-000000.json", {"mean_return": 2.0}),
+    ]
+    record = {"invariance_score": 0.5, "probe_r2": float("nan"), "created": "now"}
+    rd.write_invariance(record)
+    assert (rd.path / "invariance.json").read_text() == json.dumps(record, indent=2) + "\n"
+    back = rd.read_invariance()
+    assert back is not None and back["invariance_score"] == 0.5 and back["created"] == "now"
+    (rd.path / "invariance.json").write_text("[]")
+    assert rd.read_invariance() is None

@@ -202,7 +202,9 @@ class WandbLog:
         except ImportError as e:  # pragma: no cover - depends on the extra
             raise SetupError("wandb logging needs the extra: pip install 'sarl[wandb]'") from e
         self._wandb = wandb
-        root = Path(run_dir) / "wandb"
+        from sarl.rundir import RunDir
+
+        root = RunDir(run_dir).wandb
         root.mkdir(parents=True, exist_ok=True)
         id_file = root / "run_id"
         run_id = id_file.read_text().strip() if id_file.exists() else secrets.token_hex(4)

@@ -279,27 +279,50 @@ class RunDir:
             meta = {**old, "resumed": [*old.get("resumed", []), meta]}
         write_json(path, meta)
 
-    def read_meta(self) -> dict[str, Any] | None:
-        try:
-            d = read_json(self.path / META)
-        except (OSError, ValueError):
-            return None
-        return d if isinstance(d, dict) else None
-
     def write_summary(self, summary: dict[str, Any]) -> None:
         write_json(self.path / SUMMARY, summary)
 
-    def read_summary(self) -> dict[str, Any] | None:
+    # -- loggers
+    @property
+    def wandb(self) -> Path:
+        """The W&B logger's folder (:class:`sarl.logger.WandbLog`)."""
+        return self.path / WANDB
+
+    # -- analysis files
+    @property
+    def evals(self) -> Path:
+        """The folder of ``sarl eval`` results: one JSON per call (and its video)."""
+        return self.path / EVALS
+
+    def read_evals(self) -> list[tuple[str, dict[str, Any]]]:
+        """``(file name, content)`` of every ``sarl eval`` result in :attr:`evals`, by name (the
+        names end in a sortable time stamp); files that are unreadable or not a JSON object are
+        left out."""
+        out = []
+        for path in sorted(self.evals.glob("*.json")):
+            try:
+                doc = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            if isinstance(doc, dict):
+                out.append((path.name, doc))
+        return out
+
+    @property
+    def invariance_path(self) -> Path:
+        return self.path / INVARIANCE
+
+    def read_invariance(self) -> dict[str, Any] | None:
+        """invariance.json (``sarl tsne``), or None when it is absent, unreadable or not an object."""
         try:
-            d = read_json(self.path / SUMMARY)
+            d = read_json(self.invariance_path)
         except (OSError, ValueError):
             return None
         return d if isinstance(d, dict) else None
 
-    # -- analysis files
-    @property
-    def invariance_path(self) -> Path:
-        return self.path / INVARIANCE
+    def write_invariance(self, record: dict[str, Any]) -> None:
+        """Write invariance.json: ``record`` as indented JSON."""
+        write_atomic(self.invariance_path, (json.dumps(record, indent=2) + "\n").encode())
 
     # -- creating / resuming
     def check(

@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
     """Evaluate; prints a JSON line and writes it under ``--out`` (default RUN_DIR/evals/),
     never overwriting. Every argument is checked before the learner is imported."""
     from sarl.config import apply_overrides
-    from sarl.rundir import EVALS, RunDir, write_json
+    from sarl.rundir import RunDir, write_json
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
@@ -159,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
     env = make_env(cfg.env, split, seed=seed)
     condition = condition_of(split, sets)
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
-    out_dir = run_dir / EVALS if args.out is None else args.out
+    out_dir = RunDir(run_dir).evals if args.out is None else args.out
     out_dir.mkdir(parents=args.out is not None, exist_ok=True)
     video = out_dir / f"{condition}_{stamp}.mp4" if args.video else None
     try:

@@ -196,7 +196,7 @@ def _check_args(args: argparse.Namespace) -> tuple[list[Path], list[int], Path, 
     out = Path(args.out)
     out_json = out.with_suffix(".json")
     targets = [out, out_json, out.with_suffix(".md")]
-    targets += [] if args.no_run_files else [d / INVARIANCE_FILE for d in run_dirs]
+    targets += [] if args.no_run_files else [RunDir(d).invariance_path for d in run_dirs]
     existing = [str(p) for p in targets if p.exists()]
     if existing and not args.force:
         raise FileExistsError(f"{', '.join(existing)} exist(s); pass --force to replace")
@@ -224,10 +224,10 @@ def _write_outputs(
     write_atomic(out.with_suffix(".md"), numbers_markdown(results, controls or []).encode())
     if run_files:
         for r in results:
-            path = Path(r["run_dir"]) / INVARIANCE_FILE
-            text = json.dumps(r, indent=2, default=_json_default) + "\n"
-            if not _same_result(path, json.loads(text)):
-                write_atomic(path, text.encode())
+            rd = RunDir(r["run_dir"])
+            record = json.loads(json.dumps(r, default=_json_default))  # (as it reads back)
+            if not _same_result(rd.read_invariance(), record):
+                rd.write_invariance(record)
 
 
 def _number(x: float | None) -> str:
@@ -265,14 +265,10 @@ def numbers_markdown(results: list[dict[str, Any]], controls: list[dict[str, Any
     return "\n".join(lines) + "\n"
 
 
-def _same_result(path: Path, new: dict[str, Any]) -> bool:
-    """Whether ``path`` holds the result ``new`` (as read back from JSON) but for its ``created``
-    time."""
-    try:
-        old = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return False
-    return isinstance(old, dict) and {**old, "created": None} == {**new, "created": None}
+def _same_result(old: dict[str, Any] | None, new: dict[str, Any]) -> bool:
+    """Whether a run's invariance.json (``old``, None when absent or unreadable) holds the
+    result ``new`` (as read back from JSON) but for its ``created`` time."""
+    return old is not None and {**old, "created": None} == {**new, "created": None}
 
 
 def _views(

@@ -8,7 +8,6 @@ Definitions: ``docs/analysis.md``.
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import math
 import re
 from collections import defaultdict
@@ -40,6 +39,7 @@ from sarl.report.tables import (
     score_table,
     video_table,
 )
+from sarl.rundir import EVALS, RunDir
 
 
 def _safe_name(text: str) -> str:
@@ -416,19 +416,16 @@ def invariance_section(ctx: Context) -> list[Block]:
 
 
 def read_conditions(run: Path) -> dict[str, dict[str, object]]:
-    """The latest ``sarl eval`` result of each condition in ``run/evals/`` (condition -> JSON);
+    """The latest ``sarl eval`` result of each condition in the run's evals folder
+    (:meth:`~sarl.rundir.RunDir.read_evals`; condition -> JSON);
     files written before conditions had names count under their split."""
     out: dict[str, tuple[str, dict[str, object]]] = {}
-    for path in sorted((run / "evals").glob("*.json")):
-        try:
-            doc = json.loads(path.read_text())
-        except (OSError, ValueError):
-            continue
-        if not isinstance(doc, dict) or "mean_return" not in doc:
+    for name, doc in RunDir(run).read_evals():
+        if "mean_return" not in doc:
             continue
         cond = str(doc.get("condition") or doc.get("split") or doc.get("backgrounds") or "?")
-        if cond not in out or path.name > out[cond][0]:  # names end in a sortable time stamp
-            out[cond] = (path.name, doc)
+        if cond not in out or name > out[cond][0]:  # names end in a sortable time stamp
+            out[cond] = (name, doc)
     return {c: d for c, (_, d) in out.items()}
 
 
@@ -452,7 +449,7 @@ def conditions_section(ctx: Context) -> list[Block]:
     return [
         Heading("Evaluations by condition (`sarl eval`)", 2),
         Paragraph(
-            "Mean return of each run's latest `sarl eval` per condition (its `evals/` folder): the "
+            f"Mean return of each run's latest `sarl eval` per condition (its `{EVALS}/` folder): the "
             "split, then every `--set env.…` it changed; n = episodes."
         ),
         Table(["Task", "Method", "Seed", *conditions], rows),
