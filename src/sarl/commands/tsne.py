@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from sarl import rundir
-from sarl.commands.evaluate import checked_env_sets
+from sarl.evaluation import checked_env_sets
 from sarl.report.invariance import encode_observations
 from sarl.report.tables import INVARIANCE_FILE
 from sarl.report.tsne import (
