@@ -14,8 +14,8 @@ Reliability (docs/run_directory.md, "Faults"):
   (nothing is duplicated); a damaged newest checkpoint falls back to the previous one, which is
   then moved aside.
 * SIGTERM / SIGINT (preemption, Ctrl-C) write a checkpoint where the run stands, set
-  status.json to ``interrupted`` and raise :class:`RunInterrupted` (``sarl train`` exits with
-  :data:`EXIT_INTERRUPTED`); the resumed run starts a fresh episode (the interrupted one's
+  status.json to ``interrupted`` and raise :class:`~sarl.signals.RunInterrupted` (``sarl train`` exits with
+  :data:`sarl.signals.EXIT_INTERRUPTED`); the resumed run starts a fresh episode (the interrupted one's
   transitions stay in the buffer, its return is not logged).
 """
 
@@ -23,16 +23,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
 import random
-import signal
 import sys
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
@@ -40,101 +37,27 @@ import torch
 from sarl import rundir
 from sarl.agent import (
     NonFiniteLossError,
-    SACAgent,
     check_finite_losses,
     native_bf16,
     resolve_device,
     resolve_precision,
 )
 from sarl.allocator import tune_allocator
-from sarl.checkpoint import CheckpointError, CheckpointStore, rng_state, set_rng_state
+from sarl.build import build_agent
+from sarl.checkpoint import CheckpointError, CheckpointStore, TrainState, rng_state, set_rng_state
 from sarl.config import TrainConfig
 from sarl.envs.wrappers import EnvThread
 from sarl.evaluation import EvaluationInterrupted, eval_envs, evaluate
 from sarl.logger import CSVLog, MetricMeans, TensorBoardLog
 from sarl.machine import cpu_model, run_meta
-from sarl.objectives.base import make_objective, resolve_config, validate_config
+from sarl.objectives.base import resolve_config, validate_config
 from sarl.progress import TrainBar
 from sarl.replay import Batch, ReplayBuffer
-
-#: Exit status of ``sarl train`` stopped by SIGTERM/SIGINT after checkpointing (EX_TEMPFAIL:
-#: "try again"): ``--resume`` continues the run.
-EXIT_INTERRUPTED = 75
+from sarl.signals import RunInterrupted, StopSignals
 
 #: Seconds between two writes of a training run's progress.json (the frame it has reached, which
 #: the sweep's bar reads: :class:`sarl.sweep.SweepProgress`).
 PROGRESS_EVERY_S = 2.0
-
-
-class RunInterrupted(Exception):
-    """The run was stopped by a signal after writing a checkpoint; ``--resume`` continues it."""
-
-    def __init__(self, run_dir: Path, signum: int, frame: int):
-        self.run_dir, self.signum, self.frame = run_dir, signum, frame
-        super().__init__(
-            f"{signal.Signals(signum).name} at frame {frame}: checkpoint written, "
-            f"continue with: sarl train --resume --run-dir {run_dir}"
-        )
-
-    def __reduce__(self) -> tuple:  # picklable across processes (sweep workers)
-        return type(self), (self.run_dir, self.signum, self.frame)
-
-
-# ---------------------------------------------------------------------------------- building
-def build_agent(
-    cfg: TrainConfig, obs_shape: tuple[int, int, int], action_dim: int, device: torch.device
-) -> SACAgent:
-    """The agent for ``cfg`` with the method's objective and its agent overrides applied.
-
-    A method's overrides (e.g. SAR ``updates_per_step=2``: two updates per step) apply unless the user set
-    that field away from the default explicitly.
-    """
-    objective = make_objective(
-        cfg.method, dict(cfg.method_options), obs_shape, action_dim, cfg.agent.feature_dim
-    )
-    return SACAgent(obs_shape, action_dim, cfg.agent, objective, device)
-
-
-def load_agent(
-    run_dir: str | os.PathLike,
-    device: str = "cpu",
-    prefer: Literal["auto", "checkpoint", "weights"] | int = "auto",
-) -> tuple[SACAgent, TrainConfig]:
-    """The agent of ``run_dir`` and the run's config (for eval and analysis).
-
-    ``prefer``: ``auto``, the newest usable checkpoint when the run has one, else the final
-    weights its records keep (:data:`sarl.weights.WEIGHTS`, float16: a records folder works on
-    its own); ``checkpoint``, the newest usable checkpoint; ``weights``, the weights file; an
-    int, the checkpoint at that agent step.
-
-    Raises:
-        FileNotFoundError: what ``prefer`` asks for is not there.
-        sarl.checkpoint.CheckpointError: no usable checkpoint (or none at that step).
-    """
-    from sarl.weights import WEIGHTS, load_weights
-
-    rd = rundir.RunDir(run_dir)
-    cfg = rd.read_config()
-    dev = resolve_device(device)
-    store = CheckpointStore(rd.checkpoints)
-    weights = rd.path / WEIGHTS
-    use_weights = prefer == "weights" or (prefer == "auto" and not store.has_checkpoint())
-    if use_weights:
-        if not weights.is_file():
-            raise FileNotFoundError(
-                f"{rd.path} has no {'checkpoint and no ' if prefer == 'auto' else ''}{WEIGHTS}: "
-                f"nothing to load (sarl records writes {WEIGHTS} into a run's records from its checkpoint)"
-            )
-        agent = load_weights(weights, lambda shape, adim: build_agent(cfg, shape, adim, dev), dev)
-    else:
-        if isinstance(prefer, int):
-            state = store.state_at(prefer, map_location=dev)
-        else:
-            state = store.latest_state(map_location=dev)
-        agent = build_agent(cfg, tuple(state["obs_shape"]), int(state["action_dim"]), dev)
-        agent.load_full_state_dict(state["agent"])
-    agent.eval()
-    return agent, cfg
 
 
 def _seed_everything(seed: int) -> None:
@@ -143,73 +66,28 @@ def _seed_everything(seed: int) -> None:
 
 
 # ---------------------------------------------------------------------------------- the loop
-class _Signals:
-    """SIGTERM/SIGINT set a flag the loop checks once per agent step (installed in the main
-    thread only; elsewhere, e.g. a Ray trial thread, signals keep their default action)."""
-
-    #: Set once a run begins to stop on a signal: a handler outside (``sarl train``'s) then lets
-    #: any later signal pass, so the stop ends with its checkpoint and exit status.
-    stopping = False
-
-    def __init__(self) -> None:
-        self.received: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def __enter__(self) -> _Signals:
-        _Signals.stopping = False
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def _handle(self, signum: int, _frame: Any) -> None:
-        # The first signal stops the run at the next agent step (or evaluation step), with a
-        # checkpoint; any later one, while that is under way, changes nothing.
-        if self.received is None:
-            self.received = signum
-        _Signals.stopping = True
-
-    def __exit__(self, *exc: Any) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-
-
 class _Trainer:
-    def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool):
-        from sarl.envs import make_env
+    """One run, set up by :meth:`__init__` in the order its steps are written, then :meth:`run`."""
 
-        cfg = resolve_config(validate_config(cfg))  # as it runs: what config.json holds
-        self.rd = rundir.RunDir(run_dir)
-        self.device = resolve_device(cfg.device)
-        cfg = self._run_precision(cfg, resume)
-        self.cfg, self.run_dir = cfg, run_dir
-        self.rd.check(cfg, resume, resolve_config)  # refuse before building anything; write nothing yet
-        tune_allocator()
-        if cfg.num_threads:
-            torch.set_num_threads(cfg.num_threads)
-        _seed_everything(cfg.seed)
-        # The environments before the directory: a bad video folder or task fails here and
-        # leaves no half-made run behind.
-        self.overlap = cfg.overlap_env == "on" or (cfg.overlap_env == "auto" and self.device.type == "cuda")
-        if self.overlap:
-            self.env = EnvThread(lambda: make_env(cfg.env, "train", seed=cfg.seed))
-        else:
-            self.env = make_env(cfg.env, "train", seed=cfg.seed)
-        self.eval_envs: dict[str, Any] = {}
-        try:
-            self.eval_envs = eval_envs(cfg)
-        except BaseException:
-            self._close_envs()
-            raise
+    def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool):
+        self.rd, self.run_dir = rundir.RunDir(run_dir), run_dir
+        self.cfg = cfg = self._config_as_it_runs(cfg, resume)
+        self.rd.check(cfg, resume, resolve_config)  # (writes nothing)
+        self._set_up_process(cfg)
+        self._make_envs(cfg)
         self.rd.prepare(cfg, resume, resolve_config)
         try:
-            self._init_run(cfg, resume)
+            self._start(cfg, resume)
         except BaseException as e:
-            self._close_envs()
-            before = self.rd.read_status()
-            at = (before.frame, before.step, before.total_frames) if before else (0, 0, cfg.frames)
-            self.rd.write_status("failed", *at, f"could not start: {type(e).__name__}: {e}")
+            self._could_not_start(e)
             raise
+
+    def _config_as_it_runs(self, cfg: TrainConfig, resume: bool) -> TrainConfig:
+        """``cfg`` validated, with the method's defaults resolved (what config.json holds) and its
+        precision made concrete for this run's device (:meth:`_run_precision`)."""
+        cfg = resolve_config(validate_config(cfg))
+        self.device = resolve_device(cfg.device)
+        return self._run_precision(cfg, resume)
 
     def _run_precision(self, cfg: TrainConfig, resume: bool) -> TrainConfig:
         """``cfg`` with ``agent.precision="auto"`` made concrete: a new run takes this device's
@@ -232,7 +110,51 @@ class _Trainer:
             )
         return cfg
 
-    def _init_run(self, cfg: TrainConfig, resume: bool) -> None:
+    def _set_up_process(self, cfg: TrainConfig) -> None:
+        """The allocator, torch's thread count and the global seeds, before anything is built."""
+        tune_allocator()
+        if cfg.num_threads:
+            torch.set_num_threads(cfg.num_threads)
+        _seed_everything(cfg.seed)
+
+    def _make_envs(self, cfg: TrainConfig) -> None:
+        """The training environment (on a thread of its own when overlapped) and the evaluation
+        ones. Made before the run directory: a bad video folder or task fails here and leaves no
+        half-made run behind."""
+        from sarl.envs import make_env
+
+        self.overlap = cfg.overlap_env == "on" or (cfg.overlap_env == "auto" and self.device.type == "cuda")
+        if self.overlap:
+            self.env = EnvThread(lambda: make_env(cfg.env, "train", seed=cfg.seed))
+        else:
+            self.env = make_env(cfg.env, "train", seed=cfg.seed)
+        self.eval_envs: dict[str, Any] = {}
+        try:
+            self.eval_envs = eval_envs(cfg)
+        except BaseException:
+            self._close_envs()
+            raise
+
+    def _start(self, cfg: TrainConfig, resume: bool) -> None:
+        """Everything after the run directory exists: the learner, the counters, the records,
+        the resume, the run's files and the loggers."""
+        self._build_learner(cfg)
+        self._start_counters(cfg)
+        self._open_records()
+        if resume:
+            self._resume()
+        self._write_run_files(cfg, resume)
+        self._open_loggers(cfg)
+
+    def _could_not_start(self, e: BaseException) -> None:
+        """Close the environments and set status.json to ``failed``, at the frame it stood at."""
+        self._close_envs()
+        before = self.rd.read_status()
+        at = (before.frame, before.step, before.total_frames) if before else (0, 0, self.cfg.frames)
+        self.rd.write_status("failed", *at, f"could not start: {type(e).__name__}: {e}")
+
+    def _build_learner(self, cfg: TrainConfig) -> None:
+        """The agent, its replay buffer and the seed steps' action generator."""
         self.action_repeat = self.env.action_repeat
         obs_shape, action_dim = tuple(self.env.obs_shape), int(self.env.action_dim)
         self.agent = build_agent(cfg, obs_shape, action_dim, self.device)
@@ -240,6 +162,9 @@ class _Trainer:
             cfg.replay_capacity, obs_shape, action_dim, cfg.env.frame_stack, seed=cfg.seed
         )
         self.action_rng = np.random.default_rng(cfg.seed + 1)
+
+    def _start_counters(self, cfg: TrainConfig) -> None:
+        """The loop's counters and clocks at frame 0 (a resume then sets them from its checkpoint)."""
         self.total_steps = cfg.frames // self.action_repeat
         self.step = 0
         self.episode = 0
@@ -248,17 +173,23 @@ class _Trainer:
         self.last_ckpt_time = time.monotonic()
         self.wall_base, self.t_start = 0.0, time.time()
         self.last_eval: dict[str, float] = {}
-        self.train_log = CSVLog(self.rd.train_csv)
-        self.eval_log = CSVLog(self.rd.eval_csv)
-        self.store = CheckpointStore(self.rd.checkpoints)
         self.restored_from: str | None = None
         self.eval_pending = False  # an evaluation begun and not finished (kept in checkpoints)
         self._should_stop: Callable[[], bool] | None = None
         self._metrics: MetricMeans | None = None  # the update metrics since the last log row
-        if resume:
-            self.train_log.repair()  # a line torn by a kill in the middle of a write
-            self.eval_log.repair()
-        if resume and self.store.has_checkpoint():
+
+    def _open_records(self) -> None:
+        """train.csv, eval.csv and the checkpoint store."""
+        self.train_log = CSVLog(self.rd.train_csv)
+        self.eval_log = CSVLog(self.rd.eval_csv)
+        self.store = CheckpointStore(self.rd.checkpoints)
+
+    def _resume(self) -> None:
+        """Repair the CSV files, then continue from the newest usable checkpoint, or, killed
+        before the first one, start over from frame 0 (dropping any rows logged so far)."""
+        self.train_log.repair()  # a line torn by a kill in the middle of a write
+        self.eval_log.repair()
+        if self.store.has_checkpoint():
             self._restore()
             again = "; its evaluation there is done again" if self.eval_pending else ""
             print(
@@ -266,16 +197,21 @@ class _Trainer:
                 f"(checkpoint {self.restored_from}){again}",
                 file=sys.stderr,
             )
-        elif resume:
-            # Killed before its first checkpoint: start over, dropping any rows logged so far.
+        else:
             self.train_log.truncate_after(0)
             self.eval_log.truncate_after(0)
             print(f"sarl: {self.rd.path} has no checkpoint yet: starting over from frame 0", file=sys.stderr)
+
+    def _write_run_files(self, cfg: TrainConfig, resume: bool) -> None:
+        """config.json as it runs, and this process's entry of meta.json."""
         self.rd.write_config(cfg)
         meta = run_meta(self.device, native_bf16(self.device))
         if self.restored_from is not None:
             meta["checkpoint"] = self.restored_from
         self.rd.append_meta(meta, resumed=resume)
+
+    def _open_loggers(self, cfg: TrainConfig) -> None:
+        """TensorBoard and W&B, when the config asks for them."""
         self.tb = TensorBoardLog(self.rd / rundir.TENSORBOARD) if cfg.tensorboard else None
         self.wandb = None
         if cfg.wandb:
@@ -290,25 +226,23 @@ class _Trainer:
         env = self.env.env if isinstance(self.env, EnvThread) else self.env
         return {"train": env, **{f"eval/{k}": v for k, v in self.eval_envs.items()}}
 
-    def _payload(self) -> dict[str, Any]:
+    def _state(self) -> TrainState:
         streams = {k: e.rng_state() for k, e in self._envs().items() if hasattr(e, "rng_state")}
-        return {
-            "agent": self.agent.full_state_dict(),
-            "counters": {
-                "step": self.step,
-                "episode": self.episode,
-                "next_eval": self.next_eval,
-                "next_ckpt": self.next_ckpt,
-                "wall_time": self._wall(),
-                "eval_pending": self.eval_pending,
-            },
-            "rng": rng_state(),
-            "action_rng": _json(self.action_rng.bit_generator.state),
-            "env_streams": _json(streams),
-            "obs_shape": list(self.agent.obs_shape),
-            "action_dim": self.agent.action_dim,
-            "last_eval": dict(self.last_eval),
-        }
+        return TrainState(
+            agent=self.agent.full_state_dict(),
+            step=self.step,
+            episode=self.episode,
+            next_eval=self.next_eval,
+            next_ckpt=self.next_ckpt,
+            wall_time=self._wall(),
+            eval_pending=self.eval_pending,
+            rng=rng_state(),
+            action_rng=self.action_rng.bit_generator.state,
+            env_streams=streams,
+            obs_shape=list(self.agent.obs_shape),
+            action_dim=self.agent.action_dim,
+            last_eval=dict(self.last_eval),
+        )
 
     def _wall(self) -> float:
         """Seconds of training so far, over every process of the run (kept in checkpoints)."""
@@ -327,7 +261,7 @@ class _Trainer:
     def checkpoint(self) -> None:
         self._check_losses()
         self.last_ckpt_time = time.monotonic()
-        self.store.save(self._payload(), self.step, self.replay)
+        self.store.save(self._state().to_payload(), self.step, self.replay)
         self._status("running")  # status.json follows the run: the frame of its newest checkpoint
 
     def _check_payload(self, state: dict[str, Any]) -> None:
@@ -353,20 +287,19 @@ class _Trainer:
                 f"{e}. The run cannot continue from its checkpoints; restore "
                 f"{self.rd.checkpoints} from a backup or start a new run directory"
             ) from e
-        state = loaded.payload
-        self.agent.load_full_state_dict(state["agent"])
-        c = state["counters"]
-        self.step, self.episode = int(c["step"]), int(c["episode"])
-        self.next_eval, self.next_ckpt = int(c["next_eval"]), int(c["next_ckpt"])
-        self.wall_base = float(c.get("wall_time", 0.0))  # (older checkpoints lack it)
-        self.eval_pending = bool(c.get("eval_pending", False))
-        set_rng_state(state["rng"])
-        self.action_rng.bit_generator.state = _unjson(state["action_rng"])
-        streams = _unjson(state.get("env_streams", "{}"))
+        state = TrainState.from_payload(loaded.payload)
+        self.agent.load_full_state_dict(state.agent)
+        self.step, self.episode = state.step, state.episode
+        self.next_eval, self.next_ckpt = state.next_eval, state.next_ckpt
+        self.wall_base = state.wall_time
+        self.eval_pending = state.eval_pending
+        set_rng_state(state.rng)
+        self.action_rng.bit_generator.state = state.action_rng
+        streams = state.env_streams
         for k, env in self._envs().items():
             if k in streams and hasattr(env, "set_rng_state"):
                 env.set_rng_state(streams[k])
-        self.last_eval = dict(state.get("last_eval", {}))
+        self.last_eval = state.last_eval
         self.train_log.truncate_after(self.step)
         self.eval_log.truncate_after(self.step)
         self.restored_from = loaded.path.name + (
@@ -475,7 +408,7 @@ class _Trainer:
             while self.next_ckpt <= frame:
                 self.next_ckpt += cfg.checkpoint_every_frames
 
-    def _loop(self, bar: TrainBar | None, signals: _Signals) -> None:
+    def _loop(self, bar: TrainBar | None, signals: StopSignals) -> None:
         metrics = self._metrics = MetricMeans()
         obs, ep = None, _Episode()
 
@@ -526,7 +459,7 @@ class _Trainer:
         self.t_start, step_start = time.time(), self.step
         # The handlers stay on until the run's status is written: a second signal while the
         # first one's checkpoint is being written changes nothing.
-        with _Signals() as signals:
+        with StopSignals() as signals:
             try:
                 self._loop(bar, signals)
             except RunInterrupted as e:
@@ -584,14 +517,6 @@ class _Episode:
     ret: float = 0.0
     length: int = 0
     start: float = dataclasses.field(default_factory=time.time)
-
-
-def _json(obj: Any) -> str:
-    return json.dumps(obj)
-
-
-def _unjson(s: str) -> Any:
-    return json.loads(s)
 
 
 def train(cfg: TrainConfig, run_dir: str | os.PathLike, resume: bool = False) -> dict[str, Any]:
