@@ -1,4 +1,7 @@
-"""Helpers shared by the test modules (pytest puts this folder on ``sys.path``)."""
+"""Helpers shared by test modules across tests/ (pytest puts this folder on ``sys.path``), and the
+suite's test order. What one concern alone needs lives in :mod:`helpers` (``helpers.objectives``,
+``helpers.sweep``); subfolders have no ``__init__.py``, so their test files need names unique in
+tests/."""
 
 from __future__ import annotations
 
@@ -12,17 +15,10 @@ from types import ModuleType
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # the CI default; sarl.envs.rendering would probe the same
 
-import copy  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
 
-import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from sarl.augment import random_shift  # noqa: E402
 from sarl.config import AgentConfig, DMCEnvConfig, EnvConfig, TrainConfig  # noqa: E402
-from sarl.nets import Actor, Critic, Encoder  # noqa: E402
-from sarl.objectives.base import Objective, UpdateContext, make_objective  # noqa: E402
-from sarl.replay import Batch, ReplayBuffer  # noqa: E402
 
 # Under pytest-xdist (scripts/test.sh runs ``-n auto``: one worker per core) the workers share the
 # cores: each computes with its share of them, since two processes at torch's default thread
@@ -168,224 +164,6 @@ def rollout(env, actions) -> tuple[list, list[float], list[dict]]:
         if r.done:
             break
     return obs, rewards, infos
-
-
-# --------------------------------------------------------------------------------------------
-# Objectives: tiny real networks, window batches and a real UpdateContext
-# --------------------------------------------------------------------------------------------
-
-OBS = (9, 16, 16)
-A = 2
-FEAT = 8
-T = 5
-B = 4
-
-
-@dataclass
-class World:
-    """Real sarl networks on tiny shapes."""
-
-    encoder: Encoder
-    target_encoder: Encoder
-    actor: Actor
-    critic: Critic
-    critic_target: Critic
-
-    def modules(self) -> dict[str, torch.nn.Module]:
-        return {
-            "encoder": self.encoder,
-            "target_encoder": self.target_encoder,
-            "actor": self.actor,
-            "critic": self.critic,
-            "critic_target": self.critic_target,
-        }
-
-
-def make_world(seed: int = 0) -> World:
-    torch.manual_seed(seed)
-    enc = Encoder(OBS, FEAT, num_filters=4)
-    actor = Actor(FEAT, A, hidden_dim=16)
-    critic = Critic(FEAT, A, hidden_dim=16)
-    # A trainable copy: a test can then prove the key/target path gets no gradient.
-    tenc = copy.deepcopy(enc)
-    return World(enc, tenc, actor, critic, copy.deepcopy(critic))
-
-
-def make_batch(b: int = B, t: int = T, seed: int = 0, overlapping: bool = False) -> Batch:
-    """Windows of ``t`` steps; with ``overlapping`` window i starts at slot i (slots shared)."""
-    g = torch.Generator().manual_seed(seed)
-    n_slots = b + t if overlapping else b * t
-    frames = torch.randint(0, 256, (n_slots + 1, *OBS), dtype=torch.uint8, generator=g)
-    if overlapping:
-        idx = torch.arange(b)[:, None] + torch.arange(t)[None, :]
-    else:
-        idx = torch.arange(b * t).view(b, t)
-    seq_obs = frames[idx]
-    return Batch(
-        obs=seq_obs[:, 0].clone(),
-        action=torch.rand(b, A, generator=g) * 2 - 1,
-        reward=torch.rand(b, generator=g),
-        not_done=torch.ones(b),
-        next_obs=frames[idx[:, 0] + 1].clone(),
-        index=idx[:, 0].clone(),
-        seq_obs=seq_obs,
-        seq_next_obs=frames[idx + 1],
-        seq_action=torch.rand(b, t, A, generator=g) * 2 - 1,
-        seq_reward=torch.rand(b, t, generator=g),
-        seq_not_done=torch.ones(b, t),
-        seq_index=idx,
-        seq_mask=torch.ones(b, t, dtype=torch.bool),
-    )
-
-
-def shift(obs: torch.Tensor) -> torch.Tensor:
-    """A real random shift (DrQ) on uint8 frames."""
-    return random_shift(obs, 2)
-
-
-def make_ctx(world: World, batch: Batch, augment=shift, step: int = 0) -> UpdateContext:
-    obs_aug = augment(batch.obs)
-    return UpdateContext(
-        encoder=world.encoder,
-        target_encoder=world.target_encoder,
-        actor=world.actor,
-        critic=world.critic,
-        augment=augment,
-        features=world.encoder(obs_aug),
-        obs_aug=obs_aug,
-        step=step,
-        discount=0.99,
-    )
-
-
-def build(method: str, options: dict, world: World) -> Objective:
-    obj = make_objective(method, options, OBS, A, FEAT)
-    assert obj is not None
-    obj.bind(world.modules())
-    return obj
-
-
-def grads_none_or_zero(module: torch.nn.Module) -> bool:
-    return all(p.grad is None or not p.grad.any() for p in module.parameters())
-
-
-def grads_all_nonzero(params) -> bool:
-    params = list(params)
-    return bool(params) and all(p.grad is not None and p.grad.abs().sum() > 0 for p in params)
-
-
-def losses_around_actor_change(method: str, options: dict, seed: int, scale: float | None):
-    """``(loss, metrics)`` of ``method`` on one batch before and after moving every actor weight
-    (by ``scale * randn`` or, with ``scale=None``, by +1), same RNG seed for both losses."""
-    w = make_world()
-    obj = build(method, options, w)
-    batch = make_batch()
-    ctx = make_ctx(w, batch)
-    torch.manual_seed(seed)
-    before = obj.loss(batch, ctx)
-    with torch.no_grad():
-        for p in w.actor.parameters():
-            p.add_(1.0 if scale is None else scale * torch.randn_like(p))
-    torch.manual_seed(seed)
-    return before, obj.loss(batch, ctx)
-
-
-def tiny_buffer(seed: int = 0) -> ReplayBuffer:
-    """Three episodes of 9, 4 and 12 transitions (the 4-transition one holds no 5-step window)."""
-    rng = np.random.default_rng(seed)
-    buf = ReplayBuffer(200, OBS, A, frame_stack=3, seed=seed)
-    for length in (9, 4, 12):
-        buf.add_first(rng.integers(0, 256, OBS, dtype=np.uint8))
-        for k in range(length):
-            buf.add(
-                rng.uniform(-1, 1, A),
-                float(rng.uniform()),
-                rng.integers(0, 256, OBS, dtype=np.uint8),
-                terminated=(k == length - 1),
-            )
-    return buf
-
-
-# --------------------------------------------------------------------------------------------
-# Sweeps: a real, tiny training function with sarl.train.train's contract
-# --------------------------------------------------------------------------------------------
-
-EVAL_EVERY = 1000
-
-
-def inject_failures(runs: Path, task: str, method: str, first: int) -> None:
-    """Make the first ``first`` calls of each (task, method) run raise after their first
-    evaluation and checkpoint (counted per seed in ``.fails-seed<N>`` beside the runs)."""
-    d = runs / task / method
-    d.mkdir(parents=True, exist_ok=True)
-    (d / ".fail-first").write_text(str(first))
-
-
-def fake_train(cfg, run_dir, resume: bool = False) -> dict:
-    """A real, tiny training function with ``sarl.train.train``'s signature and contract, on the
-    real run directory (:class:`sarl.rundir.RunDir`) and checkpoint store.
-
-    Evaluates every 1000 frames (return = 10 * seed + frame / 1000 on both background sets) and
-    checkpoints the frame reached. :func:`inject_failures` makes calls raise after the first
-    evaluation and checkpoint; a ``.die-early`` file beside the runs makes a call fail before the
-    run directory is a run (a stray file in it). Every call is logged to
-    ``<run_dir>/../calls.log``.
-    """
-    from sarl.checkpoint import CheckpointStore
-    from sarl.logger import CSVLog
-    from sarl.rundir import RunDir
-
-    run_dir = Path(run_dir)
-    rd = RunDir(run_dir)
-    if (run_dir.parent / ".die-early").exists():  # fails before writing config.json
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "core").write_text("x")
-        raise OSError("died early")
-    rd.prepare(cfg, resume)
-    store = CheckpointStore(rd.checkpoints)
-    start = store.latest_state()["counters"]["frame"] if resume and store.has_checkpoint() else 0
-    with open(run_dir.parent / "calls.log", "a") as f:
-        f.write(f"seed={cfg.seed} resume={resume} start={start} pid={os.getpid()}\n")
-    rd.write_config(cfg)
-    ar = cfg.env.resolved_action_repeat
-    total = (cfg.frames // ar) * ar
-    rd.write_status("running", start, start // ar, total)
-    log = CSVLog(rd.eval_csv)
-    log.truncate_after(start // ar)  # drop rows after the checkpoint, like sarl.train
-    plan = run_dir.parent / ".fail-first"
-    fails = run_dir.parent / f".fails-seed{cfg.seed}"
-    for frame in range(start + EVAL_EVERY, total + 1, EVAL_EVERY):
-        for bg in ("train", "unseen"):
-            log.write(
-                {
-                    "frame": frame,
-                    "step": frame // ar,
-                    "background": bg,
-                    "episode": 0,
-                    "return": 10 * cfg.seed + frame / 1000,
-                    "length": 1000 // ar,
-                }
-            )
-        store.save({"counters": {"frame": frame}}, frame // ar)
-        failed = int(fails.read_text()) if fails.exists() else 0
-        if plan.exists() and failed < int(plan.read_text()):
-            fails.write_text(str(failed + 1))
-            rd.write_status("failed", frame, frame // ar, total, "RuntimeError: boom")
-            raise RuntimeError("boom")
-    rd.write_status("finished", total, total // ar, total)
-    return {"frames": total}
-
-
-def calls(runs: Path, task: str, method: str) -> list[str]:
-    log = runs / task / method / "calls.log"
-    return (
-        [
-            " ".join(x for x in line.split() if not x.startswith("pid="))
-            for line in log.read_text().splitlines()
-        ]
-        if log.exists()
-        else []
-    )
 
 
 def pytest_collection_modifyitems(config, items) -> None:

@@ -8,7 +8,8 @@ import math
 import pytest
 import torch
 
-from conftest import OBS, A, benchmark_module, tiny_buffer
+from conftest import benchmark_module
+from helpers.objectives import OBS, A, tiny_buffer
 from sarl.agent import SACAgent
 from sarl.config import AgentConfig, TrainConfig
 from sarl.objectives.base import UpdateContext, make_objective

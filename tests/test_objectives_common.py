@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 import torch
 
-from conftest import FEAT, OBS, A, B, T, make_batch
+from helpers.objectives import FEAT, OBS, A, B, T, make_batch
 from sarl.config import TrainConfig
 from sarl.objectives.base import available_methods, make_objective
 

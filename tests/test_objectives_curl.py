@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from conftest import FEAT, build, grads_all_nonzero, make_batch, make_ctx, make_world
+from helpers.objectives import FEAT, build, grads_all_nonzero, make_batch, make_ctx, make_world
 from sarl.objectives.curl import curl_logits, curl_loss
 
 

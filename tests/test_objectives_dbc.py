@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from conftest import build, grads_all_nonzero, make_batch, make_ctx, make_world
+from helpers.objectives import build, grads_all_nonzero, make_batch, make_ctx, make_world
 from sarl.objectives.dbc import DBCConfig, bisim_loss, gaussian_w2, transition_nll
 
 SMALL = {"transition_width": 16, "reward_width": 16}

@@ -25,7 +25,8 @@ import torch.nn.functional as F
 
 import sarl.objectives.cresp as cresp_mod
 import sarl.objectives.sar as sar_mod
-from conftest import OBS, A, World, benchmark_module, build, make_batch, make_world, tiny_buffer
+from conftest import benchmark_module
+from helpers.objectives import OBS, A, World, build, make_batch, make_world, tiny_buffer
 from sarl.agent import SACAgent
 from sarl.augment import random_shift
 from sarl.config import AgentConfig

@@ -8,7 +8,7 @@ import math
 import pytest
 import torch
 
-from conftest import (
+from helpers.objectives import (
     FEAT,
     OBS,
     A,

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from conftest import calls, fake_train, inject_failures, tiny_sets
+from conftest import tiny_sets
+from helpers.sweep import calls, fake_train, inject_failures
 from sarl import sweep
 from sarl.checkpoint import CheckpointStore
 from sarl.commands import sweep as sweep_cli

@@ -18,7 +18,7 @@ pytestmark = pytest.mark.ray
 @pytest.mark.heavy
 def test_ray_engine_runs_retries_and_skips(tmp_path: Path, monkeypatch, capsys):
     pytest.importorskip("ray")
-    from conftest import calls, fake_train, inject_failures
+    from helpers.sweep import calls, fake_train, inject_failures
 
     # Ray workers import the train function by module name: let them find tests/ (the local Ray
     # instance started by run_sweep inherits this environment).
