@@ -2,7 +2,7 @@
 
 ``benchmarks/throughput.py`` sets its ``naive`` path against this (and so does any speed-up it
 reports). The maths is the library learner's (``sarl.agent.SACAgent`` with the same objectives):
-the same losses and gradients (``tests/test_agent.py``, ``tests/test_objectives_agent.py``);
+the same losses and gradients (``tests/test_agent.py``, ``tests/objectives/test_in_agent.py``);
 only the passes differ, as in the authors' code (DMU-XMU/SAR):
 
 * :class:`NaiveSACAgent`: one online-encoder call per augmentation for the critic, another pass

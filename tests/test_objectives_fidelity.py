@@ -40,7 +40,7 @@ B6 = 6  # states per batch: enough rows for the InfoNCE rankings to differ
 SMALL = {"hidden_dim": 16, "num_theta": 8}
 # Mean actions: no policy noise. The transcriptions rank the heads as the authors' code does by
 # default (opt_mode min); the reference variant's max (their run.sh) is checked, with the rest of
-# their update, in tests/test_sar_authors_update.py.
+# their update, in tests/objectives/test_sar_authors.py.
 SAR_REF = {**SMALL, "variant": "reference", "action_mode": "mean", "head_select": "min"}
 CRESP_CODE = {
     **SMALL,

@@ -11,7 +11,7 @@ sequence at 32 frequencies with a learned mean, keeps each copy's 5 best of 7 he
 for the InfoNCE (temperature 0.01), adds 0.01 times the spread term, and steps their CF optimizer
 (AdamW, betas (0.9, 0.95), no weight decay) over the convolutions, the tied Linear, the
 LayerNorm, the predictor and the mean: one set of moments of its own for each. The learner around
-it (critic, actor, targets) is the one of tests/test_sar_authors_update.py, in sarl's form, where
+it (critic, actor, targets) is the one of tests/objectives/test_sar_authors.py, in sarl's form, where
 the CRESP authors' learner differs (docs/methods/cresp.md lists how).
 """
 
@@ -21,13 +21,13 @@ import math
 
 import torch
 import torch.nn.functional as F
+from test_sar_authors import CFG, OBS, A, B, Learner, T, leaf, pairs_learner
 
 import sarl.objectives.cresp as cresp_mod
 from sarl.agent import SACAgent
 from sarl.augment import random_shift
 from sarl.objectives.base import make_objective
 from sarl.replay import Batch
-from test_sar_authors_update import CFG, OBS, A, B, Learner, T, leaf, pairs_learner
 
 S = 32  # the preset's frequencies (run.sh omega_num_sample=32)
 OPTIONS = {"variant": "reference", "hidden_dim": 16}
