@@ -1,4 +1,5 @@
-"""Characteristic-function pieces shared by SAR and CRESP, on hand-computed values."""
+"""Characteristic-function pieces shared by SAR and CRESP, on hand-computed values: targets,
+InfoNCE and its surrogate, head selection and ranking."""
 
 from __future__ import annotations
 
@@ -6,7 +7,11 @@ import math
 
 import pytest
 import torch
+import torch.nn.functional as F
 
+import sarl.objectives.cresp as cresp_mod
+import sarl.objectives.sar as sar_mod
+from helpers.authors import _stand_in_cl
 from sarl.objectives.cf import (
     CFPredictor,
     cf_loss,
@@ -195,3 +200,48 @@ def test_head_rank_surrogate_keeps_other_heads_than_the_cross_entropy():
         assert float(parts["infonce"]) == pytest.approx(float(ce[want].sum()), rel=1e-6)
     with pytest.raises(ValueError, match="head_rank"):
         cf_loss(pc, ps, tc, ts, cosine_loss="infonce", head_rank="entropy")
+
+
+# ---------------------------------------------- against the authors' code (tests/helpers/authors.py)
+
+
+def test_surrogate_is_ce_minus_entropy_with_the_ce_gradient():
+    torch.manual_seed(0)
+    pc, ps = torch.randn(5, 4, 3, requires_grad=True), torch.randn(5, 4, 3)
+    tc, ts = torch.randn(5, 4), torch.randn(5, 4)
+    ce, _ = per_head_infonce(pc, ps, tc, ts, 0.1)
+    sur = per_head_infonce_surrogate(pc, ps, tc, ts, 0.1)
+    logits = torch.stack(
+        [
+            F.normalize(torch.cat([pc[..., h], ps[..., h]], 1), dim=1)
+            @ F.normalize(torch.cat([tc, ts], 1), dim=1).t()
+            / 0.1
+            for h in range(3)
+        ]
+    )
+    entropy = -(torch.softmax(logits, -1) * torch.log_softmax(logits, -1)).sum(-1).mean(-1)
+    torch.testing.assert_close(sur, (ce - entropy).detach(), rtol=0, atol=1e-5)
+    stand_in = _stand_in_cl(torch.cat([pc, ps], 1).permute(2, 0, 1), torch.cat([tc, ts], 1), 0.1)
+    torch.testing.assert_close(sur, stand_in.detach(), rtol=0, atol=1e-5)
+    g_ce = torch.autograd.grad(ce.sum(), pc)[0]
+    g_sur = torch.autograd.grad(stand_in.sum(), pc)[0]
+    torch.testing.assert_close(g_ce, g_sur, rtol=0, atol=1e-5)  # same gradient, other value
+
+
+def test_select_heads_ranks_by_the_given_values():
+    v = torch.tensor([3.0, 1.0, 2.0, 5.0])
+    total, idx = select_heads(v, 2, "min", rank_by=torch.tensor([0.0, 9.0, 1.0, 8.0]))
+    assert float(total) == 5.0 and sorted(idx.tolist()) == [0, 2]
+
+
+def test_paper_default_head_rank_is_unchanged():
+    assert sar_mod.SARConfig().resolved().head_rank == "loss"
+    assert sar_mod.SARConfig(variant="reference").resolved().head_rank == "surrogate"
+    mixed = sar_mod.SARConfig(variant="paper", cosine_loss="infonce", num_heads=7, top_k=5).resolved()
+    assert mixed.head_rank == "loss" and mixed.aux_copies == 1
+    paper = cresp_mod.CRESPConfig().resolved()
+    assert paper.head_rank == "surrogate" and paper.aux_copies == 1
+    with pytest.raises(ValueError, match="head_rank"):
+        sar_mod.SARConfig(head_rank="entropy")
+    with pytest.raises(ValueError, match="head_rank"):
+        cresp_mod.CRESPConfig(head_rank="entropy")

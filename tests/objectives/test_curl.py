@@ -1,4 +1,5 @@
-"""CURL: bilinear InfoNCE; W and the online encoder learn, the momentum key path does not."""
+"""CURL: bilinear InfoNCE; W and the online encoder learn, the momentum key path does not; the
+logits and loss against the authors'."""
 
 from __future__ import annotations
 
@@ -6,8 +7,11 @@ import math
 
 import pytest
 import torch
+import torch.nn.functional as F
 
+from helpers.authors import B6, _grads, _max_diff
 from helpers.objectives import FEAT, build, grads_all_nonzero, make_batch, make_ctx, make_world
+from sarl.objectives.base import UpdateContext
 from sarl.objectives.curl import curl_logits, curl_loss
 
 
@@ -70,3 +74,33 @@ def test_gradients_w_and_online_encoder_only():
         assert all(p.grad is None for p in m.parameters())
     opt = obj.make_optimizer(5e-4)
     assert opt.param_groups[0]["lr"] == 1e-3 and opt.param_groups[0]["params"] == [obj.W]
+
+
+# ---------------------------------------------- against the authors' code (tests/helpers/authors.py)
+
+
+def test_curl_logits_and_loss_match_its_authors():
+    w = make_world()
+    obj = build("curl", {}, w)
+    batch = make_batch(b=B6)
+    flip = lambda x: torch.flip(x, dims=[-1])  # noqa: E731 - a fixed augmentation
+    ctx = UpdateContext(
+        encoder=w.encoder,
+        target_encoder=w.target_encoder,
+        actor=w.actor,
+        critic=w.critic,
+        augment=flip,
+        features=w.encoder(batch.obs),
+        obs_aug=batch.obs,
+        step=0,
+        discount=0.99,
+    )
+    loss, _ = obj.loss(batch, ctx)
+    z_a, z_pos = ctx.features, w.target_encoder(flip(batch.obs)).detach()
+    logits = z_a @ (obj.W @ z_pos.T)
+    logits = logits - logits.max(1)[0][:, None]
+    theirs = F.cross_entropy(logits, torch.arange(B6))
+    assert float((curl_logits(z_a, z_pos, obj.W) - logits).detach().abs().max()) < 1e-6
+    assert abs(loss.item() - theirs.item()) < 1e-6
+    inputs = [ctx.features, obj.W]
+    assert _max_diff(_grads(loss, inputs), _grads(theirs, inputs)) < 1e-6

@@ -1,4 +1,5 @@
-"""DBC: bisimulation loss by hand; transition and reward models learn; encoder gradients."""
+"""DBC: bisimulation loss by hand; transition and reward models learn; encoder gradients; the
+losses against the authors'."""
 
 from __future__ import annotations
 
@@ -6,7 +7,9 @@ import math
 
 import pytest
 import torch
+import torch.nn.functional as F
 
+from helpers.authors import B6, _ctx, _grads, _max_diff
 from helpers.objectives import build, grads_all_nonzero, make_batch, make_ctx, make_world
 from sarl.objectives.dbc import DBCConfig, bisim_loss, gaussian_w2, transition_nll
 
@@ -84,3 +87,37 @@ def test_total_is_weighted_sum_and_options():
         assert 1e-4 <= m["sigma_mean"] <= 10.0
     with pytest.raises(ValueError, match="distance"):
         DBCConfig(distance="l2")
+
+
+# ---------------------------------------------- against the authors' code (tests/helpers/authors.py)
+
+
+def test_dbc_losses_match_its_authors():
+    w = make_world()
+    obj = build("dbc", {"transition_width": 16, "reward_width": 16}, w)
+    batch = make_batch(b=B6)
+    ctx = _ctx(w, batch, 1)
+    torch.manual_seed(2)
+    loss, m = obj.loss(batch, ctx)
+    h, a, r = ctx.features, batch.action, batch.reward[:, None]
+    torch.manual_seed(2)
+    eps = torch.randn(B6, h.shape[1])  # the same draws, in sarl's order: noise, then the pairing
+    perm = torch.randperm(B6)
+    with torch.no_grad():
+        next_h = w.encoder(batch.next_obs)
+        mu1, sig1 = obj.transition(h, a)
+    # update_encoder: bisimulation with element-wise smooth-L1 distances and the W2 of the predictions.
+    z_dist = F.smooth_l1_loss(h, h[perm], reduction="none")
+    r_dist = F.smooth_l1_loss(r, r[perm], reduction="none")
+    w2 = torch.sqrt((mu1 - mu1[perm]).pow(2) + (sig1 - sig1[perm]).pow(2))
+    encoder_loss = (z_dist - (r_dist + 0.99 * w2)).pow(2).mean()
+    # update_transition_reward_model: Gaussian NLL of the next latent, reward of a sampled next latent.
+    mu, sig = obj.transition(h, a)
+    transition_loss = torch.mean(0.5 * ((mu - next_h) / sig).pow(2) + torch.log(sig))
+    reward_loss = F.mse_loss(obj.reward_decoder(mu + sig * eps), r)
+    theirs = 0.5 * encoder_loss + transition_loss + reward_loss
+    parts = {"bisim": encoder_loss, "transition_nll": transition_loss, "reward_mse": reward_loss}
+    for key, value in parts.items():
+        assert abs(float(m[key]) - value.item()) < 1e-6, key
+    inputs = [ctx.features, *obj.parameters()]
+    assert _max_diff(_grads(loss, inputs), _grads(theirs, inputs)) < 1e-6

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from conftest import benchmark_module
+from helpers.authors import SMALL
 from helpers.objectives import OBS, A, tiny_buffer
 from sarl.agent import SACAgent
 from sarl.config import AgentConfig, TrainConfig
@@ -185,3 +186,35 @@ def test_naive_path_gives_the_objective_the_same_loss_and_gradients(case):
     maps_read = method == "sar" and opts.aux_trains_actor_trunk
     copies = [b] * (opts.aux_copies + 1 if maps_read else opts.aux_copies)
     assert passes == ([copies + [unique], copies + [b * t]] if method == "sar" else [copies, copies])
+
+
+# ---------------------------------------------- against the authors' code (tests/helpers/authors.py)
+
+
+def test_agent_hands_its_augmented_copies_to_the_objective():
+    cfg = AgentConfig(hidden_dim=16, num_filters=4, feature_dim=8, batch_size=6)
+    naive = benchmark_module("naive")  # and so does benchmarks/naive.py's baseline agent
+    # one backward: the critic's own pass; the authors' order (two batches): the aux step's pass
+    orders = [({"update_order": "one_backward", "aux_policy_step": "skip"}, 6), ({}, 12)]
+    cases = [
+        (m, c, o, n)
+        for m, c in ((make_objective, SACAgent), (naive.make_naive_objective, naive.NaiveSACAgent))
+        for o, n in orders
+    ]
+    for make, agent_cls, order, rows in cases:
+        torch.manual_seed(0)
+        obj = make("sar", {**SMALL, "variant": "reference", **order}, OBS, 2, cfg.feature_dim)
+        agent = agent_cls(OBS, 2, cfg, obj)
+        seen = {}
+        orig = obj.loss
+
+        def spy(batch, ctx, orig=orig, seen=seen):
+            seen["ctx"] = ctx
+            return orig(batch, ctx)
+
+        obj.loss = spy
+        metrics = agent.update(tiny_buffer().sample_sequences(rows, 5))
+        ctx = seen["ctx"]
+        assert ctx.features_all.shape == (cfg.aug_m * 6, cfg.feature_dim)
+        torch.testing.assert_close(ctx.features_all[:6], ctx.features)
+        assert math.isfinite(float(metrics["aux/sar/mse"]))

@@ -1,4 +1,5 @@
-"""SAR: option resolution, current-policy targets, gradient isolation per variant."""
+"""SAR: option resolution, current-policy targets, gradient isolation per variant; its loss,
+targets and predictor input against the authors' formula (tests/helpers/authors.py)."""
 
 from __future__ import annotations
 
@@ -7,13 +8,28 @@ import math
 
 import pytest
 import torch
+import torch.nn.functional as F
 
+import sarl.objectives.sar as sar_mod
+from helpers.authors import (
+    B6,
+    SAR_REF,
+    _capture,
+    _ctx,
+    _grads,
+    _infonce_heads,
+    _max_diff,
+    _sar_case,
+    _trained,
+    sar_authors,
+)
 from helpers.objectives import (
     FEAT,
     OBS,
     A,
     B,
     T,
+    World,
     build,
     grads_all_nonzero,
     losses_around_actor_change,
@@ -22,7 +38,7 @@ from helpers.objectives import (
     make_world,
 )
 from sarl.nets import Actor
-from sarl.objectives.base import make_objective
+from sarl.objectives.base import UpdateContext, make_objective
 from sarl.objectives.sar import VARIANTS, SARConfig, SAROptions, recompute_actions, sar_loss
 
 SMALL = {"hidden_dim": 16, "num_theta": 8}
@@ -347,3 +363,190 @@ def test_needs_windows_and_bind():
     unbound = make_objective("sar", {**SMALL, "variant": "reference", **one}, OBS, A, FEAT)
     with pytest.raises(RuntimeError, match="bind"):
         unbound.make_optimizer(1e-3)
+
+
+# ---------------------------------------------- against the authors' code (tests/helpers/authors.py)
+
+
+def test_sar_reference_keeps_the_authors_infonce_heads_and_their_gradients(monkeypatch):
+    obj, w, batch, ctx, seed, (loss, _, pc, ps, tc, ts) = _sar_case(monkeypatch, SAR_REF, 1, want_differ=True)
+    assert obj.options.head_rank == "surrogate"
+    authors = sar_authors(pc, ps, tc, ts, copies=1, k=5, temperature=0.1)
+    by_ce = sar_authors(pc, ps, tc, ts, copies=1, k=5, temperature=0.1, rank="ce")
+    assert authors.cl_heads != by_ce.cl_heads  # the batch separates the two rankings
+    # Which heads each setting keeps (read off the InfoNCE gradient, not from a returned index).
+    assert _infonce_heads(pc, ps, tc, ts, 1, top_k=5, head_rank="surrogate") == authors.cl_heads
+    assert _infonce_heads(pc, ps, tc, ts, 1, top_k=5, head_rank="loss") == by_ce.cl_heads
+    # Gradients on the encoder features and on everything the aux optimizer steps.
+    inputs = [ctx.features, *_trained(obj, w)]
+    got = _grads(loss, inputs)
+    assert _max_diff(got, _grads(authors.loss, inputs)) < 1e-6
+    # sarl's loss value: their MSE plus the cross-entropy their stand-in is the gradient of.
+    assert abs(loss.item() - authors.loss_ce.item()) < 1e-5
+    # The paper variant's ranking on the same batch keeps other heads: other encoder gradients.
+    ce_obj = build("sar", {**SAR_REF, "aux_copies": 1, "head_rank": "loss"}, w)
+    ce_obj.load_state_dict(obj.state_dict())
+    torch.manual_seed(seed)
+    ce_loss, _ = ce_obj.loss(batch, ctx)
+    ce_inputs = [ctx.features, *_trained(ce_obj, w)]
+    assert _max_diff(_grads(ce_loss, ce_inputs), _grads(by_ce.loss, inputs)) < 1e-6
+    assert float((_grads(ce_loss, [ctx.features])[0] - got[0]).abs().max()) > 1e-4
+
+
+def test_sar_reference_two_copies_is_the_authors_update(monkeypatch):
+    obj, w, batch, ctx, seed, (loss, metrics, pc, ps, tc, ts) = _sar_case(
+        monkeypatch, SAR_REF, 2, want_differ=True
+    )
+    assert obj.options.aux_copies == 2 and obj.options.infonce_rows == "authors" and pc.shape[0] == 2 * B6
+    authors = sar_authors(pc, ps, tc, ts, copies=2, k=5, temperature=0.1)
+    # The MSE term: their sum over both copies (num_aug times the mean over 2B rows), heads ranked once.
+    assert float(metrics["mse"]) == pytest.approx(float(authors.mse.detach()), rel=1e-6)
+    one = sar_authors(pc[:B6], ps[:B6], tc, ts, copies=1, k=5, temperature=0.1)
+    assert 1.5 < float(authors.mse.detach()) / float(one.mse.detach()) < 2.5  # about twice one copy's
+    # Their InfoNCE rows: the kept heads, the loss value and the gradients.
+    kw = {"top_k": 5, "head_rank": "surrogate", "infonce_rows": "authors"}
+    assert _infonce_heads(pc, ps, tc, ts, 2, **kw)[:1] == authors.cl_heads
+    assert abs(loss.item() - authors.loss_ce.item()) < 1e-5
+    inputs = [ctx.features_all, *_trained(obj, w)]
+    got = _grads(loss, inputs)
+    assert _max_diff(got, _grads(authors.loss, inputs)) < 1e-6
+    # Both copies reach the encoder: the second copy's rows get gradient too.
+    assert float(got[0][B6:].abs().sum()) > 0
+
+
+def test_sar_per_copy_infonce_rows_option(monkeypatch):
+    obj, w, batch, ctx, seed, (loss, metrics, pc, ps, tc, ts) = _sar_case(
+        monkeypatch, {**SAR_REF, "infonce_rows": "per_copy"}, 2, want_differ=True
+    )
+    assert obj.options.infonce_rows == "per_copy"
+    per_copy = sar_authors(pc, ps, tc, ts, copies=2, k=5, temperature=0.1, rows="per_copy")
+    authors = sar_authors(pc, ps, tc, ts, copies=2, k=5, temperature=0.1)
+    inputs = [ctx.features_all, *_trained(obj, w)]
+    got = _grads(loss, inputs)
+    assert abs(loss.item() - per_copy.loss_ce.item()) < 1e-5
+    assert _max_diff(got, _grads(per_copy.loss, inputs)) < 1e-6
+    # The two row sets give other feature gradients on this batch.
+    assert float((got[0] - _grads(authors.loss, inputs)[0]).abs().max()) > 1e-4
+    # With one copy both settings are the same rows.
+    assert sar_mod.SARConfig(variant="paper").resolved().infonce_rows == "per_copy"
+    with pytest.raises(ValueError, match=r"infonce_rows='mixed' is not valid; valid: \['per_copy'"):
+        sar_mod.SARConfig(infonce_rows="mixed")
+
+
+def _their_actor_state(w: World, views: list[torch.Tensor]) -> torch.Tensor:
+    """DMU-XMU/SAR ``actor.forward_trunk(extr(aug_o))`` from the weights: the encoder's four
+    convolutions (ReLU, the first on obs / 255), flattened, then the actor's Linear, LayerNorm,
+    tanh. ``views`` stacked augmentation-major."""
+    x = torch.cat(views).float() / 255.0
+    for conv in w.encoder.convs[0::2]:
+        x = torch.relu(F.conv2d(x, conv.weight, conv.bias, conv.stride))
+    fc, ln = w.actor.head.fc, w.actor.head.ln
+    return torch.tanh(
+        F.layer_norm(F.linear(x.flatten(1), fc.weight, fc.bias), (fc.out_features,), ln.weight, ln.bias)
+    )
+
+
+@pytest.mark.parametrize("copies", [1, 2])
+def test_sar_reference_predictor_reads_the_actors_projection_as_the_authors(monkeypatch, copies):
+    w = make_world(3)
+    torch.manual_seed(7)
+    w.actor = Actor(w.actor.trunk[0].in_features, A, hidden_dim=16, repr_dim=w.encoder.repr_dim)
+    obj = build("sar", {**SAR_REF, "aux_copies": copies}, w)
+    assert obj.options.aux_trains_actor_trunk and obj.options.aux_actor_layer == "projection"
+    batch = make_batch(b=B6, seed=3)
+    views = [batch.obs, torch.flip(batch.obs, dims=[-1])][:copies]
+    maps = w.encoder.conv_maps(torch.cat(views))
+    feats = w.encoder.head(maps)
+    ctx = UpdateContext(
+        encoder=w.encoder,
+        target_encoder=w.target_encoder,
+        actor=w.actor,
+        critic=w.critic,
+        augment=lambda x: x,
+        features=feats[:B6],
+        obs_aug=batch.obs,
+        step=0,
+        discount=0.99,
+        policy_input=w.encoder.conv_maps,
+        features_all=feats,
+        maps_all=maps,
+    )
+    seen_loss = _capture(monkeypatch, sar_mod, "sar_loss")
+    seen_pred: dict = {}
+    forward = obj.predictor.forward
+    monkeypatch.setattr(obj.predictor, "forward", lambda *a: seen_pred.setdefault("args", a) and forward(*a))
+    torch.manual_seed(1)
+    loss, _ = obj.loss(batch, ctx)
+    state_in, theta_in = seen_pred["args"]
+    _, _, tc, ts = seen_loss["args"]
+    theirs = _their_actor_state(w, views)  # (C*B, feature_dim)
+    assert theirs.shape[1] == w.actor.head.fc.out_features
+    assert float((state_in[:, : theirs.shape[1]] - theirs).detach().abs().max()) < 1e-5  # (fp32 conv orders)
+    # Their loss on their actor state: the same predictor, reward embedding, theta and targets.
+    pc, ps = forward(torch.cat([theirs, state_in[:, theirs.shape[1] :]], -1), theta_in)
+    authors = sar_authors(pc, ps, tc, ts, copies=copies, k=5, temperature=0.1)
+    trained = [*w.encoder.convs.parameters(), *w.actor.head.parameters(), *obj.predictor.parameters()]
+    got = _grads(loss, trained)
+    # 1e-5, not 1e-6: the two conv stacks round differently (sarl folds 1/255 into the first
+    # weight, theirs divides the observation), and the conv weights' gradients sum many terms.
+    assert _max_diff(got, _grads(authors.loss, trained)) < 1e-5
+    assert abs(loss.item() - authors.loss_ce.item()) < 1e-5
+    # Their aux step trains the convolutions and the actor's projection, not the critic's.
+    untouched = [*w.encoder.fc.parameters(), *w.encoder.ln.parameters(), *w.actor.trunk.parameters()]
+    assert all(g is None for g in _grads(loss, untouched))
+
+
+def test_second_copy_comes_from_the_agents_pass_or_is_encoded_once(monkeypatch):
+    w = make_world()
+    obj = build("sar", {**SMALL, "variant": "reference"}, w)
+    batch = make_batch()
+    calls: list[int] = []
+    hook = w.encoder.register_forward_hook(lambda m, i, o: calls.append(o.shape[0]))
+    ctx = _ctx(w, batch, 2)
+    calls.clear()
+    obj.loss(batch, ctx)
+    with_all = list(calls)
+    ctx.features_all = None
+    calls.clear()
+    obj.loss(batch, ctx)
+    hook.remove()
+    t = batch.seq_obs.shape[1]
+    # Action recomputation encodes the B*T window slots either way; only the fallback adds one pass.
+    assert with_all == [batch.obs.shape[0] * t]
+    assert sorted(calls) == sorted([batch.obs.shape[0], batch.obs.shape[0] * t])
+
+
+def test_sar_paper_form_is_eqs_11_12(monkeypatch):
+    seen = _capture(monkeypatch, sar_mod, "sar_loss")
+    w = make_world()
+    obj = build("sar", SMALL, w)
+    batch = make_batch(b=B6)
+    ctx = _ctx(w, batch, 1)
+    loss, _ = obj.loss(batch, ctx)
+    pc, ps, tc, ts = (x[..., 0] if x.ndim == 3 else x for x in seen["args"])
+    mse = ((pc - tc) ** 2).mean() + ((ps - ts) ** 2).mean()  # eq 11
+    cs = 1 - (pc * tc).sum(1).div(pc.norm(dim=1) * tc.norm(dim=1)).mean()  # eq 12
+    assert abs(loss.item() - (mse + cs).item()) < 1e-6
+    inputs = [ctx.features, *_trained(obj, w)]
+    assert _max_diff(_grads(loss, inputs), _grads(mse + cs, inputs)) < 1e-6
+
+
+def test_sar_targets_are_the_authors_calc_psi(monkeypatch):
+    seen = _capture(monkeypatch, sar_mod, "sar_loss")
+    w = make_world(1)
+    obj = build("sar", {**SAR_REF, "aux_copies": 1}, w)
+    batch = make_batch(b=B6)
+    torch.manual_seed(4)
+    obj.loss(batch, _ctx(w, batch, 1))
+    _, _, t_cos, t_sin = seen["args"]
+    # By hand: the policy's mean actions on every window slot, their learned projection, theta drawn
+    # first (mu + N(0, 1) noise), then pi/2 (cos, sin) of the (S, B) inner products.
+    with torch.no_grad():
+        b, t = batch.seq_obs.shape[:2]
+        mu, _ = w.actor(w.encoder(batch.seq_obs.flatten(0, 1)))
+        a_seq = torch.tanh(mu).view(b, t, -1)
+        torch.manual_seed(4)
+        omega = obj.theta_mu + torch.randn(8, obj.theta_dim)
+        inner = omega @ obj.action_proj(a_seq.view(b, -1)).t()
+    assert float((t_cos.detach().t() - math.pi / 2 * torch.cos(inner)).abs().max()) < 1e-6
+    assert float((t_sin.detach().t() - math.pi / 2 * torch.sin(inner)).abs().max()) < 1e-6
