@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 #: A records folder (``sarl records``: final weights, no checkpoints) committed under results/.
 RECORDS = ROOT / "results" / "anchor_drq_order" / "cartpole-swingup" / "drq" / "seed4"
 

@@ -11,7 +11,7 @@ import pytest
 from sarl.commands import page as page_cmd
 from sarl.report import page
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 REPORT = """# sarl report
 
