@@ -16,7 +16,6 @@ import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 
@@ -174,11 +173,6 @@ BUILTIN_EVAL: tuple[BuiltinSpec, ...] = (
     _proc("clouds-b", "unseen", "clouds"),
     _proc("clouds-c", "unseen", "clouds"),
 )
-
-
-def builtin_specs(split: Literal["train", "unseen"]) -> tuple[BuiltinSpec, ...]:
-    """All built-in recipes of a split (train: the ordered pool; unseen: the 30)."""
-    return BUILTIN_TRAIN if split == "train" else BUILTIN_EVAL
 
 
 def _seed_of(name: str) -> int:

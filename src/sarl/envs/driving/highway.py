@@ -124,10 +124,6 @@ class HighwayDrivingEnv(FrameStack):
         )
         super().__init__(ActionRepeat(self.simulator, action_repeat), frame_stack)
 
-    def render_frame(self) -> np.ndarray:
-        """The current stitched frame, ``(S, 5S, 3)`` uint8 (the newest frame of the stack)."""
-        return self.latest_frame()
-
 
 class HighwaySimulator:
     """The stand-in's simulation, distractions and cameras, one simulator step at a time (a

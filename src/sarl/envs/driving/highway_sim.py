@@ -107,11 +107,6 @@ class RingHighway:
             )
         return net
 
-    @property
-    def lap_length(self) -> float:
-        """Length of the innermost lane's lap, m."""
-        return 2 * self.straight + 2 * np.pi * self.radius
-
 
 class RingSim(RacetrackEnvOval):
     """racetrack-oval-v0's environment class with the ring above and our own traffic placement."""

@@ -6,7 +6,7 @@ turns it into image effects (:mod:`sarl.envs.driving.lighting`). Units: degrees 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -40,18 +40,6 @@ class Weather:
     wetness: float = 0.0
     """0-100."""
 
-
-_RANGES: dict[str, tuple[float, float]] = {
-    "cloudiness": (0, 100),
-    "precipitation": (0, 100),
-    "precipitation_deposits": (0, 100),
-    "wind_intensity": (0, 100),
-    "sun_azimuth_angle": (0, 360),
-    "sun_altitude_angle": (-90, 90),
-    "fog_density": (0, 100),
-    "fog_distance": (0, 1e4),
-    "wetness": (0, 100),
-}
 
 #: Training weathers: all in daylight (sun altitude >= 40 degrees).
 TRAIN_WEATHERS: dict[str, Weather] = {
@@ -94,11 +82,6 @@ def interpolate_weather(a: Weather, b: Weather, t: float) -> Weather:
         else:
             out[f.name] = x + t * (y - x)
     return Weather(**out)
-
-
-def clip_weather(w: Weather) -> Weather:
-    """Clamp every field to its CARLA range."""
-    return replace(w, **{k: float(np.clip(getattr(w, k), *r)) for k, r in _RANGES.items()})
 
 
 class WeatherSchedule:
