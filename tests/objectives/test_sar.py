@@ -39,7 +39,7 @@ from helpers.objectives import (
 )
 from sarl.nets import Actor
 from sarl.objectives.base import UpdateContext, make_objective
-from sarl.objectives.sar import VARIANTS, SARConfig, SAROptions, recompute_actions, sar_loss
+from sarl.objectives.sar import VARIANTS, SARConfig, recompute_actions, sar_loss
 
 SMALL = {"hidden_dim": 16, "num_theta": 8}
 
@@ -75,7 +75,7 @@ def test_options_are_defined_once_as_config_fields():
         assert fields[n].default is None
         assert VARIANTS["reference"][n] == fields[n].metadata["reference"]
     r = SARConfig(variant="reference").resolved()
-    assert isinstance(r, SARConfig) and SAROptions is SARConfig
+    assert isinstance(r, SARConfig)
     assert r.resolved() is r  # already concrete: resolving again is the identity
     assert all(getattr(r, n) is not None for n in fields if n not in ("lr", "projection_dim"))
     assert (

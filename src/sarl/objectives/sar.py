@@ -53,6 +53,7 @@ from sarl.objectives.cf import (
     CFPredictor,
     HeadRank,
     HeadSelect,
+    InfoNCERows,
     by_variant,
     cf_loss,
     cf_target,
@@ -63,9 +64,7 @@ from sarl.objectives.cf import (
 from sarl.optim import adam
 from sarl.replay import Batch
 
-ThetaMode = Literal["per_coordinate", "projected"]
 SARCosine = Literal["cosine", "infonce"]
-InfoNCERows = Literal["per_copy", "authors"]
 
 
 _by_variant = by_variant  # a *variant* field (sarl.objectives.cf.by_variant)
@@ -203,9 +202,6 @@ class SARConfig(CFOptions):
             return self
         return dataclasses.replace(self, **vals)  # (constructing it checks it)
 
-
-#: Every SAR option with a concrete value: :meth:`SARConfig.resolved` (kept as ``SAR.options``).
-SAROptions = SARConfig
 
 #: The per-variant defaults of the *variant* options (the table in docs/methods/sar.md), read from
 #: the fields of :class:`SARConfig`.
