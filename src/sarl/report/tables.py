@@ -14,7 +14,6 @@ The formulas are collected in ``docs/analysis.md``.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 from collections import defaultdict
@@ -127,15 +126,10 @@ class Run:
         return self.task, self.method
 
 
-def _read_json(path: Path) -> Any:
-    with open(path, encoding="utf-8") as f:
-        return json.load(f)
-
-
 def _optional_json(path: Path) -> Any:
     """The JSON in ``path``, or None when it is absent or unreadable (the run's optional files)."""
     try:
-        return _read_json(path)
+        return rundir.read_json(path)
     except (OSError, ValueError):
         return None
 
@@ -237,8 +231,8 @@ def load_run(path: str | os.PathLike) -> Run:
     """Read one run directory. Raises ``ValueError`` on a malformed config.json or eval.csv."""
     path = Path(path)
     try:
-        config = _read_json(path / rundir.CONFIG)
-    except (OSError, json.JSONDecodeError) as e:
+        config = rundir.read_json(path / rundir.CONFIG)
+    except (OSError, ValueError) as e:
         raise ValueError(f"{path}: cannot read {rundir.CONFIG}: {e}") from e
     env = config.get("env") or {}
     if "method" not in config or "task" not in env:
@@ -275,7 +269,7 @@ def load_run(path: str | os.PathLike) -> Run:
 def why_no_evals(run: Path) -> str:
     """Why the run directory ``run`` has no eval.csv, from its config.json and status.json."""
     try:
-        episodes = _read_json(run / rundir.CONFIG).get("eval_episodes")
+        episodes = rundir.read_json(run / rundir.CONFIG).get("eval_episodes")
     except (OSError, ValueError, AttributeError):
         episodes = None
     if episodes == 0:
