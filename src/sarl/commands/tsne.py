@@ -338,7 +338,7 @@ def run(args: argparse.Namespace) -> int:
         if shared is None or args.states == "own":
             shared, extras, saved = _views(args, d, agent, cfg, states_file, saved)
         states, obs, sid, videos, video_names, policy_run = shared
-        latents = encode_observations(agent.encoder, obs, device=args.device)
+        latents = encode_observations(agent.encode, obs, device=args.device)
         res = analyse_latents(latents, sid, states.true_states, states.episodes, seed=args.seed)
         if i in order:  # the embedding costs seconds per run: only for the runs drawn
             points = tsne_embed(latents, seed=args.seed, perplexity=args.perplexity)
@@ -402,12 +402,12 @@ def _controls(
         inputs["masked"] = (masked_views(obs, sid, extras["masks"]), sid)
     if "clean" in extras:
         inputs["clean"] = (extras["clean"], np.arange(len(states.stacks)))
-    encoders = [(f"{cfg.method} seed {cfg.seed}", str(d), agent.encoder) for d, agent, cfg in loaded]
+    encoders = [(f"{cfg.method} seed {cfg.seed}", str(d), agent.encode) for d, agent, cfg in loaded]
     if "random" in args.controls:
         _, first, cfg = loaded[0]
         torch.manual_seed(args.seed)
         fresh = build_agent(cfg, first.obs_shape, first.action_dim, torch.device(args.device))
-        encoders.append(("random", None, fresh.encoder))
+        encoders.append(("random", None, fresh.encode))
     rows = []
     for label, run_dir, encoder in encoders:
         for name, (views, ids) in inputs.items():

@@ -229,10 +229,12 @@ def _out_of_fold(
 def encode_observations(
     encoder: Callable[[Any], Any], obs: np.ndarray, batch_size: int = 256, device: str = "cpu"
 ) -> np.ndarray:
-    """Latents of observations with ``encoder`` (a torch module), without gradients.
+    """Latents of observations with ``encoder``, without gradients.
 
     Args:
-        encoder: maps ``(B, C, H, W)`` uint8 tensor -> ``(B, D)`` float tensor.
+        encoder: maps ``(B, C, H, W)`` uint8 tensor -> ``(B, D)`` float tensor: an agent's
+            :meth:`sarl.agent.SACAgent.encode` (its precision and memory layout, as it acts), or
+            a torch module (put in eval mode for the pass).
         obs: ``(N, C, H, W)`` uint8.
         batch_size: rows per forward pass.
         device: where the batches go.
