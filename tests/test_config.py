@@ -20,15 +20,11 @@ from sarl.config import (
     default_config,
     train_config_from_dict,
 )
-from sarl.objectives.base import _REGISTRY, available_methods
 
 
 def test_every_section_and_every_method_config_checks_itself_when_built():
     for cls, _ in SECTIONS:
         assert issubclass(cls, Section), cls
-    for method in available_methods():
-        if method != "drq":
-            assert issubclass(_REGISTRY[method].Config, Section), method
     with pytest.raises(ValueError, match=r"env.image_size=4 is out of range: valid values lie in \[8, inf\)"):
         DMCEnvConfig(image_size=4)
     with pytest.raises(ValueError, match=r"agent.lr=-1.0 is out of range: valid values lie in \(0.0, inf\)"):

@@ -1,13 +1,12 @@
-"""The objective registry and the shared objective helpers of ``conftest.py`` themselves."""
+"""The objective registry, option checks and the rules between a method and the run's fields."""
 
 from __future__ import annotations
 
 import dataclasses
 
 import pytest
-import torch
 
-from helpers.objectives import FEAT, OBS, A, B, T, make_batch
+from helpers.objectives import FEAT, OBS, A
 from sarl.config import TrainConfig
 from sarl.objectives.base import available_methods, make_objective
 
@@ -24,12 +23,6 @@ def test_unknown_option_names_the_valid_fields():
         assert "num_thetas" in str(e) and "num_theta" in str(e)
     else:  # pragma: no cover
         raise AssertionError("unknown option accepted")
-
-
-def test_helper_batch_overlapping_windows_share_slots():
-    b = make_batch(overlapping=True)
-    assert torch.equal(b.seq_obs[0, 1], b.seq_obs[1, 0])
-    assert b.seq_index.unique().numel() == B + T - 1
 
 
 @pytest.mark.parametrize(
@@ -51,8 +44,11 @@ def test_replay_rules_between_fields_are_refused_before_a_run_starts(method, win
         ValueError, match=f"replay_capacity={window + 2} is too small.*at least T \\+ frame_stack"
     ):
         validate_config(dataclasses.replace(ok, replay_capacity=window + 2))
-    if window > 1:  # a shorter window fits fewer seed steps
-        assert validate_config(dataclasses.replace(ok, seed_steps=2, method_options={"seq_len": 2}))
+    if window > 1:  # a shorter window fits fewer seed steps: the rule reads seq_len
+        short = dataclasses.replace(ok, seed_steps=2, method_options={"seq_len": 2})
+        assert validate_config(short) == short
+        with pytest.raises(ValueError, match=f"seed_steps=1 is too few for {method}.*seed_steps >= 2"):
+            validate_config(dataclasses.replace(short, seed_steps=1))
 
 
 def test_the_characteristic_function_options_are_declared_once_for_sar_and_cresp():
@@ -70,6 +66,27 @@ def test_the_characteristic_function_options_are_declared_once_for_sar_and_cresp
         assert all(cls.__dataclass_fields__[name] is f for name, f in shared.items()), cls
     assert dataclasses.asdict(SARConfig(num_theta=8))["num_theta"] == 8
     assert CRESPConfig(lr=1e-3).lr == 1e-3
+
+
+def test_register_refuses_a_config_that_does_not_check_itself(monkeypatch):
+    """What test_config.py once asserted of every registered method, register() checks at import:
+    a Config that is not a Section (its options unchecked when built) is refused."""
+    from dataclasses import dataclass
+
+    from sarl.objectives import base
+
+    monkeypatch.setattr(base, "_REGISTRY", dict(base._REGISTRY))
+
+    class Plain(base.Objective):
+        name = "plain"
+
+        @dataclass(frozen=True)
+        class Config:
+            scale: float = 1.0
+
+    with pytest.raises(TypeError, match="Plain.Config must be a dataclass extending sarl.config.Section"):
+        base.register(Plain)
+    assert "plain" not in base._REGISTRY
 
 
 def test_a_method_is_one_file_the_registry_finds(tmp_path, monkeypatch):
