@@ -85,6 +85,28 @@ def test_background_blind_encoder_scores_zero_and_probes_well():
     assert (probe["folds"], probe["rows"]) == (5, len(obs))  # 40 states in 5 folds, every row predicted
 
 
+def test_encode_observations_through_the_agents_encode_is_what_the_agent_computes():
+    """With an agent's ``encode`` the latents are the agent's own features, in its precision and
+    layout (bf16 autocast, channels_last), batch by batch; the bare encoder module gives the fp32
+    features instead."""
+    from sarl.agent import SACAgent
+    from sarl.config import AgentConfig
+
+    torch.manual_seed(0)
+    cfg = AgentConfig(hidden_dim=16, num_filters=4, feature_dim=8, precision="bf16", channels_last=True)
+    agent = SACAgent((9, 16, 16), 1, cfg)
+    obs = np.random.default_rng(0).integers(0, 256, (5, 9, 16, 16), dtype=np.uint8)
+    lat = invariance.encode_observations(agent.encode, obs)
+    assert lat.dtype == np.float32 and lat.shape == (5, 8)
+    np.testing.assert_array_equal(lat, agent.encode(torch.as_tensor(obs)).numpy())
+    fp32 = invariance.encode_observations(agent.encoder, obs)
+    assert np.abs(lat - fp32).max() > 1e-3  # the bf16 pass, not the module's fp32 one
+    rows = [agent.encode(torch.as_tensor(obs[a : a + 2])).numpy() for a in (0, 2, 4)]
+    np.testing.assert_array_equal(
+        invariance.encode_observations(agent.encode, obs, batch_size=2), np.concatenate(rows)
+    )
+
+
 def test_background_reading_encoder_scores_badly_and_probes_badly():
     obs, sid, _, pos = synthetic()
     lat = invariance.encode_observations(CornerEncoder(), obs)
