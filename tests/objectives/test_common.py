@@ -62,8 +62,11 @@ def test_the_characteristic_function_options_are_declared_once_for_sar_and_cresp
 
     shared = CFOptions.__dataclass_fields__
     assert len(shared) == 10
-    for cls in (SARConfig, CRESPConfig):
-        assert all(cls.__dataclass_fields__[name] is f for name, f in shared.items()), cls
+    # Redeclared only where a variant picks the default (``None``: the variant's value).
+    for cls, by_variant in ((SARConfig, {"head_select"}), (CRESPConfig, {"num_theta", "temperature"})):
+        own = cls.__dataclass_fields__
+        assert {name for name, f in shared.items() if own[name] is not f} == by_variant, cls
+        assert all(own[name].default is None and "paper" in own[name].metadata for name in by_variant), cls
     assert dataclasses.asdict(SARConfig(num_theta=8))["num_theta"] == 8
     assert CRESPConfig(lr=1e-3).lr == 1e-3
 
