@@ -221,7 +221,10 @@ def augmented_copies(ctx: UpdateContext, obs: torch.Tensor, copies: int) -> torc
     have = 0 if extra is None else extra.shape[0] // b
     parts = [z]
     for c in range(1, copies):
-        parts.append(extra[c * b : (c + 1) * b] if c < have else ctx.encoder(ctx.augment(obs)).to(z.dtype))
+        if extra is not None and c < have:
+            parts.append(extra[c * b : (c + 1) * b])
+        else:
+            parts.append(ctx.encoder(ctx.augment(obs)).to(z.dtype))
     return torch.cat(parts)
 
 
@@ -240,13 +243,17 @@ def augmented_conv_maps(ctx: UpdateContext, obs: torch.Tensor, copies: int) -> t
         copies: how many copies (>= 1).
     """
     b = ctx.features.shape[0]
-    have = 0 if ctx.maps_all is None else ctx.maps_all.shape[0] // b
+    maps_all = ctx.maps_all
+    have = 0 if maps_all is None else maps_all.shape[0] // b
     parts = []
     for c in range(copies):
-        if c < have:
-            parts.append(ctx.maps_all[c * b : (c + 1) * b])
+        if maps_all is not None and c < have:
+            parts.append(maps_all[c * b : (c + 1) * b])
         else:
-            parts.append(ctx.encoder.conv_maps(ctx.obs_aug if c == 0 else ctx.augment(obs)))
+            conv_maps = getattr(ctx.encoder, "conv_maps", None)
+            if not callable(conv_maps):
+                raise TypeError(f"ctx.encoder ({type(ctx.encoder).__name__}) has no conv_maps(obs)")
+            parts.append(conv_maps(ctx.obs_aug if c == 0 else ctx.augment(obs)))
     return parts[0] if copies == 1 else torch.cat(parts)
 
 

@@ -80,10 +80,19 @@ class CFOptions(Section):
     ``None`` = the learner's (5e-4, as SAR's ``extr_lr``)."""
 
 
-def by_variant(paper: Any, reference: Any, **bounds: float) -> Any:
+def by_variant(
+    paper: Any,
+    reference: Any,
+    *,
+    at_least: float | None = None,
+    above: float | None = None,
+    at_most: float | None = None,
+    below: float | None = None,
+) -> Any:
     """A *variant* field of a method's ``Config``: default ``None`` = the variant's value; both
     values live in its metadata beside its range (``bounds``, as :func:`sarl.config.setting`)."""
-    meta = {**setting(None, **bounds).metadata, "paper": paper, "reference": reference}
+    bounds = setting(None, at_least=at_least, above=above, at_most=at_most, below=below)
+    meta = {**bounds.metadata, "paper": paper, "reference": reference}
     return dataclasses.field(default=None, metadata=meta)
 
 

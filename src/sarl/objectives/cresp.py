@@ -64,10 +64,12 @@ class CRESPConfig(CFOptions):
     """CRESP's hyperparameters (its paper and its authors' code, MIRALab-USTC/RL-CRESP). Fields
     marked *variant* default to ``None`` = the variant's value (:data:`VARIANTS`)."""
 
-    num_theta: int | None = by_variant(256, 32, at_least=1)
+    # A *variant* field narrows CFOptions' type once resolved(): None until then.
+    num_theta: int | None = by_variant(256, 32, at_least=1)  # type: ignore[assignment]
     """*variant*. S, frequency vectors theta drawn per update (paper variant: 256, the CRESP code's
     ``omega_num_sample`` default; reference: 32, its run.sh)."""
-    temperature: float | None = by_variant(0.1, 0.01, above=0.0)
+    # A *variant* field narrows CFOptions' type once resolved(): None until then.
+    temperature: float | None = by_variant(0.1, 0.01, above=0.0)  # type: ignore[assignment]
     """*variant*. InfoNCE temperature, with ``cosine_loss="infonce"`` (paper variant: 0.1, the
     CRESP code's ``cf_temp`` default; reference: 0.01, its run.sh)."""
     variant: Literal["paper", "reference"] = "paper"
@@ -128,6 +130,7 @@ class CRESPConfig(CFOptions):
         """``top_k`` within ``num_heads``; ``cf_update_freq`` 1 when the loss rides on the critic's
         (on the :meth:`resolved` values)."""
         r = self.resolved()
+        assert r.num_heads is not None  # resolved() fills in every variant field
         if r.top_k is not None and not 1 <= r.top_k <= r.num_heads:
             raise ValueError(f"method_options.top_k={r.top_k} must be in [1, num_heads={r.num_heads}]")
         if self.cf_update == "critic_loss" and self.cf_update_freq != 1:
@@ -275,7 +278,7 @@ class CRESP(Objective):
         self.seq_len = cfg.seq_len
         self.weight = float(cfg.weight)
         t = cfg.seq_len
-        self.theta_mu = nn.Parameter(torch.zeros(t), requires_grad=cfg.learn_mu)  # theta ~ N(mu, I_T)
+        self.theta_mu = nn.Parameter(torch.zeros(t), requires_grad=bool(cfg.learn_mu))  # theta ~ N(mu, I_T)
         self.predictor = self._make_predictor(feature_dim + t * action_dim, t)
         self.separate_update = cfg.cf_update != "critic_loss"
         self.fresh_batch = cfg.cf_update == "fresh_batch"
@@ -336,6 +339,7 @@ class CRESP(Objective):
         zeroed."""
         c = self.cfg
         require_windows(batch, self.seq_len, "CRESP", "seq_action", "seq_reward")
+        assert batch.seq_action is not None and batch.seq_reward is not None  # require_windows
         if self.embed_ln is not None:  # embed_state: tanh(LN(W h + b)), W the actor's Linear
             maps = augmented_conv_maps(ctx, batch.obs, c.aux_copies)
             z = project(maps, self._embed_linear(), self.embed_ln).to(ctx.features.dtype)

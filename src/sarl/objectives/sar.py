@@ -49,6 +49,7 @@ from sarl.objectives.base import (
     require_windows,
 )
 from sarl.objectives.cf import (
+    Activation,
     CFOptions,
     CFPredictor,
     HeadRank,
@@ -140,7 +141,8 @@ class SARConfig(CFOptions):
     reward_discount: float | None = _by_variant(0.99, 0.99 * 0.8, at_least=0.0, at_most=1.0)
     """*variant*. gamma_r of the reward sequence, discounted gamma_r^k before its embedding
     (paper variant: the learner's 0.99; authors' code: 0.99 * 0.8 = 0.792)."""
-    head_select: HeadSelect | None = _by_variant("min", "max")
+    # A *variant* field narrows CFOptions' type once resolved(): None until then.
+    head_select: HeadSelect | None = _by_variant("min", "max")  # type: ignore[assignment]
     """*variant*. Which ``top_k`` heads count: the best (``min`` loss; the paper variant, and the
     authors' code's default ``opt_mode``) or the worst (``max``; what the authors' run.sh passes,
     ``--opt_mode max``: the reference variant)."""
@@ -170,7 +172,7 @@ class SARConfig(CFOptions):
         """The explicit options agree with each other and with the variant's (:meth:`resolved`)."""
         self.resolved()
 
-    def resolved(self) -> SARConfig:
+    def resolved(self) -> SAROptions:
         """The concrete options: variant defaults, explicit fields override (module docstring).
         Returns ``self`` when every option is already concrete."""
         vals = {
@@ -195,17 +197,54 @@ class SARConfig(CFOptions):
                 "method_options.aux_policy_step='momentum' needs the authors' auxiliary step: set "
                 "update_order='authors', or aux_policy_step='skip'"
             )
+        # Every *variant* field is filled in (vals), so the result is an SAROptions.
         if all(getattr(self, k) == v for k, v in vals.items()):
-            if not 1 <= self.top_k <= self.num_heads:
-                raise ValueError(
-                    f"method_options.top_k={self.top_k} must be in [1, num_heads={self.num_heads}]"
-                )
-            return self
-        return dataclasses.replace(self, **vals)  # (constructing it checks it)
+            top_k, num_heads = vals["top_k"], vals["num_heads"]  # = self.top_k, self.num_heads
+            if not 1 <= top_k <= num_heads:
+                raise ValueError(f"method_options.top_k={top_k} must be in [1, num_heads={num_heads}]")
+            return typing.cast("SAROptions", self)
+        return typing.cast("SAROptions", dataclasses.replace(self, **vals))  # (constructing it checks it)
 
 
 #: Every SAR option with a concrete value: :meth:`SARConfig.resolved` (kept as ``SAR.options``).
-SAROptions = SARConfig
+#: At run time the same class as :class:`SARConfig`; to the type checker, its fields without the
+#: ``None`` a *variant* field has before :meth:`SARConfig.resolved`.
+if typing.TYPE_CHECKING:
+
+    class SAROptions(typing.Protocol):
+        prefix: str
+        seq_len: int
+        num_theta: int
+        hidden_dim: int
+        depth: int
+        activation: Activation
+        theta_std: float
+        temperature: float
+        weight: float
+        lr: float | None
+        variant: Literal["paper", "reference"]
+        action_mode: Literal["sample", "mean"]
+        theta_mode: ThetaMode
+        projection_dim: int | None  # set with theta_mode="projected" only
+        target_detach: bool
+        target_scale: float
+        learn_mu: bool
+        num_heads: int
+        top_k: int
+        cosine_loss: SARCosine
+        head_rank: HeadRank
+        aux_copies: int
+        infonce_rows: InfoNCERows
+        aux_trains_actor_trunk: bool
+        aux_actor_layer: Literal["projection", "first_layer"]
+        reward_discount: float
+        head_select: HeadSelect
+        update_order: Literal["one_backward", "authors"]
+        aux_policy_step: Literal["skip", "momentum"]
+        updates_per_step: int
+
+else:
+    SAROptions = SARConfig
 
 #: The per-variant defaults of the *variant* options (the table in docs/methods/sar.md), read from
 #: the fields of :class:`SARConfig`.
@@ -266,10 +305,20 @@ def sar_loss(
     )
 
 
+@typing.runtime_checkable
+class ActionSampler(typing.Protocol):
+    """What :func:`recompute_actions` runs the policy with: an actor's ``sample`` method
+    (:class:`sarl.nets.Actor`)."""
+
+    def sample(
+        self, h: torch.Tensor, deterministic: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]: ...
+
+
 @torch.no_grad()
 def recompute_actions(
-    encoder: nn.Module,
-    actor: nn.Module,
+    encoder: Callable[[torch.Tensor], torch.Tensor],
+    actor: ActionSampler,
     seq_obs: torch.Tensor,
     seq_index: torch.Tensor | None = None,
     deterministic: bool = False,
@@ -342,6 +391,7 @@ class SAR(Objective):
         self.weight = float(cfg.weight)
         t = o.seq_len
         if o.theta_mode == "projected":
+            assert o.projection_dim is not None  # resolved() sets it with theta_mode="projected"
             self.action_proj: nn.Linear | None = nn.Linear(t * action_dim, o.projection_dim)
             weight_init(self.action_proj)
             theta_dim = o.projection_dim
@@ -387,7 +437,7 @@ class SAR(Objective):
             )
         return actor
 
-    def _actor_layer(self) -> nn.Module | None:
+    def _actor_layer(self) -> Projection | nn.Linear | None:
         """The actor layer the aux loss trains: its projection (``None`` when it has none) or
         its trunk's first Linear (``aux_actor_layer``)."""
         if self.options.aux_actor_layer == "projection":
@@ -396,7 +446,10 @@ class SAR(Objective):
         return self._actor_first_layer()
 
     def _actor_first_layer(self) -> nn.Linear:
-        first = self._actor().trunk[0]
+        trunk = self._actor().trunk
+        if not isinstance(trunk, nn.Sequential):
+            raise TypeError(f"actor.trunk must be an nn.Sequential, got {type(trunk).__name__}")
+        first = trunk[0]
         if not isinstance(first, nn.Linear):
             raise TypeError(f"actor.trunk[0] must be an nn.Linear, got {type(first).__name__}")
         return first
@@ -443,9 +496,15 @@ class SAR(Objective):
         if self._reads_actor_projection():
             if maps is None:
                 raise ValueError("SAR aux_actor_layer='projection' needs the conv maps of the copies")
-            z = self._actor_layer()(maps)
+            layer = self._actor_layer()
+            assert layer is not None  # _reads_actor_projection(): the actor's Projection
+            z = layer(maps)
         elif self.options.aux_trains_actor_trunk and self.options.aux_actor_layer == "first_layer":
+            if features is None:
+                raise ValueError("SAR aux_actor_layer='first_layer' needs the encoder's features")
             z = F.relu(self._actor_first_layer()(features))
+        if z is None:
+            raise ValueError("SAR's state input needs the encoder's features")
         return torch.cat([z, self.reward_embed(rewards)], dim=-1)
 
     def _reads_actor_projection(self) -> bool:
@@ -461,6 +520,9 @@ class SAR(Objective):
         ``update_order="authors"`` the agent calls this when the update's batches are drawn, before
         any step (the authors compute them in ``sample_batch_with_rs1``); else :meth:`loss` does."""
         require_windows(batch, self.seq_len, "SAR", "seq_obs", "seq_reward")
+        assert batch.seq_obs is not None  # require_windows
+        if not isinstance(actor, ActionSampler):
+            raise TypeError(f"SAR needs an actor with sample(h, deterministic), got {type(actor).__name__}")
         return recompute_actions(
             policy_input,
             actor,
@@ -479,6 +541,7 @@ class SAR(Objective):
         """
         o = self.options
         require_windows(batch, self.seq_len, "SAR", "seq_obs", "seq_reward")
+        assert batch.seq_obs is not None and batch.seq_reward is not None  # require_windows
         if ctx.features.shape[0] != batch.seq_obs.shape[0]:
             raise ValueError(
                 f"ctx.features has {ctx.features.shape[0]} rows for a batch of {batch.seq_obs.shape[0]}"
