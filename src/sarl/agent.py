@@ -32,7 +32,7 @@ import dataclasses
 import math
 from collections.abc import Iterator, Mapping
 from contextlib import nullcontext
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -79,21 +79,23 @@ def native_bf16(device: torch.device) -> bool:
     return False
 
 
-def resolve_precision(precision: str, device: torch.device) -> str:
+def resolve_precision(precision: str, device: torch.device) -> Literal["fp32", "bf16"]:
     """``auto`` -> ``bf16`` where ``device`` has it in hardware (:func:`native_bf16`), else
     ``fp32``; ``fp32`` and ``bf16`` as given."""
     if precision == "auto":
         return "bf16" if native_bf16(device) else "fp32"
-    if precision not in ("fp32", "bf16"):
-        raise ValueError(f"unknown precision {precision!r}; use fp32, bf16 or auto")
-    return precision
+    if precision == "fp32":
+        return "fp32"
+    if precision == "bf16":
+        return "bf16"
+    raise ValueError(f"unknown precision {precision!r}; use fp32, bf16 or auto")
 
 
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """``target <- (1 - tau) * target + tau * source`` for every parameter (buffers copied)."""
     with torch.no_grad():
-        tp = list(target.parameters())
-        sp = list(source.parameters())
+        tp: list[torch.Tensor] = list(target.parameters())
+        sp: list[torch.Tensor] = list(source.parameters())
         torch._foreach_lerp_(tp, sp, tau)
         for tb, sb in zip(target.buffers(), source.buffers(), strict=True):
             tb.copy_(sb)
@@ -124,7 +126,8 @@ class SACAgent(nn.Module):
         # left to the method (updates_per_step) take the objective's values
         cfg = with_agent_overrides(cfg, objective)
         self.cfg = dataclasses.replace(cfg, precision=resolve_precision(cfg.precision, self.device))
-        self.obs_shape = tuple(obs_shape)
+        c, h, w = obs_shape
+        self.obs_shape = (c, h, w)
         self.action_dim = action_dim
         self.encoder = Encoder(self.obs_shape, cfg.feature_dim, cfg.num_filters)
         own = self.encoder.repr_dim if cfg.actor_head == "own" else None
@@ -142,7 +145,8 @@ class SACAgent(nn.Module):
         self.to(self.device)
         if cfg.channels_last:
             for enc in (self.encoder, self.target_encoder):
-                enc.to(memory_format=torch.channels_last)
+                # torch's overloads of Module.to omit memory_format, which it takes
+                enc.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
                 enc.channels_last = True
         if objective is not None:
             objective.bind(
@@ -176,7 +180,14 @@ class SACAgent(nn.Module):
     def window_obs(self) -> tuple[str, ...]:
         """The window observation stacks the objective reads (what to ask the buffer for; none
         without windows)."""
-        return self.objective.window_obs if self.seq_len > 1 else ()
+        obj = self.objective
+        return obj.window_obs if obj is not None and self.seq_len > 1 else ()
+
+    def _the_objective(self) -> Objective:
+        """The objective, on the paths that run only with one."""
+        if self.objective is None:
+            raise RuntimeError("this SACAgent has no objective")
+        return self.objective
 
     @property
     def _fresh_objective_batch(self) -> bool:
@@ -303,7 +314,7 @@ class SACAgent(nn.Module):
             total = total + self.objective.weight * self._objective_loss(batch, ctx, metrics)
         self._critic_maps = None
         self._step_critic_and_objective(total, metrics, with_objective=ctx is not None)
-        if ctx is not None:
+        if ctx is not None and self.objective is not None:
             self.objective.after_update(ctx)
 
         # --- actor and temperature on detached features
@@ -312,7 +323,8 @@ class SACAgent(nn.Module):
             metrics.update(self._update_actor(h, actor_in))
 
         # --- an objective's own update: fresh augmentations, its own backward and optimizer
-        if separate and self.objective.update_due(self.num_updates):
+        if separate and self._the_objective().update_due(self.num_updates):
+            assert aux_batch is not None  # _split_batch gave it
             self._separate_objective_update(aux_batch, metrics)
 
         if self.num_updates % cfg.critic_target_update_freq == 0:
@@ -330,15 +342,16 @@ class SACAgent(nn.Module):
         when due (one update counter for all of them, so every batch of an update does the same
         steps); (3) for each batch in turn: the auxiliary step (:meth:`_aux_step`). Returns the
         metrics averaged over the batches."""
-        n, b = self.objective.aux_step_batches, self.cfg.batch_size
+        objective = self._the_objective()
+        n, b = objective.aux_step_batches, self.cfg.batch_size
         if batch.obs.shape[0] != n * b:
             raise ValueError(
-                f"{self.objective.name} with {n} batches per update needs {n} * batch_size = {n * b} "
+                f"{objective.name} with {n} batches per update needs {n} * batch_size = {n * b} "
                 f"rows (SACAgent.sample draws them), got {batch.obs.shape[0]}"
             )
         parts = [_rows(batch, i * b, (i + 1) * b) for i in range(n)]
         with self._autocast():
-            prepared = [self.objective.prepare(p, self.policy_input, self.actor) for p in parts]
+            prepared = [objective.prepare(p, self.policy_input, self.actor) for p in parts]
         per: list[dict[str, torch.Tensor]] = [{} for _ in parts]
         augs = [self._learner_steps(p, m) for p, m in zip(parts, per, strict=True)]
         for p, obs_aug, prep, m in zip(parts, augs, prepared, per, strict=True):
@@ -407,14 +420,15 @@ class SACAgent(nn.Module):
             maps_all=maps,
             prepared=prepared,
         )
-        loss = self.objective.weight * self._objective_loss(batch, ctx, metrics)
-        opts = [self.critic_opt, self.actor_opt]
+        objective = self._the_objective()
+        loss = objective.weight * self._objective_loss(batch, ctx, metrics)
+        opts: list[torch.optim.Optimizer] = [self.critic_opt, self.actor_opt]
         if self.objective_opt is not None:
             opts.append(self.objective_opt)
         for opt in opts:
             opt.zero_grad(set_to_none=True)
         loss.backward()
-        if self.objective.aux_zero_grads:
+        if objective.aux_zero_grads:
             for group in self.actor_opt.param_groups:
                 for p in group["params"]:
                     if p.grad is None and p in self.actor_opt.state:
@@ -422,17 +436,18 @@ class SACAgent(nn.Module):
         for opt in opts:
             opt.step()
         self.actor_opt.zero_grad(set_to_none=True)
-        self.objective.after_update(ctx)
+        objective.after_update(ctx)
 
     def _objective_loss(
         self, batch: Batch, ctx: UpdateContext, metrics: dict[str, torch.Tensor]
     ) -> torch.Tensor:
         """The objective's loss on the update's features; its metrics go into ``metrics`` as
         ``aux/<name>/...``."""
+        objective = self._the_objective()
         with self._autocast():
-            aux_loss, aux_metrics = self.objective.loss(batch, ctx)
+            aux_loss, aux_metrics = objective.loss(batch, ctx)
         aux_loss = aux_loss.float()
-        name = self.objective.name
+        name = objective.name
         metrics[f"aux/{name}/loss"] = aux_loss
         for k, v in aux_metrics.items():
             metrics[f"aux/{name}/{k}"] = v
@@ -445,13 +460,13 @@ class SACAgent(nn.Module):
         the objective's steps."""
         with_objective = with_objective and self.objective is not None
         self.critic_opt.zero_grad(set_to_none=True)
-        step_objective = with_objective and self.objective_opt is not None
-        if step_objective:
-            self.objective_opt.zero_grad(set_to_none=True)
+        objective_opt = self.objective_opt if with_objective else None
+        if objective_opt is not None:
+            objective_opt.zero_grad(set_to_none=True)
         total.backward()
         self.critic_opt.step()
-        if step_objective:
-            self.objective_opt.step()
+        if objective_opt is not None:
+            objective_opt.step()
 
     def _separate_objective_update(self, batch: Batch, metrics: dict[str, torch.Tensor]) -> None:
         """The objective's own update on ``batch``: one fresh augmentation encoded by the current
@@ -474,12 +489,13 @@ class SACAgent(nn.Module):
             policy_input=self.policy_input,
             maps_all=maps,
         )
-        loss = self.objective.weight * self._objective_loss(batch, ctx, metrics)
+        objective = self._the_objective()
+        loss = objective.weight * self._objective_loss(batch, ctx, metrics)
         if self.objective_opt is not None:
             self.objective_opt.zero_grad(set_to_none=True)
             loss.backward()
             self.objective_opt.step()
-        self.objective.after_update(ctx)
+        objective.after_update(ctx)
 
     @torch.no_grad()
     def target_q(self, reward: torch.Tensor, not_done: torch.Tensor, next_aug: torch.Tensor) -> torch.Tensor:
@@ -595,7 +611,8 @@ class SACAgent(nn.Module):
 def _rows(batch: Batch, start: int, stop: int) -> Batch:
     """Rows ``start:stop`` of every field of ``batch``."""
     values = {f.name: getattr(batch, f.name) for f in dataclasses.fields(batch)}
-    return Batch(**{k: None if v is None else v[start:stop] for k, v in values.items()})
+    rows: dict[str, Any] = {k: None if v is None else v[start:stop] for k, v in values.items()}
+    return Batch(**rows)
 
 
 def check_finite_losses(metrics: Mapping[str, Any], where: str = "") -> None:
