@@ -25,7 +25,7 @@ crossing of the ring's write position. :func:`windows_batch` gathers them into a
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 try:
     from stable_baselines3 import SAC
@@ -41,7 +41,13 @@ from torch import nn
 
 from sarl.augment import random_shift
 from sarl.objectives.base import UpdateContext, make_objective
+from sarl.objectives.sar import SAR
 from sarl.replay import Batch
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.policies import BaseModel
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+    from stable_baselines3.sac.policies import Actor
 
 __all__ = ["SARSAC", "SB3ActorPolicy", "sample_windows", "windows_batch"]
 
@@ -134,7 +140,7 @@ class SB3ActorPolicy(nn.Module):
     ``latent_pi``, ``mu``, ``log_std`` and squashed-Gaussian distribution. ``trunk`` is the actor's
     ``latent_pi`` (its first layer is what SAR's ``aux_trains_actor_trunk`` option trains)."""
 
-    def __init__(self, actor: nn.Module) -> None:
+    def __init__(self, actor: Actor) -> None:
         super().__init__()
         self.actor = actor
         self.trunk = actor.latent_pi
@@ -143,12 +149,17 @@ class SB3ActorPolicy(nn.Module):
         self, h: torch.Tensor, deterministic: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One action per row of ``h``: sampled (or the mean), its log-probability, the mean."""
+        from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
         from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
 
+        # SB3 types these for gSDE (use_sde=True), which SARSAC refuses
+        dist, log_std_net = self.actor.action_dist, self.actor.log_std
+        if not isinstance(dist, SquashedDiagGaussianDistribution) or not isinstance(log_std_net, nn.Linear):
+            raise TypeError("SB3ActorPolicy needs an SB3 SAC actor without gSDE (use_sde=False)")
         latent = self.actor.latent_pi(h)
         mean = self.actor.mu(latent)
-        log_std = torch.clamp(self.actor.log_std(latent), LOG_STD_MIN, LOG_STD_MAX)
-        action, log_prob = self.actor.action_dist.log_prob_from_params(mean, log_std)
+        log_std = torch.clamp(log_std_net(latent), LOG_STD_MIN, LOG_STD_MAX)
+        action, log_prob = dist.log_prob_from_params(mean, log_std)
         mean_action = torch.tanh(mean)
         return (mean_action if deterministic else action), log_prob.reshape(-1, 1), mean_action
 
@@ -157,7 +168,7 @@ class _Features(nn.Module):
     """``obs -> model.extract_features(obs, extractor)``: SB3's preprocessing (uint8 images / 255)
     then the extractor, with gradient."""
 
-    def __init__(self, model: nn.Module, extractor: nn.Module) -> None:
+    def __init__(self, model: BaseModel, extractor: BaseFeaturesExtractor) -> None:
         super().__init__()
         self.model = model
         self.extractor = extractor
@@ -226,10 +237,13 @@ class SARSAC(SAC):
         extractor = owner.features_extractor
         self._sar_encoder = _Features(owner, extractor)
         self._sar_policy = SB3ActorPolicy(self.actor)
-        action_dim = int(np.prod(self.action_space.shape))
-        self.sar = make_objective(
-            "sar", self.sar_options, tuple(shape), action_dim, int(extractor.features_dim)
-        ).to(self.device)
+        action_shape = self.action_space.shape
+        if action_shape is None:
+            raise ValueError(f"SARSAC needs a Box action space; got {self.action_space}")
+        action_dim = int(np.prod(action_shape))
+        sar = make_objective("sar", self.sar_options, tuple(shape), action_dim, int(extractor.features_dim))
+        assert isinstance(sar, SAR)  # make_objective("sar", ...) builds one
+        self.sar = sar.to(self.device)
         self.sar.bind({"encoder": self._sar_encoder, "actor": self._sar_policy})
         self.sar_optimizer = self.sar.make_optimizer(lr=float(self.lr_schedule(1)))
         first = next(extractor.parameters())
@@ -262,6 +276,8 @@ class SARSAC(SAC):
         """SAR's loss on a fresh sample of windows (graph to the chosen extractor and SAR's
         heads) and its metrics."""
         b = self.sar_batch_size or self.batch_size
+        if self.replay_buffer is None:
+            raise RuntimeError("SARSAC.sar_loss needs the replay buffer (set up by SAC's _setup_model)")
         slots, envs = sample_windows(self.replay_buffer, b, self.sar.seq_len, self._sar_rng)
         batch = windows_batch(self.replay_buffer, slots, envs, self.sar.seq_len, self.device)
 

@@ -34,6 +34,7 @@ from torch import nn
 
 from sarl.augment import random_shift
 from sarl.objectives.base import UpdateContext, make_objective
+from sarl.objectives.sar import SAR
 from sarl.replay import Batch
 
 __all__ = ["SARLoss", "TorchRLActorPolicy"]
@@ -108,7 +109,9 @@ class SARLoss(LossModule):
         if isinstance(aug_pad, bool) or not isinstance(aug_pad, int) or aug_pad < 0:
             raise ValueError(f"aug_pad={aug_pad!r} must be an integer >= 0")
         self.aug_pad = aug_pad
-        self.sar = make_objective("sar", dict(sar_options or {}), (), int(action_dim), int(feature_dim))
+        sar = make_objective("sar", dict(sar_options or {}), (), int(action_dim), int(feature_dim))
+        assert isinstance(sar, SAR)  # make_objective("sar", ...) builds one
+        self.sar = sar
         # referenced in a plain dict, not registered: their parameters belong to the caller's
         # other losses (and optimizer)
         self._refs: dict[str, Any] = {"encoder": encoder, "actor": actor_network, "policy": None}
