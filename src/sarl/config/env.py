@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from dataclasses import dataclass, replace
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 from .fields import Section, setting
 from .presets import (
@@ -25,7 +25,7 @@ from .presets import (
 )
 
 #: The task name of the driving experiment.
-DRIVING_TASK = "driving"
+DRIVING_TASK: Final = "driving"
 
 
 @dataclass(frozen=True)

@@ -39,16 +39,21 @@ def make_env(cfg: EnvConfig, split: Literal["train", "unseen"], seed: int) -> Pi
     Raises:
         ValueError: unknown task (the message lists the valid ones) or split.
     """
+    from sarl.config import DMCEnvConfig, DrivingEnvConfig
     from sarl.envs.base import check_split
 
     check_split(split)
     if cfg.task == "driving":
         from sarl.envs.driving import make_driving_env
 
+        if not isinstance(cfg, DrivingEnvConfig):
+            raise ValueError(f"make_driving_env needs a DrivingEnvConfig, got {type(cfg).__name__}")
         return make_driving_env(cfg, split, seed)
     from sarl.envs.dmc import DMCEnv, check_task
 
     check_task(cfg.task)  # (either family: an unknown name lists driving too)
+    if not isinstance(cfg, DMCEnvConfig):
+        raise ValueError(f"DMCEnv needs a DMCEnvConfig, got {type(cfg).__name__}")
     from sarl.quiet import known_noise_filtered
 
     with known_noise_filtered():  # dm_control's model compile warnings (sarl.quiet.KNOWN_NOISE)

@@ -87,8 +87,8 @@ def _load_still(name: str, short_side: int) -> tuple[np.ndarray, np.ndarray | No
     key = ("still", name, short_side)
     cached = cache_get(key)
     if cached is None:
-        with Image.open(still_path(name)) as img:
-            img = img.convert("RGBA")
+        with Image.open(still_path(name)) as file:
+            img = file.convert("RGBA")
             w, h = img.size
             scale = short_side / min(w, h)
             img = img.resize((max(1, round(w * scale)), max(1, round(h * scale))), Image.Resampling.LANCZOS)
@@ -488,7 +488,7 @@ def _ripples(rng: np.random.Generator, h: int, w: int, n: int) -> np.ndarray:
             )
             for j in range(3)
         )
-        frames[i] = pal(v / 6.0 + 0.5)
+        frames[i] = pal(np.asarray(v / 6.0 + 0.5))
     return frames
 
 

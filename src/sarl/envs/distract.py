@@ -176,8 +176,8 @@ def _mat_to_quat(m: np.ndarray) -> np.ndarray:
     else:
         s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
         q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    q = np.asarray(q)
-    return q / np.linalg.norm(q)
+    quat = np.asarray(q)
+    return quat / np.linalg.norm(quat)
 
 
 def _axis_rot(axis: np.ndarray, angle: float) -> np.ndarray:

@@ -46,20 +46,36 @@ def make_driving_env(cfg: DrivingEnvConfig, split: Split, seed: int) -> PixelEnv
         raise ValueError(f"make_driving_env needs a DrivingEnvConfig, got {type(cfg).__name__}")
     check_split(split)
     cfg = cfg.resolved()
-    common = {
-        "image_size": cfg.image_size,
-        "frame_stack": cfg.frame_stack,
-        "action_repeat": cfg.resolved_action_repeat,
-        "limits": EpisodeLimits(horizon=cfg.horizon),
-        "distractions": cfg.distractions,
-        "dynamic": cfg.dynamic,
-    }
+    assert cfg.horizon is not None  # resolved() fills it in
+    limits = EpisodeLimits(horizon=cfg.horizon)
     if cfg.backend == "carla":
         from .carla_env import CarlaDrivingEnv
 
+        # resolved() fills the server's address and timeout in for CARLA
+        assert cfg.carla_host is not None and cfg.carla_port is not None and cfg.carla_timeout_s is not None
         return CarlaDrivingEnv(
-            split, seed, host=cfg.carla_host, port=cfg.carla_port, timeout_s=cfg.carla_timeout_s, **common
+            split,
+            seed,
+            host=cfg.carla_host,
+            port=cfg.carla_port,
+            timeout_s=cfg.carla_timeout_s,
+            image_size=cfg.image_size,
+            frame_stack=cfg.frame_stack,
+            action_repeat=cfg.resolved_action_repeat,
+            limits=limits,
+            distractions=cfg.distractions,
+            dynamic=cfg.dynamic,
         )
     from .highway import HighwayDrivingEnv
 
-    return HighwayDrivingEnv(split, seed, num_train_sceneries=cfg.num_train_sceneries, **common)
+    return HighwayDrivingEnv(
+        split,
+        seed,
+        num_train_sceneries=cfg.num_train_sceneries,
+        image_size=cfg.image_size,
+        frame_stack=cfg.frame_stack,
+        action_repeat=cfg.resolved_action_repeat,
+        limits=limits,
+        distractions=cfg.distractions,
+        dynamic=cfg.dynamic,
+    )

@@ -61,7 +61,9 @@ class TrackRaster:
         def px(p: np.ndarray) -> tuple[float, float]:
             return (float((p[0] - lo[0]) * ppm), float((p[1] - lo[1]) * ppm))
 
-        def band(lane: AbstractLane, lat0: float, lat1: float, s0: float = -0.5, s1: float | None = None):
+        def band(
+            lane: AbstractLane, lat0: float, lat1: float, s0: float = -0.5, s1: float | None = None
+        ) -> list[tuple[float, float]]:
             s1 = lane.length + 0.5 if s1 is None else s1
             s = np.linspace(s0, s1, max(2, int((s1 - s0) / 0.5) + 1))
             a = [px(lane.position(si, lat0)) for si in s]
@@ -102,9 +104,9 @@ class TrackRaster:
         rgb *= (0.94 + 0.12 * np.tile(grain, reps)[:h, :w])[..., None]  # asphalt grain
         # Level l: RGB premultiplied by coverage, and coverage, as one uint8 RGBA image (and flat).
         self.rgba: list[np.ndarray] = []
-        for p, c in zip(mips(rgb * cov[..., None], MIP_LEVELS), mips(cov, MIP_LEVELS), strict=True):
+        for p, cov_l in zip(mips(rgb * cov[..., None], MIP_LEVELS), mips(cov, MIP_LEVELS), strict=True):
             self.rgba.append(
-                np.clip(np.concatenate([p, 255 * c[..., None]], axis=-1), 0, 255).astype(np.uint8)
+                np.clip(np.concatenate([p, 255 * cov_l[..., None]], axis=-1), 0, 255).astype(np.uint8)
             )
         self.rgba_flat = [a.reshape(-1, 4) for a in self.rgba]
 

@@ -146,7 +146,15 @@ def _ground_plain(rng: np.random.Generator, n: int) -> np.ndarray:
     return np.full((n, n, 3), (78, 118, 58), dtype=np.float32)
 
 
-def _sky_rolling(rng, n, base, amp, cells, octaves=3, power=1.0):
+def _sky_rolling(
+    rng: np.random.Generator,
+    n: int,
+    base: float,
+    amp: float,
+    cells: int,
+    octaves: int = 3,
+    power: float = 1.0,
+) -> np.ndarray:
     return base + amp * noise(rng, n, cells, octaves, dims=1) ** power
 
 
