@@ -53,6 +53,7 @@ class RecentRate:
             self.start, self.points, self.last = t, deque([(t, max(count, 0.0))]), (t, max(count, 0.0))
             return
         self.last = (t, count)
+        assert self.start is not None  # set with self.last
         if t - self.points[-1][0] >= (t - self.start) / self.max_samples:
             self.points.append((t, count))
         since = self._since(t)
@@ -80,7 +81,7 @@ def _bar_class() -> type:
     frames past ``initial``."""
     from tqdm.auto import tqdm
 
-    class FrameBar(tqdm):  # type: ignore[misc, valid-type]
+    class FrameBar(tqdm):
         def __init__(self, *args: Any, **kwargs: Any) -> None:
             self.recent = RecentRate()
             super().__init__(*args, **kwargs)
