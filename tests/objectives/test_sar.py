@@ -550,3 +550,17 @@ def test_sar_targets_are_the_authors_calc_psi(monkeypatch):
         inner = omega @ obj.action_proj(a_seq.view(b, -1)).t()
     assert float((t_cos.detach().t() - math.pi / 2 * torch.cos(inner)).abs().max()) < 1e-6
     assert float((t_sin.detach().t() - math.pi / 2 * torch.sin(inner)).abs().max()) < 1e-6
+
+
+def test_the_resolved_options_type_names_every_sar_option_and_fills_in_the_variant_fields():
+    """``SAROptions`` (what ``resolved()`` returns, to the type checker) declares exactly
+    SARConfig's fields (and the class's ``prefix``), and a *variant* field's type there has no
+    ``None``."""
+    declared = sar_mod.SAROptions.__annotations__
+    fields = {f.name: f.type for f in dataclasses.fields(SARConfig)}
+    assert set(declared) == set(fields) | {"prefix"}
+    for name in VARIANTS["paper"]:
+        assert "None" in fields[name], name
+        assert "None" not in declared[name] or name == "projection_dim", name
+    r = SARConfig().resolved()
+    assert all(getattr(r, name) is not None for name in VARIANTS["paper"] if name != "projection_dim")
