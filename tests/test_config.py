@@ -95,3 +95,26 @@ def test_a_stored_sar_run_written_before_the_update_order_resumes_as_it_ran():
     asked = {"method": "sar", "method_options": {"variant": "reference"}}  # format 1: what was asked
     got = resolve_config(train_config_from_dict(asked)).method_options
     assert [got[k] for k in ADDED] == ["one_backward", "skip", "min"]
+
+
+def test_overrides_that_ask_for_the_reference_variant_get_its_update_order():
+    """``--set`` (and ``sarl train --variant``) options are what was asked, not an old file:
+    the reference variant asked for on the command line resolves to the authors' order and
+    ``max`` heads, with or without other options beside it."""
+    from sarl.config import apply_overrides
+    from sarl.objectives.base import resolve_config
+
+    for sets in (
+        ["method_options.variant=reference"],
+        ["method_options.variant=reference", "method_options.num_theta=64"],
+    ):
+        cfg = apply_overrides(TrainConfig(method="sar"), sets)
+        assert "update_order" not in cfg.method_options
+        got = resolve_config(cfg).method_options
+        assert [got["update_order"], got["aux_policy_step"], got["head_select"]] == [
+            "authors",
+            "momentum",
+            "max",
+        ]
+    paper = resolve_config(apply_overrides(TrainConfig(method="sar"), ["method_options.num_theta=64"]))
+    assert paper.method_options["num_theta"] == 64 and paper.method_options["update_order"] == "one_backward"

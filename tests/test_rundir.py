@@ -27,8 +27,9 @@ def test_a_config_file_written_as_asked_reads_back_as_it_ran(tmp_path):
     """A config.json without ``config_format`` (written before files held what ran) of a SAR
     reference run with ``method_options.updates_per_step=2``: its ``agent.updates_per_step=1``
     was the default, which let SAR run 2; it resolves to 2 and to the task's action repeat, and a
-    resume asking for the same experiment with the defaults left open, or in the resolved form,
-    conflicts with nothing."""
+    resume in the resolved form conflicts with nothing. Asked again on the command line, the
+    reference variant now means the authors' update order and ``max`` heads, which that run (one
+    backward, ``min``) did not have: the resume names exactly those three options."""
     ask = ["method_options.variant=reference", "method_options.updates_per_step=2"]
     old = to_dict(apply_overrides(TrainConfig(), ask))
     assert old["agent"]["updates_per_step"] is None and old["env"]["action_repeat"] is None
@@ -39,11 +40,16 @@ def test_a_config_file_written_as_asked_reads_back_as_it_ran(tmp_path):
     ran = resolve_config(stored)
     assert (ran.agent.updates_per_step, ran.env.action_repeat, ran.method_options["top_k"]) == (2, 8, 5)
     asked = apply_overrides(TrainConfig(), ask)
-    assert resume_conflicts(stored, asked, resolve_config) == []
+    assert resume_conflicts(stored, asked, resolve_config) == [
+        "method_options.aux_policy_step: 'skip' -> 'momentum'",
+        "method_options.head_select: 'min' -> 'max'",
+        "method_options.update_order: 'one_backward' -> 'authors'",
+    ]
     assert resume_conflicts(stored, ran, resolve_config) == []
-    assert resume_conflicts(stored, asked) == []  # (unresolved: the same ask)
+    as_ran = ["method_options.update_order=one_backward", "method_options.head_select=min"]
+    assert resume_conflicts(stored, apply_overrides(asked, as_ran), resolve_config) == []
     # the current layout keeps a set 1, and a set 1 differs from what the variant runs
-    one = apply_overrides(asked, ["agent.updates_per_step=1"])
+    one = apply_overrides(asked, [*as_ran, "agent.updates_per_step=1"])
     assert one.agent.updates_per_step == 1
     assert resume_conflicts(stored, one, resolve_config) == ["agent.updates_per_step: 2 -> 1"]
     RunDir(tmp_path / "new").prepare(ran, resume=False)

@@ -86,6 +86,13 @@ def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
     sarl is dropped when it holds the behaviour kept (:data:`REMOVED_AGENT_FIELDS`); an agent
     section written before a field existed gets that run's behaviour (:data:`ADDED_AGENT_FIELDS`,
     :data:`ADDED_ENV_FIELDS`, :data:`ADDED_METHOD_OPTIONS`)."""
+    return _train_config(d, written=True)
+
+
+def _train_config(d: dict[str, Any], written: bool) -> TrainConfig:
+    """:func:`train_config_from_dict`; ``written=False`` for a dict that is no file but the
+    current layout with overrides on it (:func:`apply_overrides`): its ``method_options`` hold
+    only what was asked, which a file's options missing a later field must not be mistaken for."""
     d = dict(d)
     fmt = d.pop("config_format", 1)
     if fmt not in (1, CONFIG_FORMAT):
@@ -99,7 +106,7 @@ def train_config_from_dict(d: dict[str, Any]) -> TrainConfig:
         agent_d = {**ADDED_AGENT_FIELDS, **agent_d}
     method = d.get("method", TrainConfig.__dataclass_fields__["method"].default)
     options = d.get("method_options")
-    if isinstance(options, dict) and (options or fmt == 1) and method in ADDED_METHOD_OPTIONS:
+    if written and isinstance(options, dict) and (options or fmt == 1) and method in ADDED_METHOD_OPTIONS:
         # (format 1 holds only what was asked; format 2 every option, so an empty one is a toy's)
         d["method_options"] = {**ADDED_METHOD_OPTIONS[method], **options}
     if fmt == 1 and agent_d.get("updates_per_step") == 1:
@@ -208,4 +215,4 @@ def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
                 f"{value}, sarl.config.default_config({value!r}))"
             )
         node[parts[-1]] = value
-    return train_config_from_dict(d)
+    return _train_config(d, written=False)
