@@ -78,7 +78,7 @@ def read_json(path: str | os.PathLike) -> Any:
     it is not JSON."""
     path = Path(path)
     try:
-        return json.loads(path.read_text())
+        return json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as e:
         raise ValueError(f"{path} is corrupt (not JSON: {e})") from e
 
