@@ -51,6 +51,7 @@ REPLAY_DIR = "replay"
 KEEP = 2
 
 _CKPT_RE = re.compile(r"^ckpt-(\d{9})$")
+
 #: Suffix of a checkpoint folder a training resume found unusable and moved aside.
 DAMAGED_SUFFIX = ".damaged"
 _CHUNK_RE = re.compile(r"^chunk-(\d{12})-(\d{12})\.safetensors$")
@@ -58,6 +59,14 @@ _CHUNK_RE = re.compile(r"^chunk-(\d{12})-(\d{12})\.safetensors$")
 
 class CheckpointError(ValueError):
     """No usable checkpoint: every candidate is missing or damaged (the message says how)."""
+
+
+def _ckpt_step(ckpt: Path) -> int:
+    """The agent step in a checkpoint folder's name (``ckpt-000001000`` -> 1000)."""
+    m = _CKPT_RE.match(ckpt.name)
+    if m is None:
+        raise ValueError(f"{ckpt} is not a checkpoint folder (ckpt-<9 digits>)")
+    return int(m.group(1))
 
 
 def rng_state() -> dict[str, Any]:
@@ -234,7 +243,7 @@ class CheckpointStore:
 
     def newest_step(self) -> int | None:
         c = self.checkpoints()
-        return int(_CKPT_RE.match(c[0].name).group(1)) if c else None
+        return _ckpt_step(c[0]) if c else None
 
     @property
     def replay_dir(self) -> Path:
@@ -454,7 +463,7 @@ class CheckpointStore:
 
     def steps(self) -> list[int]:
         """Agent steps of the complete checkpoints, newest first."""
-        return [int(_CKPT_RE.match(c.name).group(1)) for c in self.checkpoints()]
+        return [_ckpt_step(c) for c in self.checkpoints()]
 
     def state_at(self, step: int, map_location: str | torch.device = "cpu") -> dict[str, Any]:
         """The payload of the checkpoint at agent step ``step``, verified, without the replay

@@ -81,7 +81,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     its arguments (``None``: no module; ``sarl --help`` lists the commands from
     :data:`COMMANDS`), so a command's parser costs no other command's imports."""
     parser = _Parser(prog="sarl", description="Distraction-robust RL from pixels: SAR and its baselines.")
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     common.add_argument(
         "--verbose",
         action="store_true",

@@ -8,7 +8,7 @@ import datetime as _dt
 import re
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -16,7 +16,10 @@ from sarl import rundir
 from sarl.config import TrainConfig
 
 if TYPE_CHECKING:
+    import numpy.typing as npt
+
     from sarl.agent import SACAgent
+    from sarl.envs.base import Split
 
 #: Environment seeds of the evaluations, as offsets from the run's seed: the training loop's
 #: evaluation on the training backgrounds (or the one clean set), on the unseen ones, and
@@ -70,7 +73,7 @@ def evaluate(
         for k, v in (info.get("episode_metrics") or {}).items():
             row[k] = float(v)
         results.append(row)
-        if frames is not None:
+        if frames is not None and video_path is not None:
             write_video(video_path, frames)
     return results
 
@@ -79,7 +82,9 @@ def write_video(path: Path, frames: list[np.ndarray], scale: int = 4, fps: int =
     """Write ``(3, H, W)`` uint8 frames as an mp4, upscaled ``scale`` x (nearest)."""
     import imageio.v2 as imageio
 
-    hwc = [np.repeat(np.repeat(f.transpose(1, 2, 0), scale, 0), scale, 1) for f in frames]
+    hwc: list[npt.ArrayLike] = [
+        np.repeat(np.repeat(f.transpose(1, 2, 0), scale, 0), scale, 1) for f in frames
+    ]
     with rundir.atomic_path(path) as tmp:
         imageio.mimwrite(tmp, hwc, fps=fps, macro_block_size=1)
 
@@ -134,9 +139,9 @@ def is_records(run_dir: Path) -> bool:
 
 def evaluate_run(
     run_dir: Path,
-    split: str,
+    split: Split,
     sets: list[str],
-    checkpoint: str | int = "auto",
+    checkpoint: Literal["auto", "checkpoint", "weights"] | int = "auto",
     episodes: int = 10,
     seed: int | None = None,
     video: bool = False,

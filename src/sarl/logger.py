@@ -7,7 +7,7 @@ import csv
 import io
 import os
 import secrets
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -144,7 +144,7 @@ class MetricMeans:
         return len(self._sums)
 
 
-def _complete(row: dict[str | None, Any]) -> bool:
+def _complete(row: Mapping[Any, Any]) -> bool:
     """A row with every header cell (no ``None`` from a short line), no extra cells, a numeric step."""
     if None in row or any(v is None for v in row.values()):
         return False
@@ -217,7 +217,9 @@ class WandbLog:
             resume="allow",
             dir=str(run_dir),
             config=config,
-            mode=self.mode,
+            # WANDB_MODE passes through as wandb reads it: its Settings also take the legacy
+            # "dryrun" and "run", which init's Literal annotation leaves out.
+            mode=self.mode,  # type: ignore[arg-type]
             settings=wandb.Settings(silent=True),
         )
 
@@ -239,7 +241,7 @@ class WandbLog:
         }
         cols = sorted({k for r in rows for k in r})
         data[f"eval/{background}/episodes"] = self._wandb.Table(
-            columns=cols, data=[[r.get(c) for c in cols] for r in rows]
+            columns=list(cols), data=[[r.get(c) for c in cols] for r in rows]
         )
         if video is not None and Path(video).exists():
             data[f"eval/{background}/video"] = self._wandb.Video(str(video), format="mp4")

@@ -93,7 +93,8 @@ class Encoder(nn.Module):
                 and (obs.requires_grad or any(p.requires_grad for p in self.convs.parameters()))
             )
         )
-        for i, conv in enumerate(self.convs[0::2]):
+        convs = [m for m in self.convs if isinstance(m, nn.Conv2d)]
+        for i, conv in enumerate(convs):
             weight = conv.weight * (1.0 / 255.0) if i == 0 else conv.weight
             x = _conv_relu(x, weight, conv.bias, conv.stride, fused)
         return x
@@ -150,7 +151,7 @@ def onednn_bf16() -> bool:
 
 
 def _conv_relu(
-    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: tuple[int, int], fused: bool
+    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, stride: tuple[int, ...], fused: bool
 ) -> torch.Tensor:
     """``relu(conv2d(x, weight, bias, stride))`` (no padding); ``fused``: as one oneDNN op
     (CPU, no autograd; autocast does not reach it, so weight and bias are cast to ``x``'s dtype)."""

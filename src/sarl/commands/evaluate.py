@@ -17,8 +17,12 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING, Literal
 
 from sarl.evaluation import EVAL_COMMAND_SEED_OFFSET
+
+if TYPE_CHECKING:
+    from sarl.envs.base import Split
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -70,16 +74,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="cpu")
 
 
-def _checkpoint(value: str) -> str | int:
-    if value in ("auto", "weights"):
-        return value
+def _checkpoint(value: str) -> Literal["auto", "weights"] | int:
+    if value == "auto":
+        return "auto"
+    if value == "weights":
+        return "weights"
     try:
         return int(value)
     except ValueError:
         raise ValueError(f"--checkpoint {value!r}: use auto, weights or an agent step (an integer)") from None
 
 
-def _split(args: argparse.Namespace) -> str:
+def _split(args: argparse.Namespace) -> Split:
     """The split ``--split`` or its deprecated alias ``--backgrounds`` names (a warning line for
     the alias)."""
     import sys
