@@ -98,3 +98,34 @@ def test_weights_that_do_not_fit_the_agent_are_refused(tmp_path: Path):
     other = small.__class__(**{**small.__dict__, "agent": AgentConfig(hidden_dim=32)})
     with pytest.raises((ValueError, RuntimeError)):
         load_weights(path, lambda s, a: build_agent(other, s, a, cpu), cpu)
+
+
+def test_weights_with_malformed_metadata_are_refused_before_anything_is_built(tmp_path: Path):
+    from safetensors.torch import save_file
+
+    path = tmp_path / WEIGHTS
+    malformed = (
+        {"action_dim": 1},  # no obs_shape
+        {"obs_shape": [9, 16], "action_dim": 1},  # not (C, H, W)
+        {"obs_shape": [9, 16, 16], "action_dim": "1"},
+        {"obs_shape": [9, 16, 16], "action_dim": 1, "num_updates": 2.5},
+    )
+    for meta in malformed:
+        save_file({"encoder.w": torch.zeros(1)}, str(path), metadata={"sarl": json.dumps(meta)})
+        with pytest.raises(ValueError, match="malformed sarl metadata"):
+            load_weights(path, lambda s, a: pytest.fail("built from malformed metadata"), torch.device("cpu"))
+    # Well-formed metadata reaches build with the shape as a (C, H, W) tuple and the action dim.
+    save_file(
+        {"encoder.w": torch.zeros(1)},
+        str(path),
+        metadata={"sarl": json.dumps({"obs_shape": [9, 16, 16], "action_dim": 2, "num_updates": 7})},
+    )
+    built = []
+
+    def build(shape: tuple[int, int, int], action_dim: int):
+        built.append((shape, action_dim))
+        raise RuntimeError("stop after build")
+
+    with pytest.raises(RuntimeError, match="stop after build"):
+        load_weights(path, build, torch.device("cpu"))
+    assert built == [((9, 16, 16), 2)]

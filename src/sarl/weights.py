@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -63,19 +64,35 @@ def read_metadata(path: str | os.PathLike) -> dict[str, object]:
     return json.loads(raw)
 
 
-def load_weights(path: str | os.PathLike, build: object, device: torch.device) -> SACAgent:
+def load_weights(
+    path: str | os.PathLike, build: Callable[[tuple[int, int, int], int], SACAgent], device: torch.device
+) -> SACAgent:
     """An agent from a weights file: ``build(obs_shape, action_dim)`` makes it, the kept modules
     are loaded (upcast to each parameter's dtype), the rest stays as built.
 
     Raises:
-        ValueError: the file is not a sarl weights file or does not fit the agent built.
+        ValueError: the file is not a sarl weights file (its metadata included) or does not fit
+            the agent built.
     """
     from safetensors.torch import load_file
 
     path = Path(path)
     meta = read_metadata(path)
+    shape, action_dim, updates = meta.get("obs_shape"), meta.get("action_dim"), meta.get("num_updates", 0)
+    if not (
+        isinstance(shape, list)
+        and len(shape) == 3
+        and all(isinstance(x, int) for x in shape)
+        and isinstance(action_dim, int)
+        and isinstance(updates, int)
+    ):
+        raise ValueError(
+            f"{path} has malformed sarl metadata (obs_shape three ints, action_dim and "
+            f"num_updates ints): {meta}"
+        )
     tensors = load_file(str(path), device=str(device))
-    agent = build(tuple(meta["obs_shape"]), int(meta["action_dim"]))  # type: ignore[operator,arg-type]
+    c, h, w = shape
+    agent = build((c, h, w), action_dim)
     for name in MODULES:
         module = getattr(agent, name)
         own = module.state_dict()
@@ -86,5 +103,5 @@ def load_weights(path: str | os.PathLike, build: object, device: torch.device) -
                 f"{path} does not fit this run's {name}: keys differ ({sorted(set(given) ^ set(own))[:4]}...)"
             )
         module.load_state_dict({k: given[k].to(own[k].dtype) for k in own})
-    agent.num_updates = int(meta.get("num_updates", 0))  # type: ignore[arg-type]
+    agent.num_updates = updates
     return agent
