@@ -56,7 +56,7 @@ def aggregates_section(ctx: Context) -> list[Block]:
         panels[f"{bg}, final"] = aggs["final"]
     if not panels:
         return []
-    intro = [
+    intro: list[Block] = [
         Heading("Aggregates over tasks (rliable)", 2),
         Paragraph(
             "Computed by rliable on each method's runs x tasks matrix of normalised scores "
@@ -94,7 +94,7 @@ def profiles_section(ctx: Context) -> list[Block]:
         blocks += [Heading(f"{bg} backgrounds", 3), Table(header, rows)]
     if not profiles:
         return []
-    intro = [
+    intro: list[Block] = [
         Heading("Performance profiles (rliable)", 2),
         Paragraph(
             "Score distributions by rliable: the fraction of all runs x tasks whose normalised final score "
@@ -127,7 +127,7 @@ def improvement_section(ctx: Context) -> list[Block]:
         panels[f"{bg} backgrounds, final score"] = {b: e for b, (e, _) in poi.items()}
     if not panels:
         return []
-    intro = [
+    intro: list[Block] = [
         Heading(f"Probability of improvement of {method} (rliable)", 2),
         Paragraph(
             f"P({method} > X) by rliable: per task, the probability that a run of {method} scores higher "

@@ -245,15 +245,16 @@ def encode_observations(
     import torch
 
     out = []
-    was_training = getattr(encoder, "training", None)
-    if was_training:
-        encoder.eval()
+    # A module in training mode is put in eval mode for the pass, and back afterwards.
+    module = encoder if isinstance(encoder, torch.nn.Module) and encoder.training else None
+    if module is not None:
+        module.eval()
     try:
         with torch.no_grad():
             for a in range(0, len(obs), batch_size):
                 batch = torch.as_tensor(np.ascontiguousarray(obs[a : a + batch_size]), device=device)
                 out.append(encoder(batch).float().cpu().numpy())
     finally:
-        if was_training:
-            encoder.train()
+        if module is not None:
+            module.train()
     return np.concatenate(out, axis=0) if out else np.zeros((0, 0), dtype=np.float32)

@@ -176,10 +176,13 @@ def decay_png(
             d = decay.get((t, method))
             rho = d.rho if d is not None else math.nan
             vals.append(rho)
-            ok = d is not None and len(d.seeds) > 1 and math.isfinite(d.lo) and math.isfinite(d.hi)
-            any_ci = any_ci or ok
-            lo_err.append(max(0.0, rho - d.lo) if ok else 0.0)
-            hi_err.append(max(0.0, d.hi - rho) if ok else 0.0)
+            if d is not None and len(d.seeds) > 1 and math.isfinite(d.lo) and math.isfinite(d.hi):
+                any_ci = True
+                lo_err.append(max(0.0, rho - d.lo))
+                hi_err.append(max(0.0, d.hi - rho))
+            else:
+                lo_err.append(0.0)
+                hi_err.append(0.0)
         ax.bar(
             x + (j - (len(methods) - 1) / 2) * width,
             np.nan_to_num(vals, nan=0.0),

@@ -14,6 +14,7 @@ from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, SupportsFloat
 
 import numpy as np
 
@@ -172,9 +173,9 @@ def inventory_section(ctx: Context) -> list[Block]:
 def _backgrounds(config: dict) -> str:
     """A run's background source and how it was composited (``builtin, skybox``); a config
     written before ``env.compositing`` existed pasted (:data:`sarl.config.ADDED_ENV_FIELDS`)."""
-    env = config.get("env") or {}
+    env: dict[str, Any] = config.get("env") or {}
     if env.get("task") == "driving":  # the simulator (a config without the field: not recorded)
-        sim = {"highway": "highway-env stand-in", "carla": "CARLA"}.get(env.get("backend"), "")
+        sim = {"highway": "highway-env stand-in", "carla": "CARLA"}.get(env.get("backend", ""), "")
         return ", ".join(x for x in ("driving" if env.get("distractions", True) else "none", sim) if x)
     source = env.get("backgrounds", "builtin")
     if source == "none":
@@ -386,21 +387,23 @@ def driving_section(ctx: Context) -> list[Block]:
 
 
 def invariance_section(ctx: Context) -> list[Block]:
-    inv = [r for r in ctx.runs if isinstance(r.invariance, dict)]
+    inv = [(r, r.invariance) for r in ctx.runs if isinstance(r.invariance, dict)]
     if not inv:
         return []
     rows = []
     per_key: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
-    for r in sorted(inv, key=lambda r: (ctx.tasks.index(r.task), ctx.methods.index(r.method), r.seed)):
-        s, p = _num(r.invariance.get("invariance_score")), _num(r.invariance.get("probe_r2"))
+    for r, doc in sorted(
+        inv, key=lambda ri: (ctx.tasks.index(ri[0].task), ctx.methods.index(ri[0].method), ri[0].seed)
+    ):
+        s, p = _num(doc.get("invariance_score")), _num(doc.get("probe_r2"))
         per_key[r.key].append((s, p))
-        n_states, n_bgs = r.invariance.get("num_states", ""), r.invariance.get("num_backgrounds", "")
+        n_states, n_bgs = doc.get("num_states", ""), doc.get("num_backgrounds", "")
         rows.append([r.task, r.method, str(r.seed), f"{s:.3f}", f"{p:.3f}", str(n_states), str(n_bgs)])
     summary = []
     for (t, m), vals in per_key.items():
-        s = stats.mean_std(np.array([v[0] for v in vals]))
-        p = stats.mean_std(np.array([v[1] for v in vals]))
-        summary.append([t, m, format_pm(*s, 3), format_pm(*p, 3), str(len(vals))])
+        s_mean, s_std = stats.mean_std(np.array([v[0] for v in vals]))
+        p_mean, p_std = stats.mean_std(np.array([v[1] for v in vals]))
+        summary.append([t, m, format_pm(s_mean, s_std, 3), format_pm(p_mean, p_std, 3), str(len(vals))])
     return [
         Heading("Background invariance of the latents", 2),
         Paragraph(
@@ -444,7 +447,9 @@ def conditions_section(ctx: Context) -> list[Block]:
         cells = []
         for c in conditions:
             d = by.get(c)
-            cells.append(f"{float(d['mean_return']):.1f} (n={len(d.get('episodes') or [])})" if d else "—")
+            episodes = d.get("episodes") if d else None
+            n = len(episodes) if isinstance(episodes, list) else 0
+            cells.append(f"{_num(d['mean_return']):.1f} (n={n})" if d else "—")
         rows.append([r.task, r.method, str(r.seed), *cells])
     return [
         Heading("Evaluations by condition (`sarl eval`)", 2),
@@ -457,7 +462,10 @@ def conditions_section(ctx: Context) -> list[Block]:
 
 
 def _num(v: object) -> float:
+    """``v`` as a float (a number or a numeric string); NaN for anything else."""
+    if not isinstance(v, (str, SupportsFloat)):
+        return math.nan
     try:
-        return float(v)  # type: ignore[arg-type]
+        return float(v)
     except (TypeError, ValueError):
         return math.nan

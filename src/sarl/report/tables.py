@@ -181,8 +181,8 @@ def _wall_time(run: Path) -> float | None:
         times.append(float(_optional_json(run / rundir.SUMMARY)["wall_time"]))
     except (KeyError, TypeError, ValueError):
         pass
-    times = [t for t in times if t is not None and math.isfinite(t)]
-    return max(times) if times else None
+    finite = [t for t in times if t is not None and math.isfinite(t)]
+    return max(finite) if finite else None
 
 
 def read_eval_csv(path: Path) -> dict[str, EvalCurve]:

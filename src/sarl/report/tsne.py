@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from sarl.config import ADDED_ENV_FIELDS, EnvConfig, env_config_from_dict, to_dict
+from sarl.config import ADDED_ENV_FIELDS, DMCEnvConfig, EnvConfig, env_config_from_dict, to_dict
 from sarl.report.invariance import invariance_score, linear_probe_r2
 from sarl.rundir import config_diff, write_atomic
 
@@ -98,7 +98,7 @@ def tsne_png(panels: Sequence[Panel], suptitle: str = "") -> bytes:
     for ax, p in zip(axes, panels, strict=True):
         segs = link_segments(p.points, p.state_ids)
         if len(segs):
-            ax.add_collection(LineCollection(segs, colors="0.35", linewidths=0.5, alpha=0.45, zorder=1))
+            ax.add_collection(LineCollection(list(segs), colors="0.35", linewidths=0.5, alpha=0.45, zorder=1))
         sc = ax.scatter(
             p.points[:, 0], p.points[:, 1], c=p.rewards, cmap="viridis", s=9, zorder=2, edgecolors="none"
         )
@@ -393,10 +393,19 @@ def control_inputs(
         out["masks"] = dilate(masks)  # the agent's antialiased edge mixes in the background too
     if "clean" in controls:
         from sarl.envs import make_env
+        from sarl.envs.dmc import DMCEnv
 
+        if not isinstance(env_cfg, DMCEnvConfig):
+            raise ValueError(
+                f"the clean control renders a DeepMind Control task's states, not {env_cfg.task}'s"
+            )
         clean_cfg = dataclasses.replace(env_cfg, backgrounds="none", video_dir=None)
         clean_env = make_env(clean_cfg, "unseen", seed=seed)
         try:
+            if not isinstance(clean_env, DMCEnv):
+                raise TypeError(
+                    f"make_env gave a {type(clean_env).__name__} for {env_cfg.task}, not a DMCEnv"
+                )
             out["clean"] = np.stack([clean_env.render_stack(stack, -1, 0) for stack in states.stacks])
         finally:
             clean_env.close()
