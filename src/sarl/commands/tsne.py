@@ -7,7 +7,7 @@ import argparse
 import datetime as _dt
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -281,9 +281,11 @@ def _views(
 
     env = make_env(cfg.env, "unseen", seed=args.seed)
     try:
-        names = list(getattr(env, "video_names", None) or map(str, range(env.num_videos)))
+        num_videos = int(getattr(env, "num_videos", 0))  # (a DMC env's; names by index if unnamed)
+        names = list(getattr(env, "video_names", None) or map(str, range(num_videos)))
         env_cfg = env_as_run(cfg.env)  # as a file would hold it
         if saved is not None:
+            assert states_file is not None, "saved states come from --states-file"
             _check_saved_env(states_file, saved, env_cfg, names)
             states, videos = saved.states, saved.videos
         else:
@@ -362,6 +364,8 @@ def run(args: argparse.Namespace) -> int:
                 "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             }
         )
+    if shared is None:  # (_check_args refuses an empty list of runs)
+        raise ValueError("sarl tsne needs at least one run directory")
     controls = _controls(args, loaded, shared, extras) if args.controls else None
     png = tsne_png(
         [panels[i] for i in order],
@@ -398,7 +402,10 @@ def _controls(
         inputs["masked"] = (masked_views(obs, sid, extras["masks"]), sid)
     if "clean" in extras:
         inputs["clean"] = (extras["clean"], np.arange(len(states.stacks)))
-    encoders = [(f"{cfg.method} seed {cfg.seed}", str(d), agent.encode) for d, agent, cfg in loaded]
+    # (label, run directory (None: the random encoder), encoder)
+    encoders: list[tuple[str, str | None, Callable[[Any], Any]]] = [
+        (f"{cfg.method} seed {cfg.seed}", str(d), agent.encode) for d, agent, cfg in loaded
+    ]
     if "random" in args.controls:
         _, first, cfg = loaded[0]
         torch.manual_seed(args.seed)
