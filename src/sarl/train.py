@@ -46,6 +46,7 @@ from sarl.allocator import tune_allocator
 from sarl.build import build_agent
 from sarl.checkpoint import CheckpointError, CheckpointStore, TrainState, rng_state, set_rng_state
 from sarl.config import TrainConfig
+from sarl.envs.base import PixelEnv
 from sarl.envs.wrappers import EnvThread
 from sarl.evaluation import EvaluationInterrupted, eval_envs, evaluate
 from sarl.logger import CSVLog, MetricMeans, TensorBoardLog
@@ -124,6 +125,7 @@ class _Trainer:
         from sarl.envs import make_env
 
         self.overlap = cfg.overlap_env == "on" or (cfg.overlap_env == "auto" and self.device.type == "cuda")
+        self.env: EnvThread | PixelEnv
         if self.overlap:
             self.env = EnvThread(lambda: make_env(cfg.env, "train", seed=cfg.seed))
         else:
@@ -156,8 +158,13 @@ class _Trainer:
     def _build_learner(self, cfg: TrainConfig) -> None:
         """The agent, its replay buffer and the seed steps' action generator."""
         self.action_repeat = self.env.action_repeat
-        obs_shape, action_dim = tuple(self.env.obs_shape), int(self.env.action_dim)
+        c, h, w = self.env.obs_shape
+        obs_shape, action_dim = (c, h, w), int(self.env.action_dim)
         self.agent = build_agent(cfg, obs_shape, action_dim, self.device)
+        updates = self.agent.cfg.updates_per_step
+        if updates is None:  # (the agent fills in the method's value for the config's None)
+            raise RuntimeError(f"the {cfg.method} agent was built with no updates_per_step")
+        self.updates_per_step: int = updates
         self.replay = ReplayBuffer(
             cfg.replay_capacity, obs_shape, action_dim, cfg.env.frame_stack, seed=cfg.seed
         )
@@ -237,7 +244,7 @@ class _Trainer:
             wall_time=self._wall(),
             eval_pending=self.eval_pending,
             rng=rng_state(),
-            action_rng=self.action_rng.bit_generator.state,
+            action_rng=dict(self.action_rng.bit_generator.state),
             env_streams=streams,
             obs_shape=list(self.agent.obs_shape),
             action_dim=self.agent.action_dim,
@@ -367,8 +374,8 @@ class _Trainer:
             action = self.agent.act(obs)
             if not np.isfinite(action).all():  # (read on the host anyway) weights gone NaN?
                 self._check_losses()
-            pending = self.env.step_async(action) if self.overlap else None
-            for _ in range(self.agent.cfg.updates_per_step):
+            pending = self.env.step_async(action) if isinstance(self.env, EnvThread) else None
+            for _ in range(self.updates_per_step):
                 metrics.add(self.agent.update(self.sample_batch()))
             res = pending.result() if pending is not None else self.env.step(action)
         self.replay.add(action, res.reward, res.obs, res.terminated)

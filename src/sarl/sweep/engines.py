@@ -318,7 +318,9 @@ def run_sweep(
     """
     _check_engine_args(engine, workers, max_failures)
     if train_fn is None:
-        from sarl.train import train as train_fn
+        from sarl.train import train
+
+        train_fn = train
     runs_dir = Path(runs_dir)
     axes = parse_grid(grid, sets)
     n_runs = sum(len(grid_points(axes, m)) for m in methods) * len(tasks) * len(seeds)

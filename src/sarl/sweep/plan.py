@@ -261,7 +261,7 @@ def decide(spec: RunSpec) -> tuple[str, str]:
         return "conflict", "stored config differs (stored -> asked): " + "; ".join(diff)
     status = d.read_status()
     state = status.state if status is not None else None
-    if state == "finished":
+    if status is not None and status.state == "finished":
         target = run_frames(spec.cfg)  # the frame it finishes at
         if status.frame >= target:
             return "skip", ""
@@ -279,6 +279,8 @@ def decide_record(spec: RunSpec) -> tuple[str, str]:
     least the asked frames), else ``conflict``: a record holds no checkpoint, so it can be
     neither resumed nor extended, and training the run anew would give a second, different record
     of the same run."""
+    if spec.record_dir is None:
+        raise ValueError(f"decide_record needs a run with a record directory; {spec.run_dir} has none")
     rec = RunDir(spec.record_dir)
     diff = config_conflicts(rec.path, spec.cfg)
     if diff:
@@ -296,7 +298,11 @@ def decide_record(spec: RunSpec) -> tuple[str, str]:
 
 def _done_frame(spec: RunSpec, action: str) -> int:
     """The frame a skipped (``skip``) or ``recorded`` run stands at."""
-    return _status(Path(spec.record_dir if action == "recorded" else spec.run_dir))[1]
+    if action != "recorded":
+        return _status(Path(spec.run_dir))[1]
+    if spec.record_dir is None:
+        raise ValueError(f"{spec.run_dir} is {action!r} but has no record directory")
+    return _status(Path(spec.record_dir))[1]
 
 
 def _status(run_dir: Path) -> tuple[str, int, str]:
