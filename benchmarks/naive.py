@@ -29,7 +29,7 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from sarl.agent import SACAgent
+from sarl.agent import EncoderPass, SACAgent
 from sarl.config import TrainConfig
 from sarl.objectives.base import (
     Objective,
@@ -102,22 +102,19 @@ class NaiveSACAgent(SACAgent):
     Give it a naive objective (:func:`make_naive_objective`) for the objective's work to be naive
     too; :func:`build_naive_agent` does both."""
 
-    def _critic_features(
-        self, obs_aug: list[torch.Tensor]
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    def _critic_features(self, obs_aug: tuple[torch.Tensor, ...]) -> EncoderPass:
         """One encoder call per augmentation, and with an objective one more on the first
         augmentation for the objective's features (no conv maps kept for the actor)."""
         b = obs_aug[0].shape[0]
         with self._autocast():
             h_all = torch.cat([self.encoder(o).float() for o in obs_aug])
             features = self.encoder(obs_aug[0]).float() if self.objective is not None else h_all[:b]
-        return h_all, features, None
+        return EncoderPass(obs_aug, features=features, features_all=h_all)
 
-    def _actor_features(
-        self, obs0: torch.Tensor, features: torch.Tensor, actor_in: torch.Tensor | None
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """``obs0`` encoded again, after the critic step (and its conv maps once more when the
-        actor reads maps)."""
+    def _actor_features(self, enc: EncoderPass) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The first augmented batch encoded again, after the critic step (and its conv maps once
+        more when the actor reads maps)."""
+        obs0 = enc.obs_aug[0]
         h = self.encode(obs0)
         with torch.no_grad(), self._autocast():
             maps = self.encoder.conv_maps(obs0) if self.actor.reads_maps else None

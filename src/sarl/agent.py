@@ -101,6 +101,28 @@ def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
             tb.copy_(sb)
 
 
+@dataclasses.dataclass(frozen=True)
+class EncoderPass:
+    """One pass of the online encoder over an update's augmented observations: the value the
+    critic step hands the objective's context and the actor step.
+
+    Attributes:
+        obs_aug: the augmented ``(B, C, H, W)`` uint8 batches encoded, copy 0 first.
+        features: ``(B, feature_dim)`` float features of copy 0, with grad.
+        features_all: ``(M*B, feature_dim)`` float features of all the copies, copy-major
+            (copy 0 first), with grad; ``None`` when the pass encoded copy 0 alone.
+        maps_all: the conv maps ``features_all`` (or ``features``) came from, with grad; ``None``
+            when the pass kept none.
+        actor_in: the detached conv maps of copy 0 when the actor reads maps, else ``None``.
+    """
+
+    obs_aug: tuple[torch.Tensor, ...]
+    features: torch.Tensor
+    features_all: torch.Tensor | None
+    maps_all: torch.Tensor | None = None
+    actor_in: torch.Tensor | None = None
+
+
 class SACAgent(nn.Module):
     """SAC + DrQ learner holding an encoder shared by actor and critic and at most one objective.
 
@@ -163,7 +185,6 @@ class SACAgent(nn.Module):
         self.alpha_opt = adam([self.log_alpha], lr=cfg.alpha_lr, betas=(cfg.alpha_beta1, 0.999))
         self.objective_opt = objective.make_optimizer(cfg.lr) if objective is not None else None
         self.num_updates = 0
-        self._critic_maps: torch.Tensor | None = None  # conv maps of the critic's pass (this update)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -272,10 +293,35 @@ class SACAgent(nn.Module):
         if self.objective is not None and self.objective.aux_step_batches:
             return self._update_then_aux_steps(batch)
         cfg = self.cfg
-        metrics: dict[str, torch.Tensor] = {}
         separate = self.objective is not None and self.objective.separate_update
         if separate:
             batch, aux_batch = self._split_batch(batch, aux_batch)
+        enc, metrics = self.update_critic(batch, with_objective=self.objective is not None and not separate)
+
+        # --- actor and temperature on detached features
+        if self.num_updates % cfg.actor_update_freq == 0:
+            metrics.update(self.update_actor(enc))
+
+        # --- an objective's own update: fresh augmentations, its own backward and optimizer
+        if separate and self._the_objective().update_due(self.num_updates):
+            assert aux_batch is not None  # _split_batch gave it
+            self._separate_objective_update(aux_batch, metrics)
+
+        self._update_targets()
+        self.num_updates += 1
+        return {k: torch.as_tensor(v).detach().float() for k, v in metrics.items()}
+
+    def update_critic(
+        self, batch: Batch, with_objective: bool = False
+    ) -> tuple[EncoderPass, dict[str, torch.Tensor]]:
+        """The critic step on ``batch``: ``aug_m`` augmentations of ``batch.obs`` and ``aug_k``
+        of ``batch.next_obs``, the DrQ target over the K, the critic loss over the M on one
+        online-encoder pass (:meth:`_critic_features`), one backward, a step of the critic's
+        optimizer (encoder + Q heads). ``with_objective``: the objective's loss on the same pass
+        (its context built from it) is added before the backward and its optimizer steps too.
+        Returns the pass, for :meth:`update_actor`, and the step's metrics."""
+        cfg = self.cfg
+        metrics: dict[str, torch.Tensor] = {}
         obs = self.input_layout(batch.obs)
         obs_aug = [self.augment(obs) for _ in range(cfg.aug_m)]
 
@@ -285,8 +331,9 @@ class SACAgent(nn.Module):
         target_q = self.target_q(batch.reward, batch.not_done, nxt)
 
         # --- critic loss over M augmentations; one encoder pass for all of them
-        self._critic_maps = None
-        h_all, features, actor_in = self._critic_features(obs_aug)
+        enc = self._critic_features(tuple(obs_aug))
+        h_all = enc.features_all
+        assert h_all is not None  # the critic's pass encodes all M copies
         with self._autocast():
             q1, q2 = self.critic(h_all, batch.action.repeat(cfg.aug_m, 1))
         q1, q2 = q1.float().view(cfg.aug_m, -1), q2.float().view(cfg.aug_m, -1)
@@ -296,42 +343,46 @@ class SACAgent(nn.Module):
         metrics["train/q"] = q1.mean()
 
         ctx = None
-        if self.objective is not None and not separate:
-            ctx = UpdateContext(
-                encoder=self.encoder,
-                target_encoder=self.target_encoder,
-                actor=self.actor,
-                critic=self.critic,
-                augment=self.augment,
-                features=features,
-                obs_aug=obs_aug[0],
-                step=self.num_updates,
-                discount=cfg.discount,
-                policy_input=self.policy_input,
-                features_all=h_all,
-                maps_all=self._critic_maps,
-            )
-            total = total + self.objective.weight * self._objective_loss(batch, ctx, metrics)
-        self._critic_maps = None
-        self._step_critic_and_objective(total, metrics, with_objective=ctx is not None)
-        if ctx is not None and self.objective is not None:
-            self.objective.after_update(ctx)
+        if with_objective:
+            ctx = self._context(enc)
+            total = total + self._the_objective().weight * self._objective_loss(batch, ctx, metrics)
+        self._step_critic_and_objective(total, with_objective=ctx is not None)
+        if ctx is not None:
+            self._the_objective().after_update(ctx)
+        return enc, metrics
 
-        # --- actor and temperature on detached features
-        if self.num_updates % cfg.actor_update_freq == 0:
-            h, actor_in = self._actor_features(obs_aug[0], features, actor_in)
-            metrics.update(self._update_actor(h, actor_in))
+    def update_actor(self, enc: EncoderPass) -> dict[str, torch.Tensor]:
+        """The actor and temperature step after the critic step on its pass ``enc``: on what
+        :meth:`_actor_features` reads (``actor_features``), detached. Returns its metrics."""
+        h, actor_in = self._actor_features(enc)
+        return self._actor_step(h, actor_in)
 
-        # --- an objective's own update: fresh augmentations, its own backward and optimizer
-        if separate and self._the_objective().update_due(self.num_updates):
-            assert aux_batch is not None  # _split_batch gave it
-            self._separate_objective_update(aux_batch, metrics)
-
+    def _update_targets(self) -> None:
+        """The soft target update of Q heads and encoder, on the updates
+        ``critic_target_update_freq`` asks for."""
+        cfg = self.cfg
         if self.num_updates % cfg.critic_target_update_freq == 0:
             soft_update(self.critic_target, self.critic, cfg.critic_tau)
             soft_update(self.target_encoder, self.encoder, cfg.encoder_tau)
-        self.num_updates += 1
-        return {k: torch.as_tensor(v).detach().float() for k, v in metrics.items()}
+
+    def _context(self, enc: EncoderPass, prepared: Any = None) -> UpdateContext:
+        """The objective's context on the encoder pass ``enc`` (``prepared``: what
+        :meth:`Objective.prepare` gave for its batch)."""
+        return UpdateContext(
+            encoder=self.encoder,
+            target_encoder=self.target_encoder,
+            actor=self.actor,
+            critic=self.critic,
+            augment=self.augment,
+            features=enc.features,
+            obs_aug=enc.obs_aug[0],
+            step=self.num_updates,
+            discount=self.cfg.discount,
+            policy_input=self.policy_input,
+            features_all=enc.features_all,
+            maps_all=enc.maps_all,
+            prepared=prepared,
+        )
 
     def _update_then_aux_steps(self, batch: Batch) -> dict[str, torch.Tensor]:
         """The update of an objective with ``aux_step_batches = n`` (SAR's
@@ -352,9 +403,9 @@ class SACAgent(nn.Module):
         parts = [_rows(batch, i * b, (i + 1) * b) for i in range(n)]
         with self._autocast():
             prepared = [objective.prepare(p, self.policy_input, self.actor) for p in parts]
-        per: list[dict[str, torch.Tensor]] = [{} for _ in parts]
-        augs = [self._learner_steps(p, m) for p, m in zip(parts, per, strict=True)]
-        for p, obs_aug, prep, m in zip(parts, augs, prepared, per, strict=True):
+        steps = [self._learner_steps(p) for p in parts]
+        per = [m for _, m in steps]
+        for p, (obs_aug, m), prep in zip(parts, steps, prepared, strict=True):
             self._aux_step(p, obs_aug, prep, m)
         self.num_updates += 1
         keys = list(dict.fromkeys(k for m in per for k in m))
@@ -363,36 +414,22 @@ class SACAgent(nn.Module):
             for k in keys
         }
 
-    def _learner_steps(self, batch: Batch, metrics: dict[str, torch.Tensor]) -> list[torch.Tensor]:
+    def _learner_steps(self, batch: Batch) -> tuple[tuple[torch.Tensor, ...], dict[str, torch.Tensor]]:
         """Critic step (no objective loss), then the actor and temperature step and the soft
         target update where the update counter asks for them, on ``batch``; returns the critic's
-        ``aug_m`` augmented observation batches."""
-        cfg = self.cfg
-        obs = self.input_layout(batch.obs)
-        obs_aug = [self.augment(obs) for _ in range(cfg.aug_m)]
-        next_obs = self.input_layout(batch.next_obs)
-        nxt = torch.cat([self.augment(next_obs) for _ in range(cfg.aug_k)])
-        target_q = self.target_q(batch.reward, batch.not_done, nxt)
-        self._critic_maps = None
-        h_all, features, actor_in = self._critic_features(obs_aug)
-        self._critic_maps = None
-        with self._autocast():
-            q1, q2 = self.critic(h_all, batch.action.repeat(cfg.aug_m, 1))
-        q1, q2 = q1.float().view(cfg.aug_m, -1), q2.float().view(cfg.aug_m, -1)
-        critic_loss = F.mse_loss(q1, target_q.expand_as(q1)) + F.mse_loss(q2, target_q.expand_as(q2))
-        metrics["train/critic_loss"] = critic_loss
-        metrics["train/q"] = q1.mean()
-        self._step_critic_and_objective(critic_loss, metrics, with_objective=False)
-        if self.num_updates % cfg.actor_update_freq == 0:
-            h, actor_in = self._actor_features(obs_aug[0], features, actor_in)
-            metrics.update(self._update_actor(h, actor_in))
-        if self.num_updates % cfg.critic_target_update_freq == 0:
-            soft_update(self.critic_target, self.critic, cfg.critic_tau)
-            soft_update(self.target_encoder, self.encoder, cfg.encoder_tau)
-        return obs_aug
+        ``aug_m`` augmented observation batches and the steps' metrics."""
+        enc, metrics = self.update_critic(batch)
+        if self.num_updates % self.cfg.actor_update_freq == 0:
+            metrics.update(self.update_actor(enc))
+        self._update_targets()
+        return enc.obs_aug, metrics
 
     def _aux_step(
-        self, batch: Batch, obs_aug: list[torch.Tensor], prepared: Any, metrics: dict[str, torch.Tensor]
+        self,
+        batch: Batch,
+        obs_aug: tuple[torch.Tensor, ...],
+        prepared: Any,
+        metrics: dict[str, torch.Tensor],
     ) -> None:
         """The auxiliary step of :meth:`_update_then_aux_steps` on one batch: the critic's
         augmentations ``obs_aug`` of it encoded again by the current encoder (one pass, all
@@ -401,25 +438,7 @@ class SACAgent(nn.Module):
         gradient, and only they move), the actor's and the objective's stepped. With the
         objective's ``aux_zero_grads`` the actor parameters without a gradient that the actor
         optimizer has stepped before get a zero one first (Adam moves them by momentum)."""
-        b = batch.obs.shape[0]
-        with self._autocast():
-            maps = self.encoder.conv_maps(torch.cat(obs_aug))
-            h_all = self.encoder.head(maps).float()
-        ctx = UpdateContext(
-            encoder=self.encoder,
-            target_encoder=self.target_encoder,
-            actor=self.actor,
-            critic=self.critic,
-            augment=self.augment,
-            features=h_all[:b],
-            obs_aug=obs_aug[0],
-            step=self.num_updates,
-            discount=self.cfg.discount,
-            policy_input=self.policy_input,
-            features_all=h_all,
-            maps_all=maps,
-            prepared=prepared,
-        )
+        ctx = self._context(self._encode(obs_aug), prepared)
         objective = self._the_objective()
         loss = objective.weight * self._objective_loss(batch, ctx, metrics)
         opts: list[torch.optim.Optimizer] = [self.critic_opt, self.actor_opt]
@@ -453,9 +472,7 @@ class SACAgent(nn.Module):
             metrics[f"aux/{name}/{k}"] = v
         return aux_loss
 
-    def _step_critic_and_objective(
-        self, total: torch.Tensor, metrics: dict[str, torch.Tensor], with_objective: bool = True
-    ) -> None:
+    def _step_critic_and_objective(self, total: torch.Tensor, with_objective: bool = True) -> None:
         """One backward and the critic's and (when ``total`` holds its loss, ``with_objective``)
         the objective's steps."""
         with_objective = with_objective and self.objective is not None
@@ -476,19 +493,8 @@ class SACAgent(nn.Module):
         with self._autocast():
             maps = self.encoder.conv_maps(obs_aug)
             features = self.encoder.head(maps).float()
-        ctx = UpdateContext(
-            encoder=self.encoder,
-            target_encoder=self.target_encoder,
-            actor=self.actor,
-            critic=self.critic,
-            augment=self.augment,
-            features=features,
-            obs_aug=obs_aug,
-            step=self.num_updates,
-            discount=self.cfg.discount,
-            policy_input=self.policy_input,
-            maps_all=maps,
-        )
+        enc = EncoderPass(obs_aug=(obs_aug,), features=features, features_all=None, maps_all=maps)
+        ctx = self._context(enc)
         objective = self._the_objective()
         loss = objective.weight * self._objective_loss(batch, ctx, metrics)
         if self.objective_opt is not None:
@@ -510,45 +516,38 @@ class SACAgent(nn.Module):
         tv = tv.view(k, -1).mean(0)
         return reward + self.cfg.discount * not_done * tv
 
-    def _critic_features(
-        self, obs_aug: list[torch.Tensor]
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """The update's online-encoder pass: ONE pass over the M augmented batches ``obs_aug``
-        (each ``(B, C, H, W)`` uint8) feeds the critic, the objective and (detached) the actor.
-        (The benchmarks' naive baseline, ``NaiveSACAgent`` in benchmarks/naive.py, overrides this
-        and :meth:`_actor_features` with the authors' separate passes.)
-
-        Returns:
-            ``(h_all, features, actor_in)``: ``(M*B, feature_dim)`` float features with grad,
-            copy-major (the critic's input, ``UpdateContext.features_all``); ``features``, its
-            first ``B`` rows (copy 0: ``UpdateContext.features`` and the actor's critic input);
-            ``actor_in``, the detached conv maps of copy 0 when the actor reads maps, else ``None``.
-        """
+    def _encode(self, obs_aug: tuple[torch.Tensor, ...]) -> EncoderPass:
+        """ONE online-encoder pass over the augmented batches ``obs_aug`` (each ``(B, C, H, W)``
+        uint8), stacked copy-major: features and conv maps with grad, and the detached maps of
+        copy 0 when the actor reads maps."""
         b = obs_aug[0].shape[0]
         with self._autocast():
             maps = self.encoder.conv_maps(torch.cat(obs_aug))
             h_all = self.encoder.head(maps).float()
             actor_in = maps[:b].detach() if self.actor.reads_maps else None
-        self._critic_maps = maps  # for UpdateContext.maps_all (an override may leave it None)
-        return h_all, h_all[:b], actor_in
+        return EncoderPass(obs_aug, features=h_all[:b], features_all=h_all, maps_all=maps, actor_in=actor_in)
 
-    def _actor_features(
-        self, obs0: torch.Tensor, features: torch.Tensor, actor_in: torch.Tensor | None
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """What the actor step reads, after the critic step: ``(h, actor_in)`` for
-        :meth:`_update_actor`. ``actor_features="critic_pass"``: the features of the critic's own
-        pass, detached, from before the critic step (``obs0``, the first augmented batch they came
-        from, is not encoded again). ``"after_critic_step"``: ``obs0`` encoded again by the stepped encoder,
-        one pass whose maps feed the actor's own head and whose features feed the critic (DrQ's
-        order)."""
+    def _critic_features(self, obs_aug: tuple[torch.Tensor, ...]) -> EncoderPass:
+        """The update's online-encoder pass: ONE pass over the M augmented batches ``obs_aug``
+        (:meth:`_encode`) feeds the critic, the objective and (detached) the actor. (The
+        benchmarks' naive baseline, ``NaiveSACAgent`` in benchmarks/naive.py, overrides this and
+        :meth:`_actor_features` with the authors' separate passes.)"""
+        return self._encode(obs_aug)
+
+    def _actor_features(self, enc: EncoderPass) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """What the actor step reads, after the critic step on the pass ``enc``: ``(h, actor_in)``
+        for :meth:`_actor_step`. ``actor_features="critic_pass"``: the features of the critic's
+        own pass, detached, from before the critic step (its first augmented batch is not encoded
+        again). ``"after_critic_step"``: that batch encoded again by the stepped encoder, one pass
+        whose maps feed the actor's own head and whose features feed the critic (DrQ's order)."""
         if self.cfg.actor_features == "critic_pass":
-            return features.detach(), actor_in
+            return enc.features.detach(), enc.actor_in
         with torch.no_grad(), self._autocast():
-            maps = self.encoder.conv_maps(obs0)
+            maps = self.encoder.conv_maps(enc.obs_aug[0])
             h = self.encoder.head(maps).float()
         return h, (maps if self.actor.reads_maps else None)
 
-    def _update_actor(self, h: torch.Tensor, actor_in: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    def _actor_step(self, h: torch.Tensor, actor_in: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Actor and temperature step. ``h``: detached encoder features (the critic's input);
         ``actor_in``: what the actor reads when it differs from ``h`` (detached conv maps for
         ``actor_head="own"``)."""
