@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sarl.augment import random_shift
-from sarl.objectives.base import UpdateContext, make_objective
+from sarl.objectives.base import AgentModules, UpdateContext, make_objective
 from sarl.replay import ReplayBuffer
 
 OBS_SHAPE = (9, 32, 32)  # 3 stacked RGB frames
@@ -92,7 +92,7 @@ def main(num_updates: int = 3, batch_size: int = 8, seed: int = 0) -> list[dict[
 
     # 1. The objective, with its paper defaults (small widths here to run in seconds).
     sar = make_objective("sar", {"hidden_dim": 64, "num_theta": 32}, OBS_SHAPE, ACTION_DIM, FEATURE_DIM)
-    sar.bind({"encoder": encoder, "actor": policy})  # target_encoder/critic only if a variant needs them
+    sar.bind(AgentModules(encoder=encoder, actor=policy))  # once; target_encoder/critic: other methods
     # 2. Its optimizer: SAR's own parameters (predictor, embeddings...). The encoder stays in yours.
     sar_opt = sar.make_optimizer(lr=5e-4)
     opt = torch.optim.Adam([*encoder.parameters(), *critic.parameters()], lr=5e-4)
@@ -113,10 +113,6 @@ def main(num_updates: int = 3, batch_size: int = 8, seed: int = 0) -> list[dict[
 
         # 4. SAR's loss on the same features.
         ctx = UpdateContext(
-            encoder=encoder,
-            target_encoder=encoder,
-            actor=policy,
-            critic=critic,
             augment=lambda x: random_shift(x, 4),
             features=features,
             obs_aug=obs_aug,

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sarl.objectives.base import UpdateContext, make_objective
+from sarl.objectives.base import AgentModules, UpdateContext, make_objective
 from sarl.replay import ReplayBuffer
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "own_agent.py"
@@ -40,16 +40,12 @@ def test_example_contract_sar_gradient_reaches_the_users_encoder_not_policy():
     sar = make_objective(
         "sar", {"hidden_dim": 16, "num_theta": 8}, mod.OBS_SHAPE, mod.ACTION_DIM, mod.FEATURE_DIM
     )
-    sar.bind({"encoder": enc, "actor": policy})
+    sar.bind(AgentModules(encoder=enc, actor=policy))
     buf = ReplayBuffer(200, mod.OBS_SHAPE, mod.ACTION_DIM)
     mod.fill_buffer(buf, np.random.default_rng(0), episodes=2, length=8)
     batch = buf.sample_sequences(4, sar.seq_len)
     feats = enc(batch.obs)
     ctx = UpdateContext(
-        encoder=enc,
-        target_encoder=enc,
-        actor=policy,
-        critic=policy,
         augment=lambda x: x,
         features=feats,
         obs_aug=batch.obs,

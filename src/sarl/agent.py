@@ -9,6 +9,8 @@ Per update (docs/architecture.md, "One update"):
 3. Critic loss, averaged over the M augmentations: ``mean_m sum_i (Q_i(encoder(obs_m), a) - y)^2``.
 4. Objective loss on the SAME features ``encoder(obs_0)``; ``total = critic + weight * aux``;
    one backward; step the critic optimizer (encoder + Q heads) and the objective's optimizer.
+   Steps 1-4 are :meth:`SACAgent.update_critic`, which returns its encoder pass
+   (:class:`EncoderPass`) for step 5, :meth:`SACAgent.update_actor`.
 5. Every ``actor_update_freq`` updates: actor and temperature on the DETACHED ``encoder(obs_0)``
    (``actor_head="shared"``) or the detached conv maps of the same pass through the actor's own
    Linear + LayerNorm (``"own"``, as DrQ); the actor loss reaches neither encoder nor critic:
@@ -42,7 +44,7 @@ from torch import nn
 from sarl.augment import random_shift
 from sarl.config import AgentConfig
 from sarl.nets import Actor, Critic, Encoder
-from sarl.objectives.base import Objective, UpdateContext, with_agent_overrides
+from sarl.objectives.base import AgentModules, Objective, UpdateContext, with_agent_overrides
 from sarl.optim import adam
 from sarl.replay import Batch, ReplayBuffer
 
@@ -172,13 +174,13 @@ class SACAgent(nn.Module):
                 enc.channels_last = True
         if objective is not None:
             objective.bind(
-                {
-                    "encoder": self.encoder,
-                    "target_encoder": self.target_encoder,
-                    "actor": self.actor,
-                    "critic": self.critic,
-                    "critic_target": self.critic_target,
-                }
+                AgentModules(
+                    encoder=self.encoder,
+                    actor=self.actor,
+                    target_encoder=self.target_encoder,
+                    critic=self.critic,
+                    critic_target=self.critic_target,
+                )
             )
         self.critic_opt = adam([*self.encoder.parameters(), *self.critic.parameters()], lr=cfg.lr)
         self.actor_opt = adam(self.actor.parameters(), lr=cfg.lr)
@@ -369,10 +371,6 @@ class SACAgent(nn.Module):
         """The objective's context on the encoder pass ``enc`` (``prepared``: what
         :meth:`Objective.prepare` gave for its batch)."""
         return UpdateContext(
-            encoder=self.encoder,
-            target_encoder=self.target_encoder,
-            actor=self.actor,
-            critic=self.critic,
             augment=self.augment,
             features=enc.features,
             obs_aug=enc.obs_aug[0],
@@ -402,7 +400,7 @@ class SACAgent(nn.Module):
             )
         parts = [_rows(batch, i * b, (i + 1) * b) for i in range(n)]
         with self._autocast():
-            prepared = [objective.prepare(p, self.policy_input, self.actor) for p in parts]
+            prepared = [objective.prepare(p, self.policy_input) for p in parts]
         steps = [self._learner_steps(p) for p in parts]
         per = [m for _, m in steps]
         for p, (obs_aug, m), prep in zip(parts, steps, prepared, strict=True):

@@ -167,10 +167,6 @@ def _ctx(w: World, batch, copies: int) -> UpdateContext:
     views = [batch.obs, torch.flip(batch.obs, dims=[-1])][:copies]
     feats = w.encoder(torch.cat(views))
     return UpdateContext(
-        encoder=w.encoder,
-        target_encoder=w.target_encoder,
-        actor=w.actor,
-        critic=w.critic,
         augment=lambda x: x,
         features=feats[: batch.obs.shape[0]],
         obs_aug=batch.obs,

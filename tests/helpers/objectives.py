@@ -10,7 +10,7 @@ import torch
 
 from sarl.augment import random_shift
 from sarl.nets import Actor, Critic, Encoder
-from sarl.objectives.base import Objective, UpdateContext, make_objective
+from sarl.objectives.base import AgentModules, Objective, UpdateContext, make_objective
 from sarl.replay import Batch, ReplayBuffer
 
 OBS = (9, 16, 16)
@@ -30,14 +30,14 @@ class World:
     critic: Critic
     critic_target: Critic
 
-    def modules(self) -> dict[str, torch.nn.Module]:
-        return {
-            "encoder": self.encoder,
-            "target_encoder": self.target_encoder,
-            "actor": self.actor,
-            "critic": self.critic,
-            "critic_target": self.critic_target,
-        }
+    def modules(self) -> AgentModules:
+        return AgentModules(
+            encoder=self.encoder,
+            actor=self.actor,
+            target_encoder=self.target_encoder,
+            critic=self.critic,
+            critic_target=self.critic_target,
+        )
 
 
 def make_world(seed: int = 0) -> World:
@@ -85,10 +85,6 @@ def shift(obs: torch.Tensor) -> torch.Tensor:
 def make_ctx(world: World, batch: Batch, augment=shift, step: int = 0) -> UpdateContext:
     obs_aug = augment(batch.obs)
     return UpdateContext(
-        encoder=world.encoder,
-        target_encoder=world.target_encoder,
-        actor=world.actor,
-        critic=world.critic,
         augment=augment,
         features=world.encoder(obs_aug),
         obs_aug=obs_aug,

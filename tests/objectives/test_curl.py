@@ -85,10 +85,6 @@ def test_curl_logits_and_loss_match_its_authors():
     batch = make_batch(b=B6)
     flip = lambda x: torch.flip(x, dims=[-1])  # noqa: E731 - a fixed augmentation
     ctx = UpdateContext(
-        encoder=w.encoder,
-        target_encoder=w.target_encoder,
-        actor=w.actor,
-        critic=w.critic,
         augment=flip,
         features=w.encoder(batch.obs),
         obs_aug=batch.obs,

@@ -150,10 +150,6 @@ def test_naive_path_gives_the_objective_the_same_loss_and_gradients(case):
         conv_maps = agent.encoder.conv_maps
         agent.encoder.conv_maps = lambda x, f=conv_maps, rows=rows: rows.append(x.shape[0]) or f(x)
         ctx = UpdateContext(
-            encoder=agent.encoder,
-            target_encoder=agent.target_encoder,
-            actor=agent.actor,
-            critic=agent.critic,
             augment=agent.augment,
             features=agent.encoder(batch.obs),
             obs_aug=batch.obs,

@@ -283,7 +283,7 @@ def test_reference_gradients_reach_actor_trunk_projection_and_mu():
     assert all(p.grad is None for p in w.target_encoder.parameters())
     opt_params = {id(p) for g in obj.make_optimizer(5e-4).param_groups for p in g["params"]}
     assert {id(p) for p in w.actor.trunk[0].parameters()} <= opt_params
-    assert not any(k.startswith("_bound") or "actor" in k for k in obj.state_dict())
+    assert not any(k.startswith("_agent_modules") or "actor" in k for k in obj.state_dict())
 
 
 def _own_head_world() -> tuple:
@@ -458,10 +458,6 @@ def test_sar_reference_predictor_reads_the_actors_projection_as_the_authors(monk
     maps = w.encoder.conv_maps(torch.cat(views))
     feats = w.encoder.head(maps)
     ctx = UpdateContext(
-        encoder=w.encoder,
-        target_encoder=w.target_encoder,
-        actor=w.actor,
-        critic=w.critic,
         augment=lambda x: x,
         features=feats[:B6],
         obs_aug=batch.obs,

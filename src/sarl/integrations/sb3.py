@@ -40,7 +40,7 @@ import torch
 from torch import nn
 
 from sarl.augment import random_shift
-from sarl.objectives.base import UpdateContext, make_objective
+from sarl.objectives.base import AgentModules, UpdateContext, make_objective
 from sarl.objectives.sar import SAR
 from sarl.replay import Batch
 
@@ -244,8 +244,10 @@ class SARSAC(SAC):
         sar = make_objective("sar", self.sar_options, tuple(shape), action_dim, int(extractor.features_dim))
         assert isinstance(sar, SAR)  # make_objective("sar", ...) builds one
         self.sar = sar.to(self.device)
-        self.sar.bind({"encoder": self._sar_encoder, "actor": self._sar_policy})
-        self.sar_optimizer = self.sar.make_optimizer(lr=float(self.lr_schedule(1)))
+        self.sar.bind(AgentModules(encoder=self._sar_encoder, actor=self._sar_policy))
+        sar_optimizer = self.sar.make_optimizer(lr=float(self.lr_schedule(1)))
+        assert sar_optimizer is not None  # SAR has heads of its own
+        self.sar_optimizer = sar_optimizer
         first = next(extractor.parameters())
         holders = [o for o in (self.critic.optimizer, self.actor.optimizer) if _holds(o, first)]
         if not holders:
@@ -286,10 +288,6 @@ class SARSAC(SAC):
 
         obs_aug = augment(batch.obs)
         ctx = UpdateContext(
-            encoder=self._sar_encoder,
-            target_encoder=self._sar_encoder,
-            actor=self._sar_policy,
-            critic=self.critic,
             augment=augment,
             features=self._sar_encoder(obs_aug),
             obs_aug=obs_aug,

@@ -33,7 +33,7 @@ import torch
 from torch import nn
 
 from sarl.augment import random_shift
-from sarl.objectives.base import UpdateContext, make_objective
+from sarl.objectives.base import AgentModules, UpdateContext, make_objective
 from sarl.objectives.sar import SAR
 from sarl.replay import Batch
 
@@ -114,8 +114,10 @@ class SARLoss(LossModule):
         self.sar = sar
         # referenced in a plain dict, not registered: their parameters belong to the caller's
         # other losses (and optimizer)
-        self._refs: dict[str, Any] = {"encoder": encoder, "actor": actor_network, "policy": None}
-        self.sar.bind({"encoder": encoder, "actor": self._actor_policy()})
+        keys = self.tensor_keys
+        policy = TorchRLActorPolicy(actor_network, keys.observation, keys.action)
+        self._refs: dict[str, Any] = {"encoder": encoder, "policy": policy}
+        self.sar.bind(AgentModules(encoder=encoder, actor=policy))
         self._step = 0
 
     @property
@@ -124,11 +126,10 @@ class SARLoss(LossModule):
         return self.sar.seq_len
 
     def _actor_policy(self) -> TorchRLActorPolicy:
+        """The policy SAR is bound to, reading the keys set now (``set_keys``)."""
         keys = self.tensor_keys
-        policy = self._refs["policy"]
-        if policy is None or (policy.observation_key, policy.action_key) != (keys.observation, keys.action):
-            policy = TorchRLActorPolicy(self._refs["actor"], keys.observation, keys.action)
-            self._refs["policy"] = policy
+        policy: TorchRLActorPolicy = self._refs["policy"]
+        policy.observation_key, policy.action_key = keys.observation, keys.action
         return policy
 
     def _forward_value_estimator_keys(self, **kwargs: Any) -> None:
@@ -177,11 +178,8 @@ class SARLoss(LossModule):
             return random_shift(x, self.aug_pad)
 
         obs_aug = augment(obs)
+        self._actor_policy()  # SAR's policy reads the keys set now
         ctx = UpdateContext(
-            encoder=encoder,
-            target_encoder=encoder,
-            actor=self._actor_policy(),
-            critic=encoder,
             augment=augment,
             features=encoder(obs_aug),
             obs_aug=obs_aug,

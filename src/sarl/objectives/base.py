@@ -1,8 +1,10 @@
 """The objective protocol: what a representation method adds to the one SAC learner.
 
 An objective is a ``torch.nn.Module`` that owns its heads (and, if it wants, its own optimizer
-over them), declares what it needs from the replay buffer, and returns ``(loss, metrics)`` given
-a :class:`~sarl.replay.Batch` and an :class:`UpdateContext`. The agent adds the loss to the
+over them), declares what it needs from the replay buffer, gets the learner's modules once
+(:meth:`Objective.bind` with :class:`AgentModules`, when the learner is built) and returns
+``(loss, metrics)`` given a :class:`~sarl.replay.Batch` and an :class:`UpdateContext` (the
+values of one update). The agent adds the loss to the
 critic loss so the encoder gets one backward pass, then steps the critic optimizer (encoder +
 critic) and each objective's own optimizer; an objective with ``separate_update`` runs instead as
 an update of its own after the actor step (its own augmentations, backward and optimizer step).
@@ -28,25 +30,51 @@ from sarl.optim import adam
 from sarl.replay import WINDOW_OBS, Batch
 
 
-@dataclass
-class UpdateContext:
-    """What the agent hands each objective during one update.
+@dataclass(frozen=True)
+class AgentModules:
+    """The learner's modules an objective reads, handed to it once by :meth:`Objective.bind`
+    (which the learner calls when it is built). A learner without one of the optional modules
+    leaves it ``None``; an objective that needs it says so (:meth:`need`).
 
     Attributes:
         encoder: the online encoder phi (trainable). ``encoder(obs)``: ``(N, C, H, W)`` uint8 or
             float -> ``(N, feature_dim)`` float.
-        target_encoder: the EMA encoder (no grad; CURL's key encoder, DBC/targets).
-        actor: the current policy. ``actor(h) -> (mu, log_std)``; see :class:`sarl.nets.Actor`.
+        actor: the policy. ``actor.sample(h, deterministic) -> (action, log_prob, mean)``; see
+            :class:`sarl.nets.Actor`.
+        target_encoder: the EMA encoder (no grad; CURL's key encoder, DBC's targets).
         critic: the online critic heads.
+        critic_target: the EMA critic heads.
+    """
+
+    encoder: nn.Module
+    actor: nn.Module | None = None
+    target_encoder: nn.Module | None = None
+    critic: nn.Module | None = None
+    critic_target: nn.Module | None = None
+
+    def need(self, name: str, method: str) -> nn.Module:
+        """The module ``name`` (``ValueError`` naming ``method`` when the learner has none)."""
+        module = getattr(self, name)
+        if module is None:
+            raise ValueError(f"{method} needs the learner's {name}: bind(AgentModules({name}=..., ...))")
+        return module
+
+
+@dataclass
+class UpdateContext:
+    """What the agent hands each objective during one update: the values of this update (the
+    learner's modules the objective was given once, :class:`AgentModules`).
+
+    Attributes:
         augment: ``augment(obs) -> obs`` random shift on ``(N, C, H, W)`` uint8.
         features: ``(B, feature_dim)`` = ``encoder(augment(batch.obs))``, the SAME pass that feeds
             the critic loss (with grad). Reuse it rather than encoding ``batch.obs`` again.
         obs_aug: ``(B, C, H, W)`` uint8, the augmented observations that produced ``features``.
         step: the agent's update counter.
         discount: gamma.
-        policy_input: ``policy_input(obs)``: what ``actor`` reads from ``(N, C, H, W)`` uint8
+        policy_input: ``policy_input(obs)``: what the actor reads from ``(N, C, H, W)`` uint8
             observations (the encoder's features, or its conv maps when the actor has its own
-            projection); ``None`` means ``encoder``.
+            projection); ``None`` means the encoder.
         features_all: ``(M*B, feature_dim)``, the encoder's features of all M augmented copies
             the critic loss saw, copy-major (rows ``m*B .. m*B + B - 1`` are copy ``m``; copy 0 is
             ``features``), with grad; ``None`` when the caller has only ``features``. Objectives
@@ -60,10 +88,6 @@ class UpdateContext:
             before its steps (``aux_step_batches``); ``None`` otherwise.
     """
 
-    encoder: nn.Module
-    target_encoder: nn.Module
-    actor: nn.Module
-    critic: nn.Module
     augment: Callable[[torch.Tensor], torch.Tensor]
     features: torch.Tensor
     obs_aug: torch.Tensor
@@ -131,11 +155,25 @@ class Objective(nn.Module):
         self.fresh_batch: bool = False
         self.aux_step_batches: int = 0
         self.aux_zero_grads: bool = False
+        self._agent_modules: AgentModules | None = None  # a plain attribute: the modules stay unregistered
 
-    def bind(self, agent_modules: dict[str, nn.Module]) -> None:
-        """Called once by the agent after construction with its modules (``encoder``,
-        ``target_encoder``, ``actor``, ``critic``, ``critic_target``). Override to keep
-        references (e.g. SAR's ``reference`` variant trains the actor trunk)."""
+    def bind(self, modules: AgentModules) -> None:
+        """Hand the objective the learner's modules, once, when the learner is built (before
+        :meth:`make_optimizer`). Override to check or adapt to them (calling this first), e.g.
+        SAR's ``reference`` variant sizes its predictor to the actor layer it trains."""
+        if self._agent_modules is not None:
+            raise RuntimeError(f"{type(self).__name__} is already bound to a learner's modules")
+        self._agent_modules = modules
+
+    @property
+    def agent_modules(self) -> AgentModules:
+        """The learner's modules given by :meth:`bind` (``RuntimeError`` before it)."""
+        if self._agent_modules is None:
+            raise RuntimeError(
+                f"{type(self).__name__} has no learner modules yet: "
+                "bind(AgentModules(encoder=..., actor=..., ...)) first"
+            )
+        return self._agent_modules
 
     @classmethod
     def agent_overrides_for(cls, cfg: Any) -> dict[str, Any]:
@@ -155,7 +193,14 @@ class Objective(nn.Module):
         return type(self).agent_overrides_for(self.cfg)
 
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer | None:
-        """The optimizer over this objective's own parameters (``None`` if it has none)."""
+        """The optimizer of this objective (:meth:`_optimizer`), once it has the learner's
+        modules (:meth:`bind`; ``RuntimeError`` before)."""
+        self.agent_modules  # noqa: B018 - raises unless bound
+        return self._optimizer(lr)
+
+    def _optimizer(self, lr: float) -> torch.optim.Optimizer | None:
+        """The optimizer over this objective's own parameters (``None`` if it has none).
+        Override for other parameters (the bound :attr:`agent_modules` are there) or settings."""
         params = [p for p in self.parameters() if p.requires_grad]
         return adam(params, lr=lr) if params else None
 
@@ -166,13 +211,11 @@ class Objective(nn.Module):
         trainer reads them only when it writes a log row."""
         raise NotImplementedError
 
-    def prepare(
-        self, batch: Batch, policy_input: Callable[[torch.Tensor], torch.Tensor], actor: nn.Module
-    ) -> Any:
+    def prepare(self, batch: Batch, policy_input: Callable[[torch.Tensor], torch.Tensor]) -> Any:
         """With ``aux_step_batches``: what the objective computes from ``batch`` when it is drawn,
         before any step of the update (SAR: the current policy's action sequences), handed to its
-        :meth:`loss` as ``ctx.prepared``. ``policy_input`` and ``actor`` as in
-        :class:`UpdateContext`. Default: nothing."""
+        :meth:`loss` as ``ctx.prepared``. ``policy_input`` as in :class:`UpdateContext`.
+        Default: nothing."""
         return None
 
     def update_due(self, step: int) -> bool:
@@ -193,16 +236,17 @@ def require_windows(batch: Batch, seq_len: int, method: str, *fields: str) -> No
         raise ValueError(f"{method} expects windows of T={seq_len} steps, got {batch.seq_len}")
 
 
-def augmented_copies(ctx: UpdateContext, obs: torch.Tensor, copies: int) -> torch.Tensor:
+def augmented_copies(ctx: UpdateContext, encoder: nn.Module, obs: torch.Tensor, copies: int) -> torch.Tensor:
     """The features of ``copies`` augmented copies of each state, copy-major: ``(copies*B, F)``.
 
     Copy 0 is ``ctx.features``; copy ``c >= 1`` is row block ``c`` of ``ctx.features_all`` (the
     agent's one pass over its M augmentations) when it holds that block, else a fresh
-    ``ctx.encoder(ctx.augment(obs))`` encoded here (with gradient; one extra encoder pass per
+    ``encoder(ctx.augment(obs))`` encoded here (with gradient; one extra encoder pass per
     missing copy, e.g. with an own agent that fills only ``features``).
 
     Args:
         ctx: the update's context.
+        encoder: the learner's online encoder (:attr:`AgentModules.encoder`).
         obs: ``(B, C, H, W)`` uint8, the observations ``ctx.features`` were computed from.
         copies: how many copies (>= 1).
 
@@ -224,21 +268,24 @@ def augmented_copies(ctx: UpdateContext, obs: torch.Tensor, copies: int) -> torc
         if extra is not None and c < have:
             parts.append(extra[c * b : (c + 1) * b])
         else:
-            parts.append(ctx.encoder(ctx.augment(obs)).to(z.dtype))
+            parts.append(encoder(ctx.augment(obs)).to(z.dtype))
     return torch.cat(parts)
 
 
-def augmented_conv_maps(ctx: UpdateContext, obs: torch.Tensor, copies: int) -> torch.Tensor:
+def augmented_conv_maps(
+    ctx: UpdateContext, encoder: nn.Module, obs: torch.Tensor, copies: int
+) -> torch.Tensor:
     """The encoder's conv maps of ``copies`` augmented copies of each state, copy-major:
     ``(copies*B, filters, h, w)``, with gradient.
 
     Row block ``c`` of ``ctx.maps_all`` (the agent's one pass, the same copies as
-    ``ctx.features_all``) when it holds that block; else copy 0 is ``ctx.encoder.conv_maps`` of
+    ``ctx.features_all``) when it holds that block; else copy 0 is ``encoder.conv_maps`` of
     ``ctx.obs_aug`` (the observations ``ctx.features`` came from) and copy ``c >= 1`` that of a fresh
     ``ctx.augment(obs)`` (one encoder pass each, as :func:`augmented_copies`).
 
     Args:
         ctx: the update's context.
+        encoder: the learner's online encoder (:attr:`AgentModules.encoder`).
         obs: ``(B, C, H, W)`` uint8, the un-augmented observations.
         copies: how many copies (>= 1).
     """
@@ -250,9 +297,9 @@ def augmented_conv_maps(ctx: UpdateContext, obs: torch.Tensor, copies: int) -> t
         if maps_all is not None and c < have:
             parts.append(maps_all[c * b : (c + 1) * b])
         else:
-            conv_maps = getattr(ctx.encoder, "conv_maps", None)
+            conv_maps = getattr(encoder, "conv_maps", None)
             if not callable(conv_maps):
-                raise TypeError(f"ctx.encoder ({type(ctx.encoder).__name__}) has no conv_maps(obs)")
+                raise TypeError(f"the encoder ({type(encoder).__name__}) has no conv_maps(obs)")
             parts.append(conv_maps(ctx.obs_aug if c == 0 else ctx.augment(obs)))
     return parts[0] if copies == 1 else torch.cat(parts)
 

@@ -35,6 +35,7 @@ from torch import nn
 from sarl.config import setting
 from sarl.nets import project
 from sarl.objectives.base import (
+    AgentModules,
     Objective,
     UpdateContext,
     augmented_conv_maps,
@@ -282,20 +283,20 @@ class CRESP(Objective):
         self.predictor = self._make_predictor(feature_dim + t * action_dim, t)
         self.separate_update = cfg.cf_update != "critic_loss"
         self.fresh_batch = cfg.cf_update == "fresh_batch"
-        self._bound: dict[str, nn.Module] = {}  # plain dict: bound modules stay unregistered
         # embed_state: the LayerNorm of CRESP's own (its Linear is the actor's, bound)
         self.embed_ln = nn.LayerNorm(feature_dim) if cfg.predictor_input == "embed_state" else None
 
-    def bind(self, agent_modules: dict[str, nn.Module]) -> None:
-        """Keep the encoder (with an update of its own the CF optimizer steps it) and, for
-        ``predictor_input="embed_state"``, the actor's projection Linear it reads."""
-        self._bound = dict(agent_modules)
+    def bind(self, modules: AgentModules) -> None:
+        """Take the learner's modules: the encoder (with an update of its own the CF optimizer
+        steps it) and, for ``predictor_input="embed_state"``, the actor's projection Linear it
+        reads (checked here)."""
+        super().bind(modules)
         if self.embed_ln is not None:
             self._embed_linear()
 
     def _embed_linear(self) -> nn.Linear:
         """The actor's own projection Linear (``Actor.head.fc``) that ``embed_state`` ties to."""
-        head = getattr(self._bound.get("actor"), "head", None)
+        head = getattr(self.agent_modules.actor, "head", None)
         if head is None:
             raise ValueError(
                 "method_options.predictor_input='embed_state' reads the actor's own projection of the "
@@ -313,7 +314,7 @@ class CRESP(Objective):
         c = self.cfg
         return CFPredictor(state_dim, theta_dim, c.hidden_dim, c.depth, c.num_heads, c.activation)
 
-    def make_optimizer(self, lr: float) -> torch.optim.Optimizer:
+    def _optimizer(self, lr: float) -> torch.optim.Optimizer:
         """Adam, betas (0.9, ``adam_beta2``), over the predictor, ``theta_mu`` with ``learn_mu``
         and, with an update of its own, the bound encoder (``cfg.lr`` or the learner's ``lr``)."""
         c = self.cfg
@@ -321,15 +322,7 @@ class CRESP(Objective):
         mu = [self.theta_mu] if c.learn_mu else []
         if self.embed_ln is not None:  # the tied Linear, moments of the CF optimizer's own
             mu += [*self._embed_linear().parameters(), *self.embed_ln.parameters()]
-        enc: list[Any] = []
-        if self.separate_update:
-            encoder = self._bound.get("encoder")
-            if encoder is None:
-                raise RuntimeError(
-                    f"CRESP with cf_update={c.cf_update!r} steps the encoder in its own update: "
-                    "bind({'encoder': encoder, ...}) first, or use cf_update='critic_loss'"
-                )
-            enc = list(encoder.parameters())
+        enc = list(self.agent_modules.encoder.parameters()) if self.separate_update else []
         return adam([*enc, *self.predictor.parameters(), *mu], lr=lr, betas=(0.9, c.adam_beta2))
 
     def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -341,10 +334,11 @@ class CRESP(Objective):
         require_windows(batch, self.seq_len, "CRESP", "seq_action", "seq_reward")
         assert batch.seq_action is not None and batch.seq_reward is not None  # require_windows
         if self.embed_ln is not None:  # embed_state: tanh(LN(W h + b)), W the actor's Linear
-            maps = augmented_conv_maps(ctx, batch.obs, c.aux_copies)
+            maps = augmented_conv_maps(ctx, self.agent_modules.encoder, batch.obs, c.aux_copies)
             z = project(maps, self._embed_linear(), self.embed_ln).to(ctx.features.dtype)
         else:
-            z = augmented_copies(ctx, batch.obs, c.aux_copies)  # (C*B, F), copy-major
+            encoder = self.agent_modules.encoder
+            z = augmented_copies(ctx, encoder, batch.obs, c.aux_copies)  # (C*B, F), copy-major
         actions, rewards = batch.seq_action.float(), batch.seq_reward.float()
         if batch.seq_mask is not None:
             m = batch.seq_mask.to(actions.dtype)

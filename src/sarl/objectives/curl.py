@@ -6,8 +6,9 @@ second, independent augmentation, logits ``q W k^T`` (``(B, B)``) minus their ro
 cross-entropy with labels ``arange(B)``: each observation's positive is its own other view, the
 other B-1 keys are its negatives. ``W`` is this objective's parameter.
 
-The key encoder is ``ctx.target_encoder``: the agent's EMA of the online encoder (tau 0.05 every
-2 updates, as CURL's ``encoder_tau`` 0.05 and ``critic_target_update_freq`` 2); it gets no gradient.
+The key encoder is the learner's ``target_encoder`` (:class:`~sarl.objectives.base.AgentModules`):
+its EMA of the online encoder (tau 0.05 every 2 updates, as CURL's ``encoder_tau`` 0.05 and
+``critic_target_update_freq`` 2); it gets no gradient.
 """
 
 from __future__ import annotations
@@ -86,16 +87,17 @@ class CURL(Objective):
         self.weight = float(cfg.weight)
         self.W = nn.Parameter(torch.rand(feature_dim, feature_dim))
 
-    def make_optimizer(self, lr: float) -> torch.optim.Optimizer:
+    def _optimizer(self, lr: float) -> torch.optim.Optimizer:
         """Adam over ``W`` (``cfg.lr``, default 1e-3, or the learner's ``lr``)."""
         return adam([self.W], lr=self.cfg.lr if self.cfg.lr is not None else lr)
 
     def loss(self, batch: Batch, ctx: UpdateContext) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Contrastive loss on ``batch.obs`` ``(B, C, H, W)`` uint8: query ``ctx.features``
-        ``(B, F)``, key ``ctx.target_encoder(ctx.augment(batch.obs))`` without gradient."""
+        ``(B, F)``, key ``target_encoder(ctx.augment(batch.obs))`` without gradient (the learner's EMA
+        encoder, :attr:`~sarl.objectives.base.AgentModules.target_encoder`)."""
         query = ctx.features
         with torch.no_grad():
-            key = ctx.target_encoder(ctx.augment(batch.obs))
+            key = self.agent_modules.need("target_encoder", "CURL")(ctx.augment(batch.obs))
         with fp32(query):
             loss, parts = curl_loss(query.float(), key.float(), self.W)
         return loss, {k: v.detach() for k, v in parts.items()}

@@ -205,7 +205,7 @@ class DBC(Objective):
         )
         self.reward_decoder.apply(weight_init)
 
-    def make_optimizer(self, lr: float) -> torch.optim.Optimizer:
+    def _optimizer(self, lr: float) -> torch.optim.Optimizer:
         """Adam over the transition model and reward decoder (``cfg.lr``, default 1e-3)."""
         return adam(self.parameters(), lr=self.cfg.lr if self.cfg.lr is not None else lr)
 
@@ -216,7 +216,8 @@ class DBC(Objective):
         z = ctx.features
         with torch.no_grad():
             nxt = ctx.augment(batch.next_obs) if c.augment_next else batch.next_obs
-            enc = ctx.encoder if c.next_encoder == "online" else ctx.target_encoder
+            m = self.agent_modules
+            enc = m.encoder if c.next_encoder == "online" else m.need("target_encoder", "DBC")
             next_z = enc(nxt)
         with fp32(z):
             z32, a, r = z.float(), batch.action.float(), batch.reward.float()

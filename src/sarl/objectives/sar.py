@@ -41,6 +41,7 @@ from torch import nn
 from sarl.config import setting
 from sarl.nets import Projection, weight_init
 from sarl.objectives.base import (
+    AgentModules,
     Objective,
     UpdateContext,
     augmented_conv_maps,
@@ -401,7 +402,6 @@ class SAR(Objective):
         weight_init(self.theta_embed)
         weight_init(self.reward_embed)
         self.predictor = self._make_predictor(feature_dim + t)
-        self._bound: dict[str, nn.Module] = {}  # plain dict: bound modules stay unregistered
         if o.update_order == "authors":  # their update: two batches, then an aux step on each
             self.aux_step_batches = 2
             self.aux_zero_grads = o.aux_policy_step == "momentum"
@@ -411,11 +411,11 @@ class SAR(Objective):
         return CFPredictor(state_dim, self.theta_dim, o.hidden_dim, o.depth, o.num_heads, o.activation)
 
     # ---------------------------------------------------------------------------- agent hooks
-    def bind(self, agent_modules: dict[str, nn.Module]) -> None:
-        """Keep the actor (for ``aux_trains_actor_trunk``). With that option the predictor's state
-        input is the actor layer ``aux_actor_layer`` names, so the predictor is rebuilt to its
-        width."""
-        self._bound = dict(agent_modules)
+    def bind(self, modules: AgentModules) -> None:
+        """Take the learner's modules (SAR reads its encoder and actor). With
+        ``aux_trains_actor_trunk`` the predictor's state input is the actor layer
+        ``aux_actor_layer`` names, so the predictor is rebuilt to its width."""
+        super().bind(modules)
         if self.options.aux_trains_actor_trunk:
             layer = self._actor_layer()
             if layer is None:  # an actor without its own projection reads the encoder's features
@@ -426,12 +426,7 @@ class SAR(Objective):
                 self.predictor = self._make_predictor(want).to(lin.weight.device)
 
     def _actor(self) -> nn.Module:
-        actor = self._bound.get("actor")
-        if actor is None:
-            raise RuntimeError(
-                "SAR with aux_trains_actor_trunk=True needs bind({'actor': actor, ...}) before use"
-            )
-        return actor
+        return self.agent_modules.need("actor", "SAR")
 
     def _actor_layer(self) -> Projection | nn.Linear | None:
         """The actor layer the aux loss trains: its projection (``None`` when it has none) or
@@ -461,7 +456,7 @@ class SAR(Objective):
         n = cfg.resolved().updates_per_step
         return {"updates_per_step": n} if n != 1 else {}
 
-    def make_optimizer(self, lr: float) -> torch.optim.Optimizer:
+    def _optimizer(self, lr: float) -> torch.optim.Optimizer:
         """Adam over the owned trainable parameters, plus the actor layer the aux loss reads with
         ``aux_trains_actor_trunk`` and ``update_order="one_backward"`` (with ``"authors"`` the
         actor's own optimizer steps that layer in the aux step, as the authors' code does)."""
@@ -508,15 +503,14 @@ class SAR(Objective):
         o = self.options
         return bool(o.aux_trains_actor_trunk) and isinstance(self._actor_layer(), Projection)
 
-    def prepare(
-        self, batch: Batch, policy_input: Callable[[torch.Tensor], torch.Tensor], actor: nn.Module
-    ) -> torch.Tensor:
+    def prepare(self, batch: Batch, policy_input: Callable[[torch.Tensor], torch.Tensor]) -> torch.Tensor:
         """The current policy's action sequences on ``batch.seq_obs`` (paper eq 5;
         :func:`recompute_actions`), ``(B, T, A)``, without gradient. With
         ``update_order="authors"`` the agent calls this when the update's batches are drawn, before
         any step (the authors compute them in ``sample_batch_with_rs1``); else :meth:`loss` does."""
         require_windows(batch, self.seq_len, "SAR", "seq_obs", "seq_reward")
         assert batch.seq_obs is not None  # require_windows
+        actor = self._actor()
         if not isinstance(actor, ActionSampler):
             raise TypeError(f"SAR needs an actor with sample(h, deterministic), got {type(actor).__name__}")
         return recompute_actions(
@@ -543,11 +537,12 @@ class SAR(Objective):
                 f"ctx.features has {ctx.features.shape[0]} rows for a batch of {batch.seq_obs.shape[0]}"
             )
         if self._reads_actor_projection():  # the actor's projection reads the copies' conv maps
-            maps = augmented_conv_maps(ctx, batch.obs, o.aux_copies)  # (C*B, filters, h, w)
+            maps = augmented_conv_maps(ctx, self.agent_modules.encoder, batch.obs, o.aux_copies)
             z = None
         else:
             maps = None
-            z = augmented_copies(ctx, batch.obs, o.aux_copies)  # (C*B, F), copy-major
+            encoder = self.agent_modules.encoder
+            z = augmented_copies(ctx, encoder, batch.obs, o.aux_copies)  # (C*B, F), copy-major
         ref = ctx.features  # where fp32 turns autocast off
 
         # Paper eq 5 / authors' code: current policy on the stored, un-augmented observations
@@ -555,7 +550,7 @@ class SAR(Objective):
         if ctx.prepared is not None:
             actions = ctx.prepared
         else:
-            actions = self.prepare(batch, ctx.policy_input or ctx.encoder, ctx.actor)
+            actions = self.prepare(batch, ctx.policy_input or self.agent_modules.encoder)
         rewards = batch.seq_reward.float()
         if batch.seq_mask is not None:
             m = batch.seq_mask.to(actions.dtype)
