@@ -258,8 +258,8 @@ def test_a_failing_write_leaves_the_previous_checkpoint_intact(tmp_path, monkeyp
 
 # ---------------------------------------------------------------------------------- TrainState
 def _payload_as_the_trainer_wrote_it(action_rng: np.random.Generator, streams: dict) -> dict:
-    """A training payload built as ``_Trainer._payload`` built it before the state had a type
-    (the same keys, nesting, order and types), so checkpoints written then must read back."""
+    """A training payload in the on-disk layout every sarl checkpoint holds, written out as plain
+    dicts (its keys, nesting, order and types), so :class:`TrainState` is held to that layout."""
     return {
         "agent": {"model": {"w": torch.arange(6.0).reshape(2, 3)}, "num_updates": 30},
         "counters": {

@@ -28,7 +28,7 @@ def test_a_config_file_written_as_asked_reads_back_as_it_ran(tmp_path):
     reference run with ``method_options.updates_per_step=2``: its ``agent.updates_per_step=1``
     was the default, which let SAR run 2; it resolves to 2 and to the task's action repeat, and a
     resume in the resolved form conflicts with nothing. Asked again on the command line, the
-    reference variant now means the authors' update order and ``max`` heads, which that run (one
+    reference variant means the authors' update order and ``max`` heads, which that run (one
     backward, ``min``) did not have: the resume names exactly those three options."""
     ask = ["method_options.variant=reference", "method_options.updates_per_step=2"]
     old = to_dict(apply_overrides(TrainConfig(), ask))
