@@ -526,21 +526,24 @@ def test_a_preempted_sweep_checkpoints_its_runs_and_the_next_sweep_resumes_them(
 @pytest.mark.slow
 @pytest.mark.rendering
 def test_the_sweep_bar_shows_a_running_runs_frames(tmp_path: Path):
-    """``sarl sweep`` as a user runs it: a 960-frame run (no episode ends, no checkpoint before the
-    last frame) shows frames on the sweep's bar while it trains, from its progress.json."""
+    """``sarl sweep`` as a user runs it: a 4,800-frame run (490 updates after its seed steps: long
+    enough for a few of the bar's polls, PROGRESS_POLL_S, on a quiet or a busy machine; no
+    checkpoint before the last frame) shows frames on the sweep's bar while it trains, from its
+    progress.json."""
     import re
     import subprocess
     import sys
 
     cmd = [
         sys.executable, "-m", "sarl.cli", "sweep", "--methods", "drq", "--tasks", "cartpole-swingup",
-        "--seeds", "1", "--frames", "960", "--runs-dir", str(tmp_path / "runs"), "--workers", "1",
+        "--seeds", "1", "--frames", "4800", "--runs-dir", str(tmp_path / "runs"), "--workers", "1",
         *tiny_sets(eval_episodes=0, seed_steps=110, num_threads=1),
     ]  # fmt: skip
     proc = subprocess.run(
         cmd, capture_output=True, text=True, timeout=600, env=dict(os.environ, OMP_NUM_THREADS="1")
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
-    shown = [float(m) for m in re.findall(r"\| *([\d.]+)/960 \[", proc.stderr)]
-    assert shown[0] == 0 and shown[-1] == 960, proc.stderr[-2000:]
-    assert any(0 < n < 960 for n in shown), proc.stderr[-2000:]
+    # (tqdm's scaled counts: 0.00/4.80k ... 1.27k/4.80k ... 4.80k/4.80k)
+    shown = [float(m) * (1000 if k else 1) for m, k in re.findall(r"\| *([\d.]+)(k?)/4\.80k \[", proc.stderr)]
+    assert shown[0] == 0 and shown[-1] == 4800, proc.stderr[-2000:]
+    assert any(0 < n < 4800 for n in shown), proc.stderr[-2000:]
