@@ -15,6 +15,7 @@ See docs/driving.md.
 from __future__ import annotations
 
 import os
+from typing import TypedDict
 
 # Set before any module of this package imports pygame (highway_sim through highway_env, panorama):
 # SDL must pick its video driver before pygame initialises; "dummy" would give black frames,
@@ -27,6 +28,17 @@ from ..base import PixelEnv, Split, check_split  # noqa: E402
 from .common import EPISODE_METRIC_KEYS, EpisodeLimits  # noqa: E402
 
 __all__ = ["EPISODE_METRIC_KEYS", "EpisodeLimits", "make_driving_env"]
+
+
+class _CommonArgs(TypedDict):
+    """The keyword arguments both driving backends take from the config."""
+
+    image_size: int
+    frame_stack: int
+    action_repeat: int
+    limits: EpisodeLimits
+    distractions: bool
+    dynamic: bool
 
 
 def make_driving_env(cfg: DrivingEnvConfig, split: Split, seed: int) -> PixelEnv:
@@ -47,35 +59,22 @@ def make_driving_env(cfg: DrivingEnvConfig, split: Split, seed: int) -> PixelEnv
     check_split(split)
     cfg = cfg.resolved()
     assert cfg.horizon is not None  # resolved() fills it in
-    limits = EpisodeLimits(horizon=cfg.horizon)
+    common = _CommonArgs(
+        image_size=cfg.image_size,
+        frame_stack=cfg.frame_stack,
+        action_repeat=cfg.resolved_action_repeat,
+        limits=EpisodeLimits(horizon=cfg.horizon),
+        distractions=cfg.distractions,
+        dynamic=cfg.dynamic,
+    )
     if cfg.backend == "carla":
         from .carla_env import CarlaDrivingEnv
 
         # resolved() fills the server's address and timeout in for CARLA
         assert cfg.carla_host is not None and cfg.carla_port is not None and cfg.carla_timeout_s is not None
         return CarlaDrivingEnv(
-            split,
-            seed,
-            host=cfg.carla_host,
-            port=cfg.carla_port,
-            timeout_s=cfg.carla_timeout_s,
-            image_size=cfg.image_size,
-            frame_stack=cfg.frame_stack,
-            action_repeat=cfg.resolved_action_repeat,
-            limits=limits,
-            distractions=cfg.distractions,
-            dynamic=cfg.dynamic,
+            split, seed, host=cfg.carla_host, port=cfg.carla_port, timeout_s=cfg.carla_timeout_s, **common
         )
     from .highway import HighwayDrivingEnv
 
-    return HighwayDrivingEnv(
-        split,
-        seed,
-        num_train_sceneries=cfg.num_train_sceneries,
-        image_size=cfg.image_size,
-        frame_stack=cfg.frame_stack,
-        action_repeat=cfg.resolved_action_repeat,
-        limits=limits,
-        distractions=cfg.distractions,
-        dynamic=cfg.dynamic,
-    )
+    return HighwayDrivingEnv(split, seed, num_train_sceneries=cfg.num_train_sceneries, **common)
