@@ -11,7 +11,7 @@ sequence at 32 frequencies with a learned mean, keeps each copy's 5 best of 7 he
 for the InfoNCE (temperature 0.01), adds 0.01 times the spread term, and steps their CF optimizer
 (AdamW, betas (0.9, 0.95), no weight decay) over the convolutions, the tied Linear, the
 LayerNorm, the predictor and the mean: one set of moments of its own for each. The learner around
-it (critic, actor, targets) is the one of tests/objectives/test_sar_authors.py, in sarl's form, where
+it (critic, actor, targets) is the one of tests/helpers/authors_learner.py, in sarl's form, where
 the CRESP authors' learner differs (docs/methods/cresp.md lists how).
 """
 
@@ -21,11 +21,10 @@ import math
 
 import torch
 import torch.nn.functional as F
-from test_sar_authors import CFG, OBS, A, B, Learner, T, leaf, pairs_learner
 
 import sarl.objectives.cresp as cresp_mod
+from helpers.authors_learner import CFG, OBS, A, B, Learner, T, leaf, learner_draws, pairs_learner, shifted
 from sarl.agent import SACAgent
-from sarl.augment import random_shift
 from sarl.objectives.base import make_objective
 from sarl.replay import Batch
 
@@ -121,21 +120,10 @@ def run_both(updates: int, monkeypatch):
             seq_reward=torch.rand(n, T, generator=g),
         )
 
-        def shifted(x):
-            return random_shift(x, 4, shifts=torch.randint(-4, 5, (B, 2), generator=g))
-
         crit, cf = slice(0, B), slice(B, n)
-        h = {
-            "obs_aug": [shifted(batch.obs[crit]), shifted(batch.obs[crit])],
-            "next_aug": [shifted(batch.next_obs[crit]), shifted(batch.next_obs[crit])],
-            "eps_next": torch.randn(2 * B, A, generator=g),
-            "eps_actor": torch.randn(B, A, generator=g),
-            "action": batch.action[crit],
-            "reward": batch.reward[crit],
-            "not_done": batch.not_done[crit],
-        }
+        h = learner_draws(batch, crit, g)
         c = {
-            "obs_aug": [shifted(batch.obs[cf]), shifted(batch.obs[cf])],
+            "obs_aug": [shifted(batch.obs[cf], g), shifted(batch.obs[cf], g)],
             "seq_action": batch.seq_action[cf],
             "seq_reward": batch.seq_reward[cf],
             "theta_eps": torch.randn(S, T, generator=g),
