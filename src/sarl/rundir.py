@@ -301,7 +301,7 @@ class RunDir:
         out = []
         for path in sorted(self.evals.glob("*.json")):
             try:
-                doc = json.loads(path.read_text())
+                doc = read_json(path)
             except (OSError, ValueError):
                 continue
             if isinstance(doc, dict):

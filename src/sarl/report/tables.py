@@ -244,7 +244,7 @@ def load_run(path: str | os.PathLike) -> Run:
         state, frame = (status.state, status.frame) if status is not None else ("unreadable", -1)
     if frame < 0:
         frame = max((int(c.frames[-1]) for c in evals.values()), default=0)
-    invariance = _optional_json(path / INVARIANCE_FILE)
+    invariance = rundir.RunDir(path).read_invariance()
     meta = _optional_json(path / rundir.META)
     is_driving = env.get("task") == "driving" and any(
         all(c in curve.metrics for c in DRIVING_COLUMNS) for curve in evals.values()
