@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import io
 import math
+import textwrap
 from collections.abc import Mapping, Sequence
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -60,28 +62,15 @@ def fit_titles(fig: Figure) -> bool:
     changed = False
     for text, room in texts:
         room = min(room, 0.98 * width)
-        words = text.get_text().replace("\n", " \n ").split(" ")
-        chars = max(len(line) for line in text.get_text().splitlines())
+        lines = text.get_text().splitlines()
+        chars = max(len(line) for line in lines)
         while text.get_window_extent(renderer).width > room and chars > 10:
             chars = int(chars * 0.85)
-            text.set_text(_wrap(words, chars))
+            # (each line broken at spaces only, its own line breaks kept)
+            wrap = partial(textwrap.fill, width=chars, break_long_words=False, break_on_hyphens=False)
+            text.set_text("\n".join(map(wrap, lines)))
             changed = True
     return changed
-
-
-def _wrap(words: list[str], chars: int) -> str:
-    """``words`` (``"\n"`` a kept line break) joined into lines of at most ``chars`` characters."""
-    lines, line = [], ""
-    for w in words:
-        if w == "\n":
-            lines.append(line)
-            line = ""
-        elif line and len(line) + 1 + len(w) > chars:
-            lines.append(line)
-            line = w
-        else:
-            line = f"{line} {w}" if line else w
-    return "\n".join([*lines, line])
 
 
 def figure_png(fig: Figure, dpi: int = 110) -> bytes:
