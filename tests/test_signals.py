@@ -87,6 +87,8 @@ import signal, sys
 import sarl.cli
 from sarl import signals
 sarl.cli.main = lambda: int(sys.argv[1])
+for sig in (signal.SIGTERM, signal.SIGINT):  # (a background job's shell hands SIGINT on ignored)
+    signal.signal(sig, signal.SIG_DFL)
 rc = sarl.cli.console()
 print(rc, *(signal.getsignal(sig) is signal.SIG_IGN for sig in (signal.SIGTERM, signal.SIGINT)))
 """
