@@ -7,7 +7,6 @@ modules are imported only when their subcommand runs, so ``sarl --help`` stays f
 from __future__ import annotations
 
 import argparse
-import difflib
 import importlib
 import sys
 import typing
@@ -34,15 +33,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def closest(word: str, valid: list[str]) -> list[str]:
-    """The entries of ``valid`` nearest ``word`` (similarity at least 0.6, and within 0.1 of the
-    nearest's), nearest first."""
-    if not valid:
-        return []
-    scored = sorted(((difflib.SequenceMatcher(None, word, v).ratio(), v) for v in valid), reverse=True)
-    return [v for r, v in scored if r >= 0.6 and r >= scored[0][0] - 0.1]
-
-
 class _Parser(argparse.ArgumentParser):
     """An ``ArgumentParser`` whose refusals of a choice (a command, ``--engine``) and of an
     unknown flag name the closest valid ones."""
@@ -51,19 +41,23 @@ class _Parser(argparse.ArgumentParser):
         try:
             super()._check_value(action, value)
         except argparse.ArgumentError as e:
-            close = closest(str(value), [str(c) for c in action.choices or ()])
+            from sarl.config.fields import close_names  # (on a refusal only: --help loads no config)
+
+            close = close_names(str(value), action.choices or ())
             hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else ""
             raise argparse.ArgumentError(action, f"{e.message}{hint}") from None
 
     def refuse_unknown(self, extras: list[str]) -> None:
         """Exit with one line naming the arguments this parser does not know and, for each
         unknown flag, the closest flags it has."""
+        from sarl.config.fields import close_names  # (on a refusal only)
+
         flags = sorted(s for s in self._option_string_actions if s.startswith("--"))
         hints = []
         for arg in extras:
             if arg.startswith("-"):
                 name = arg.split("=", 1)[0]
-                hints += [f"{' or '.join(close)} for {name}" for close in [closest(name, flags)] if close]
+                hints += [f"{' or '.join(close)} for {name}" for close in [close_names(name, flags)] if close]
         hint = ""
         if len(hints) == 1:
             hint = f"; did you mean {hints[0].rsplit(' for ', 1)[0]}?"

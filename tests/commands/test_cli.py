@@ -86,6 +86,21 @@ def test_command_typo_names_the_command():
     assert _one_line(err).endswith("did you mean 'train'? (see sarl --help)")
 
 
+def test_one_nearness_rule_serves_config_and_cli():
+    """``close_names``: at least 0.6 similar, within 0.1 of the nearest, at most 3, nearest first
+    (ties: the alphabetically later first); the config's "did you mean" and the CLI's read it."""
+    from sarl.config import close_names, did_you_mean
+
+    # ratios against "lr": "lrs" 0.8, "lre" 0.8, "alr" 0.8, "l2" 0.5
+    assert close_names("lr", ["l2", "lrs", "alr", "lre"]) == ["lrs", "lre", "alr"]
+    assert close_names("lr", ["lrs", "alr", "lre", "xlrx"], n=2) == ["lrs", "lre"]
+    # "batchsize": "batch_size" 0.947, "batches" 0.75 (more than 0.1 behind), "seed" below 0.6
+    assert close_names("batchsize", ["seed", "batches", "batch_size"]) == ["batch_size"]
+    assert close_names("zzz", ["lr", "seed"]) == [] and close_names("lr", []) == []
+    assert did_you_mean("sarr", ["drq", "sar", "cresp"]) == "did you mean 'sar'? "
+    assert did_you_mean("zzz", ["sar"]) == ""
+
+
 def test_settings_and_errors_write_ranges_alike():
     """``sarl settings`` writes the range ``frames=0`` is refused with: ``[1, inf)``."""
     proc = _sarl("settings")

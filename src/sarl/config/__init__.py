@@ -18,7 +18,7 @@ from .env import (
     EnvSection,
     env_config_class,
 )
-from .fields import Section, check_fields, check_range, check_value, did_you_mean, setting
+from .fields import Section, check_fields, check_range, check_value, close_names, did_you_mean, setting
 from .files import (
     ADDED_AGENT_FIELDS,
     ADDED_ENV_FIELDS,
@@ -77,6 +77,7 @@ __all__ = [
     "check_fields",
     "check_range",
     "check_value",
+    "close_names",
     "config_file_dict",
     "default_config",
     "did_you_mean",

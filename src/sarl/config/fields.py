@@ -11,6 +11,7 @@ import difflib
 import functools
 import types
 import typing
+from collections.abc import Iterable
 from dataclasses import field
 from typing import Any, ClassVar
 
@@ -161,7 +162,19 @@ def check_fields(cls: type, values: dict[str, Any], section: str) -> dict[str, A
     return out
 
 
-def did_you_mean(name: str, valid: Any) -> str:
-    """``"did you mean 'a' or 'b'? "`` for the names of ``valid`` closest to ``name``, or ``""``."""
-    close = difflib.get_close_matches(name, [str(v) for v in valid], n=3, cutoff=0.6)
+def close_names(name: str, valid: Iterable[Any], n: int = 3) -> list[str]:
+    """The entries of ``valid`` (as strings) nearest ``name``, nearest first: at most ``n``, each at
+    least 0.6 similar to it (``difflib.SequenceMatcher.ratio``) and within 0.1 of the nearest. The
+    one rule behind every "did you mean" of sarl's (config names and values, tasks, methods, the
+    CLI's commands, flags and choices)."""
+    scored = sorted(
+        ((difflib.SequenceMatcher(None, name, v).ratio(), v) for v in map(str, valid)), reverse=True
+    )
+    return [v for r, v in scored[:n] if r >= 0.6 and r >= scored[0][0] - 0.1]
+
+
+def did_you_mean(name: str, valid: Iterable[Any]) -> str:
+    """``"did you mean 'a' or 'b'? "`` for the names of ``valid`` closest to ``name``
+    (:func:`close_names`), or ``""``."""
+    close = close_names(name, valid)
     return f"did you mean {' or '.join(repr(c) for c in close)}? " if close else ""
