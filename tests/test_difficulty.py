@@ -127,6 +127,18 @@ def test_a_field_the_level_sets_may_hold_its_default_or_the_levels_value_only():
     assert DMCEnvConfig().num_train_videos == 2 and DMCEnvConfig().camera_distraction == 0.0
 
 
+def test_an_unknown_level_is_refused_alike_by_the_config_fill_and_the_gym_id():
+    from sarl.config.presets import difficulty_fields
+    from sarl.envs.gym import gym_id
+
+    said = r"difficulty 'extreme' is not valid; valid: \['easy', 'medium', 'hard'\]"
+    for refuse in (lambda: difficulty_fields("extreme"), lambda: gym_id("cartpole-swingup", "extreme")):
+        with pytest.raises(ValueError, match=said):
+            refuse()
+    assert difficulty_fields("medium")["num_train_videos"] == 8
+    assert gym_id("cartpole-swingup", "medium") == "sarl/cartpole-swingup-medium-v0"
+
+
 def test_dynamic_left_unset_is_the_suites_static_default_at_a_level():
     # the Suite's load(..., difficulty, dynamic=False): a still frame per episode
     assert DMCEnvConfig(difficulty="easy").resolved_dynamic is False

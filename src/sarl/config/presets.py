@@ -96,13 +96,18 @@ DIFFICULTY_NUM_VIDEOS: dict[str, int | None] = {"easy": 4, "medium": 8, "hard": 
 DIFFICULTY_SCALE: dict[str, float] = {"easy": 0.1, "medium": 0.2, "hard": 0.3}
 
 
+def check_difficulty(level: str) -> None:
+    """``ValueError`` unless ``level`` is one of the Suite's difficulty levels (:data:`DIFFICULTIES`)."""
+    if level not in DIFFICULTIES:
+        raise ValueError(f"difficulty {level!r} is not valid; valid: {list(DIFFICULTIES)}")
+
+
 def difficulty_fields(level: str) -> dict[str, object]:
     """The ``DMCEnvConfig`` fields that the Suite's difficulty ``level`` sets: DAVIS 2017
     backgrounds (training on the first :data:`DIFFICULTY_NUM_VIDEOS` of its train split,
     evaluating on as many of its validation split) and both distraction scales
     (:data:`DIFFICULTY_SCALE`). ``ValueError`` for an unknown level."""
-    if level not in DIFFICULTIES:
-        raise ValueError(f"difficulty {level!r} is not valid; valid: {list(DIFFICULTIES)}")
+    check_difficulty(level)
     n = DIFFICULTY_NUM_VIDEOS[level]
     scale = DIFFICULTY_SCALE[level]
     return {

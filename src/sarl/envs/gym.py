@@ -21,7 +21,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sarl.config import DMCEnvConfig, EnvConfig
-from sarl.config.presets import DIFFICULTIES
+from sarl.config.presets import DIFFICULTIES, check_difficulty
 from sarl.envs.base import PixelEnv, check_split
 
 
@@ -164,8 +164,7 @@ def gym_id(task: str, difficulty: str | None = None) -> str:
     ``sarl/<task>-<difficulty>-v0``."""
     if difficulty is None:
         return f"{GYM_NAMESPACE}/{task}-v{GYM_VERSION}"
-    if difficulty not in DIFFICULTIES:
-        raise ValueError(f"difficulty {difficulty!r} is not valid; valid: {list(DIFFICULTIES)}")
+    check_difficulty(difficulty)
     return f"{GYM_NAMESPACE}/{task}-{difficulty}-v{GYM_VERSION}"
 
 
