@@ -31,12 +31,8 @@ import torch.nn.functional as F
 
 from sarl.agent import EncoderPass, SACAgent
 from sarl.config import TrainConfig
-from sarl.objectives.base import (
-    Objective,
-    UpdateContext,
-    check_method_options,
-    make_objective,
-)
+from sarl.config.methods import method_options
+from sarl.objectives.base import Objective, UpdateContext, make_objective
 from sarl.objectives.cf import CFPredictor
 from sarl.objectives.cresp import CRESP
 from sarl.objectives.sar import SAR
@@ -92,9 +88,7 @@ def make_naive_objective(
     from the same parameters as the library's objective."""
     if method not in NAIVE_OBJECTIVES:
         return make_objective(method, options, obs_shape, action_dim, feature_dim)
-    check_method_options(method, options)
-    cls = NAIVE_OBJECTIVES[method]
-    return cls(cls.Config(**options), obs_shape, action_dim, feature_dim)
+    return NAIVE_OBJECTIVES[method](method_options(method, options), obs_shape, action_dim, feature_dim)
 
 
 class NaiveSACAgent(SACAgent):

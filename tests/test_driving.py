@@ -446,7 +446,6 @@ def test_driving_settings_are_config_fields_the_environment_only_defaults(tmp_pa
     variables when a run resolves its config, which config.json then records, and a resume or a
     sweep that would run another simulator is refused, the field named."""
     from sarl.config import apply_overrides, default_config
-    from sarl.objectives.base import resolve_config, validate_config
     from sarl.rundir import RunDir, resume_conflicts
 
     plain = DrivingEnvConfig()
@@ -478,13 +477,13 @@ def test_driving_settings_are_config_fields_the_environment_only_defaults(tmp_pa
     with pytest.raises(ValueError, match=r"env.horizon=0 is out of range.*environment variable"):
         plain.resolved({"SARL_DRIVING_HORIZON": "0"})
     # a run records what it resolved; another simulator later is another experiment
-    asked = validate_config(default_config("driving", "sar"))
-    RunDir(tmp_path / "run").prepare(resolve_config(asked), resume=False)
+    asked = default_config("driving", "sar")
+    RunDir(tmp_path / "run").prepare(asked.resolved(), resume=False)
     stored = RunDir(tmp_path / "run").read_config()
     assert (stored.env.backend, stored.env.horizon) == ("highway", 1000)
-    assert resume_conflicts(stored, asked, resolve_config) == []
+    assert resume_conflicts(stored, asked) == []
     monkeypatch.setenv("SARL_DRIVING_BACKEND", "carla")
-    assert "env.backend: 'highway' -> 'carla'" in resume_conflicts(stored, asked, resolve_config)
+    assert "env.backend: 'highway' -> 'carla'" in resume_conflicts(stored, asked)
     # each family refuses the other's fields, and a task of the other family
     with pytest.raises(
         ValueError, match="horizon=50 is a driving setting, which the task 'cartpole-swingup'"

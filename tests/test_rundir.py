@@ -9,8 +9,7 @@ import pytest
 
 from sarl.cli import main as cli_main
 from sarl.config import TrainConfig, apply_overrides, to_dict, train_config_from_dict
-from sarl.objectives.base import resolve_config
-from sarl.rundir import RunDir, config_diff, export_records, keep_stored_precision, resume_conflicts
+from sarl.rundir import RunDir, config_diff, export_records, resume_conflicts
 
 
 def test_config_diff_names_nested_fields_and_method_options():
@@ -37,21 +36,21 @@ def test_a_config_file_written_as_asked_reads_back_as_it_ran(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps(old))
     stored = RunDir(tmp_path).read_config()
     assert stored.agent.updates_per_step is None
-    ran = resolve_config(stored)
+    ran = stored.resolved()
     assert (ran.agent.updates_per_step, ran.env.action_repeat, ran.method_options["top_k"]) == (2, 8, 5)
     asked = apply_overrides(TrainConfig(), ask)
-    assert resume_conflicts(stored, asked, resolve_config) == [
+    assert resume_conflicts(stored, asked) == [
         "method_options.aux_policy_step: 'skip' -> 'momentum'",
         "method_options.head_select: 'min' -> 'max'",
         "method_options.update_order: 'one_backward' -> 'authors'",
     ]
-    assert resume_conflicts(stored, ran, resolve_config) == []
+    assert resume_conflicts(stored, ran) == []
     as_ran = ["method_options.update_order=one_backward", "method_options.head_select=min"]
-    assert resume_conflicts(stored, apply_overrides(asked, as_ran), resolve_config) == []
+    assert resume_conflicts(stored, apply_overrides(asked, as_ran)) == []
     # the current layout keeps a set 1, and a set 1 differs from what the variant runs
     one = apply_overrides(asked, [*as_ran, "agent.updates_per_step=1"])
     assert one.agent.updates_per_step == 1
-    assert resume_conflicts(stored, one, resolve_config) == ["agent.updates_per_step: 2 -> 1"]
+    assert resume_conflicts(stored, one) == ["agent.updates_per_step: 2 -> 1"]
     RunDir(tmp_path / "new").prepare(ran, resume=False)
     written = json.loads((tmp_path / "new" / "config.json").read_text())
     assert written["config_format"] == 2 and RunDir(tmp_path / "new").read_config() == ran
@@ -81,7 +80,7 @@ def test_resume_conflicts_ignore_exactly_the_resumable_fields():
     assert resume_conflicts(base, bad) == [
         "agent.precision: 'fp32' -> 'bf16'",
         "env.backgrounds: 'folder' -> 'davis'",
-        "method_options.num_theta: <unset> -> 64",
+        "method_options.num_theta: 256 -> 64",
         "seed: 1 -> 2",
     ]
     # "auto" asks for whatever precision the run started with (fp32 or bf16), never a change;
@@ -91,10 +90,12 @@ def test_resume_conflicts_ignore_exactly_the_resumable_fields():
     assert resume_conflicts(base, auto) == [] and resume_conflicts(bf16, auto) == []
     assert resume_conflicts(bf16, base) == ["agent.precision: 'bf16' -> 'fp32'"]
     # the resume's config: only an asked "auto" takes the stored precision, nothing else moves
-    kept = keep_stored_precision(bf16, apply_overrides(auto, ["frames=5000"]))
+    kept = apply_overrides(auto, ["frames=5000"]).resolved(bf16)
     assert kept.agent.precision == "bf16" and kept.frames == 5000
-    assert kept.agent == dataclasses.replace(auto.agent, precision="bf16")
-    assert keep_stored_precision(bf16, base) is base  # a concrete ask is not rewritten
+    assert kept.agent == dataclasses.replace(auto.resolved().agent, precision="bf16")
+    assert kept.resolved(bf16) == kept  # (idempotent)
+    assert base.resolved(bf16) == base.resolved()  # a concrete ask is not rewritten
+    assert auto.resolved().agent.precision == "auto"  # a new run's is the trainer's to decide
 
 
 def test_status_round_trip_and_bad_state(tmp_path):

@@ -44,7 +44,7 @@ from torch import nn
 from sarl.augment import random_shift
 from sarl.config import AgentConfig
 from sarl.nets import Actor, Critic, Encoder
-from sarl.objectives.base import AgentModules, Objective, UpdateContext, with_agent_overrides
+from sarl.objectives.base import AgentModules, Objective, UpdateContext
 from sarl.optim import adam
 from sarl.replay import Batch, ReplayBuffer
 
@@ -131,7 +131,9 @@ class SACAgent(nn.Module):
     Args:
         obs_shape: ``(C, H, W)`` of stacked uint8 observations.
         action_dim: size of the action vector (actions in [-1, 1]).
-        cfg: the learner's hyperparameters.
+        cfg: the learner's hyperparameters; a field left to the method (``updates_per_step=None``)
+            takes the objective's value (:meth:`sarl.config.AgentConfig.with_method_defaults`),
+            which a run's resolved config (:meth:`sarl.config.TrainConfig.resolved`) holds already.
         objective: a representation objective (``None`` = DrQ).
         device: where the networks live.
     """
@@ -147,8 +149,9 @@ class SACAgent(nn.Module):
         super().__init__()
         self.device = torch.device(device)
         # precision "auto" becomes this device's faster one, fixed for the agent's life; the fields
-        # left to the method (updates_per_step) take the objective's values
-        cfg = with_agent_overrides(cfg, objective)
+        # left to the method (updates_per_step: None in an AgentConfig built directly, concrete in
+        # a run's resolved config) take the objective's values
+        cfg = cfg.with_method_defaults(objective.agent_overrides() if objective is not None else {})
         self.cfg = dataclasses.replace(cfg, precision=resolve_precision(cfg.precision, self.device))
         c, h, w = obs_shape
         self.obs_shape = (c, h, w)

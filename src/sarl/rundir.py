@@ -25,10 +25,8 @@ every few seconds and read only to show progress, is renamed into place without 
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,7 +41,6 @@ __all__ = [
     "config_diff",
     "export_records",
     "find_runs",
-    "keep_stored_precision",
     "read_json",
     "resume_conflicts",
     "write_atomic",
@@ -108,27 +105,13 @@ class _Unset:
 _UNSET = _Unset()
 
 
-def keep_stored_precision(stored: TrainConfig, asked: TrainConfig) -> TrainConfig:
-    """``asked`` as a resume of ``stored`` runs it: an asked ``agent.precision="auto"`` becomes the
-    stored precision, so a run keeps the one it started with whichever machine continues it.
-    ``sarl.train`` resumes with it, and :func:`resume_conflicts` compares against it."""
-    if asked.agent.precision != "auto":
-        return asked
-    agent = dataclasses.replace(asked.agent, precision=stored.agent.precision)
-    return dataclasses.replace(asked, agent=agent)
-
-
-def resume_conflicts(
-    stored: TrainConfig, asked: TrainConfig, resolve: Callable[[TrainConfig], TrainConfig] | None = None
-) -> list[str]:
+def resume_conflicts(stored: TrainConfig, asked: TrainConfig) -> list[str]:
     """The differences between a run's stored config and the one it would be resumed with that a
-    resume may not make (every field but :data:`RESUMABLE_FIELDS`), after
-    :func:`keep_stored_precision`, and after ``resolve`` of both (the trainer's
-    ``sarl.objectives.base.resolve_config``: a config.json holds what ran, a resume may ask with
-    the defaults left open)."""
-    if resolve is not None:
-        stored, asked = resolve(stored), resolve(asked)
-    a, b = to_dict(stored), to_dict(keep_stored_precision(stored, asked))
+    resume may not make (every field but :data:`RESUMABLE_FIELDS`), both as they run
+    (:meth:`TrainConfig.resolved`, the asked one as a resume of the stored one: a config.json
+    holds what ran, a resume may ask with the defaults left open)."""
+    stored = stored.resolved()
+    a, b = to_dict(stored), to_dict(asked.resolved(stored))
     for k in RESUMABLE_FIELDS:
         *sections, name = k.split(".")
         for d in (a, b):
@@ -325,9 +308,7 @@ class RunDir:
         write_atomic(self.invariance_path, (json.dumps(record, indent=2) + "\n").encode())
 
     # -- creating / resuming
-    def check(
-        self, cfg: TrainConfig, resume: bool, resolve: Callable[[TrainConfig], TrainConfig] | None = None
-    ) -> None:
+    def check(self, cfg: TrainConfig, resume: bool) -> None:
         """What :meth:`prepare` refuses, checked without writing anything.
 
         Raises:
@@ -338,7 +319,7 @@ class RunDir:
             FileNotFoundError: resuming a directory that is not a run.
         """
         if resume:
-            diff = resume_conflicts(self.read_config(), cfg, resolve)
+            diff = resume_conflicts(self.read_config(), cfg)
             if diff:
                 raise ValueError(
                     f"cannot resume {self.path} with a different experiment: {'; '.join(diff)} "
@@ -351,12 +332,10 @@ class RunDir:
                 f"or choose another --run-dir (sarl never overwrites a run)"
             )
 
-    def prepare(
-        self, cfg: TrainConfig, resume: bool, resolve: Callable[[TrainConfig], TrainConfig] | None = None
-    ) -> None:
+    def prepare(self, cfg: TrainConfig, resume: bool) -> None:
         """Create a new run directory, or check that ``cfg`` may resume the one there (raises as
         :meth:`check`)."""
-        self.check(cfg, resume, resolve)
+        self.check(cfg, resume)
         if resume:
             return
         # config.json first: from here on the directory is a run that --resume can continue.

@@ -51,7 +51,6 @@ from sarl.envs.wrappers import EnvThread
 from sarl.evaluation import EvaluationInterrupted, eval_envs, evaluate
 from sarl.logger import CSVLog, MetricMeans, TensorBoardLog
 from sarl.machine import cpu_model, run_meta
-from sarl.objectives.base import resolve_config, validate_config
 from sarl.progress import TrainBar
 from sarl.replay import Batch, ReplayBuffer
 from sarl.signals import RunInterrupted, StopSignals
@@ -73,10 +72,10 @@ class _Trainer:
     def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool):
         self.rd, self.run_dir = rundir.RunDir(run_dir), run_dir
         self.cfg = cfg = self._config_as_it_runs(cfg, resume)
-        self.rd.check(cfg, resume, resolve_config)  # (writes nothing)
+        self.rd.check(cfg, resume)  # (writes nothing)
         self._set_up_process(cfg)
         self._make_envs(cfg)
-        self.rd.prepare(cfg, resume, resolve_config)
+        self.rd.prepare(cfg, resume)
         try:
             self._start(cfg, resume)
         except BaseException as e:
@@ -84,20 +83,19 @@ class _Trainer:
             raise
 
     def _config_as_it_runs(self, cfg: TrainConfig, resume: bool) -> TrainConfig:
-        """``cfg`` validated, with the method's defaults resolved (what config.json holds) and its
-        precision made concrete for this run's device (:meth:`_run_precision`)."""
-        cfg = resolve_config(validate_config(cfg))
+        """``cfg`` as it runs (:meth:`TrainConfig.resolved`, a resume as one of the run's stored
+        config: what config.json holds), its precision made concrete for this run's device
+        (:meth:`_run_precision`)."""
+        cfg = cfg.resolved(self.rd.read_config() if resume and self.rd.is_run() else None)
         self.device = resolve_device(cfg.device)
-        return self._run_precision(cfg, resume)
+        return self._run_precision(cfg)
 
-    def _run_precision(self, cfg: TrainConfig, resume: bool) -> TrainConfig:
-        """``cfg`` with ``agent.precision="auto"`` made concrete: a new run takes this device's
-        faster precision (:func:`~sarl.agent.resolve_precision`), a resumed run the one it started
-        with (its config.json), so one run is one experiment whichever machine continues it. Warns
-        when a run will compute bf16 on hardware that only emulates it."""
+    def _run_precision(self, cfg: TrainConfig) -> TrainConfig:
+        """``cfg`` with an ``agent.precision="auto"`` left (a new run's; a resumed run keeps the
+        one it started with, :meth:`TrainConfig.resolved`) made concrete: this device's faster
+        precision (:func:`~sarl.agent.resolve_precision`). Warns when a run will compute bf16 on
+        hardware that only emulates it."""
         if cfg.agent.precision == "auto":
-            if resume and self.rd.is_run():
-                cfg = rundir.keep_stored_precision(self.rd.read_config(), cfg)
             precision = resolve_precision(cfg.agent.precision, self.device)
             cfg = dataclasses.replace(cfg, agent=dataclasses.replace(cfg.agent, precision=precision))
         if cfg.agent.precision == "bf16" and not native_bf16(self.device):
@@ -161,9 +159,9 @@ class _Trainer:
         c, h, w = self.env.obs_shape
         obs_shape, action_dim = (c, h, w), int(self.env.action_dim)
         self.agent = build_agent(cfg, obs_shape, action_dim, self.device)
-        updates = self.agent.cfg.updates_per_step
-        if updates is None:  # (the agent fills in the method's value for the config's None)
-            raise RuntimeError(f"the {cfg.method} agent was built with no updates_per_step")
+        updates = cfg.agent.updates_per_step
+        if updates is None:  # (TrainConfig.resolved fills in the method's value for the config's None)
+            raise RuntimeError(f"the {cfg.method} run's config has no updates_per_step: resolve it first")
         self.updates_per_step: int = updates
         self.replay = ReplayBuffer(
             cfg.replay_capacity, obs_shape, action_dim, cfg.env.frame_stack, seed=cfg.seed

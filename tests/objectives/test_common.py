@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import pytest
 
 from helpers.objectives import FEAT, OBS, A
 from sarl.config import TrainConfig
-from sarl.objectives.base import available_methods, make_objective
+from sarl.config.methods import available_methods
+from sarl.objectives.base import make_objective
 
 
 def test_registry_lists_every_method():
@@ -28,27 +30,28 @@ def test_unknown_option_names_the_valid_fields():
 @pytest.mark.parametrize(
     "method, window", [("drq", 1), ("sar", 5), ("cresp", 5), ("curl", 1), ("dbc", 1)]
 )  # fmt: skip
-def test_replay_rules_between_fields_are_refused_before_a_run_starts(method, window):
+def test_replay_rules_between_fields_are_refused_when_a_config_is_built(method, window):
     """Updates start after seed_steps agent steps and sample windows of T transitions (SAR and
     CRESP: seq_len 5) inside one episode, which a buffer of T + frame_stack slots can hold: the
-    smallest such settings pass, one less is refused with what to set."""
-    from sarl.objectives.base import validate_config
-
+    smallest such settings build, one less is refused with what to set; the objective samples
+    windows of the same T the rule reads."""
     ok = TrainConfig(method=method, seed_steps=window, replay_capacity=window + 3)
-    assert validate_config(ok) == ok
     with pytest.raises(
         ValueError, match=f"seed_steps={window - 1} is too few for {method}.*seed_steps >= {window}"
     ):
-        validate_config(dataclasses.replace(ok, seed_steps=window - 1))
+        dataclasses.replace(ok, seed_steps=window - 1)
     with pytest.raises(
         ValueError, match=f"replay_capacity={window + 2} is too small.*at least T \\+ frame_stack"
     ):
-        validate_config(dataclasses.replace(ok, replay_capacity=window + 2))
+        dataclasses.replace(ok, replay_capacity=window + 2)
+    objective = make_objective(method, {}, OBS, A, FEAT)
+    assert (1 if objective is None else objective.seq_len) == window
     if window > 1:  # a shorter window fits fewer seed steps: the rule reads seq_len
         short = dataclasses.replace(ok, seed_steps=2, method_options={"seq_len": 2})
-        assert validate_config(short) == short
+        assert short.seed_steps == 2
         with pytest.raises(ValueError, match=f"seed_steps=1 is too few for {method}.*seed_steps >= 2"):
-            validate_config(dataclasses.replace(short, seed_steps=1))
+            dataclasses.replace(short, seed_steps=1)
+        assert make_objective(method, {"seq_len": 2}, OBS, A, FEAT).seq_len == 2  # type: ignore[union-attr]
 
 
 def test_the_characteristic_function_options_are_declared_once_for_sar_and_cresp():
@@ -56,7 +59,7 @@ def test_the_characteristic_function_options_are_declared_once_for_sar_and_cresp
     default, range and doc each."""
     import dataclasses
 
-    from sarl.objectives.cf import CFOptions
+    from sarl.config.methods.cf import CFOptions
     from sarl.objectives.cresp import CRESPConfig
     from sarl.objectives.sar import SARConfig
 
@@ -76,9 +79,11 @@ def test_register_refuses_a_config_that_does_not_check_itself(monkeypatch):
     a Config that is not a Section (its options unchecked when built) is refused."""
     from dataclasses import dataclass
 
+    from sarl.config.methods import registry
     from sarl.objectives import base
 
     monkeypatch.setattr(base, "_REGISTRY", dict(base._REGISTRY))
+    monkeypatch.setattr(registry, "_METHODS", dict(registry._METHODS))
 
     class Plain(base.Objective):
         name = "plain"
@@ -89,18 +94,22 @@ def test_register_refuses_a_config_that_does_not_check_itself(monkeypatch):
 
     with pytest.raises(TypeError, match="Plain.Config must be a dataclass extending sarl.config.Section"):
         base.register(Plain)
-    assert "plain" not in base._REGISTRY
+    assert "plain" not in base._REGISTRY and "plain" not in available_methods()
 
 
-def test_a_method_is_one_file_the_registry_finds(tmp_path, monkeypatch):
-    """A module beside the built-in objectives that registers an Objective is a method: listed,
-    built, its options checked, with no other file naming it."""
-    import sys
+def test_a_method_of_ones_own_is_one_file_that_registers_itself(tmp_path, monkeypatch):
+    """A module outside sarl that registers an Objective is a method once it is imported: listed,
+    a config naming it is valid (its options checked when the config is built), built, and
+    listed in the reports after the paper's methods, which keep their order, colours and
+    headline."""
+    import importlib
 
-    import sarl.objectives as package
+    from sarl.config.methods import headline_method, method_order, registry
     from sarl.objectives import base
+    from sarl.report.plots import method_colors
+    from sarl.report.tables import order_methods
 
-    (tmp_path / "toy.py").write_text(
+    (tmp_path / "sarl_toy_method.py").write_text(
         "from dataclasses import dataclass\n"
         "from sarl.config import Section, setting\n"
         "from sarl.objectives.base import Objective, register\n\n\n"
@@ -108,28 +117,29 @@ def test_a_method_is_one_file_the_registry_finds(tmp_path, monkeypatch):
         "    @dataclass(frozen=True)\n    class Config(Section):\n"
         "        prefix = 'method_options.'\n        scale: float = setting(1.0, above=0.0)\n"
     )
-    monkeypatch.setattr(package, "__path__", [*package.__path__, str(tmp_path)])
+    monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setattr(base, "_REGISTRY", dict(base._REGISTRY))
-    monkeypatch.delitem(sys.modules, "sarl.objectives.toy", raising=False)
-    try:
-        assert "toy" in base.available_methods()
-        toy = base.make_objective("toy", {"scale": 2.0}, (9, 8, 8), 1, 50)
-        assert type(toy).__name__ == "Toy" and toy.cfg.scale == 2.0
-        with pytest.raises(ValueError, match="unknown option.*'scal'.*did you mean 'scale'"):
-            base.check_method_options("toy", {"scal": 2.0})
-        with pytest.raises(
-            ValueError, match=r"method_options.scale=0.0 is out of range: valid values lie in \(0.0"
-        ):
-            base.check_method_options("toy", {"scale": 0})
-        with pytest.raises(ValueError, match="method_options.scale='big' must be a number"):
-            base.check_method_options("toy", {"scale": "big"})
-        # the reports list it after the paper's methods, which keep their order, colours and headline
-        from sarl.report.plots import method_colors
-        from sarl.report.tables import order_methods
-
-        assert order_methods({"toy", "sar", "drq", "curl"}) == ["curl", "drq", "sar", "toy"]
-        assert base.headline_method() == "sar"
-        colors = method_colors(["toy", "sar"])
-        assert colors["sar"] == method_colors(["sar"])["sar"] and colors["toy"] != colors["sar"]
-    finally:
-        sys.modules.pop("sarl.objectives.toy", None)
+    monkeypatch.setattr(registry, "_METHODS", dict(registry._METHODS))
+    monkeypatch.delitem(sys.modules, "sarl_toy_method", raising=False)
+    with pytest.raises(ValueError, match="unknown method 'toy'"):
+        TrainConfig(method="toy")
+    paper_colors = method_colors(method_order())
+    importlib.import_module("sarl_toy_method")
+    assert available_methods() == ["drq", "cresp", "curl", "dbc", "sar", "toy"]
+    cfg = TrainConfig(method="toy", method_options={"scale": 2.0})
+    assert cfg.resolved().method_options == {"scale": 2.0} and cfg.resolved().agent.updates_per_step == 1
+    toy = make_objective("toy", {"scale": 2.0}, OBS, A, FEAT)
+    assert type(toy).__name__ == "Toy" and toy.cfg.scale == 2.0 and toy.seq_len == 1  # type: ignore[union-attr]
+    with pytest.raises(ValueError, match="unknown option.*'scal'.*did you mean 'scale'"):
+        TrainConfig(method="toy", method_options={"scal": 2.0})
+    with pytest.raises(
+        ValueError, match=r"method_options.scale=0.0 is out of range: valid values lie in \(0.0"
+    ):
+        TrainConfig(method="toy", method_options={"scale": 0})
+    with pytest.raises(ValueError, match="method_options.scale='big' must be a number"):
+        TrainConfig(method="toy", method_options={"scale": "big"})
+    assert method_order() == ["curl", "dbc", "drq", "cresp", "sar", "toy"]
+    assert order_methods({"toy", "sar", "drq", "curl", "other"}) == ["curl", "drq", "sar", "toy", "other"]
+    assert headline_method() == "sar"
+    colors = method_colors(["toy", "sar"])
+    assert colors["sar"] == paper_colors["sar"] and colors["toy"] not in paper_colors.values()

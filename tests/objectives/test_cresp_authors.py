@@ -183,7 +183,7 @@ def test_the_preset_is_the_authors_run_sh_and_the_paper_stays_the_default():
         math.pi / 2,
         "embed_state",
     )
-    assert r.updates_per_step == 2 and cresp_mod.CRESP.agent_overrides_for(r) == {"updates_per_step": 2}
+    assert r.updates_per_step == 2 and r.agent_overrides() == {"updates_per_step": 2}
     p = cresp_mod.CRESPConfig().resolved()
     assert (p.num_heads, p.top_k, p.cosine_loss, p.aux_copies, p.num_theta) == (1, None, "none", 1, 256)
     assert (p.learn_mu, p.target_scale, p.predictor_input, p.updates_per_step) == (False, 1.0, "encoder", 1)

@@ -13,9 +13,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Print the page."""
     from sarl.config.docs import settings_markdown
-    from sarl.objectives.base import _REGISTRY, available_methods
+    from sarl.config.methods import DRQ, available_methods, method_spec
 
     methods = available_methods()
-    options = {m: _REGISTRY[m].Config for m in methods if m != "drq"}
+    options = {m: method_spec(m).options for m in methods if m != DRQ}
     print(settings_markdown(methods, options), end="")
     return 0

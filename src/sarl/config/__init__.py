@@ -6,7 +6,9 @@ ground alpha) are named presets (:mod:`.presets`), not knowledge in someone's he
 declared once (:func:`.fields.setting`): its type, default, range or choices, whether a resume
 may change it and its doc; constructing a section checks it (:class:`.fields.Section`), so a
 config that exists is valid. The environment's part is one dataclass per family (:mod:`.env`);
-the run's and the learner's are in :mod:`.run`; config.json and ``--set`` in :mod:`.files`.
+the run's and the learner's are in :mod:`.run`; each method's options and the registry of
+methods in :mod:`.methods` (a run's config checks its method and options when it is built);
+config.json and ``--set`` in :mod:`.files`.
 """
 
 from .env import (

@@ -68,7 +68,7 @@ ADDED_METHOD_OPTIONS: dict[str, dict[str, Any]] = {
 }
 
 #: Layout of a run's config.json (its ``config_format`` key). 2: the config as it ran (every
-#: default the task or method decides made concrete, ``sarl.objectives.base.resolve_config``).
+#: default the task or method decides made concrete, :meth:`~sarl.config.TrainConfig.resolved`).
 #: Files without the key (1) hold what was asked: their ``agent.updates_per_step=1`` was then the
 #: default, which let the method decide (SAR reference: 2), and reads back as ``None``.
 CONFIG_FORMAT = 2

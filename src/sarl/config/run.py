@@ -1,5 +1,7 @@
 """The run's and the learner's part of the config, and the tables derived from every section's
-declarations: :data:`RANGES`, :data:`RESUMABLE_FIELDS`."""
+declarations: :data:`RANGES`, :data:`RESUMABLE_FIELDS`. A :class:`TrainConfig` checks its method
+and options against the registry (:mod:`.methods`) when it is built, and
+:meth:`TrainConfig.resolved` is the config a run runs."""
 
 from __future__ import annotations
 
@@ -9,7 +11,13 @@ from typing import Any, Literal
 
 from .env import ENV_CONFIGS, DMCEnvConfig, DrivingEnvConfig, EnvConfig
 from .fields import Section, setting
+from .methods import DRQ, agent_overrides, method_options, resolved_options, window_length
 from .presets import DRIVING_ACTION_REPEAT, DRIVING_BATCH_SIZE, DRIVING_FRAMES, DRIVING_SEED_STEPS
+
+#: AgentConfig fields whose ``None`` means "the method's": :meth:`AgentConfig.with_method_defaults`
+#: fills them in with the method's value (:meth:`~sarl.config.methods.MethodOptions.agent_overrides`),
+#: else with this value.
+METHOD_AGENT_DEFAULTS: dict[str, Any] = {"updates_per_step": 1}
 
 
 @dataclass(frozen=True)
@@ -87,6 +95,14 @@ class AgentConfig(Section):
                 f"agent.log_std_min={self.log_std_min} must be at most agent.log_std_max={self.log_std_max}"
             )
 
+    def with_method_defaults(self, overrides: dict[str, Any]) -> AgentConfig:
+        """This config with every field left to the method (``None``, :data:`METHOD_AGENT_DEFAULTS`)
+        made concrete: the method's value in ``overrides`` (e.g. SAR ``updates_per_step=2``: two
+        updates per step), else the plain default. A value the user set is kept, whatever the
+        method prefers; ``self`` when nothing is left to the method."""
+        fill = {k: overrides.get(k, d) for k, d in METHOD_AGENT_DEFAULTS.items() if getattr(self, k) is None}
+        return dataclasses.replace(self, **fill) if fill else self
+
 
 @dataclass(frozen=True)
 class TrainConfig(Section):
@@ -141,6 +157,56 @@ class TrainConfig(Section):
     """W&B project; the run's name is its run directory's last three parts (task/method/seedN)."""
     progress: bool = setting(True, resumable=True)
     """Show a progress bar (frames/s, ETA, last eval returns)."""
+
+    def check_rules(self) -> None:
+        """The method and its options (:func:`~sarl.config.methods.method_options`: known names, then
+        its options built: types, ranges and the rules between options) and the rules between the
+        learner's replay and the method's windows (:meth:`_check_replay_rules`)."""
+        self._check_replay_rules(window_length(method_options(self.method, dict(self.method_options))))
+
+    def _check_replay_rules(self, t: int) -> None:
+        """The rules between the learner's replay and the method's windows of ``t`` transitions,
+        refused before a run starts rather than at its first update: updates start after
+        ``seed_steps`` agent steps and need a window of T transitions inside one episode by then;
+        the buffer holds one when its capacity is at least T + frame_stack slots."""
+        windows = f"windows of T={t} transitions" if t > 1 else "transitions"
+        seed_steps, method = self.seed_steps, self.method
+        if seed_steps < t:
+            fix = f"; or method_options.seq_len <= {seed_steps}" if t > 1 and seed_steps >= 1 else ""
+            raise ValueError(
+                f"seed_steps={seed_steps} is too few for {method}, which samples {windows}: its "
+                "first update, after seed_steps agent steps, needs one in the buffer. "
+                f"Set seed_steps >= {t}{fix}"
+            )
+        need = t + self.env.frame_stack
+        if self.replay_capacity < need:
+            raise ValueError(
+                f"replay_capacity={self.replay_capacity} is too small for {method}, which samples {windows} "
+                f"of {self.env.frame_stack}-frame stacks: it needs at least T + frame_stack = {need} slots"
+            )
+
+    def resolved(self, stored: TrainConfig | None = None) -> TrainConfig:
+        """This config as it runs, every default the task or method decides made concrete: the
+        environment's (the task's action repeat; driving's backend, horizon and CARLA server,
+        :meth:`sarl.config.DrivingEnvConfig.resolved`), every method option (its options' defaults
+        and, for SAR and CRESP, the variant's, :func:`~sarl.config.methods.resolved_options`) and
+        every learner field the method decides (:meth:`AgentConfig.with_method_defaults`). As a
+        resume of ``stored`` (a run's config.json) an ``agent.precision="auto"`` becomes the stored
+        precision, so a run keeps the one it started with whichever machine continues it (a new
+        run's ``auto`` is decided by the trainer, on its device). What a run's config.json holds.
+        Idempotent, so a stored config and the one a resume asks for compare field by field
+        after it."""
+        options: dict[str, Any] = {}
+        over: dict[str, Any] = {}
+        if self.method != DRQ:
+            opts = method_options(self.method, dict(self.method_options))
+            assert opts is not None  # (a method other than drq has options)
+            opts = resolved_options(opts)
+            options, over = dataclasses.asdict(opts), agent_overrides(opts)  # type: ignore[call-overload]
+        agent = self.agent.with_method_defaults(over)
+        if stored is not None and agent.precision == "auto":
+            agent = dataclasses.replace(agent, precision=stored.agent.precision)
+        return dataclasses.replace(self, env=self.env.resolved(), agent=agent, method_options=options)
 
 
 def default_config(task: str, method: str = "sar", seed: int = 1) -> TrainConfig:

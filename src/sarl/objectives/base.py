@@ -9,15 +9,17 @@ critic loss so the encoder gets one backward pass, then steps the critic optimiz
 critic) and each objective's own optimizer; an objective with ``separate_update`` runs instead as
 an update of its own after the actor step (its own augmentations, backward and optimizer step).
 
-Adding a method = adding one file to this package with a subclass of :class:`Objective`
-decorated with :func:`register`: every module here is imported when the methods are first asked
-for, so no list of methods elsewhere needs the new one (the report draws the paper's methods in
-the paper's order and any other after them).
+Adding a method = adding its options' file to :mod:`sarl.config.methods` (its settings, which
+declare it without torch) and its objective's file to this package, a subclass of
+:class:`Objective` decorated with :func:`register`: the modules of both packages are imported
+when the methods are first asked for, so no list of methods elsewhere needs the new one (the
+report draws the paper's methods in the paper's order and any other after them). A method of
+one's own, in a module outside sarl, is declared by :func:`register` when that module is
+imported.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -25,7 +27,7 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-from sarl.config import AgentConfig, Section, TrainConfig, did_you_mean
+from sarl.config import Section, methods
 from sarl.optim import adam
 from sarl.replay import WINDOW_OBS, Batch
 
@@ -104,7 +106,10 @@ class Objective(nn.Module):
 
     Class attributes a subclass sets:
         name: registry key (``sar``, ``curl``...).
-        Config: a frozen dataclass of the method's hyperparameters (docstring per field).
+        Config: a frozen dataclass of the method's hyperparameters (docstring per field), a
+            :class:`sarl.config.Section` (a built-in method's: its options in
+            :mod:`sarl.config.methods`; a :class:`sarl.config.methods.MethodOptions` also says
+            its window length and the learner fields it decides).
         window_obs: which window observation stacks ``loss`` reads (``seq_obs``,
             ``seq_next_obs``; default both). Each is ``B x T`` stacked frames gathered per update,
             so an objective that reads fewer says so (SAR: ``("seq_obs",)``, CRESP: ``()``).
@@ -137,9 +142,10 @@ class Objective(nn.Module):
     name: ClassVar[str] = ""
     Config: ClassVar[type] = type(None)
     window_obs: ClassVar[tuple[str, ...]] = WINDOW_OBS
-    #: Where the method stands in the paper's tables (reports list methods by it; unranked ones
-    #: follow alphabetically), and whether it is the method the report measures against the others
-    #: (its "improvement" section).
+    #: A method of one's own: where it stands in the paper's tables (reports list methods by it;
+    #: unranked ones follow alphabetically), and whether it is the method the report measures
+    #: against the others (its "improvement" section); :func:`register` declares them. A built-in
+    #: method declares them with its options (:class:`sarl.config.methods.MethodSpec`).
     table_rank: ClassVar[float] = float("inf")
     headline: ClassVar[bool] = False
 
@@ -175,22 +181,12 @@ class Objective(nn.Module):
             )
         return self._agent_modules
 
-    @classmethod
-    def agent_overrides_for(cls, cfg: Any) -> dict[str, Any]:
-        """The learner fields these options decide (e.g. SAR with ``updates_per_step=2``:
-        ``{"updates_per_step": 2}``), for those the user left to the method
-        (:data:`METHOD_AGENT_DEFAULTS`, :func:`with_agent_overrides`). Default: none."""
-        return {}
-
-    @classmethod
-    def window_length_for(cls, cfg: Any) -> int:
-        """T, the length of the windows these options make the objective sample (1: transitions
-        only): what :func:`validate_config` checks the replay settings against."""
-        return 1
-
     def agent_overrides(self) -> dict[str, Any]:
-        """:meth:`agent_overrides_for` this objective's options."""
-        return type(self).agent_overrides_for(self.cfg)
+        """The learner fields this objective's options decide
+        (:meth:`sarl.config.methods.MethodOptions.agent_overrides`, e.g. SAR with
+        ``updates_per_step=2``: ``{"updates_per_step": 2}``), for those the user left to the
+        method (:meth:`sarl.config.AgentConfig.with_method_defaults`). Default: none."""
+        return methods.agent_overrides(self.cfg)
 
     def make_optimizer(self, lr: float) -> torch.optim.Optimizer | None:
         """The optimizer of this objective (:meth:`_optimizer`), once it has the learner's
@@ -310,7 +306,10 @@ _REGISTRY: dict[str, type[Objective]] = {}
 def register(cls: type[Objective]) -> type[Objective]:
     """Class decorator adding an objective to the registry under ``cls.name``. Its ``Config`` must
     be a frozen dataclass extending :class:`sarl.config.Section`, so that building it checks the
-    options it declares (:func:`sarl.config.setting`)."""
+    options it declares (:func:`sarl.config.setting`). A built-in method's options are declared
+    with its settings (:mod:`sarl.config.methods`); a method of one's own is declared here, from
+    its class (its ``Config``, :attr:`Objective.table_rank` and :attr:`Objective.headline`), so a
+    config naming it is valid once its module is imported."""
     if not cls.name:
         raise ValueError(f"{cls.__name__} has no name")
     if not (isinstance(cls.Config, type) and issubclass(cls.Config, Section)):
@@ -318,40 +317,22 @@ def register(cls: type[Objective]) -> type[Objective]:
             f"{cls.__name__}.Config must be a dataclass extending sarl.config.Section (its options "
             "are checked when it is built), e.g. @dataclass(frozen=True) class Config(Section): ..."
         )
+    spec = methods.declared(cls.name)
+    if spec is None or spec.options is not cls.Config:
+        methods.declare(methods.MethodSpec(cls.name, cls.Config, cls.table_rank, cls.headline))
     _REGISTRY[cls.name] = cls
     return cls
 
 
 def method_class(method: str) -> type[Objective]:
     """The registered objective class of ``method`` (``ValueError`` naming the valid ones)."""
-    _check_names(method, {})
-    if method == "drq":
+    if method == methods.DRQ:
         raise ValueError("method 'drq' has no objective class (it is the learner alone)")
+    methods.method_spec(method)  # (an unknown name: ValueError with the valid ones)
+    _import_builtin()
+    if method not in _REGISTRY:
+        raise ValueError(f"method {method!r} declares its options but no objective registers it")
     return _REGISTRY[method]
-
-
-def available_methods() -> list[str]:
-    """All method names: ``drq`` (no objective) plus the registered objectives."""
-    _import_builtin()
-    return ["drq", *sorted(_REGISTRY)]
-
-
-#: Where ``drq`` (the learner without an objective) stands in the paper's tables.
-DRQ_TABLE_RANK = 2.0
-
-
-def method_order() -> list[str]:
-    """Every method in the order of the paper's tables (:attr:`Objective.table_rank`; ``drq`` at
-    :data:`DRQ_TABLE_RANK`), unranked ones after them alphabetically."""
-    _import_builtin()
-    ranks = {"drq": DRQ_TABLE_RANK, **{m: cls.table_rank for m, cls in _REGISTRY.items()}}
-    return sorted(ranks, key=lambda m: (ranks[m], m))
-
-
-def headline_method() -> str | None:
-    """The method the report measures against the others (:attr:`Objective.headline`), if any."""
-    _import_builtin()
-    return next((m for m, cls in sorted(_REGISTRY.items()) if cls.headline), None)
 
 
 def make_objective(
@@ -365,109 +346,15 @@ def make_objective(
 
     Returns ``None`` for ``drq``. Raises ``ValueError`` naming the valid methods / fields.
     """
-    _check_names(method, options)
-    if method == "drq":
+    opts = methods.method_options(method, options)
+    if opts is None:
         return None
-    cls = _REGISTRY[method]
-    return cls(cls.Config(**options), obs_shape, action_dim, feature_dim)
-
-
-def _check_names(method: str, options: dict[str, Any]) -> None:
-    """``ValueError`` for an unknown method or option name, with the closest valid names."""
-    _import_builtin()
-    if method == "drq":
-        if options:
-            raise ValueError(f"method 'drq' takes no method options, got {sorted(options)}")
-        return
-    if method not in _REGISTRY:
-        valid = available_methods()
-        raise ValueError(f"unknown method {method!r}; {did_you_mean(method, valid)}valid methods: {valid}")
-    names = sorted(f.name for f in dataclasses.fields(_REGISTRY[method].Config))
-    unknown = sorted(set(options) - set(names))
-    if unknown:
-        hint = did_you_mean(unknown[0], names)
-        raise ValueError(f"unknown option(s) {unknown} for method {method!r}; {hint}valid: {names}")
-
-
-def check_method_options(method: str, options: dict[str, Any]) -> None:
-    """Raise ``ValueError`` unless ``method`` exists and ``options`` are valid for it: known names,
-    then the method's ``Config`` built from them (a :class:`sarl.config.Section`: types, ranges and
-    the rules between options). Builds no networks."""
-    _check_names(method, options)
-    if method != "drq":
-        _REGISTRY[method].Config(**options)
-
-
-#: AgentConfig fields whose ``None`` means "the method's": :func:`with_agent_overrides` fills them
-#: in with an objective's :meth:`Objective.agent_overrides_for`, else with this value.
-METHOD_AGENT_DEFAULTS: dict[str, Any] = {"updates_per_step": 1}
-
-
-def with_agent_overrides(agent_cfg: AgentConfig, objective: Objective | dict[str, Any] | None) -> AgentConfig:
-    """``agent_cfg`` with every field left to the method (``None``, :data:`METHOD_AGENT_DEFAULTS`)
-    made concrete: the objective's learner override (:meth:`Objective.agent_overrides`, or such a
-    dict; e.g. SAR ``updates_per_step=2``: two updates per step), else the plain default. A value the user
-    set is kept, whatever the method prefers."""
-    over = objective.agent_overrides() if isinstance(objective, Objective) else dict(objective or {})
-    fill = {k: over.get(k, d) for k, d in METHOD_AGENT_DEFAULTS.items() if getattr(agent_cfg, k) is None}
-    return dataclasses.replace(agent_cfg, **fill) if fill else agent_cfg
-
-
-def resolve_config(cfg: TrainConfig) -> TrainConfig:
-    """``cfg`` (validated, :func:`validate_config`) as it runs: the environment's defaults (the
-    task's action repeat; driving's backend, horizon and CARLA server,
-    :meth:`sarl.config.DrivingEnvConfig.resolved`), every method option (its ``Config`` defaults
-    and, for SAR, the variant's) and every learner field the method decides
-    (:func:`with_agent_overrides`) made concrete. What a run's config.json holds. Idempotent, so
-    a stored config and the one a resume asks for compare field by field after it."""
-    options: dict[str, Any] = {}
-    over: dict[str, Any] = {}
-    if cfg.method != "drq":
-        cls = method_class(cfg.method)
-        opts = cls.Config(**cfg.method_options)
-        opts = opts.resolved() if hasattr(opts, "resolved") else opts  # (SAR: the variant's values)
-        options, over = dataclasses.asdict(opts), cls.agent_overrides_for(opts)
-    agent = with_agent_overrides(cfg.agent, over)
-    return dataclasses.replace(cfg, env=cfg.env.resolved(), agent=agent, method_options=options)
-
-
-def validate_config(cfg: TrainConfig) -> TrainConfig:
-    """``cfg`` with what its construction could not check, checked: the method and its options
-    (:func:`check_method_options`) and the rules between them and the run's fields (a config's
-    own fields were checked when it was built, :class:`sarl.config.Section`). What ``sarl train``
-    and ``sarl sweep`` run before they write or compute anything."""
-    check_method_options(cfg.method, dict(cfg.method_options))
-    _check_replay_rules(cfg)
-    return cfg
-
-
-def _check_replay_rules(cfg: TrainConfig) -> None:
-    """The rules between the learner's replay and the method's windows, refused before a run
-    starts rather than at its first update: updates start after ``seed_steps`` agent steps and
-    need a window of T transitions inside one episode by then; the buffer holds one when its
-    capacity is at least T + frame_stack slots."""
-    t = 1
-    if cfg.method != "drq":
-        cls = method_class(cfg.method)
-        t = cls.window_length_for(cls.Config(**cfg.method_options))
-    windows = f"windows of T={t} transitions" if t > 1 else "transitions"
-    if cfg.seed_steps < t:
-        fix = f"; or method_options.seq_len <= {cfg.seed_steps}" if t > 1 and cfg.seed_steps >= 1 else ""
-        raise ValueError(
-            f"seed_steps={cfg.seed_steps} is too few for {cfg.method}, which samples {windows}: its "
-            f"first update, after seed_steps agent steps, needs one in the buffer. Set seed_steps >= {t}{fix}"
-        )
-    need = t + cfg.env.frame_stack
-    if cfg.replay_capacity < need:
-        raise ValueError(
-            f"replay_capacity={cfg.replay_capacity} is too small for {cfg.method}, which samples {windows} "
-            f"of {cfg.env.frame_stack}-frame stacks: it needs at least T + frame_stack = {need} slots"
-        )
+    return method_class(method)(opts, obs_shape, action_dim, feature_dim)
 
 
 def _import_builtin() -> None:
     """Import every module of this package: a method's module registers it (:func:`register`),
-    so adding a method is adding its file. Kept lazy so base.py has no import cycle."""
+    so adding a method's objective is adding its file. Kept lazy so base.py has no import cycle."""
     import importlib
     import pkgutil
 

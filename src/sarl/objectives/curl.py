@@ -13,30 +13,15 @@ its EMA of the online encoder (tau 0.05 every 2 updates, as CURL's ``encoder_tau
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sarl.config import Section, setting
+from sarl.config.methods.curl import CURLConfig
 from sarl.objectives.base import Objective, UpdateContext, register
 from sarl.objectives.cf import fp32
 from sarl.optim import adam
 from sarl.replay import Batch
-
-
-@dataclass(frozen=True)
-class CURLConfig(Section):
-    """CURL's hyperparameters (CURL's paper and code, MishaLaskin/curl)."""
-
-    prefix = "method_options."
-
-    weight: float = setting(1.0, at_least=0.0)
-    """Multiplier of the contrastive loss in the encoder's total loss (CURL: 1)."""
-    lr: float | None = setting(1e-3, above=0.0)
-    """Adam learning rate of ``W`` (CURL code: its contrastive optimizer uses ``encoder_lr`` 1e-3);
-    ``None`` = the learner's. The encoder itself keeps the learner's lr (see docs/methods/curl.md)."""
 
 
 def curl_logits(query: torch.Tensor, key: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -79,7 +64,6 @@ class CURL(Objective):
     """CURL as an objective: owns ``W`` ``(F, F)``, initialised ``U[0, 1)`` as in CURL's code."""
 
     name = "curl"
-    table_rank = 0
     Config = CURLConfig
 
     def __init__(self, cfg: CURLConfig, obs_shape: tuple[int, ...], action_dim: int, feature_dim: int):

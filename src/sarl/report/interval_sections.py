@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sarl.objectives.base import headline_method
+from sarl.config.methods import headline_method
 from sarl.report import plots
 from sarl.report.aggregates import (
     DMC_MAX_RETURN,

@@ -39,7 +39,7 @@ _PALETTE = (
 
 def method_colors(methods: Sequence[str]) -> dict[str, str]:
     """Colour of each method: the paper's methods keep theirs in every figure (SAR red), others follow."""
-    from sarl.objectives.base import method_order
+    from sarl.config.methods import method_order
 
     known = dict(zip(method_order(), _PALETTE, strict=False))
     others = [m for m in order_methods(methods) if m not in known]

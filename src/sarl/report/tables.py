@@ -337,9 +337,9 @@ def order_tasks(tasks: Iterable[str]) -> list[str]:
 
 
 def order_methods(methods: Iterable[str]) -> list[str]:
-    """The paper's method order (:func:`sarl.objectives.base.method_order`), then the rest (names
-    no registered method has) alphabetically."""
-    from sarl.objectives.base import method_order
+    """The paper's method order (:func:`sarl.config.methods.method_order`), then the rest (names
+    no declared method has) alphabetically."""
+    from sarl.config.methods import method_order
 
     methods, order = set(methods), method_order()
     return [m for m in order if m in methods] + sorted(methods - set(order))

@@ -193,7 +193,7 @@ def plan_runs(
                     cfg = default_config(task, method, int(seed))
                     if frames is not None:
                         cfg = replace(cfg, frames=int(frames))
-                    cfg = _validate(apply_overrides(cfg, [*defaults, *mine, *point]))
+                    cfg = apply_overrides(cfg, [*defaults, *mine, *point])
                     name = "+".join(point)
                     if name:
                         cfg = replace(cfg, label=f"{cfg.label or method} {' '.join(point)}")
@@ -212,14 +212,6 @@ def plan_runs(
     return specs
 
 
-def _validate(cfg: TrainConfig) -> TrainConfig:
-    """:func:`sarl.objectives.base.validate_config`, imported once a config is to be checked by
-    its method (the methods import torch: a plan refused for a bad override imports none)."""
-    from sarl.objectives.base import validate_config
-
-    return validate_config(cfg)
-
-
 def split_set(item: str) -> tuple[str | None, str]:
     """``"sar:method_options.num_theta=16"`` -> ``("sar", "method_options.num_theta=16")``."""
     key = item.split("=", 1)[0]
@@ -236,9 +228,7 @@ def config_conflicts(run_dir: Path, cfg: TrainConfig) -> list[str]:
         stored = RunDir(run_dir).read_config()
     except (OSError, ValueError) as e:
         return [f"config.json is unreadable: {e}"]
-    from sarl.objectives.base import resolve_config
-
-    return resume_conflicts(stored, cfg, resolve_config)
+    return resume_conflicts(stored, cfg)
 
 
 def decide(spec: RunSpec) -> tuple[str, str]:

@@ -1,0 +1,165 @@
+"""The registry of methods as settings: each method's name, options class and place in the
+reports (:class:`MethodSpec`), and what a run reads from its options (:class:`MethodOptions`:
+its window length T and the learner fields it decides). Imports no torch: a config checks its
+method and options here when it is built, and ``sarl settings`` and ``sarl report`` list the
+methods from here.
+
+A built-in method declares itself (:func:`declare`) in its file of this package, which
+:func:`available_methods` and the other look-ups import first; a method of one's own is declared
+by ``sarl.objectives.base.register`` from its objective class when its module is imported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from ..fields import Section, did_you_mean
+
+#: The learner without an objective: a method with no options.
+DRQ = "drq"
+
+#: Where ``drq`` (the learner without an objective) stands in the paper's tables.
+DRQ_TABLE_RANK = 2.0
+
+
+class MethodOptions(Section):
+    """Base of a built-in method's options (frozen dataclasses; a method of one's own may use a
+    plain :class:`~sarl.config.Section`, which reads as these defaults): the two things a run
+    reads from them beside the objective. An options class with a ``resolved()`` method (SAR's,
+    CRESP's: the variant's values filled in) has it called by :func:`resolved_options`."""
+
+    prefix = "method_options."
+
+    def window_length(self) -> int:
+        """T, the length of the windows these options make the objective sample (1: transitions
+        only): what the replay settings are checked against and the objective's ``seq_len``."""
+        return 1
+
+    def agent_overrides(self) -> dict[str, Any]:
+        """The learner fields these options decide (e.g. SAR with ``updates_per_step=2``:
+        ``{"updates_per_step": 2}``), for those the user left to the method
+        (:data:`sarl.config.run.METHOD_AGENT_DEFAULTS`). Default: none."""
+        return {}
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """What a method declares as settings.
+
+    Attributes:
+        name: the ``method`` a config names it by (``sar``, ``curl``...).
+        options: its options class, a frozen dataclass extending :class:`~sarl.config.Section`
+            (building it checks the options, :func:`sarl.config.setting`).
+        table_rank: where it stands in the paper's tables (reports list methods by it; unranked
+            ones follow alphabetically).
+        headline: whether it is the method the report measures against the others (its
+            "improvement" section).
+    """
+
+    name: str
+    options: type[Section]
+    table_rank: float = math.inf
+    headline: bool = False
+
+
+_METHODS: dict[str, MethodSpec] = {}
+
+
+def declare(spec: MethodSpec) -> MethodSpec:
+    """Add ``spec`` to the registry (replacing a method of the same name). ``ValueError`` without
+    a name; ``TypeError`` unless its options class extends :class:`~sarl.config.Section`."""
+    if not spec.name or spec.name == DRQ:
+        raise ValueError(f"a method needs a name other than {DRQ!r}, got {spec.name!r}")
+    if not (isinstance(spec.options, type) and issubclass(spec.options, Section)):
+        raise TypeError(
+            f"the options of method {spec.name!r} must be a dataclass extending sarl.config.Section"
+        )
+    _METHODS[spec.name] = spec
+    return spec
+
+
+def declared(method: str) -> MethodSpec | None:
+    """The spec of ``method``, or ``None`` when no method has that name (``drq`` included)."""
+    _import_declared()
+    return _METHODS.get(method)
+
+
+def available_methods() -> list[str]:
+    """All method names: ``drq`` (no objective) plus the declared ones."""
+    _import_declared()
+    return [DRQ, *sorted(_METHODS)]
+
+
+def method_order() -> list[str]:
+    """Every method in the order of the paper's tables (:attr:`MethodSpec.table_rank`; ``drq``
+    at :data:`DRQ_TABLE_RANK`), unranked ones after them alphabetically."""
+    _import_declared()
+    ranks = {DRQ: DRQ_TABLE_RANK, **{m: spec.table_rank for m, spec in _METHODS.items()}}
+    return sorted(ranks, key=lambda m: (ranks[m], m))
+
+
+def headline_method() -> str | None:
+    """The method the report measures against the others (:attr:`MethodSpec.headline`), if any."""
+    _import_declared()
+    return next((m for m, spec in sorted(_METHODS.items()) if spec.headline), None)
+
+
+def method_spec(method: str) -> MethodSpec:
+    """The spec of ``method``; ``ValueError`` for a name no method has (``drq`` included: it has
+    no options), with the closest valid names."""
+    spec = declared(method)
+    if spec is None:
+        valid = available_methods()
+        raise ValueError(f"unknown method {method!r}; {did_you_mean(method, valid)}valid methods: {valid}")
+    return spec
+
+
+def method_options(method: str, options: dict[str, Any]) -> Section | None:
+    """The options of ``method`` built from ``options`` (``None`` for ``drq``): ``ValueError``
+    for an unknown method or option name, with the closest valid names, then for a value its
+    options class refuses (types, ranges and the rules between options)."""
+    if method == DRQ:
+        if options:
+            raise ValueError(f"method 'drq' takes no method options, got {sorted(options)}")
+        return None
+    cls = method_spec(method).options
+    names = sorted(f.name for f in dataclasses.fields(cls))  # type: ignore[arg-type]
+    unknown = sorted(set(options) - set(names))
+    if unknown:
+        hint = did_you_mean(unknown[0], names)
+        raise ValueError(f"unknown option(s) {unknown} for method {method!r}; {hint}valid: {names}")
+    return cls(**options)
+
+
+def resolved_options(options: Section) -> Section:
+    """``options`` with every default its method decides made concrete (its ``resolved()``: SAR's
+    and CRESP's variant values); the options themselves for a class without one."""
+    resolve = getattr(options, "resolved", None)
+    return resolve() if callable(resolve) else options
+
+
+def window_length(options: Section | None) -> int:
+    """T of ``options`` (:meth:`MethodOptions.window_length`; 1 for ``drq``'s ``None`` and for
+    options that declare none)."""
+    return options.window_length() if isinstance(options, MethodOptions) else 1
+
+
+def agent_overrides(options: Section | None) -> dict[str, Any]:
+    """The learner fields ``options`` decide (:meth:`MethodOptions.agent_overrides`; none for
+    ``drq``'s ``None`` and for options that declare none)."""
+    return options.agent_overrides() if isinstance(options, MethodOptions) else {}
+
+
+def _import_declared() -> None:
+    """Import every module of this package: a built-in method's module declares it
+    (:func:`declare`), so adding a method's settings is adding their file."""
+    import importlib
+    import pkgutil
+
+    import sarl.config.methods as package
+
+    for mod in pkgutil.iter_modules(package.__path__):
+        importlib.import_module(f"{package.__name__}.{mod.name}")
