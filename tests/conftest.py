@@ -19,6 +19,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # the CI default; sarl.envs.rendering
 import torch  # noqa: E402
 
 from sarl.config import AgentConfig, DMCEnvConfig, EnvConfig, TrainConfig  # noqa: E402
+from sarl.envs.capabilities import ResetInfo  # noqa: E402
 
 # Under pytest-xdist (scripts/test.sh runs ``-n auto``: one worker per core) the workers share the
 # cores: each computes with its share of them, since two processes at torch's default thread
@@ -154,7 +155,7 @@ def rollout(env, actions) -> tuple[list, list[float], list[dict]]:
     ``observations`` and ``infos`` and entry ``i`` of ``rewards`` are those of step ``i``.
     """
     obs = [env.reset()]
-    infos = [dict(getattr(env, "last_info", {}) or {})]
+    infos = [dict(env.last_info) if isinstance(env, ResetInfo) else {}]
     rewards = []
     for a in actions:
         r = env.step(a)

@@ -47,6 +47,7 @@ from sarl.build import build_agent
 from sarl.checkpoint import CheckpointError, CheckpointStore, TrainState, rng_state, set_rng_state
 from sarl.config import TrainConfig
 from sarl.envs.base import PixelEnv
+from sarl.envs.capabilities import Resumable
 from sarl.envs.wrappers import EnvThread
 from sarl.evaluation import EvaluationInterrupted, eval_envs, evaluate
 from sarl.logger import CSVLog, MetricMeans, TensorBoardLog
@@ -234,7 +235,7 @@ class _Trainer:
         return {"train": env, **{f"eval/{k}": v for k, v in self.eval_envs.items()}}
 
     def _state(self) -> TrainState:
-        streams = {k: e.rng_state() for k, e in self._envs().items() if hasattr(e, "rng_state")}
+        streams = {k: e.rng_state() for k, e in self._envs().items() if isinstance(e, Resumable)}
         return TrainState(
             agent=self.agent.full_state_dict(),
             step=self.step,
@@ -304,7 +305,7 @@ class _Trainer:
         self.action_rng.bit_generator.state = state.action_rng
         streams = state.env_streams
         for k, env in self._envs().items():
-            if k in streams and hasattr(env, "set_rng_state"):
+            if k in streams and isinstance(env, Resumable):
                 env.set_rng_state(streams[k])
         self.last_eval = state.last_eval
         self.train_log.truncate_after(self.step)
@@ -333,7 +334,7 @@ class _Trainer:
         where it began and :attr:`eval_pending` stays set, so a resume does it again, whole."""
         self._check_losses()
         frame = self.step * self.action_repeat
-        streams = {bg: env.rng_state() for bg, env in self.eval_envs.items() if hasattr(env, "rng_state")}
+        streams = {bg: env.rng_state() for bg, env in self.eval_envs.items() if isinstance(env, Resumable)}
         self.eval_pending = True
         done = []
         try:

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from sarl import rundir
+from sarl.envs.capabilities import VideoCounting
 from sarl.evaluation import checked_env_sets
 from sarl.report.invariance import encode_observations
 from sarl.report.tables import INVARIANCE_FILE
@@ -138,7 +139,7 @@ def _videos(args: argparse.Namespace) -> int:
 
 
 def _pick_videos(env: Any, n: int, seed: int) -> list[int]:
-    nv = int(getattr(env, "num_videos", 0))
+    nv = env.num_videos if isinstance(env, VideoCounting) else 0
     if nv < 2:
         raise ValueError(
             f"the unseen split has {nv} background video(s); the analysis needs at least 2 "
@@ -281,8 +282,7 @@ def _views(
 
     env = make_env(cfg.env, "unseen", seed=args.seed)
     try:
-        num_videos = int(getattr(env, "num_videos", 0))  # (a DMC env's; names by index if unnamed)
-        names = list(getattr(env, "video_names", None) or map(str, range(num_videos)))
+        names = list(env.video_names) if isinstance(env, VideoCounting) else []
         env_cfg = env_as_run(cfg.env)  # as a file would hold it
         if saved is not None:
             assert states_file is not None, "saved states come from --states-file"

@@ -34,6 +34,7 @@ import numpy as np
 from sarl.config import DMCEnvConfig, did_you_mean, ground_alpha_for
 from sarl.envs.backgrounds import load_videos
 from sarl.envs.base import check_split
+from sarl.envs.capabilities import Rerenderable, Reseedable, ResetInfo, Resumable, VideoCounting
 from sarl.envs.distract import CameraDistraction, ColorDistraction, Compositor
 from sarl.envs.rendering import DEBIAN_PACKAGES, ensure_gl_backend
 from sarl.envs.skybox import SkyboxBackground
@@ -79,9 +80,10 @@ def valid_dmc_tasks() -> list[str]:
     return presets + rest
 
 
-class DMCEnv(FrameStack):
+class DMCEnv(FrameStack, Resumable, Reseedable, ResetInfo, VideoCounting, Rerenderable):
     """A dm_control task seen from pixels, over a distracting background:
     ``FrameStack(ActionRepeat(DMCSimulator(cfg, split, seed), action_repeat), frame_stack)``.
+    It declares every capability of :mod:`sarl.envs.capabilities`, each its simulator's.
 
     Args:
         cfg: the environment config (task, image size, stack, repeat, backgrounds, ...).
@@ -94,14 +96,65 @@ class DMCEnv(FrameStack):
         obs_shape: ``(3 * frame_stack, S, S)``.
         action_repeat: physics steps per agent step.
         frame_stack: frames per observation.
-        simulator: the :class:`DMCSimulator`. Its attributes and analysis hooks (``action_dim``,
-            ``physics``, ``render_stack``, ``rng_state``, ``last_info``, ``video_frames_per_step``,
+        simulator: the :class:`DMCSimulator`. Its other attributes (``action_dim``, ``physics``,
             ...) read through the wrappers: ``env.physics`` is ``env.simulator.physics``.
     """
 
     def __init__(self, cfg: DMCEnvConfig, split: Literal["train", "unseen"] = "train", seed: int = 0) -> None:
         self.simulator = DMCSimulator(cfg, split, seed)  # checks cfg first
         super().__init__(ActionRepeat(self.simulator, cfg.resolved_action_repeat), cfg.frame_stack)
+
+    # The capabilities (sarl.envs.capabilities), the simulator's.
+
+    def rng_state(self) -> dict[str, Any]:
+        """:meth:`DMCSimulator.rng_state`."""
+        return self.simulator.rng_state()
+
+    def set_rng_state(self, state: dict[str, Any]) -> None:
+        """:meth:`DMCSimulator.set_rng_state`."""
+        self.simulator.set_rng_state(state)
+
+    def reseed(self, seed: int) -> None:
+        """:meth:`DMCSimulator.reseed`."""
+        self.simulator.reseed(seed)
+
+    @property
+    def last_info(self) -> dict[str, Any]:
+        """:attr:`DMCSimulator.last_info`."""
+        return self.simulator.last_info
+
+    @property
+    def num_videos(self) -> int:
+        """:attr:`DMCSimulator.num_videos`."""
+        return self.simulator.num_videos
+
+    @property
+    def video_names(self) -> list[str]:
+        """:attr:`DMCSimulator.video_names`."""
+        return self.simulator.video_names
+
+    @property
+    def video_frames_per_step(self) -> int:
+        """:attr:`DMCSimulator.video_frames_per_step`."""
+        return self.simulator.video_frames_per_step
+
+    def physics_state(self) -> np.ndarray:
+        """:meth:`DMCSimulator.physics_state`."""
+        return self.simulator.physics_state()
+
+    def true_state(self) -> np.ndarray:
+        """:meth:`DMCSimulator.true_state`."""
+        return self.simulator.true_state()
+
+    def render_stack(
+        self, states: list[np.ndarray], video: int, start_frame: int, direction: int = 1
+    ) -> np.ndarray:
+        """:meth:`DMCSimulator.render_stack`."""
+        return self.simulator.render_stack(states, video, start_frame, direction)
+
+    def background_masks(self, states: list[np.ndarray]) -> np.ndarray:
+        """:meth:`DMCSimulator.background_masks`."""
+        return self.simulator.background_masks(states)
 
 
 class DMCSimulator:
@@ -398,7 +451,7 @@ class DMCSimulator:
         return rgb
 
     # ----------------------------------------------------------------------------------------
-    # Analysis hooks (t-SNE / invariance analysis)
+    # Analysis hooks (t-SNE / invariance analysis: sarl.envs.capabilities)
     # ----------------------------------------------------------------------------------------
 
     @property

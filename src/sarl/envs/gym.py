@@ -2,7 +2,8 @@
 
 ``SarlGymEnv`` exposes ``Box(0, 255, (3 * stack, H, W), uint8)`` observations and
 ``Box(-1, 1, (action_dim,), float32)`` actions, and the gymnasium 5-tuple ``step``. ``reset(seed=s)``
-reseeds the wrapped env (its ``reseed`` method) or rebuilds it through ``env_factory``.
+reseeds the wrapped env (a :class:`~sarl.envs.capabilities.Reseedable` one) or rebuilds it through
+``env_factory``.
 
 :func:`register_envs` (run by ``import sarl``) registers ``sarl/<domain>-<task>-v0`` for every
 dm_control suite task, and ``sarl/<domain>-<task>-<difficulty>-v0`` for the Distracting Control
@@ -23,6 +24,7 @@ from gymnasium import spaces
 from sarl.config import DMCEnvConfig, EnvConfig
 from sarl.config.presets import DIFFICULTIES
 from sarl.envs.base import PixelEnv, check_split
+from sarl.envs.capabilities import Reseedable, ResetInfo
 
 
 class SarlGymEnv(gymnasium.Env):
@@ -30,8 +32,8 @@ class SarlGymEnv(gymnasium.Env):
 
     Args:
         env: the wrapped environment.
-        env_factory: ``seed -> PixelEnv``, used by ``reset(seed=...)`` when ``env`` has no
-            ``reseed`` method.
+        env_factory: ``seed -> PixelEnv``, used by ``reset(seed=...)`` when ``env`` is not
+            :class:`~sarl.envs.capabilities.Reseedable`.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
@@ -51,9 +53,8 @@ class SarlGymEnv(gymnasium.Env):
         """Start an episode; ``seed`` restarts the env's random streams. Returns ``(obs, info)``."""
         super().reset(seed=seed)
         if seed is not None:
-            reseed = getattr(self.env, "reseed", None)
-            if callable(reseed):
-                reseed(int(seed))
+            if isinstance(self.env, Reseedable):
+                self.env.reseed(int(seed))
             elif self._factory is not None:
                 self.env.close()
                 self.env = self._factory(int(seed))
@@ -63,7 +64,7 @@ class SarlGymEnv(gymnasium.Env):
                     "and SarlGymEnv got no env_factory"
                 )
         self._obs = self.env.reset()
-        info = dict(getattr(self.env, "last_info", {}) or {})
+        info = dict(self.env.last_info) if isinstance(self.env, ResetInfo) else {}
         return self._obs, info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:

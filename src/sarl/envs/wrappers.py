@@ -16,9 +16,10 @@ at the end (dm_control's ``pixels.Wrapper`` under an action repeat renders on ev
 The simulators: :class:`sarl.envs.dmc.DMCSimulator`,
 :class:`sarl.envs.driving.highway.HighwaySimulator`, :class:`sarl.envs.driving.carla_env.CarlaSimulator`
 (docs/envs.md, docs/driving.md). Like drqv2's wrappers, a wrapper reads the attributes it does not
-have itself from the environment it wraps, so an env's analysis hooks (``env.physics``,
-``env.render_stack``, ``env.rng_state``, ...) stay reachable through the stack; assigning an
-attribute on a wrapper sets it on the wrapper only.
+have itself from the environment it wraps (a DMC env's ``env.physics`` is its simulator's);
+assigning an attribute on a wrapper sets it on the wrapper only. Reading through is no
+declaration: an environment's capabilities (:mod:`sarl.envs.capabilities`: resumable streams,
+re-rendering, ...) are declared and defined by its own class.
 
 :class:`EnvThread` runs a whole environment on a thread of its own, so the training loop can step
 it while an update runs.

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from sarl.config import ADDED_ENV_FIELDS, DMCEnvConfig, EnvConfig, env_config_from_dict, to_dict
+from sarl.envs.capabilities import VideoCounting
 from sarl.report.invariance import invariance_score, linear_probe_r2
 from sarl.rundir import config_diff, write_atomic
 
@@ -153,6 +154,7 @@ def collect_states(
     """
     from tqdm.auto import tqdm
 
+    per_step = env.video_frames_per_step if isinstance(env, VideoCounting) else 1
     stacks, timeline, true_states, rewards, eps = [], [], [], [], []
     for ep in tqdm(range(episodes), desc="collect states", unit="episode", disable=not progress):
         obs = env.reset()
@@ -162,7 +164,7 @@ def collect_states(
             truth = env.true_state()
             res = env.step(agent.act(obs, deterministic=True))
             stacks.append([hist[max(0, t - k)] for k in range(frame_stack - 1, -1, -1)])
-            timeline.append(max(0, t - frame_stack + 1) * getattr(env, "video_frames_per_step", 1))
+            timeline.append(max(0, t - frame_stack + 1) * per_step)
             true_states.append(truth)
             rewards.append(float(res.reward))
             eps.append(ep)
