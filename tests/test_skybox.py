@@ -408,14 +408,14 @@ def test_records_made_before_the_skybox_read_as_pasted_everywhere():
     import json
     from pathlib import Path
 
-    from sarl.report import tsne
+    from sarl.analysis import collect
     from sarl.rundir import config_diff
 
     root = Path(__file__).resolve().parents[1] / "results" / "sar_vs_drq" / "cartpole-swingup"
     cfg = train_config_from_dict(json.loads((root / "sar" / "seed1" / "config.json").read_text()))
     assert (cfg.env.compositing, cfg.env.eval_video_choice) == ("paste", "permutation")
     assert cfg.env.train_video_choice == "alternate"
-    saved = tsne.load_states(root / "tsne_states.npz")
+    saved = collect.load_states(root / "tsne_states.npz")
     assert saved.env["compositing"] == "paste"
     # (as `sarl tsne` compares them: fields added since, and the action repeat, filled in)
-    assert config_diff(tsne.env_as_run(DMCEnvConfig(**saved.env)), tsne.env_as_run(cfg.env)) == []
+    assert config_diff(collect.env_as_run(DMCEnvConfig(**saved.env)), collect.env_as_run(cfg.env)) == []

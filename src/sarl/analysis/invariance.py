@@ -17,12 +17,14 @@ Inputs are the latents of renderings of the same physical states over several ba
   (nested). R^2 of every row's out-of-fold prediction, per state dimension and averaged
   uniformly over them.
 
-Definitions are repeated in ``docs/analysis.md``.
+:func:`analyse_latents` computes both for one encoder's latents of a set of views
+(:class:`Scores`). Definitions are repeated in ``docs/analysis.md``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -258,3 +260,81 @@ def encode_observations(
         if module is not None:
             module.train()
     return np.concatenate(out, axis=0) if out else np.zeros((0, 0), dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class Scores:
+    """The invariance score and linear probe of one encoder on one set of views
+    (:func:`analyse_latents`).
+
+    Attributes:
+        invariance_score: :func:`invariance_score`'s ``score`` (NaN with one rendering per state).
+        same_state_distance, different_state_distance: its two mean distances.
+        probe_r2: :func:`linear_probe_r2`'s ``r2``.
+        probe_r2_dims: its ``r2_dims``.
+        probe_split, probe_folds, probe_alpha: its ``split``, ``folds`` and ``alpha``.
+    """
+
+    invariance_score: float
+    same_state_distance: float
+    different_state_distance: float
+    probe_r2: float
+    probe_r2_dims: list[float]
+    probe_split: str
+    probe_folds: int
+    probe_alpha: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scores under their names, in this order (the keys of a record's scores)."""
+        return {
+            "invariance_score": self.invariance_score,
+            "same_state_distance": self.same_state_distance,
+            "different_state_distance": self.different_state_distance,
+            "probe_r2": self.probe_r2,
+            "probe_r2_dims": self.probe_r2_dims,
+            "probe_split": self.probe_split,
+            "probe_folds": self.probe_folds,
+            "probe_alpha": self.probe_alpha,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Scores:
+        """Inverse of :meth:`to_dict` (a NaN written as null reads back as NaN; a record written
+        before ``probe_r2_dims`` existed reads with none)."""
+
+        def num(key: str) -> float:
+            v = d[key]
+            return float("nan") if v is None else float(v)
+
+        return cls(
+            invariance_score=num("invariance_score"),
+            same_state_distance=num("same_state_distance"),
+            different_state_distance=num("different_state_distance"),
+            probe_r2=num("probe_r2"),
+            probe_r2_dims=[float(v) for v in d.get("probe_r2_dims", [])],
+            probe_split=str(d["probe_split"]),
+            probe_folds=int(d["probe_folds"]),
+            probe_alpha=num("probe_alpha"),
+        )
+
+
+def analyse_latents(
+    latents: np.ndarray, state_ids: np.ndarray, true_states: np.ndarray, episodes: np.ndarray, seed: int = 0
+) -> Scores:
+    """Invariance score and linear probe of one run's latents (rows as from
+    :func:`sarl.analysis.collect.render_views`).
+
+    ``true_states`` and ``episodes`` are per STATE (indexed by ``state_ids``).
+    """
+    inv = invariance_score(latents, state_ids)
+    probe = linear_probe_r2(latents, true_states[state_ids], state_ids, groups=episodes[state_ids], seed=seed)
+    return Scores(
+        invariance_score=inv["score"],
+        same_state_distance=inv["same_state_distance"],
+        different_state_distance=inv["different_state_distance"],
+        probe_r2=probe["r2"],
+        probe_r2_dims=probe["r2_dims"],
+        probe_split=probe["split"],
+        probe_folds=probe["folds"],
+        probe_alpha=probe["alpha"],
+    )
