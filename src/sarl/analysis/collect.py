@@ -5,7 +5,7 @@ background videos.
 :func:`collect_states` plays episodes with a policy and keeps evenly spaced states;
 :func:`render_views` renders every state over every chosen video (the environment's
 :class:`~sarl.envs.capabilities.Rerenderable` capability, the episode undisturbed);
-:func:`shared_views` does both for one run (or loads the states of a states file, and writes
+:func:`collect_views` does both for one run (or loads the states of a states file, and writes
 one) and returns them as :class:`Views`. :func:`save_states` and :func:`load_states` keep states
 in a file (``--states-file``), so runs analysed on other days or machines are measured on the
 very same states. :func:`control_inputs` renders what the known-answer controls need
@@ -324,7 +324,7 @@ class Views:
     control_inputs: dict[str, Any]
 
 
-def shared_views(
+def collect_views(
     cfg: TrainConfig,
     agent: Any,
     run_dir: Path,

@@ -17,7 +17,7 @@ from typing import Any, Literal
 import numpy as np
 
 from sarl import rundir
-from sarl.analysis.collect import SavedStates, Views, env_as_run, load_states, shared_views
+from sarl.analysis.collect import SavedStates, Views, collect_views, env_as_run, load_states
 from sarl.analysis.controls import ControlAnalysis, measure_controls
 from sarl.analysis.embedding import tsne_embed
 from sarl.analysis.invariance import Scores, analyse_latents, encode_observations
@@ -260,7 +260,7 @@ def analyse_runs(
     episodes = saved.episodes if saved is not None else opts.episodes
     for i, (d, agent, cfg) in enumerate(loaded):
         if views is None or opts.states == "own":
-            views, saved = shared_views(
+            views, saved = collect_views(
                 cfg,
                 agent,
                 d,
