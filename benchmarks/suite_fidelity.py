@@ -6,7 +6,7 @@
 (``suite_utils.get_background_kwargs``), texture 0's height set to 800, the frame read with PIL,
 resized to 800x800 (``cv2.resize(..., interpolation=cv2.INTER_LINEAR)``), written flat from the
 texture's address and uploaded; then dm_control's ``physics.render`` at the image size from
-camera 0, as the Suite's pixel wrapper renders. ``tests/test_skybox.py`` holds sarl at
+camera 0, as the Suite's pixel wrapper renders. ``tests/envs/test_skybox.py`` holds sarl at
 ``skybox_size=800`` to it bit for bit.
 
 The measurement: four photographs that scikit-image and matplotlib ship (``chelsea``,
@@ -44,7 +44,7 @@ PHOTOS = ("chelsea", "coffee", "astronaut", "grace_hopper")
 def suite_resize(image: np.ndarray, size: int) -> np.ndarray:
     """The Suite's ``size_and_flatten`` resize, ``cv2.resize(image, (size, size),
     interpolation=cv2.INTER_LINEAR)``; where OpenCV is not installed (sarl does not need it),
-    :func:`~sarl.envs.video.resize_bilinear`, which tests/test_backgrounds.py finds equal to
+    :func:`~sarl.envs.video.resize_bilinear`, which tests/envs/test_backgrounds.py finds equal to
     OpenCV's output bit for bit."""
     try:
         import cv2

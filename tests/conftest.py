@@ -35,7 +35,7 @@ TASK = "cartpole-swingup"  # action repeat 8: an episode is 125 agent steps
 #: does at the default 84 (its conv maps shrink from 35x35 to 17x17).
 TINY_IMAGE = 48
 #: Rendering of the test runs: ``draft`` (no shadows or reflections) makes an agent step about 4x
-#: cheaper on llvmpipe. tests/test_envs.py checks both qualities, and
+#: cheaper on llvmpipe. tests/envs/test_dmc.py checks both qualities, and
 #: ``test_training_run_writes_a_complete_run_directory`` trains at full quality.
 TINY_RENDER = "draft"
 #: The EnvConfig fields every test run sets (:func:`tiny_env`, :func:`tiny_sets`).

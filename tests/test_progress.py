@@ -1,4 +1,4 @@
-"""The frame bars of ``sarl train`` and ``sarl sweep`` (the sweep's own: tests/test_sweep.py)."""
+"""The frame bars of ``sarl train`` and ``sarl sweep`` (the sweep's own: tests/sweep/test_sweep.py)."""
 
 from __future__ import annotations
 

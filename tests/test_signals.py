@@ -1,6 +1,6 @@
 """sarl.signals: the SIGTERM/SIGINT handlers of the training loop, of ``sarl train``'s set-up and
 of the console script. (The end-to-end stops: test_train.py's ``test_sigterm_...`` and
-``test_two_signals_...``, test_sweep.py's preemption tests.)"""
+``test_two_signals_...``, tests/sweep/test_sweep.py's preemption tests.)"""
 
 from __future__ import annotations
 

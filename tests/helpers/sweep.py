@@ -1,5 +1,5 @@
-"""Sweeps: a real, tiny training function with sarl.train.train's contract (test_sweep.py,
-test_sweep_ray.py)."""
+"""Sweeps: a real, tiny training function with sarl.train.train's contract (tests/sweep/test_sweep.py,
+tests/sweep/test_ray.py)."""
 
 from __future__ import annotations
 

@@ -103,7 +103,7 @@ GYM_VERSION = 0
 
 #: Every dm_control suite task (dm_control 1.0.52's ``suite.ALL_TASKS``) as ``domain-task``,
 #: written out so that registering the ids imports neither dm_control nor MuJoCo;
-#: ``tests/test_gym_ids.py`` checks it against the installed suite.
+#: ``tests/envs/test_gym.py`` checks it against the installed suite.
 DMC_SUITE_TASKS: tuple[str, ...] = (
     "acrobot-swingup",
     "acrobot-swingup_sparse",

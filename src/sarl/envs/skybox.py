@@ -21,7 +21,7 @@ task), behind a faint floor grid; reacher's walls, another material, stay opaque
 The frames come at ``size x size`` from the video sources (:mod:`sarl.envs.backgrounds`), fitted
 the Suite's way (``stretch``: the whole frame, by the Suite's bilinear resize,
 :func:`sarl.envs.video.resize_bilinear`). At the Suite's 800-texel face the 84-px renders equal
-the Suite's bit for bit (tests/test_skybox.py); an upload costs ~26 ms there. 200 texels cost
+the Suite's bit for bit (tests/envs/test_skybox.py); an upload costs ~26 ms there. 200 texels cost
 ~4 ms and give renders 1.7-2.0/255 per pixel from the Suite's on average (docs/envs.md;
 :func:`sarl.config.skybox_size_for`).
 """

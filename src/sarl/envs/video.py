@@ -133,7 +133,7 @@ def resize_bilinear(frame: np.ndarray, height: int, width: int) -> np.ndarray:
     resize of each frame into its skybox texture. Bilinear with half-pixel centres and no
     antialiasing (each output pixel reads 2x2 source pixels, whatever the scale), in OpenCV's
     fixed-point arithmetic for 8-bit images; a 2:1 reduction on both axes averages 2x2 blocks,
-    as OpenCV does there (``tests/test_backgrounds.py`` checks both against OpenCV's outputs).
+    as OpenCV does there (``tests/envs/test_backgrounds.py`` checks both against OpenCV's outputs).
 
     Args:
         frame: ``(H, W, C)`` uint8.

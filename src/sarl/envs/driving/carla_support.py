@@ -1,5 +1,5 @@
 """The pieces of the CARLA adapter (:mod:`sarl.envs.driving.carla_env`) that need no server, kept
-apart so that they are tested without one (tests/test_carla.py): version checks, the no-server
+apart so that they are tested without one (tests/envs/test_carla.py): version checks, the no-server
 message, the camera buffer's conversion, collision bookkeeping and spawn picking.
 """
 

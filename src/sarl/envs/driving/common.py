@@ -2,7 +2,7 @@
 (the weather is :mod:`sarl.envs.driving.weather`'s).
 
 Everything here is a pure function or a small value type so that it is tested without a
-simulator (tests/test_driving.py, tests/test_carla.py). The two backends
+simulator (tests/envs/test_driving.py, tests/envs/test_carla.py). The two backends
 (:mod:`sarl.envs.driving.highway`, the embedded stand-in, and :mod:`sarl.envs.driving.carla_env`,
 the CARLA adapter) call these and nothing else for anything the paper specifies.
 

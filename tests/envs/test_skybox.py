@@ -411,7 +411,7 @@ def test_records_made_before_the_skybox_read_as_pasted_everywhere():
     from sarl.analysis import collect
     from sarl.rundir import config_diff
 
-    root = Path(__file__).resolve().parents[1] / "results" / "sar_vs_drq" / "cartpole-swingup"
+    root = Path(__file__).resolve().parents[2] / "results" / "sar_vs_drq" / "cartpole-swingup"
     cfg = train_config_from_dict(json.loads((root / "sar" / "seed1" / "config.json").read_text()))
     assert (cfg.env.compositing, cfg.env.eval_video_choice) == ("paste", "permutation")
     assert cfg.env.train_video_choice == "alternate"

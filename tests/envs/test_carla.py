@@ -2,7 +2,7 @@
 real ``carla`` client's types, sensor bookkeeping), and against a real server when one is given.
 
 The integration test runs only with ``CARLA_HOST`` set (and ``CARLA_PORT``, default 2000), e.g.
-``CARLA_HOST=127.0.0.1 OMP_NUM_THREADS=1 .venv/bin/pytest tests/test_carla.py -m carla``.
+``CARLA_HOST=127.0.0.1 OMP_NUM_THREADS=1 .venv/bin/pytest tests/envs/test_carla.py -m carla``.
 """
 
 from __future__ import annotations

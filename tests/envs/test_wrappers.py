@@ -1,7 +1,7 @@
 """The shared action-repeat and frame-stack wrappers on hand-made simulators (no rendering).
 
 DMC, the highway stand-in and CARLA are all ``FrameStack(ActionRepeat(simulator))``; their own
-tests (tests/test_envs.py, tests/test_driving.py) check the real simulators inside them.
+tests (tests/envs/test_dmc.py, tests/envs/test_driving.py) check the real simulators inside them.
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ def test_ray_engine_runs_retries_and_skips(tmp_path: Path, monkeypatch, capsys):
 
     # Ray workers import the train function by module name: let them find tests/ (the local Ray
     # instance started by run_sweep inherits this environment).
-    tests_dir = str(Path(__file__).resolve().parent)
+    tests_dir = str(Path(__file__).resolve().parents[1])
     monkeypatch.setenv(
         "PYTHONPATH", os.pathsep.join(p for p in (tests_dir, os.environ.get("PYTHONPATH")) if p)
     )

@@ -212,7 +212,7 @@ def test_example_runs_at_a_small_budget(capsys):
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "examples" / "sb3_sar.py"
+    path = Path(__file__).resolve().parents[2] / "examples" / "sb3_sar.py"
     spec = importlib.util.spec_from_file_location("sb3_sar_example", path)
     mod = importlib.util.module_from_spec(spec)
     assert spec.loader is not None

@@ -3,9 +3,9 @@ and the embedded highway-env stand-in end to end (shapes, crash, off road, horiz
 
 The stand-in tests render its cameras (pygame raster, numpy ray casting) and are marked
 ``rendering``; frame stacking and the action repeat they share with DMC are tested in
-tests/test_wrappers.py.
+tests/envs/test_wrappers.py.
 
-Run: OMP_NUM_THREADS=1 .venv/bin/pytest tests/test_driving.py  (a few seconds on 2 cores)
+Run: OMP_NUM_THREADS=1 .venv/bin/pytest tests/envs/test_driving.py  (a few seconds on 2 cores)
 """
 
 from __future__ import annotations

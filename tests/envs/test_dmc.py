@@ -2,7 +2,7 @@
 
 Real MuJoCo rendering throughout (EGL/OSMesa chosen by sarl.envs.rendering; conftest.py sets the
 MUJOCO_GL default); small images and few steps keep this fast on a 2-core machine. The wrappers
-themselves are tested without rendering in tests/test_wrappers.py.
+themselves are tested without rendering in tests/envs/test_wrappers.py.
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ def _segmentation(env: DMCEnv, state: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
-# pasted compositing: the agent's pixels never change (the skybox: tests/test_skybox.py)
+# pasted compositing: the agent's pixels never change (the skybox: tests/envs/test_skybox.py)
 # --------------------------------------------------------------------------------------------
 
 

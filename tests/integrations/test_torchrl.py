@@ -168,7 +168,7 @@ def test_example_runs_at_a_small_budget(capsys):
     import json
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "examples" / "torchrl_sar.py"
+    path = Path(__file__).resolve().parents[2] / "examples" / "torchrl_sar.py"
     spec = importlib.util.spec_from_file_location("torchrl_sar_example", path)
     mod = importlib.util.module_from_spec(spec)
     assert spec.loader is not None
