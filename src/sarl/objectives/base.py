@@ -353,12 +353,7 @@ def make_objective(
 
 
 def _import_builtin() -> None:
-    """Import every module of this package: a method's module registers it (:func:`register`),
-    so adding a method's objective is adding its file. Kept lazy so base.py has no import cycle."""
-    import importlib
-    import pkgutil
-
-    import sarl.objectives as package
-
-    for mod in pkgutil.iter_modules(package.__path__):
-        importlib.import_module(f"{package.__name__}.{mod.name}")
+    """Every module of this package imported (:func:`sarl.config.methods.import_modules`): a
+    method's module registers it (:func:`register`), so adding a method's objective is adding
+    its file. Called when the objectives are first asked for, so base.py has no import cycle."""
+    methods.import_modules("sarl.objectives")

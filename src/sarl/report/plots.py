@@ -18,6 +18,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from sarl.config.methods import method_order
 from sarl.report import stats
 from sarl.report.aggregates import METRIC_NAMES, METRICS, Aggregate, Interval, Profile
 from sarl.report.tables import Decay, Run, VideoTable, learning_curves, order_methods
@@ -39,8 +40,6 @@ _PALETTE = (
 
 def method_colors(methods: Sequence[str]) -> dict[str, str]:
     """Colour of each method: the paper's methods keep theirs in every figure (SAR red), others follow."""
-    from sarl.config.methods import method_order
-
     known = dict(zip(method_order(), _PALETTE, strict=False))
     others = [m for m in order_methods(methods) if m not in known]
     free = [c for c in _PALETTE if c not in known.values()]

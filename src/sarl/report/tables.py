@@ -26,6 +26,7 @@ import numpy as np
 
 from sarl import rundir
 from sarl.config import PAPER_TASKS
+from sarl.config.methods import method_order
 from sarl.report import stats
 
 #: The background sets of eval.csv.
@@ -339,8 +340,6 @@ def order_tasks(tasks: Iterable[str]) -> list[str]:
 def order_methods(methods: Iterable[str]) -> list[str]:
     """The paper's method order (:func:`sarl.config.methods.method_order`), then the rest (names
     no declared method has) alphabetically."""
-    from sarl.config.methods import method_order
-
     methods, order = set(methods), method_order()
     return [m for m in order if m in methods] + sorted(methods - set(order))
 

@@ -12,6 +12,7 @@ by ``sarl.objectives.base.register`` from its objective class when its module is
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -153,13 +154,19 @@ def agent_overrides(options: Section | None) -> dict[str, Any]:
     return options.agent_overrides() if isinstance(options, MethodOptions) else {}
 
 
-def _import_declared() -> None:
-    """Import every module of this package: a built-in method's module declares it
-    (:func:`declare`), so adding a method's settings is adding their file."""
+@functools.cache
+def import_modules(package: str) -> None:
+    """Import every module of ``package`` once: a method's module declares it (its settings, this
+    package: :func:`declare`) or registers it (its objective, ``sarl.objectives``), so adding a
+    method is adding its files. The first call scans the package; later ones return at once (a
+    config checks its method every time it is built)."""
     import importlib
     import pkgutil
 
-    import sarl.config.methods as package
+    for mod in pkgutil.iter_modules(importlib.import_module(package).__path__):
+        importlib.import_module(f"{package}.{mod.name}")
 
-    for mod in pkgutil.iter_modules(package.__path__):
-        importlib.import_module(f"{package.__name__}.{mod.name}")
+
+def _import_declared() -> None:
+    """The built-in methods' settings, declared (:func:`import_modules` of this package)."""
+    import_modules("sarl.config.methods")
