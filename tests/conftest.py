@@ -110,6 +110,19 @@ def benchmark_module(name: str) -> ModuleType:
     return mod
 
 
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def example_module(name: str) -> ModuleType:
+    """``examples/<name>.py`` imported by path, afresh at each call (the folder is not a
+    package), as the module ``<name>_example``."""
+    spec = importlib.util.spec_from_file_location(f"{name}_example", EXAMPLES / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def read_csv(path: Path) -> list[dict[str, str]]:
     """Rows of a CSV file as dicts of strings."""
     with Path(path).open() as f:

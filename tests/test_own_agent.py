@@ -2,29 +2,18 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import torch
 
+from conftest import example_module
 from sarl.objectives.base import AgentModules, UpdateContext, make_objective
 from sarl.replay import ReplayBuffer
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "own_agent.py"
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("own_agent_example", EXAMPLE)
-    mod = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    spec.loader.exec_module(mod)
-    return mod
-
 
 def test_example_runs_and_logs_sar_metrics():
-    mod = _load()
+    mod = example_module("own_agent")
     history = mod.main(num_updates=2, batch_size=4)
     assert len(history) == 2
     for m in history:
@@ -33,7 +22,7 @@ def test_example_runs_and_logs_sar_metrics():
 
 
 def test_example_contract_sar_gradient_reaches_the_users_encoder_not_policy():
-    mod = _load()
+    mod = example_module("own_agent")
     torch.manual_seed(0)
     enc, policy = mod.MyEncoder(), mod.MyPolicy()
     enc(torch.zeros(1, *mod.OBS_SHAPE, dtype=torch.uint8))

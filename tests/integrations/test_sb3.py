@@ -209,14 +209,9 @@ def test_bad_arguments_name_what_is_valid():
 
 
 def test_example_runs_at_a_small_budget(capsys):
-    import importlib.util
-    from pathlib import Path
+    from conftest import example_module
 
-    path = Path(__file__).resolve().parents[2] / "examples" / "sb3_sar.py"
-    spec = importlib.util.spec_from_file_location("sb3_sar_example", path)
-    mod = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    spec.loader.exec_module(mod)
+    mod = example_module("sb3_sar")
     out = mod.main(["--steps", "30", "--learning-starts", "25"])
     assert out["sac_updates"] == out["sar_updates"] == 5
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == out

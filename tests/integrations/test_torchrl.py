@@ -164,15 +164,11 @@ def test_state_dict_round_trip_keeps_sars_parameters():
 
 @pytest.mark.rendering
 def test_example_runs_at_a_small_budget(capsys):
-    import importlib.util
     import json
-    from pathlib import Path
 
-    path = Path(__file__).resolve().parents[2] / "examples" / "torchrl_sar.py"
-    spec = importlib.util.spec_from_file_location("torchrl_sar_example", path)
-    mod = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    spec.loader.exec_module(mod)
+    from conftest import example_module
+
+    mod = example_module("torchrl_sar")
     out = mod.main(["--rollouts", "1", "--rollout-steps", "20", "--updates", "2", "--batch", "4"])
     assert out["updates"] == 2
     assert {"loss_actor", "loss_qvalue", "loss_sar", "sar_mse"} <= set(out["losses"])
