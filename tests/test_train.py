@@ -345,9 +345,50 @@ def test_two_signals_during_an_evaluation_then_the_resume_does_it_again_whole(tm
     )  # fmt: skip
     assert rc.returncode == 0, rc.stderr
     assert f"from frame {8 * 130}" in rc.stderr and "its evaluation there is done again" in rc.stderr
+    _assert_evaluated_once_whole(run, at=8 * 130, last=8 * 140, episodes=4)
+
+
+def _assert_evaluated_once_whole(run: Path, at: int, last: int, episodes: int) -> None:
+    """eval.csv holds two evaluations, each whole: the one at frame ``at``, done again on the
+    resume, and the last one, at ``last``; none at the step after the resume."""
     rows = read_csv(run / "eval.csv")
-    at = [(r["background"], int(r["episode"])) for r in rows if int(r["frame"]) == 8 * 130]
-    assert sorted(at) == [(bg, i) for bg in ("train", "unseen") for i in range(4)]
+    assert sorted({int(r["frame"]) for r in rows}) == [at, last]
+    for frame in (at, last):
+        got = [(r["background"], int(r["episode"])) for r in rows if int(r["frame"]) == frame]
+        assert sorted(got) == [(bg, i) for bg in ("train", "unseen") for i in range(episodes)]
+
+
+@pytest.mark.heavy
+def test_sigkill_during_an_evaluation_loses_only_the_evaluation(tmp_path):
+    """An evaluation due at an episode's end is preceded by a checkpoint that has it pending:
+    SIGKILLed in the middle of it (no handler runs), the run resumes from that checkpoint, at
+    the evaluation's frame, and does the evaluation again, whole."""
+    run = tmp_path / "run"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    args = [
+        "train", "--task", TASK, "--method", "drq", "--seed", "5", "--no-progress",
+        "--frames", str(8 * 140), "--run-dir", str(run),
+        *tiny_sets(seed_steps=100, eval_every_frames=8 * 125, eval_episodes=4,
+                   checkpoint_every_frames=8 * 1000, num_threads=1, save_video=True),
+    ]  # fmt: skip
+    proc = subprocess.Popen(_cli(args), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    first_video = run / "videos" / f"eval_train_{8 * 125}.mp4"
+    deadline = time.time() + 300
+    while time.time() < deadline and not first_video.exists():
+        assert proc.poll() is None, proc.stderr.read().decode()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    counters = latest_payload(run)["counters"]
+    assert (counters["step"], counters["eval_pending"]) == (125, True)
+    rc = subprocess.run(
+        _cli(["train", "--resume", "--run-dir", str(run), "--no-progress"]),
+        env=env, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert rc.returncode == 0, rc.stderr
+    again = f"from frame {8 * 125} (checkpoint ckpt-{125:09d}); its evaluation there is done again"
+    assert again in rc.stderr
+    _assert_evaluated_once_whole(run, at=8 * 125, last=8 * 140, episodes=4)
 
 
 def test_resume_without_a_checkpoint_says_it_starts_over(tmp_path):

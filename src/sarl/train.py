@@ -307,7 +307,8 @@ class _Trainer:
                 env.set_rng_state(streams[k])
         self.last_eval = state.last_eval
         self.train_log.truncate_after(self.step)
-        self.eval_log.truncate_after(self.step)
+        # An evaluation pending at the checkpoint is done again: rows it wrote after it go.
+        self.eval_log.truncate_after(self.step - 1 if self.eval_pending else self.step)
         self.restored_from = loaded.path.name + (
             f" (skipped, moved aside as .damaged: {'; '.join(loaded.skipped)})" if loaded.skipped else ""
         )
@@ -402,17 +403,33 @@ class _Trainer:
             self.wandb.write(row, frame)
         self.episode += 1
 
+    def _evaluate(self, bar: TrainBar | None) -> None:
+        """:meth:`run_eval`, then the next evaluation's frame moves past this one."""
+        self.run_eval(bar)
+        frame = self.step * self.action_repeat
+        while self.next_eval <= frame:
+            self.next_eval += self.cfg.eval_every_frames
+
     def _after_step(self, between_episodes: bool, bar: TrainBar | None) -> None:
-        """Evaluate and checkpoint when due (checkpoints only between episodes)."""
+        """Evaluate and checkpoint when due (checkpoints only between episodes). Between episodes
+        an evaluation is preceded by a checkpoint that has it pending, so a run killed during
+        the evaluation (which takes minutes) loses only the evaluation, which its resume does
+        again; the last evaluation comes first, so the final checkpoint holds its scores."""
         cfg, frame, last = self.cfg, self.step * self.action_repeat, self.step == self.total_steps
         if cfg.eval_episodes and (frame >= self.next_eval or last):
-            self.run_eval(bar)
-            while self.next_eval <= frame:
-                self.next_eval += cfg.eval_every_frames
+            if between_episodes and not last:
+                self.eval_pending = True
+                self._checkpoint_and_advance()
+            self._evaluate(bar)
         if between_episodes and (frame >= self.next_ckpt or last or self._checkpoint_due_by_time()):
-            self.checkpoint()
-            while self.next_ckpt <= frame:
-                self.next_ckpt += cfg.checkpoint_every_frames
+            self._checkpoint_and_advance()
+
+    def _checkpoint_and_advance(self) -> None:
+        """:meth:`checkpoint`, then the next checkpoint's frame moves past this one."""
+        self.checkpoint()
+        frame = self.step * self.action_repeat
+        while self.next_ckpt <= frame:
+            self.next_ckpt += self.cfg.checkpoint_every_frames
 
     def _loop(self, bar: TrainBar | None, signals: StopSignals) -> None:
         metrics = self._metrics = MetricMeans()
@@ -427,7 +444,7 @@ class _Trainer:
         self._next_progress = time.monotonic()
         if self.eval_pending:  # stopped in the middle of an evaluation: do it again, whole
             with contextlib.suppress(EvaluationInterrupted):
-                self.run_eval(bar)
+                self._evaluate(bar)
             stop_if_signalled()
         while self.step < self.total_steps:
             stop_if_signalled()
