@@ -382,14 +382,14 @@ def test_color_and_camera_distractions_change_pixels_not_physics():
     color = make_env(dataclasses.replace(base_cfg, color_distraction=0.5), "train", seed=1)
     camera = make_env(dataclasses.replace(base_cfg, camera_distraction=1.0), "train", seed=1)
     mat0 = plain.physics.model.mat_rgba.copy()
-    cam0 = plain.physics.model.cam_pos0[plain.camera_id].copy()
     o_plain, o_color, o_cam = plain.reset(), color.reset(), camera.reset()
     np.testing.assert_array_equal(plain.physics_state(), color.physics_state())
     np.testing.assert_array_equal(plain.physics_state(), camera.physics_state())
     assert np.any(o_plain != o_color) and np.any(o_plain != o_cam)
     delta = np.abs(color.physics.model.mat_rgba[:, :3] - mat0[:, :3])
     assert delta.max() > 0.05 and delta.max() <= 0.5 + 1e-6
-    moved = np.linalg.norm(camera.physics.model.cam_pos0[camera.camera_id] - cam0)
+    cam = camera.camera_id  # the pose rendered: where MuJoCo placed the camera
+    moved = np.linalg.norm(camera.physics.data.cam_xpos[cam] - plain.physics.data.cam_xpos[cam])
     assert moved > 1e-3
     first = color.physics.model.mat_rgba.copy()
     color.reset()  # a new episode draws new colours from the originals (no drift)

@@ -25,6 +25,7 @@ import numpy as np
 # elsewhere because importing mujoco's rendering must wait for the GL backend choice.
 _GEOM_PLANE = 0
 _OBJ_GEOM = 5
+_CAM_FIXED, _CAM_TRACK, _CAM_TRACKCOM = 0, 1, 2  # mujoco.mjtCamLight
 
 
 def plane_geom_ids(model: Any) -> np.ndarray:
@@ -150,17 +151,6 @@ class ColorDistraction:
             getattr(self._model, field)[ids] = new
 
 
-def _quat_to_mat(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def _mat_to_quat(m: np.ndarray) -> np.ndarray:
     # Shepperd's method: pick the largest diagonal term for numerical stability.
     t = np.trace(m)
@@ -181,6 +171,7 @@ def _mat_to_quat(m: np.ndarray) -> np.ndarray:
 
 
 def _axis_rot(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation by ``angle`` about ``axis`` (Rodrigues)."""
     axis = axis / np.linalg.norm(axis)
     x, y, z = axis
     c, s, C = math.cos(angle), math.sin(angle), 1 - math.cos(angle)
@@ -193,80 +184,150 @@ def _axis_rot(axis: np.ndarray, angle: float) -> np.ndarray:
     )
 
 
-class CameraDistraction:
-    """Per-episode random camera pose (Distracting Control Suite's camera distraction).
+def to_sphere(v: np.ndarray) -> tuple[float, float, float]:
+    """``(r, azimuth, polar)`` of a point: azimuth from +x towards +y, polar angle from +z."""
+    x, y, z = (float(c) for c in v)
+    return math.sqrt(x * x + y * y + z * z), math.atan2(y, x), math.atan2(math.hypot(x, y), z)
 
-    The camera orbits the point it looks at (at the distance of its original offset): yaw about
-    the vertical up to ``scale * 30`` degrees, pitch about its right axis up to ``scale * 20``,
-    roll about its view axis up to ``scale * 15``, and its distance scales by up to
-    ``1 +- 0.25 * scale``. Fixed cameras are edited through ``cam_pos``/``cam_quat``; tracking
-    cameras (``trackcom``/``track``, e.g. cheetah, walker) through ``cam_pos0``/``cam_mat0``,
-    which MuJoCo uses for them.
+
+def from_sphere(r: float, azimuth: float, polar: float) -> np.ndarray:
+    """The point at ``(r, azimuth, polar)`` (the inverse of :func:`to_sphere`)."""
+    return r * np.array(
+        [math.sin(polar) * math.cos(azimuth), math.sin(polar) * math.sin(azimuth), math.cos(polar)]
+    )
+
+
+def look_at_level(forward: np.ndarray) -> np.ndarray:
+    """The camera frame (columns: right, up, backward; MuJoCo cameras look along -z) looking
+    along ``forward`` with its right axis horizontal: turned about +z by the forward
+    direction's azimuth, then tilted by its elevation. Straight up or down it is turned by 0."""
+    f = forward / np.linalg.norm(forward)
+    heading = math.atan2(f[0], f[1])  # clockwise from +y
+    right = np.array([math.cos(heading), -math.sin(heading), 0.0])
+    back = -f
+    return np.stack([right, np.cross(back, right), back], axis=1)
+
+
+def look_at_turned(forward: np.ndarray) -> np.ndarray:
+    """The camera frame looking along ``forward`` that is the smallest rotation of the
+    unrotated camera (looking along -z, right +x): for cameras that start looking straight down,
+    where a level right axis would spin with the azimuth."""
+    f = forward / np.linalg.norm(forward)
+    down = np.array([0.0, 0.0, -1.0])
+    axis = np.cross(down, f)
+    sin, cos = float(np.linalg.norm(axis)), float(np.dot(down, f))
+    if sin < 1e-12:
+        return np.eye(3) if cos > 0 else np.diag([1.0, -1.0, -1.0])
+    return _axis_rot(axis, math.atan2(sin, cos))
+
+
+class CameraDistraction:
+    """Per-episode random camera pose: the Distracting Control Suite's camera distraction, in
+    its static form (one pose per episode), as its ``camera.py`` computes it.
+
+    The camera's position is taken in spherical coordinates about a centre: the world origin for
+    a fixed camera, the point it tracks for a ``track``/``trackcom`` camera. Each episode draws,
+    uniformly and in this order, the azimuth and the polar angle within ``pi / 2 * scale`` of the
+    original ones, the distance within ``[1 - 0.5 scale, 1 + 1.5 scale]`` times the original
+    one, and a roll about the view axis within ``pi / 2 * scale``. The point drawn is expressed
+    in spherical coordinates again and clipped to those ranges (a negative polar angle becomes a
+    positive one half a turn round). The camera then looks at the point its original pose looked
+    at, at the distance from it to the agent's root body (``subtree_com[1]``) when the episode
+    starts, and the roll turns it about its view axis.
+
+    A camera not straight above its centre stays in the upper half (polar angle in
+    ``[0, pi / 2]``) and on the -y side of it (azimuth in ``[-pi, 0]``), the side DMC cameras
+    look from, and keeps its right axis level. A camera starting elsewhere (quadruped's, at
+    +y) is treated in the frame turned about z that puts it at -y. A camera straight above its
+    centre (reacher's) may tilt any way, turned the least from looking down.
+
+    Fixed cameras are edited through ``cam_pos``/``cam_quat`` (in their body's frame),
+    tracking cameras through the fields MuJoCo places them by (``cam_mat0``, and ``cam_pos0``
+    for ``track``, ``cam_poscom0`` for ``trackcom``); the pose is drawn once the episode's
+    initial state exists (:meth:`apply` after the task's reset).
 
     Args:
-        model: dm_control ``MjModel`` wrapper or ``mujoco.MjModel``.
-        camera_id: the rendered camera.
+        physics: dm_control ``Physics`` (its model's camera fields are edited in place).
+        camera_id: the rendered camera: fixed, ``track`` or ``trackcom``.
         scale: in [0, 1]; 0 disables the distraction.
     """
 
-    MAX_YAW = math.radians(30)
-    MAX_PITCH = math.radians(20)
-    MAX_ROLL = math.radians(15)
-    MAX_ZOOM = 0.25
+    ZOOM_IN = 0.5
+    ZOOM_OUT = 1.5
 
-    def __init__(self, model: Any, camera_id: int, scale: float) -> None:
+    def __init__(self, physics: Any, camera_id: int, scale: float) -> None:
         if not 0.0 <= scale <= 1.0:
             raise ValueError(f"camera_distraction must be in [0, 1], got {scale}")
         self.scale = float(scale)
-        self._model = model
+        self._physics = physics
+        model = physics.model
         self._cam = int(camera_id)
         self._mode = int(model.cam_mode[self._cam])
+        if self.scale > 0 and self._mode not in (_CAM_FIXED, _CAM_TRACK, _CAM_TRACKCOM):
+            raise ValueError(
+                f"camera_distraction needs a fixed, track or trackcom camera; camera {self._cam} "
+                f"has mode {self._mode} (targetbody or targetbodycom): set camera_distraction=0"
+            )
         self._saved = {
             f: np.array(getattr(model, f)[self._cam], copy=True)
-            for f in ("cam_pos", "cam_quat", "cam_pos0", "cam_mat0")
+            for f in ("cam_pos", "cam_quat", "cam_pos0", "cam_poscom0", "cam_mat0")
         }
 
     def restore(self) -> None:
-        """Put the original camera pose back."""
+        """Put the original camera pose back (in the model; the data follows at the next
+        forward pass)."""
         for f, v in self._saved.items():
-            getattr(self._model, f)[self._cam] = v
+            getattr(self._physics.model, f)[self._cam] = v
 
     def apply(self, rng: np.random.Generator) -> None:
-        """Restore, then draw this episode's camera pose."""
+        """Restore, then draw this episode's camera pose; the episode's initial state must be
+        set (the task reset), and the rendered pose follows at once."""
+        import mujoco
+
+        physics, cam = self._physics, self._cam
+        model, data = physics.model, physics.data
         self.restore()
+        mujoco.mj_camlight(model.ptr, data.ptr)  # the original pose in this state
         if self.scale == 0.0:
             return
-        yaw = rng.uniform(-1, 1) * self.scale * self.MAX_YAW
-        pitch = rng.uniform(-1, 1) * self.scale * self.MAX_PITCH
-        roll = rng.uniform(-1, 1) * self.scale * self.MAX_ROLL
-        zoom = 1.0 + rng.uniform(-1, 1) * self.scale * self.MAX_ZOOM
-        tracking = self._mode in (1, 2)  # mjCAMLIGHT_TRACK, mjCAMLIGHT_TRACKCOM
-        if tracking:
-            pos = self._saved["cam_pos0"].astype(np.float64)
-            rot = self._saved["cam_mat0"].reshape(3, 3).astype(np.float64)
+        body = int(model.cam_bodyid[cam])
+        if self._mode == _CAM_FIXED:
+            centre = np.zeros(3)
+        elif self._mode == _CAM_TRACK:
+            centre = np.array(data.xpos[body], dtype=np.float64)
         else:
-            pos = self._saved["cam_pos"].astype(np.float64)
-            rot = _quat_to_mat(self._saved["cam_quat"].astype(np.float64))
-        # MuJoCo cameras look along their -z axis; x is right.
-        forward, right = -rot[:, 2], rot[:, 0]
-        dist = max(float(np.linalg.norm(pos)), 1e-3)
-        pivot = pos + forward * dist
-
-        def turned(pitch: float) -> tuple[np.ndarray, np.ndarray]:
-            turn = (
-                _axis_rot(np.array([0.0, 0.0, 1.0]), yaw) @ _axis_rot(right, pitch) @ _axis_rot(forward, roll)
-            )
-            return turn, pivot + turn @ (pos - pivot) * zoom
-
-        turn, new_pos = turned(pitch)
-        if pos[2] > 0 and new_pos[2] < 0.5 * pos[2]:
-            # Pitching down this far would take a low camera (cartpole's) under the floor:
-            # pitch the other way instead.
-            turn, new_pos = turned(-pitch)
-        new_rot = turn @ rot
-        if tracking:
-            self._model.cam_pos0[self._cam] = new_pos
-            self._model.cam_mat0[self._cam] = new_rot.reshape(-1)
-        else:
-            self._model.cam_pos[self._cam] = new_pos
-            self._model.cam_quat[self._cam] = _mat_to_quat(new_rot)
+            centre = np.array(data.subtree_com[body], dtype=np.float64)
+        cam_pos = np.array(data.cam_xpos[cam], dtype=np.float64)
+        cam_mat = np.array(data.cam_xmat[cam], dtype=np.float64).reshape(3, 3)
+        reach = float(np.linalg.norm(cam_pos - data.subtree_com[1]))
+        target = cam_pos + cam_mat @ np.array([0.0, 0.0, -reach]) - centre
+        start = cam_pos - centre
+        above = math.hypot(start[0], start[1]) < 1e-9
+        # The frame the ranges are taken in: the world's, or turned so the camera starts at -y.
+        turn = np.eye(3)
+        if not above and start[1] >= 0:
+            turn = _axis_rot(np.array([0.0, 0.0, 1.0]), -math.pi / 2 - to_sphere(start)[1])
+        r0, azimuth0, polar0 = to_sphere(turn @ start)
+        delta = math.pi / 2 * self.scale
+        lo = np.array([r0 * max(1.0 - self.ZOOM_IN * self.scale, 0.0), azimuth0 - delta, polar0 - delta])
+        hi = np.array([r0 * (1.0 + self.ZOOM_OUT * self.scale), azimuth0 + delta, polar0 + delta])
+        if not above:
+            lo[1:], hi[1:] = np.maximum(lo[1:], [-math.pi, 0.0]), np.minimum(hi[1:], [0.0, math.pi / 2])
+        azimuth = rng.uniform(lo[1], hi[1])
+        polar = rng.uniform(lo[2], hi[2])
+        r = rng.uniform(lo[0], hi[0])
+        roll = rng.uniform(-delta, delta)
+        sphere = np.clip(to_sphere(from_sphere(r, azimuth, polar)), lo, hi)
+        pos = turn.T @ from_sphere(*sphere)
+        look = look_at_turned if above else look_at_level
+        mat = look(target - pos) @ _axis_rot(np.array([0.0, 0.0, 1.0]), roll)
+        pos = pos + centre
+        if self._mode == _CAM_FIXED:  # in the frame of the camera's body (the world's, in DMC)
+            body_pos = np.array(data.xpos[body], dtype=np.float64)
+            body_mat = np.array(data.xmat[body], dtype=np.float64).reshape(3, 3)
+            model.cam_pos[cam] = body_mat.T @ (pos - body_pos)
+            model.cam_quat[cam] = _mat_to_quat(body_mat.T @ mat)
+        else:  # MuJoCo offsets a track camera by cam_pos0, a trackcom one by cam_poscom0
+            getattr(model, "cam_pos0" if self._mode == _CAM_TRACK else "cam_poscom0")[cam] = pos - centre
+            model.cam_mat0[cam] = mat.reshape(-1)
+        mujoco.mj_camlight(model.ptr, data.ptr)

@@ -256,7 +256,7 @@ class DMCSimulator:
             self._skybox = SkyboxBackground(self.physics, self.ground_alpha, self.cfg.resolved_skybox_size)
         self._color = ColorDistraction(self.physics.model, self.cfg.color_distraction)
         self._camera_distraction = CameraDistraction(
-            self.physics.model, self.camera_id, self.cfg.camera_distraction
+            self.physics, self.camera_id, self.cfg.camera_distraction
         )
         self._backup_data = mujoco.MjData(self.physics.model.ptr)
 
@@ -340,8 +340,8 @@ class DMCSimulator:
             random_dir = self.cfg.video_direction == "random"
             self._video_direction = int(self._bg_rng.choice([-1, 1])) if random_dir else 1
         self._color.apply(self._distract_rng)
-        self._camera_distraction.apply(self._distract_rng)
         self._env.reset()
+        self._camera_distraction.apply(self._distract_rng)  # about the episode's initial state
         self._physics_steps = 0
         self._needs_reset = False
         frame = self.render()
