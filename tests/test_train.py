@@ -310,25 +310,51 @@ def test_sigterm_and_sigint_checkpoint_and_exit_interrupted(tmp_path, sig):
     assert eps == list(range(len(eps)))  # no episode twice
 
 
+EVAL_ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+
+def _start_until_evaluating(run: Path, eval_step: int, checkpoint_step: int) -> subprocess.Popen:
+    """A 140-step run evaluating (4 episodes a set, with videos) at agent step ``eval_step``,
+    returned once the first episode of that evaluation has written its video."""
+    args = [
+        "train", "--task", TASK, "--method", "drq", "--seed", "5", "--no-progress",
+        "--frames", str(8 * 140), "--run-dir", str(run),
+        *tiny_sets(seed_steps=100, eval_every_frames=8 * eval_step, eval_episodes=4,
+                   checkpoint_every_frames=8 * checkpoint_step, num_threads=1, save_video=True),
+    ]  # fmt: skip
+    proc = subprocess.Popen(_cli(args), env=EVAL_ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    first_video = run / "videos" / f"eval_train_{8 * eval_step}.mp4"
+    deadline = time.time() + 300
+    while time.time() < deadline and not first_video.exists():
+        assert proc.poll() is None, proc.stderr.read().decode()
+        time.sleep(0.05)
+    return proc
+
+
+def _resume_and_check_the_evaluation(run: Path, eval_step: int, says: str) -> None:
+    """Resume the run of :func:`_start_until_evaluating`: it says ``says`` and eval.csv holds two
+    evaluations, each whole: the one at ``eval_step``, done again, and the last one; none at
+    the step after the resume."""
+    rc = subprocess.run(
+        _cli(["train", "--resume", "--run-dir", str(run), "--no-progress"]),
+        env=EVAL_ENV, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert rc.returncode == 0, rc.stderr
+    assert says in rc.stderr and "its evaluation there is done again" in rc.stderr, rc.stderr
+    rows = read_csv(run / "eval.csv")
+    assert sorted({int(r["frame"]) for r in rows}) == [8 * eval_step, 8 * 140]
+    for frame in (8 * eval_step, 8 * 140):
+        got = [(r["background"], int(r["episode"])) for r in rows if int(r["frame"]) == frame]
+        assert sorted(got) == [(bg, i) for bg in ("train", "unseen") for i in range(4)]
+
+
 @pytest.mark.heavy
 def test_two_signals_during_an_evaluation_then_the_resume_does_it_again_whole(tmp_path):
     """Two SIGTERMs 0.2 s apart in the middle of an evaluation (its first episode's video is
     written, three of its eight episodes are left): a checkpoint, status interrupted, exit 75, no
     eval.csv row of it; the resume does that evaluation again, whole, at the same frame."""
     run = tmp_path / "run"
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    args = [
-        "train", "--task", TASK, "--method", "drq", "--seed", "5", "--no-progress",
-        "--frames", str(8 * 140), "--run-dir", str(run),
-        *tiny_sets(seed_steps=100, eval_every_frames=8 * 130, eval_episodes=4,
-                   checkpoint_every_frames=8 * 125, num_threads=1, save_video=True),
-    ]  # fmt: skip
-    proc = subprocess.Popen(_cli(args), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    first_video = run / "videos" / f"eval_train_{8 * 130}.mp4"
-    deadline = time.time() + 300
-    while time.time() < deadline and not first_video.exists():
-        assert proc.poll() is None, proc.stderr.read().decode()
-        time.sleep(0.05)
+    proc = _start_until_evaluating(run, eval_step=130, checkpoint_step=125)
     proc.send_signal(signal.SIGTERM)
     time.sleep(0.2)
     proc.send_signal(signal.SIGTERM)
@@ -339,23 +365,7 @@ def test_two_signals_during_an_evaluation_then_the_resume_does_it_again_whole(tm
     assert status["state"] == "interrupted" and status["step"] == 130
     assert latest_payload(run)["counters"]["eval_pending"] is True
     assert not (run / "eval.csv").exists() or not read_csv(run / "eval.csv")
-    rc = subprocess.run(
-        _cli(["train", "--resume", "--run-dir", str(run), "--no-progress"]),
-        env=env, capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
-    assert rc.returncode == 0, rc.stderr
-    assert f"from frame {8 * 130}" in rc.stderr and "its evaluation there is done again" in rc.stderr
-    _assert_evaluated_once_whole(run, at=8 * 130, last=8 * 140, episodes=4)
-
-
-def _assert_evaluated_once_whole(run: Path, at: int, last: int, episodes: int) -> None:
-    """eval.csv holds two evaluations, each whole: the one at frame ``at``, done again on the
-    resume, and the last one, at ``last``; none at the step after the resume."""
-    rows = read_csv(run / "eval.csv")
-    assert sorted({int(r["frame"]) for r in rows}) == [at, last]
-    for frame in (at, last):
-        got = [(r["background"], int(r["episode"])) for r in rows if int(r["frame"]) == frame]
-        assert sorted(got) == [(bg, i) for bg in ("train", "unseen") for i in range(episodes)]
+    _resume_and_check_the_evaluation(run, 130, f"from frame {8 * 130}")
 
 
 @pytest.mark.heavy
@@ -364,31 +374,12 @@ def test_sigkill_during_an_evaluation_loses_only_the_evaluation(tmp_path):
     SIGKILLed in the middle of it (no handler runs), the run resumes from that checkpoint, at
     the evaluation's frame, and does the evaluation again, whole."""
     run = tmp_path / "run"
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    args = [
-        "train", "--task", TASK, "--method", "drq", "--seed", "5", "--no-progress",
-        "--frames", str(8 * 140), "--run-dir", str(run),
-        *tiny_sets(seed_steps=100, eval_every_frames=8 * 125, eval_episodes=4,
-                   checkpoint_every_frames=8 * 1000, num_threads=1, save_video=True),
-    ]  # fmt: skip
-    proc = subprocess.Popen(_cli(args), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    first_video = run / "videos" / f"eval_train_{8 * 125}.mp4"
-    deadline = time.time() + 300
-    while time.time() < deadline and not first_video.exists():
-        assert proc.poll() is None, proc.stderr.read().decode()
-        time.sleep(0.05)
+    proc = _start_until_evaluating(run, eval_step=125, checkpoint_step=1000)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=60)
     counters = latest_payload(run)["counters"]
     assert (counters["step"], counters["eval_pending"]) == (125, True)
-    rc = subprocess.run(
-        _cli(["train", "--resume", "--run-dir", str(run), "--no-progress"]),
-        env=env, capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
-    assert rc.returncode == 0, rc.stderr
-    again = f"from frame {8 * 125} (checkpoint ckpt-{125:09d}); its evaluation there is done again"
-    assert again in rc.stderr
-    _assert_evaluated_once_whole(run, at=8 * 125, last=8 * 140, episodes=4)
+    _resume_and_check_the_evaluation(run, 125, f"from frame {8 * 125} (checkpoint ckpt-{125:09d})")
 
 
 def test_resume_without_a_checkpoint_says_it_starts_over(tmp_path):
