@@ -109,3 +109,29 @@ def test_the_committed_states_files_still_load():
     ):
         saved = collect.load_states(path)
         assert len(saved.states.stacks) == 300 and len(saved.videos) == 3 and saved.episodes == 10
+
+
+def test_runs_that_differ_only_in_training_fields_share_the_committed_states():
+    """The analysis renders the unseen split alone: ``train_video_choice`` (how training
+    episodes pick their video) is left out of what runs and states files are compared by, so the
+    100k comparison's runs (random) are measured on the encoder controls' states, made from a
+    clean anchor run (alternate); a field that changes the unseen split still counts."""
+    import dataclasses
+
+    from sarl.config import apply_overrides
+    from sarl.envs import make_env
+    from sarl.rundir import RunDir
+
+    root = Path(__file__).resolve().parents[2] / "results"
+    path = root / "encoder_controls" / "tsne_states.npz"
+    saved = collect.load_states(path)
+    run = RunDir(root / "sar_vs_drq_100k" / "cartpole-swingup" / "drq" / "seed1").read_config().resolved()
+    env = apply_overrides(run, ["env.backgrounds=builtin"]).env
+    assert (
+        env.train_video_choice == "random" and saved.env.get("train_video_choice", "alternate") == "alternate"
+    )
+    names = list(make_env(env, "unseen", seed=0).video_names)
+    collect.check_saved_env(path, saved, collect.env_as_run(env), names)
+    fewer = dataclasses.replace(env, num_train_videos=3)
+    with pytest.raises(ValueError, match="num_train_videos: 2 -> 3"):
+        collect.check_saved_env(path, saved, collect.env_as_run(fewer), names)

@@ -59,3 +59,16 @@ def test_the_committed_records_read_as_results():
     assert analysis.runs and analysis.controls
     assert [c.to_dict()["encoder"] for c in analysis.controls] == [c["encoder"] for c in doc["controls"]]
     assert [r.to_dict()["run_dir"] for r in analysis.runs] == [r["run_dir"] for r in doc["runs"]]
+
+
+def test_shared_states_are_refused_for_runs_of_other_envs_naming_the_fields():
+    """A clean anchor run and a run of the 100k comparison (records with weights): their
+    backgrounds differ, and the error names the field and both values."""
+    from sarl.analysis import analyse_runs
+
+    clean = ROOT / "results" / "anchor_drq_order" / "cartpole-swingup" / "drq" / "seed4"
+    skybox = ROOT / "results" / "sar_vs_drq_100k" / "cartpole-swingup" / "drq" / "seed1"
+    with pytest.raises(
+        ValueError, match=r"--states shared needs .*: backgrounds: 'none' -> 'builtin'.*--states own"
+    ):
+        analyse_runs([clean, skybox], AnalysisOptions())

@@ -206,19 +206,29 @@ def load_states(path: str | Path) -> SavedStates:
         states=states,
         videos=[int(v) for v in arrays["videos"]],
         video_names=list(meta["video_names"]),
-        # A file written before an env field existed holds that run's behaviour for it.
-        env={**ADDED_ENV_FIELDS, **meta["env"]},
+        # A file written before an env field existed holds that run's behaviour for it (the
+        # training-only fields, which its env is not compared by, as env_as_run leaves them).
+        env={**_without_training_fields(ADDED_ENV_FIELDS), **meta["env"]},
         policy=str(meta["policy"]),
         episodes=int(meta["episodes"]),
     )
 
 
+#: Env fields that change only the training split's episodes: the analysis renders the unseen
+#: split alone, so runs that differ in them are measured on the same views.
+TRAINING_ONLY_ENV_FIELDS = ("train_video_choice",)
+
+
 def env_as_run(env: EnvConfig) -> dict[str, Any]:
     """``env`` as a JSON dict with the action repeat it runs (a run's config.json holds the
-    concrete value, one written before that ``None`` for the task's preset): what runs and
-    states files are compared by."""
+    concrete value, one written before that ``None`` for the task's preset), without the
+    :data:`TRAINING_ONLY_ENV_FIELDS`: what runs and states files are compared by."""
     ran = dataclasses.replace(env, action_repeat=env.resolved_action_repeat)
-    return json.loads(json.dumps(to_dict(ran)))
+    return _without_training_fields(json.loads(json.dumps(to_dict(ran))))
+
+
+def _without_training_fields(env: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in env.items() if k not in TRAINING_ONLY_ENV_FIELDS}
 
 
 def check_saved_env(path: Path, saved: SavedStates, env_cfg: dict[str, Any], names: Sequence[str]) -> None:

@@ -8,7 +8,6 @@ them (:mod:`sarl.analysis.invariance`), embeds the latents of the runs drawn
 from __future__ import annotations
 
 import datetime as _dt
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +22,7 @@ from sarl.analysis.embedding import tsne_embed
 from sarl.analysis.invariance import Scores, analyse_latents, encode_observations
 from sarl.config import TrainConfig
 from sarl.evaluation import checked_env_sets
-from sarl.rundir import RunDir
+from sarl.rundir import RunDir, config_diff
 
 
 @dataclass(frozen=True)
@@ -244,12 +243,14 @@ def analyse_runs(
         agent, cfg = load_agent(d, device=opts.device)
         loaded.append((d, agent, apply_overrides(cfg, sets)))  # the env it is measured on
     if opts.states == "shared":
-        envs = {json.dumps(env_as_run(cfg.env), sort_keys=True) for _, _, cfg in loaded}
-        if len(envs) > 1:
-            raise ValueError(
-                "--states shared needs runs with the same env config (task, backgrounds, image "
-                "size...); these differ. Use --states own"
-            )
+        first = env_as_run(loaded[0][2].env)
+        for d, _, cfg in loaded[1:]:
+            diff = config_diff(first, env_as_run(cfg.env))
+            if diff:
+                raise ValueError(
+                    "--states shared needs runs with the same env config (task, backgrounds, "
+                    f"image size...); {loaded[0][0]} -> {d}: {'; '.join(diff)}. Use --states own"
+                )
 
     results = []
     views: Views | None = None
