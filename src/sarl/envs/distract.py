@@ -151,25 +151,6 @@ class ColorDistraction:
             getattr(self._model, field)[ids] = new
 
 
-def _mat_to_quat(m: np.ndarray) -> np.ndarray:
-    # Shepperd's method: pick the largest diagonal term for numerical stability.
-    t = np.trace(m)
-    if t > 0:
-        s = math.sqrt(t + 1.0) * 2
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    quat = np.asarray(q)
-    return quat / np.linalg.norm(quat)
-
-
 def _axis_rot(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rotation by ``angle`` about ``axis`` (Rodrigues)."""
     axis = axis / np.linalg.norm(axis)
@@ -287,9 +268,9 @@ class CameraDistraction:
         physics, cam = self._physics, self._cam
         model, data = physics.model, physics.data
         self.restore()
-        mujoco.mj_camlight(model.ptr, data.ptr)  # the original pose in this state
         if self.scale == 0.0:
             return
+        mujoco.mj_camlight(model.ptr, data.ptr)  # the original pose in this state
         body = int(model.cam_bodyid[cam])
         if self._mode == _CAM_FIXED:
             centre = np.zeros(3)
@@ -326,7 +307,7 @@ class CameraDistraction:
             body_pos = np.array(data.xpos[body], dtype=np.float64)
             body_mat = np.array(data.xmat[body], dtype=np.float64).reshape(3, 3)
             model.cam_pos[cam] = body_mat.T @ (pos - body_pos)
-            model.cam_quat[cam] = _mat_to_quat(body_mat.T @ mat)
+            mujoco.mju_mat2Quat(model.cam_quat[cam], (body_mat.T @ mat).reshape(-1))
         else:  # MuJoCo offsets a track camera by cam_pos0, a trackcom one by cam_poscom0
             getattr(model, "cam_pos0" if self._mode == _CAM_TRACK else "cam_poscom0")[cam] = pos - centre
             model.cam_mat0[cam] = mat.reshape(-1)
