@@ -1,6 +1,6 @@
 """The ``sarl`` command line as a user meets it, each call a subprocess: help and refused typos
 without the learner's imports, "did you mean" for commands, flags, choices and config names, one
-interval notation, and ``sarl eval``'s split and output folder."""
+interval notation, ``sarl eval``'s split and output folder, and ``--threads``."""
 
 from __future__ import annotations
 
@@ -165,4 +165,60 @@ def test_tsne_backgrounds_is_a_deprecated_alias_of_videos(tmp_path: Path):
         "source in sarl train)",
         "sarl tsne: error: --videos 3 and --backgrounds 2 disagree: give --videos only",
     ]
+    assert not list(tmp_path.iterdir())
+
+
+#: Runs ``sarl.cli.main`` on argv, then prints its exit status and the thread counts the process
+#: computes with: torch's, every OpenMP and BLAS pool's, and the variables a child would read.
+THREADS_PROBE = """
+import json, os, sys
+from sarl.cli import main
+rc = main(sys.argv[1:])
+import torch
+from threadpoolctl import threadpool_info
+pools = sorted({(p["user_api"], p["num_threads"]) for p in threadpool_info()})
+print(json.dumps({"rc": rc, "torch": torch.get_num_threads(), "pools": pools,
+                  "env": os.environ.get("OMP_NUM_THREADS")}))
+"""
+
+
+def _threads_probe(*argv: str) -> dict:
+    """What :data:`THREADS_PROBE` prints for ``sarl ARGV``, run without OMP_NUM_THREADS, so that
+    each library starts at every core."""
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+    proc = subprocess.run(
+        [sys.executable, "-c", THREADS_PROBE, *argv], capture_output=True, text=True, timeout=300, env=env
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+@pytest.mark.rendering
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: every count is 1 without --threads")
+def test_threads_sets_every_pool_of_eval_and_tsne(tmp_path: Path):
+    out = tmp_path / "evals"
+    got = _threads_probe("eval", str(RECORDS), "--episodes", "1", "--out", str(out), "--threads", "1")
+    assert got["rc"] == 0 and got["torch"] == 1 and got["env"] == "1"
+    assert got["pools"] and {n for _, n in got["pools"]} == {1}, got["pools"]
+    # the same command without it: torch at every core (so the assertions above can fail)
+    assert _threads_probe("eval", str(RECORDS), "--episodes", "1", "--out", str(out))["torch"] > 1
+    # (the records' run trained on clean frames: measured over the built-in videos)
+    got = _threads_probe(
+        "tsne", str(RECORDS), "--episodes", "1", "--videos", "2", "--max-states", "12", "--perplexity",
+        "5", "--set", "env.backgrounds=builtin", "--no-run-files", "--no-progress", "--out",
+        str(tmp_path / "t.png"), "--threads", "1",
+    )  # fmt: skip
+    assert got["rc"] == 0 and got["torch"] == 1 and {n for _, n in got["pools"]} == {1}, got
+    assert (tmp_path / "t.json").exists()
+
+
+@pytest.mark.parametrize("command", ["eval", "tsne"])
+def test_threads_below_one_is_one_line_and_writes_nothing(command: str, tmp_path: Path):
+    argv = [command, str(RECORDS), "--out", str(tmp_path / "o.png"), "--threads", "0"]
+    if command == "tsne":
+        argv.append("--no-run-files")
+    got, err = _probe(*argv)
+    assert got["rc"] == 2
+    assert _one_line(err) == f"sarl {command}: error: --threads 0: give a number of threads of at least 1"
     assert not list(tmp_path.iterdir())

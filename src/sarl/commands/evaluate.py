@@ -19,6 +19,7 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
+from sarl.commands.arguments import add_threads, limit_threads
 from sarl.evaluation import EVAL_COMMAND_SEED_OFFSET
 
 if TYPE_CHECKING:
@@ -72,6 +73,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help=f"environment seed (default: run seed + {EVAL_COMMAND_SEED_OFFSET})",
     )
     p.add_argument("--device", default="cpu")
+    add_threads(p)
 
 
 def _checkpoint(value: str) -> Literal["auto", "weights"] | int:
@@ -108,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
     is written under ``--out`` (default RUN_DIR/evals/), never overwriting."""
     from sarl.evaluation import evaluate_run
 
+    limit_threads(args.threads)
     result = evaluate_run(
         args.run_dir,
         split=_split(args),

@@ -42,6 +42,7 @@ import numpy as np
 from sarl.analysis import Analysis, AnalysisOptions, analyse_runs
 from sarl.analysis.controls import CONTROLS
 from sarl.analysis.run import checked_run_dirs, panel_order
+from sarl.commands.arguments import add_threads, limit_threads
 from sarl.report.tables import INVARIANCE_FILE
 from sarl.report.tsne import Panel, numbers_markdown, tsne_png
 from sarl.rundir import RunDir, write_atomic
@@ -126,6 +127,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-run-files", action="store_true", help=f"do not write RUN_DIR/{INVARIANCE_FILE}")
     parser.add_argument("--force", action="store_true", help="replace existing output files")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
+    add_threads(parser)
 
 
 def _videos(args: argparse.Namespace) -> int:
@@ -211,6 +213,7 @@ def _same_result(old: dict[str, Any] | None, new: dict[str, Any]) -> bool:
 def run(args: argparse.Namespace) -> int:
     """Run ``sarl tsne``."""
     run_dirs, options, out, out_json = _check_args(args)
+    limit_threads(args.threads)
     analysis = analyse_runs(run_dirs, options, panels=args.panels)
     figure = str(out.resolve())
     analysis = dataclasses.replace(
