@@ -201,8 +201,9 @@ def test_threads_sets_every_pool_of_eval_and_tsne(tmp_path: Path):
     got = _threads_probe("eval", str(RECORDS), "--episodes", "1", "--out", str(out), "--threads", "1")
     assert got["rc"] == 0 and got["torch"] == 1 and got["env"] == "1"
     assert got["pools"] and {n for _, n in got["pools"]} == {1}, got["pools"]
-    # the same command without it: torch at every core (so the assertions above can fail)
-    assert _threads_probe("eval", str(RECORDS), "--episodes", "1", "--out", str(out))["torch"] > 1
+    # without it, this environment starts torch at every core (so the assertions above can fail)
+    unlimited = _threads_probe("settings")
+    assert unlimited["torch"] > 1 and max(n for _, n in unlimited["pools"]) > 1, unlimited
     # (the records' run trained on clean frames: measured over the built-in videos)
     got = _threads_probe(
         "tsne", str(RECORDS), "--episodes", "1", "--videos", "2", "--max-states", "12", "--perplexity",
