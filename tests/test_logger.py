@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from sarl.logger import CSVLog, MetricMeans, last_logged_frame
+from sarl.logger import CSVLog, MetricMeans, last_logged_frame, recent_rate
 
 
 class Lazy:
@@ -116,3 +116,27 @@ def test_last_logged_frame_reads_the_last_complete_row_from_the_tail(tmp_path):
     assert last_logged_frame(path) == 0
     path.write_text("step,loss\n1,0.5\n")  # no frame column
     assert last_logged_frame(path) == 0
+
+
+def test_recent_rate_is_frames_over_wall_time_of_the_last_episodes(tmp_path):
+    path = tmp_path / "train.csv"
+    assert recent_rate(path) is None  # no file yet
+    log = CSVLog(path)
+    log.write({"frame": 1000, "step": 125, "wall_time": 10.0})
+    assert recent_rate(path) is None  # one row: no interval
+    # episodes of 1000 frames; the first three took 100 s each, the last two 250 s each
+    for frame, wall in ((2000, 110.0), (3000, 210.0), (4000, 310.0), (5000, 560.0), (6000, 810.0)):
+        log.write({"frame": frame, "step": frame // 8, "wall_time": wall})
+    assert recent_rate(path, episodes=2) == 2000 / 500  # rows 4000 -> 6000
+    assert recent_rate(path, episodes=3) == 3000 / 600  # rows 3000 -> 6000
+    assert recent_rate(path) == 5000 / 800  # fewer rows than asked: all of them
+    with path.open("a") as f:
+        f.write("7000,875,9")  # a row being written (no newline yet) does not count
+    assert recent_rate(path, episodes=2) == 2000 / 500
+    # from agent step 375 (frame 3000) on: the rows before it are left out
+    assert recent_rate(path, from_step=375) == 3000 / 600
+    assert recent_rate(path, from_step=626) is None  # one row left: no interval
+    path.write_text("frame,step\n1000,125\n2000,250\n")  # no wall_time column
+    assert recent_rate(path) is None
+    path.write_text("frame,step,wall_time\n1000,125,50\n2000,250,50\n")  # no time passed
+    assert recent_rate(path) is None

@@ -80,12 +80,10 @@ class CSVLog:
         self.fields = list(fields)
 
 
-def last_logged_frame(path: str | os.PathLike, tail_bytes: int = 1 << 16) -> int:
-    """The ``frame`` of the last complete row of a run's CSV log (0 if none), read from the file's
-    header and its last ``tail_bytes`` only, so a live run's growing log costs a reader little.
-
-    For readers of a live run (the sweep's progress bar): a torn last line (the writer is in the
-    middle of a row) is skipped, and a row whose frame does not parse counts as none."""
+def _tail_rows(path: str | os.PathLike, tail_bytes: int) -> tuple[list[str], list[list[str]]]:
+    """``(header, rows)`` of a CSV log from its first line and its last ``tail_bytes``: the
+    complete rows there, in file order (a torn last line and the row the seek cut are left out);
+    ``([], [])`` for a file that cannot be read."""
     try:
         with Path(path).open("rb") as f:
             header = next(csv.reader([f.readline().decode("utf-8", "replace")]), [])
@@ -93,18 +91,49 @@ def last_logged_frame(path: str | os.PathLike, tail_bytes: int = 1 << 16) -> int
             f.seek(max(size - tail_bytes, 0))
             tail = f.read()
     except OSError:
-        return 0
-    if "frame" not in header:
-        return 0
-    col = header.index("frame")
+        return [], []
     lines = tail[: tail.rfind(b"\n") + 1].decode("utf-8", "replace").splitlines()
     # the first line is the header (a small file) or the end of a row cut by the seek
-    for cells in csv.reader(reversed(lines[1:])):
-        if len(cells) > col:
-            try:
-                return int(float(cells[col]))
-            except ValueError:
-                return 0
+    return header, [cells for cells in csv.reader(lines[1:]) if len(cells) >= len(header)]
+
+
+def last_logged_frame(path: str | os.PathLike, tail_bytes: int = 1 << 16) -> int:
+    """The ``frame`` of the last complete row of a run's CSV log (0 if none), read from the file's
+    header and its last ``tail_bytes`` only, so a live run's growing log costs a reader little.
+
+    For readers of a live run (the sweep's progress bar): a torn last line (the writer is in the
+    middle of a row) is skipped, and a row whose frame does not parse counts as none."""
+    header, rows = _tail_rows(path, tail_bytes)
+    if "frame" not in header or not rows:
+        return 0
+    try:
+        return int(float(rows[-1][header.index("frame")]))
+    except ValueError:
+        return 0
+
+
+def recent_rate(
+    path: str | os.PathLike, episodes: int = 10, from_step: int = 0, tail_bytes: int = 1 << 16
+) -> float | None:
+    """Frames per second of a run over its last ``episodes`` episodes, from its ``train.csv``
+    (``path``): the frames between the last ``episodes + 1`` complete rows over the ``wall_time``
+    between them (which counts the evaluations in between, and no time of a process that was
+    killed), rows before agent step ``from_step`` left out (the seed steps, which train nothing,
+    would make the rate of a young run too high). ``None`` without two such rows, without the
+    columns, or when the time does not grow."""
+    header, rows = _tail_rows(path, tail_bytes)
+    if not {"frame", "step", "wall_time"} <= set(header):
+        return None
+    f, s, w = header.index("frame"), header.index("step"), header.index("wall_time")
+    try:
+        table = [(float(r[f]), float(r[w])) for r in rows if float(r[s]) >= from_step]
+    except ValueError:
+        return None
+    if len(table) < 2:
+        return None
+    (frame0, wall0), (frame1, wall1) = table[-(episodes + 1) :][0], table[-1]
+    frames, seconds = frame1 - frame0, wall1 - wall0
+    return frames / seconds if seconds > 0 and frames > 0 else None
     return 0
 
 

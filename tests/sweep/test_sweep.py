@@ -366,6 +366,8 @@ def test_cli_dry_run_and_errors(tmp_path: Path, capsys):
         "1-2",
         "--frames",
         "1000",
+        "--set",
+        "seed_steps=20",
         "--runs-dir",
         str(tmp_path),
         "--dry-run",
@@ -388,6 +390,22 @@ def test_cli_dry_run_and_errors(tmp_path: Path, capsys):
     assert len(busy) == 1 and busy[0].split()[:6] == ["cartpole-swingup", "drq", "2", "busy", "busy", "504"]
     assert busy[0].endswith("another process trains it now (it holds .seed2.lock)")
     assert "4 runs: 1 busy, 3 planned" in text
+    # with the wall time logged: its rate over its last episodes after the seed steps (20; the
+    # row at step 5 is left out) and the time that takes to the budget,
+    # (504 - 200) frames / (48 - 10) s = 8.0 frames/s, (1000 - 504) / 8.0 = 62 s
+    (Path(spec.run_dir) / "train.csv").write_text(
+        "frame,step,wall_time\n40,5,1\n200,25,10\n400,50,30\n504,63,48\n"
+    )
+    with sweep._run_lock(spec.lock_path) as got:
+        assert sweep_cli.run(args) == 0
+    (busy,) = [line for line in capsys.readouterr().out.splitlines() if " busy " in line]
+    assert busy.split()[5] == "504"
+    assert busy.endswith("another process trains it (.seed2.lock): 8.0 frames/s, 62 s to go"), busy
+    from sarl.sweep.execute import _duration
+
+    assert [_duration(t) for t in (62, 89.4, 90, 5399, 5400, 19440)] == [
+        "62 s", "89 s", "2 min", "90 min", "1.5 h", "5.4 h"
+    ]  # fmt: skip
     assert sweep_cli.run(args) == 0  # the lock released: the sweep would start it (no config.json yet)
     assert "4 runs: 4 planned" in capsys.readouterr().out
     with pytest.raises(ValueError, match="--ray-address needs --engine ray"):

@@ -9,9 +9,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from sarl.logger import last_logged_frame
+from sarl.logger import last_logged_frame, recent_rate
 from sarl.rundir import RunDir
-from sarl.sweep.plan import RunOutcome, RunSpec, TrainFn, _done_frame, _status, decide
+from sarl.sweep.plan import RunOutcome, RunSpec, TrainFn, _done_frame, _status, decide, run_frames
 
 
 @contextlib.contextmanager
@@ -55,17 +55,32 @@ def _lock_held(path: Path) -> bool:
 def dry_run_outcome(spec: RunSpec) -> RunOutcome:
     """What the sweep would do with ``spec``, touching no file (``sarl sweep --dry-run``). A run
     another process trains now is ``busy``, at the frame of its train.csv (its status.json holds
-    its last checkpoint's)."""
+    its last checkpoint's), with its frames/s over its last 10 episodes after its seed steps
+    (:func:`sarl.logger.recent_rate`) and the time that rate takes to its budget."""
     run_dir = Path(spec.run_dir)
     if _lock_held(spec.lock_path):
         rd = RunDir(run_dir)
         frame = max(_status(run_dir)[1], last_logged_frame(rd.train_csv), rd.read_progress())
-        msg = f"another process trains it now (it holds {spec.lock_path.name})"
+        rate = recent_rate(rd.train_csv, from_step=spec.cfg.seed_steps)
+        if rate is None:
+            msg = f"another process trains it now (it holds {spec.lock_path.name})"
+        else:
+            left = _duration(max(run_frames(spec.cfg) - frame, 0) / rate)
+            msg = f"another process trains it ({spec.lock_path.name}): {rate:.1f} frames/s, {left} to go"
         return RunOutcome(spec, "busy", "busy", frame, 0, 0.0, msg)
     action, msg = decide(spec)
     if action in ("skip", "recorded"):
         return RunOutcome(spec, action, "skipped", _done_frame(spec, action), 0, 0.0, msg)
     return RunOutcome(spec, action, "planned", _status(run_dir)[1], 0, 0.0, msg)
+
+
+def _duration(seconds: float) -> str:
+    """``seconds`` as a person reads a time left: seconds below 90, minutes below 90, else hours."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 90 * 60:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
 
 
 def execute_run(
