@@ -134,7 +134,6 @@ def recent_rate(
     (frame0, wall0), (frame1, wall1) = table[-(episodes + 1) :][0], table[-1]
     frames, seconds = frame1 - frame0, wall1 - wall0
     return frames / seconds if seconds > 0 and frames > 0 else None
-    return 0
 
 
 class MetricMeans:
